@@ -1,0 +1,25 @@
+cmake_minimum_required(VERSION 3.18...3.30)
+project(msph_core LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+find_package(Python 3.11 COMPONENTS Interpreter Development.Module REQUIRED)
+execute_process(
+  COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
+  OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE nanobind_ROOT)
+find_package(nanobind CONFIG REQUIRED)
+find_package(OpenMP REQUIRED COMPONENTS CXX)
+
+nanobind_add_module(_core NB_STATIC
+  cpp/bindings.cpp
+  cpp/neighbours.cpp
+  cpp/msph_operator.cpp)
+target_include_directories(_core PRIVATE cpp)
+target_link_libraries(_core PRIVATE OpenMP::OpenMP_CXX)
+# -O3 without -ffast-math: results must be reproducible and IEEE-exact across thread counts.
+target_compile_options(_core PRIVATE -O3 -Wall -Wextra)
+install(TARGETS _core LIBRARY DESTINATION msph)

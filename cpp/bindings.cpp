@@ -1,0 +1,174 @@
+// Thin nanobind wrappers: shape checks happen in Python (msph.operators), numerics here.
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/optional.h>
+#include <nanobind/stl/vector.h>
+#include <omp.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <vector>
+
+#include "kernels.hpp"
+#include "msph_operator.hpp"
+#include "neighbours.hpp"
+
+namespace nb = nanobind;
+using namespace msph;
+
+template <class T>
+using In1 = nb::ndarray<const T, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+template <class T>
+using In2 = nb::ndarray<const T, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+template <class T>
+using Out = nb::ndarray<nb::numpy, T>;
+
+template <class T>
+Out<T> to_numpy(const T* src, std::size_t count, std::initializer_list<std::size_t> shape) {
+  T* data = new T[std::max<std::size_t>(count, 1)];
+  std::copy(src, src + count, data);
+  nb::capsule owner(data, [](void* p) noexcept { delete[] static_cast<T*>(p); });
+  return Out<T>(data, shape, owner);
+}
+template <class T>
+Out<T> to_numpy(const std::vector<T>& v) {
+  return to_numpy(v.data(), v.size(), {v.size()});
+}
+template <class T>
+Out<T> empty(std::size_t rows, std::size_t cols, T** data) {
+  *data = new T[std::max<std::size_t>(rows * std::max<std::size_t>(cols, 1), 1)];
+  nb::capsule owner(*data, [](void* p) noexcept { delete[] static_cast<T*>(p); });
+  return cols == 0 ? Out<T>(*data, {rows}, owner) : Out<T>(*data, {rows, cols}, owner);
+}
+
+NB_MODULE(_core, m) {
+  m.doc() = "msph C++ compute core (kernels, neighbour search, MSPH operators)";
+
+  nb::enum_<Kernel>(m, "Kernel")
+      .value("cubic_spline", Kernel::CubicSpline)
+      .value("wendland_c2", Kernel::WendlandC2)
+      .value("quintic_spline", Kernel::QuinticSpline);
+
+  m.def("set_num_threads", [](int n) { omp_set_num_threads(n); });
+  m.def("get_max_threads", []() { return omp_get_max_threads(); });
+  m.def("kernel_support", &support);
+
+  m.def(
+      "kernel_eval",
+      [](Kernel k, int dim, In1<double> r, double h) {
+        const std::size_t n = r.shape(0);
+        double *w, *dw, *d2;
+        auto W = empty<double>(n, 0, &w), DW = empty<double>(n, 0, &dw), D2 = empty<double>(n, 0, &d2);
+        for (std::size_t i = 0; i < n; ++i) {
+          const KernelValue v = evaluate(k, dim, r(i), h);
+          w[i] = v.w;
+          dw[i] = v.dw_r;
+          d2[i] = v.d2w;
+        }
+        return nb::make_tuple(W, DW, D2);
+      },
+      "Kernel values W, W'/r and W'' at distances r.");
+
+  m.def(
+      "neighbours",
+      [](In2<double> x, double radius) {
+        NeighbourLists nl;
+        {
+          nb::gil_scoped_release release;
+          nl = cell_list_neighbours(x.data(), x.shape(0), static_cast<int>(x.shape(1)), radius);
+        }
+        return nb::make_tuple(to_numpy(nl.offsets), to_numpy(nl.indices));
+      },
+      "Cell-linked-list neighbours (CSR offsets, indices sorted by id; self included).");
+
+  nb::class_<MsphOperator>(m, "MsphOperator")
+      .def(
+          "__init__",
+          [](MsphOperator* self, In2<double> x, In1<double> vol, double h, Kernel k) {
+            new (self) MsphOperator(x.data(), vol.data(), x.shape(0), static_cast<int>(x.shape(1)), h, k);
+          },
+          nb::arg("points"), nb::arg("volumes"), nb::arg("h"), nb::arg("kernel"))
+      .def_prop_ro("dim", &MsphOperator::dim)
+      .def_prop_ro("ncomp", &MsphOperator::ncomp)
+      .def_prop_ro("size", &MsphOperator::size)
+      .def_prop_ro("h", &MsphOperator::h)
+      .def_prop_ro("kernel", &MsphOperator::kernel)
+      .def("set_constraints",
+           [](MsphOperator& op, In1<std::int32_t> ids, In1<std::int8_t> counts, nb::ndarray<const double, nb::ndim<3>, nb::c_contig, nb::device::cpu> dirs) {
+             for (std::size_t k = 0; k < ids.shape(0); ++k)
+               op.set_constraints(ids(k), counts(k), dirs.data() + k * op.dim() * op.dim());
+           })
+      .def("build", [](MsphOperator& op) {
+        nb::gil_scoped_release release;
+        op.build();
+      })
+      .def("reassemble", [](MsphOperator& op, In1<std::int32_t> ids) {
+        nb::gil_scoped_release release;
+        op.reassemble(ids.data(), ids.shape(0));
+      })
+      .def("remove",
+           [](MsphOperator& op, In1<std::int32_t> ids) {
+             std::vector<std::int32_t> affected;
+             {
+               nb::gil_scoped_release release;
+               affected = op.remove(ids.data(), ids.shape(0));
+             }
+             return to_numpy(affected);
+           })
+      .def(
+          "apply",
+          [](const MsphOperator& op, In1<double> f, std::optional<In2<double>> gamma) {
+            double* out;
+            auto res = empty<double>(op.size(), op.ncomp(), &out);
+            {
+              nb::gil_scoped_release release;
+              op.apply(f.data(), gamma ? gamma->data() : nullptr, out);
+            }
+            return res;
+          },
+          nb::arg("f"), nb::arg("gamma").none())
+      .def(
+          "apply_laplacian",
+          [](const MsphOperator& op, In1<double> f, std::optional<In2<double>> gamma) {
+            double* out;
+            auto res = empty<double>(op.size(), 0, &out);
+            {
+              nb::gil_scoped_release release;
+              op.apply_laplacian(f.data(), gamma ? gamma->data() : nullptr, out);
+            }
+            return res;
+          },
+          nb::arg("f"), nb::arg("gamma").none())
+      .def("row_len", [](const MsphOperator& op) { return to_numpy(op.row_len()); })
+      .def("status", [](const MsphOperator& op) { return to_numpy(op.status()); })
+      .def("condition", [](const MsphOperator& op) { return to_numpy(op.condition()); })
+      .def("alive", [](const MsphOperator& op) { return to_numpy(op.alive()); })
+      .def("constraint_count", [](const MsphOperator& op) { return to_numpy(op.constraint_count()); })
+      .def("constraint_weights",
+           [](const MsphOperator& op) {
+             const auto& cw = op.constraint_weights();
+             return to_numpy(cw.data(), cw.size(),
+                             {static_cast<std::size_t>(op.size()), static_cast<std::size_t>(op.dim()),
+                              static_cast<std::size_t>(op.ncomp())});
+           })
+      .def("storage_bytes", &MsphOperator::storage_bytes)
+      .def(
+          "csr",
+          [](const MsphOperator& op) {
+            // Compacted CSR of the live rows: indptr (n + 1), indices, weights (nnz x ncomp).
+            const auto& len = op.row_len();
+            const auto& start = op.row_start();
+            const std::size_t n = op.size(), nc = op.ncomp();
+            std::vector<std::int64_t> indptr(n + 1, 0);
+            for (std::size_t i = 0; i < n; ++i) indptr[i + 1] = indptr[i] + len[i];
+            std::vector<std::int32_t> idx(indptr[n]);
+            std::vector<double> w(indptr[n] * nc);
+            for (std::size_t i = 0; i < n; ++i)
+              for (std::int64_t s = 0; s < len[i]; ++s) {
+                idx[indptr[i] + s] = op.indices()[start[i] + s];
+                for (std::size_t q = 0; q < nc; ++q) w[(indptr[i] + s) * nc + q] = op.weights()[(start[i] + s) * nc + q];
+              }
+            return nb::make_tuple(to_numpy(indptr), to_numpy(idx),
+                                  to_numpy(w.data(), w.size(), {static_cast<std::size_t>(indptr[n]), nc}));
+          });
+}

@@ -1,0 +1,102 @@
+// MSPH corrected-derivative operators (PHYSICS.md §7, paper eqs. 4-14).
+//
+// For particle i with neighbours j (itself included) MSPH solves the Taylor system
+//     B F = T,   B_IJ = sum_j Phi_I(x_j) Theta_J(x_j) V_j   (11),   T_I = sum_j f_j Phi_I V_j   (13)
+// with Phi = [W, grad W, Hess W] and Theta = [1, dx, dx dx^T terms] (10), F the value, the
+// gradient and the Hessian of f at x_i (12). The particles do not move, so
+//     F_i = B_i^{-1} sum_j Phi_ij V_j f_j
+// is a fixed linear map of the neighbour values: its weights are computed once per particle
+// and reused for every field and every step (rebuilt only where ablation changes a
+// neighbour set or a boundary status).
+//
+// Boundary constraints (PHYSICS.md §5): a particle may carry up to `dim` directions m_k along
+// which the directional derivative is *given* (gamma_k = m_k . grad f, e.g. from a flux
+// condition). The gradient unknowns are then written in a frame whose first axes are the m_k
+// (Theta's gradient columns and Phi's gradient rows rotated), the known ones move to the
+// right-hand side and the matching Phi rows are dropped. The result is again linear:
+//     D_i = sum_j w_ij f_j + sum_k c_ik gamma_ik,
+// D = [grad f (global frame), Hess f (xx, yy, zz, xy, yz, xz)], stored per neighbour (w) and
+// per constraint (c).
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "kernels.hpp"
+
+namespace msph {
+
+enum class Status : std::int8_t {
+  Ok = 0,
+  TooFewNeighbours = 1,  // fewer neighbours than unknowns of the Taylor system
+  Singular = 2,          // a zero pivot in the LU factorisation of B
+  BadConstraints = 3,    // constraint directions (nearly) linearly dependent
+  Removed = 4,           // particle removed (ablated)
+};
+
+class MsphOperator {
+ public:
+  // points: n x dim (row-major), volumes: n. Copies its inputs.
+  MsphOperator(const double* points, const double* volumes, std::int64_t n, int dim, double h,
+               Kernel kernel);
+
+  int dim() const { return dim_; }
+  int ncomp() const { return ncomp_; }  // dim gradient + dim(dim+1)/2 Hessian components
+  std::int64_t size() const { return n_; }
+  double h() const { return h_; }
+  Kernel kernel() const { return kernel_; }
+
+  // Sets the constraint directions of particle i (count rows of a dim x dim row-major array,
+  // normalised here). Takes effect at the next build() / reassemble().
+  void set_constraints(std::int64_t i, int count, const double* dirs);
+
+  // Neighbour search and assembly of every particle.
+  void build();
+  // Re-assembles the listed particles (after a change of their constraints).
+  void reassemble(const std::int32_t* ids, std::int64_t m);
+  // Removes particles; recomputes the neighbour lists and weights of exactly the particles
+  // whose neighbour set changed; returns those ids (sorted).
+  std::vector<std::int32_t> remove(const std::int32_t* ids, std::int64_t m);
+
+  // out (n x ncomp) = D for the field f (n). gamma (n x dim, may be null = all zero) holds the
+  // constraint values of each particle in the order of its directions. Removed rows are NaN.
+  void apply(const double* f, const double* gamma, double* out) const;
+  // out (n) = trace of the Hessian (the Laplacian).
+  void apply_laplacian(const double* f, const double* gamma, double* out) const;
+
+  // Read access for Python and diagnostics.
+  const std::vector<std::int32_t>& row_len() const { return row_len_; }
+  const std::vector<std::int64_t>& row_start() const { return row_start_; }
+  const std::vector<std::int32_t>& indices() const { return nbr_; }
+  const std::vector<double>& weights() const { return w_; }
+  const std::vector<double>& constraint_weights() const { return cw_; }
+  const std::vector<std::int8_t>& constraint_count() const { return ncon_; }
+  const std::vector<double>& constraint_dirs() const { return cdir_; }
+  const std::vector<std::int8_t>& status() const { return status_; }
+  const std::vector<double>& condition() const { return cond_; }
+  const std::vector<std::uint8_t>& alive() const { return alive_; }
+  std::size_t storage_bytes() const;
+
+ private:
+  void assemble(std::int64_t i);
+
+  std::int64_t n_;
+  int dim_, nh_, ncomp_, nsys_;
+  double h_;
+  Kernel kernel_;
+  std::vector<double> x_, vol_;
+  std::vector<std::uint8_t> alive_;
+  // Neighbour rows: row i occupies [row_start_[i], row_start_[i] + row_len_[i]); rows only
+  // shrink (ablation removes particles), so the capacity of the first build is kept.
+  std::vector<std::int64_t> row_start_;
+  std::vector<std::int32_t> row_len_;
+  std::vector<std::int32_t> nbr_;
+  std::vector<double> w_;  // (capacity x ncomp)
+  std::vector<std::int8_t> ncon_;
+  std::vector<double> cdir_;  // n x dim x dim
+  std::vector<double> cw_;    // n x dim x ncomp
+  std::vector<std::int8_t> status_;
+  std::vector<double> cond_;  // 1-norm condition number of the (scaled) Taylor system
+};
+
+}  // namespace msph
