@@ -35,7 +35,7 @@ inline double sigma(Kernel k, int dim, double h) {
     case Kernel::WendlandC2:  // Wendland (1995); 1-D uses the C2 function psi_{2,1}
       return (dim == 1 ? 5.0 / 8.0 : dim == 2 ? 7.0 / (4.0 * pi) : 21.0 / (16.0 * pi)) / hd;
     case Kernel::QuinticSpline:  // Morris (1996) M6 spline
-      return (dim == 1 ? 1.0 / 120.0 : dim == 2 ? 7.0 / (478.0 * pi) : 3.0 / (359.0 * pi)) / hd;
+      return (dim == 1 ? 1.0 / 120.0 : dim == 2 ? 7.0 / (478.0 * pi) : 1.0 / (120.0 * pi)) / hd;
   }
   throw std::invalid_argument("unknown kernel");
 }
