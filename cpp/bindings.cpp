@@ -84,12 +84,14 @@ NB_MODULE(_core, m) {
   nb::class_<MsphOperator>(m, "MsphOperator")
       .def(
           "__init__",
-          [](MsphOperator* self, In2<double> x, In1<double> vol, double h, Kernel k) {
-            new (self) MsphOperator(x.data(), vol.data(), x.shape(0), static_cast<int>(x.shape(1)), h, k);
+          [](MsphOperator* self, In2<double> x, In1<double> vol, double h, Kernel k, bool gradient_only) {
+            new (self) MsphOperator(x.data(), vol.data(), x.shape(0), static_cast<int>(x.shape(1)), h, k,
+                                    gradient_only);
           },
-          nb::arg("points"), nb::arg("volumes"), nb::arg("h"), nb::arg("kernel"))
+          nb::arg("points"), nb::arg("volumes"), nb::arg("h"), nb::arg("kernel"), nb::arg("gradient_only") = false)
       .def_prop_ro("dim", &MsphOperator::dim)
       .def_prop_ro("ncomp", &MsphOperator::ncomp)
+      .def_prop_ro("gradient_only", &MsphOperator::gradient_only)
       .def_prop_ro("size", &MsphOperator::size)
       .def_prop_ro("h", &MsphOperator::h)
       .def_prop_ro("kernel", &MsphOperator::kernel)

@@ -113,19 +113,20 @@ bool build_frame(const double* dirs, int c, int d, double* Q) {
 }  // namespace
 
 MsphOperator::MsphOperator(const double* points, const double* volumes, std::int64_t n, int dim,
-                           double h, Kernel kernel)
+                           double h, Kernel kernel, bool gradient_only)
     : n_(n), dim_(dim), h_(h), kernel_(kernel) {
   if (dim < 1 || dim > 3) throw std::invalid_argument("dim must be 1, 2 or 3");
   if (!(h > 0.0) || !std::isfinite(h)) throw std::invalid_argument("h must be positive and finite");
   nh_ = dim * (dim + 1) / 2;
   ncomp_ = dim + nh_;
   nsys_ = 1 + ncomp_;
+  nstore_ = gradient_only ? dim : ncomp_;
   x_.assign(points, points + n * dim);
   vol_.assign(volumes, volumes + n);
   alive_.assign(n, 1);
   ncon_.assign(n, 0);
   cdir_.assign(n * dim * dim, 0.0);
-  cw_.assign(n * dim * ncomp_, 0.0);
+  cw_.assign(n * dim * nstore_, 0.0);
   status_.assign(n, static_cast<std::int8_t>(Status::Ok));
   cond_.assign(n, 0.0);
 }
@@ -153,7 +154,7 @@ void MsphOperator::build() {
   row_len_.resize(n_);
   for (std::int64_t i = 0; i < n_; ++i)
     row_len_[i] = static_cast<std::int32_t>(row_start_[i + 1] - row_start_[i]);
-  w_.assign(nbr_.size() * ncomp_, 0.0);
+  w_.assign(nbr_.size() * nstore_, 0.0);
 #pragma omp parallel for schedule(dynamic, 256)
   for (std::int64_t i = 0; i < n_; ++i) assemble(i);
 }
@@ -203,7 +204,7 @@ std::vector<std::int32_t> MsphOperator::remove(const std::int32_t* ids, std::int
 }
 
 void MsphOperator::assemble(std::int64_t i) {
-  const int d = dim_, M = nsys_, nc = ncomp_;
+  const int d = dim_, M = nsys_, nc = nstore_;
   const std::int64_t start = row_start_[i], len = row_len_[i];
   if (!alive_[i]) {
     status_[i] = static_cast<std::int8_t>(Status::Removed);
@@ -290,7 +291,7 @@ void MsphOperator::assemble(std::int64_t i) {
   status_[i] = static_cast<std::int8_t>(Status::Ok);
   cond_[i] = bnorm * norm1(Binv, msys);
 
-  // Scaled solution s (kept unknowns) -> global derivatives D (gradient, Hessian).
+  // Scaled solution s (kept unknowns) -> global derivatives D (gradient[, Hessian]).
   auto to_global = [&](const double* sol, int known, double* D) {
     double u[3] = {0, 0, 0};  // gradient in the frame Q, unscaled
     if (known >= 0) u[known] = 1.0;
@@ -300,7 +301,8 @@ void MsphOperator::assemble(std::int64_t i) {
       for (int b = 0; b < d; ++b) g += Qi[a * d + b] * u[b];
       D[a] = g;
     }
-    for (int p = 0; p < nh_; ++p) D[d + p] = sol[1 + (d - c) + p] * ih2;
+    if (nc > d)
+      for (int p = 0; p < nh_; ++p) D[d + p] = sol[1 + (d - c) + p] * ih2;
   };
 
   double rhs[kMaxSys], sol[kMaxSys];
@@ -328,7 +330,7 @@ void MsphOperator::assemble(std::int64_t i) {
 }
 
 void MsphOperator::apply(const double* f, const double* gamma, double* out) const {
-  const int nc = ncomp_, d = dim_;
+  const int nc = nstore_, d = dim_;
   const double nan = std::numeric_limits<double>::quiet_NaN();
 #pragma omp parallel for schedule(static)
   for (std::int64_t i = 0; i < n_; ++i) {
@@ -355,7 +357,8 @@ void MsphOperator::apply(const double* f, const double* gamma, double* out) cons
 }
 
 void MsphOperator::apply_laplacian(const double* f, const double* gamma, double* out) const {
-  const int nc = ncomp_, d = dim_;
+  if (nstore_ == dim_) throw std::logic_error("gradient-only operator has no Laplacian");
+  const int nc = nstore_, d = dim_;
   const double nan = std::numeric_limits<double>::quiet_NaN();
 #pragma omp parallel for schedule(static)
   for (std::int64_t i = 0; i < n_; ++i) {

@@ -36,12 +36,14 @@ enum class Status : std::int8_t {
 
 class MsphOperator {
  public:
-  // points: n x dim (row-major), volumes: n. Copies its inputs.
+  // points: n x dim (row-major), volumes: n. Copies its inputs. With gradient_only the full
+  // Taylor system is still solved but only the gradient weights are stored (and applied).
   MsphOperator(const double* points, const double* volumes, std::int64_t n, int dim, double h,
-               Kernel kernel);
+               Kernel kernel, bool gradient_only = false);
 
   int dim() const { return dim_; }
-  int ncomp() const { return ncomp_; }  // dim gradient + dim(dim+1)/2 Hessian components
+  int ncomp() const { return nstore_; }  // stored: dim gradient [+ dim(dim+1)/2 Hessian]
+  bool gradient_only() const { return nstore_ == dim_; }
   std::int64_t size() const { return n_; }
   double h() const { return h_; }
   Kernel kernel() const { return kernel_; }
@@ -58,7 +60,7 @@ class MsphOperator {
   // whose neighbour set changed; returns those ids (sorted).
   std::vector<std::int32_t> remove(const std::int32_t* ids, std::int64_t m);
 
-  // out (n x ncomp) = D for the field f (n). gamma (n x dim, may be null = all zero) holds the
+  // out (n x ncomp()) = D for the field f (n). gamma (n x dim, may be null = all zero) holds the
   // constraint values of each particle in the order of its directions. Removed rows are NaN.
   void apply(const double* f, const double* gamma, double* out) const;
   // out (n) = trace of the Hessian (the Laplacian).
@@ -81,7 +83,7 @@ class MsphOperator {
   void assemble(std::int64_t i);
 
   std::int64_t n_;
-  int dim_, nh_, ncomp_, nsys_;
+  int dim_, nh_, ncomp_, nsys_, nstore_;
   double h_;
   Kernel kernel_;
   std::vector<double> x_, vol_;
@@ -91,10 +93,10 @@ class MsphOperator {
   std::vector<std::int64_t> row_start_;
   std::vector<std::int32_t> row_len_;
   std::vector<std::int32_t> nbr_;
-  std::vector<double> w_;  // (capacity x ncomp)
+  std::vector<double> w_;  // (capacity x nstore)
   std::vector<std::int8_t> ncon_;
   std::vector<double> cdir_;  // n x dim x dim
-  std::vector<double> cw_;    // n x dim x ncomp
+  std::vector<double> cw_;    // n x dim x nstore
   std::vector<std::int8_t> status_;
   std::vector<double> cond_;  // 1-norm condition number of the (scaled) Taylor system
 };

@@ -235,3 +235,15 @@ def test_bad_field_and_ids():
         op.remove([b.size])
     with pytest.raises(ValueError, match="gamma"):
         op.gradient(np.ones(b.size), gamma=np.ones(3))
+
+
+def test_gradient_only_operator_equals_full_gradient():
+    b = geometry.box([1, 1, 1], counts=8, jitter=0.2, seed=11)
+    h = 1.2 * b.spacing[0]
+    full = operators.build(b.points, b.volumes, h)
+    grad = operators.build(b.points, b.volumes, h, gradient_only=True)
+    f = np.exp(b.points @ [0.3, -1.0, 0.5])
+    np.testing.assert_array_equal(grad.gradient(f), full.gradient(f))
+    assert grad.storage_bytes < 0.6 * full.storage_bytes
+    with pytest.raises(ValueError, match="gradient weights only"):
+        grad.laplacian(f)

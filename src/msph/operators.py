@@ -177,17 +177,29 @@ class Operator:
         """(N, d) gradient of f."""
         return self.derivatives(f, gamma)[:, : self.dim]
 
+    @property
+    def gradient_only(self) -> bool:
+        """True if only gradient weights are stored (``build(..., gradient_only=True)``)."""
+        return self._core.gradient_only
+
+    def _need_hessian(self):
+        if self.gradient_only:
+            raise ValueError("this operator stores gradient weights only (gradient_only=True)")
+
     def hessian(self, f, gamma=None) -> np.ndarray:
         """(N, d(d+1)/2) Hessian of f, order xx, yy, zz, xy, yz, xz (eq. 12)."""
+        self._need_hessian()
         return self.derivatives(f, gamma)[:, self.dim:]
 
     def laplacian(self, f, gamma=None) -> np.ndarray:
         """(N,) Laplacian of f (trace of the Hessian)."""
+        self._need_hessian()
         return self._core.apply_laplacian(as_field(f, self.size), self._gamma(gamma))
 
     def laplacian_matrix(self) -> sp.csr_matrix:
         """The assembled Laplacian as an N x N sparse matrix (zero rows/columns for removed
         particles; constraint contributions excluded, i.e. gamma = 0)."""
+        self._need_hessian()
         indptr, idx, w = self._core.csr()
         lap = w[:, self.dim: 2 * self.dim].sum(axis=1)
         return sp.csr_matrix((lap, idx, indptr), shape=(self.size, self.size))
@@ -247,13 +259,14 @@ class Operator:
 
 def build(points, volumes, h: float, kernel: str = DEFAULT_KERNEL,
           constraints: Constraints | None = None, cond_limit: float = DEFAULT_COND_LIMIT,
-          check: bool = True) -> Operator:
+          check: bool = True, gradient_only: bool = False) -> Operator:
     """Assemble the MSPH operator of a particle cloud.
 
     points: (N, d) coordinates [m], d = 1, 2 or 3; volumes: (N,) particle volumes V_j [m^d];
     h: smoothing length [m]; kernel: ``cubic_spline`` (default), ``wendland_c2`` or
     ``quintic_spline``. With ``check`` (default) an :class:`OperatorError` (a ValueError)
-    names every particle whose Taylor system cannot be solved reliably.
+    names every particle whose Taylor system cannot be solved reliably. ``gradient_only``
+    stores only the gradient weights (d per neighbour instead of d + d(d+1)/2).
     """
     x = as_points(points)
     n, dim = x.shape
@@ -275,9 +288,11 @@ def build(points, volumes, h: float, kernel: str = DEFAULT_KERNEL,
             f"need at least {nsys} particles in each support)")
     if not cond_limit > 0:
         raise ValueError(f"cond_limit must be positive, got {cond_limit!r}")
-    core = _core.MsphOperator(x, vol, h, kid)
+    core = _core.MsphOperator(x, vol, h, kid, bool(gradient_only))
     if constraints is not None:
-        core.set_constraints(constraints.ids, constraints.counts, constraints.directions)
+        c = Constraints.from_arrays(constraints.ids, constraints.counts, constraints.directions,
+                                    n, dim)
+        core.set_constraints(c.ids, c.counts, c.directions)
     core.build()
     op = Operator(core, x, vol, kernel, cond_limit)
     if check:
