@@ -18,6 +18,9 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree wi
     __version__ = "0+unknown"
 
 from . import geometry, kernels, neighbours, operators, stability  # noqa: E402
+from . import case, solver  # noqa: E402
+from .case import load as load_case  # noqa: E402
+from .solver import run  # noqa: E402
 from ._core import get_max_threads, set_num_threads  # noqa: E402
 
 __all__ = [
@@ -27,6 +30,10 @@ __all__ = [
     "neighbours",
     "operators",
     "stability",
+    "case",
+    "solver",
+    "load_case",
+    "run",
     "get_max_threads",
     "set_num_threads",
 ]

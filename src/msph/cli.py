@@ -21,6 +21,22 @@ def _info(args) -> int:
     return 0
 
 
+def _run(args) -> int:
+    from . import case as casemod
+    from .solver import BlowUp, run
+
+    c = casemod.load(args.case, args.set)
+    log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    try:
+        res = run(c, out=args.out, force=args.force, overwrite=args.overwrite, log=log)
+    except BlowUp as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
+    if not args.quiet:
+        print(f"{c.name}: {res.steps} steps in {res.wall_s:.2f} s -> {res.out_dir}")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     from msph import __version__
 
@@ -29,6 +45,16 @@ def make_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command")
     s = sub.add_parser("info", help="version, build, threads, MPI availability")
     s.set_defaults(func=_info)
+    s = sub.add_parser("run", help="run a case (a TOML file or a built-in case name)")
+    s.add_argument("case", help="case file or built-in case name")
+    s.add_argument("--out", help="run directory (default: output.directory or runs/<name>)")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a case value by its dotted key, e.g. --set time.end=5")
+    s.add_argument("--force", action="store_true",
+                   help="run even if the time step is above the stability limit")
+    s.add_argument("--overwrite", action="store_true", help="reuse a non-empty run directory")
+    s.add_argument("--quiet", action="store_true", help="no progress or summary output")
+    s.set_defaults(func=_run)
     return p
 
 
@@ -38,7 +64,19 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
-    return args.func(args)
+    from .case import CaseError
+    from .operators import OperatorError
+
+    try:
+        return args.func(args)
+    except CaseError as exc:
+        print(f"error: {exc.source}: {len(exc.problems)} problem(s):", file=sys.stderr)
+        for p in exc.problems:
+            print(f"  {p}", file=sys.stderr)
+        return 2
+    except OperatorError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

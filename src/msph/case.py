@@ -1,0 +1,459 @@
+"""Case files: TOML -> validated :class:`Case` (pydantic v2, unknown keys refused).
+
+Every quantity is SI: m, s, K, kg, W, J. See ``docs/case-reference.md`` (generated from this
+schema) for every key with its unit and default.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+# A table of [x, value] rows, x strictly increasing (x = T in K, or t in s).
+Row = Annotated[list[float], Field(min_length=2, max_length=2)]
+Table = Annotated[list[Row], Field(min_length=2)]
+ScalarOrTable = Union[float, Table]
+
+
+class CaseError(ValueError):
+    """A case file that cannot be run; ``problems`` holds one line per problem, each naming
+    the key path."""
+
+    def __init__(self, problems: list[str], source: str = "case"):
+        self.problems = problems
+        self.source = source
+        super().__init__(f"{source}: " + "; ".join(problems))
+
+
+def _check_table(v, what: str = "temperature"):
+    if isinstance(v, list):
+        xs = [row[0] for row in v]
+        if any(not math.isfinite(x) for row in v for x in row):
+            raise ValueError("table values must be finite")
+        if any(b <= a for a, b in zip(xs, xs[1:])):
+            raise ValueError(f"table {what}s (first column) must be strictly increasing, got {xs}")
+    elif v is not None and not math.isfinite(v):
+        raise ValueError("must be finite")
+    return v
+
+
+def _positive(v, name="value"):
+    vals = [row[1] for row in v] if isinstance(v, list) else [v]
+    if any(x <= 0 for x in vals):
+        raise ValueError(f"{name} must be positive")
+    return v
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_default=True)
+
+
+class PhaseSpec(Strict):
+    """Virgin or char phase. Properties are constants or tables of [T (K), value] rows,
+    interpolated linearly and held constant beyond the table."""
+
+    density: float = Field(gt=0, description="density, kg/m^3")
+    cp: ScalarOrTable = Field(description="specific heat, J/(kg K)")
+    h_ref: float = Field(0.0, description="specific enthalpy at material.T_ref (formation "
+                                          "enthalpy included), J/kg")
+    k: ScalarOrTable | None = Field(None, description="isotropic conductivity, W/(m K)")
+    k_principal: list[ScalarOrTable] | None = Field(
+        None, min_length=3, max_length=3,
+        description="principal conductivities [k1, k2, k3], W/(m K): k1 along the fibres, k2 "
+                    "in plane across them, k3 through the thickness (z); rotated by "
+                    "material.ply_angle_deg")
+    emissivity: ScalarOrTable = Field(0.9, description="total hemispherical emissivity, -")
+
+    _tables = field_validator("cp", "k", "emissivity")(_check_table)
+
+    @field_validator("cp", "k")
+    @classmethod
+    def _pos(cls, v, info):
+        return v if v is None else _positive(v, info.field_name)
+
+    @field_validator("k_principal")
+    @classmethod
+    def _kp(cls, v):
+        if v is not None:
+            for x in v:
+                _check_table(x)
+                _positive(x, "k_principal")
+        return v
+
+    @field_validator("emissivity")
+    @classmethod
+    def _eps(cls, v):
+        vals = [row[1] for row in v] if isinstance(v, list) else [v]
+        if any(not 0 <= x <= 1 for x in vals):
+            raise ValueError("emissivity must be in [0, 1]")
+        return v
+
+    @model_validator(mode="after")
+    def _one_k(self):
+        if (self.k is None) == (self.k_principal is None):
+            raise ValueError("give exactly one of k (isotropic) or k_principal")
+        return self
+
+
+class ReactionSpec(Strict):
+    """One Arrhenius reaction: d chi/dt = A T^n (1 - chi)^m exp(-E/(R T)) for T >= T_onset."""
+
+    drho: float = Field(gt=0, description="density lost at completion, kg/m^3")
+    A: float = Field(gt=0, description="pre-exponential factor, 1/s (K^-n/s if n != 0)")
+    E: float = Field(ge=0, description="activation energy, J/mol")
+    m: float = Field(1.0, ge=0, description="reaction order in (1 - chi), -")
+    n: float = Field(0.0, description="temperature exponent, -")
+    T_onset: float = Field(0.0, ge=0, description="no reaction below this temperature, K")
+
+
+class GasSpec(Strict):
+    """Pyrolysis gas enthalpy: a table h(T) or a constant cp with h_ref at material.T_ref."""
+
+    h: Table | None = Field(None, description="enthalpy table [[T (K), h (J/kg)], ...]")
+    cp: float | None = Field(None, gt=0, description="constant specific heat, J/(kg K)")
+    h_ref: float = Field(0.0, description="enthalpy at material.T_ref when cp is given, J/kg")
+    molar_mass: ScalarOrTable | None = Field(None, description="kg/mol (needed only if eta != 0)")
+
+    _tables = field_validator("h", "molar_mass")(_check_table)
+
+    @model_validator(mode="after")
+    def _one(self):
+        if (self.h is None) == (self.cp is None):
+            raise ValueError("give exactly one of h (table) or cp")
+        return self
+
+
+class MaterialSpec(Strict):
+    """The composite (PHYSICS.md §3)."""
+
+    name: str = Field("material", description="label")
+    description: str = Field("", description="free text, sources")
+    T_ref: float = Field(298.0, gt=0, description="reference temperature of h_ref, K")
+    eta: float = Field(0.0, ge=0, description="char porosity constant of h-bar (0 = FIAT/CMA form)")
+    ply_angle_deg: float = Field(0.0, description="rotation of the principal conductivity axes "
+                                                  "about z, degrees")
+    rotation: list[list[float]] | None = Field(
+        None, description="general 3x3 rotation matrix of the principal axes (columns); "
+                          "overrides ply_angle_deg")
+    virgin: PhaseSpec
+    char: PhaseSpec
+    reactions: list[ReactionSpec] = Field(default_factory=list, description="parallel reactions")
+    gas: GasSpec = Field(default_factory=lambda: GasSpec(cp=1000.0),
+                         description="pyrolysis gas")
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if self.char.density > self.virgin.density:
+            raise ValueError(f"char.density ({self.char.density}) exceeds virgin.density "
+                             f"({self.virgin.density})")
+        total = sum(r.drho for r in self.reactions)
+        dv = self.virgin.density - self.char.density
+        if self.reactions and not math.isclose(total, dv, rel_tol=1e-6):
+            raise ValueError(f"reactions: drho adds up to {total:g} kg/m^3, but virgin.density - "
+                             f"char.density = {dv:g} kg/m^3")
+        if dv > 0 and not self.reactions:
+            raise ValueError("virgin and char densities differ but no reactions are given")
+        if self.eta != 0 and self.gas.molar_mass is None:
+            raise ValueError("eta != 0 needs gas.molar_mass")
+        if (self.virgin.k is None) != (self.char.k is None):
+            raise ValueError("virgin and char must both use k or both use k_principal")
+        if self.rotation is not None:
+            import numpy as np
+
+            R = np.asarray(self.rotation, dtype=float)
+            if R.shape != (3, 3) or not np.allclose(R.T @ R, np.eye(3), atol=1e-9):
+                raise ValueError("rotation must be an orthonormal 3x3 matrix")
+        return self
+
+
+class FaceBC(Strict):
+    """Condition on one face (PHYSICS.md §5); the inward heat flux into the body is
+    q_in - h_conv (T - T_inf) - eps sigma (T^4 - T_inf^4)."""
+
+    type: Literal["adiabatic", "temperature", "flux"] = Field(
+        "adiabatic", description="adiabatic | temperature (prescribed T) | flux")
+    temperature: ScalarOrTable | None = Field(
+        None, description="prescribed temperature (type = temperature): K, or [[t (s), T (K)], ...]")
+    flux: ScalarOrTable = Field(0.0, description="absorbed inward heat flux q_in: W/m^2, or "
+                                                 "[[t (s), q (W/m^2)], ...]")
+    h_conv: float = Field(0.0, ge=0, description="convection coefficient, W/(m^2 K)")
+    T_inf: float | None = Field(None, gt=0, description="ambient temperature for convection and "
+                                                        "radiation, K (default: initial temperature)")
+    radiation: bool = Field(False, description="re-radiation with the material's emissivity")
+
+    _t = field_validator("temperature", "flux")(lambda v: _check_table(v, "time"))
+
+    @model_validator(mode="after")
+    def _need(self):
+        if self.type == "temperature":
+            if self.temperature is None:
+                raise ValueError("type = 'temperature' needs temperature")
+            vals = [r[1] for r in self.temperature] if isinstance(self.temperature, list) else [self.temperature]
+            if any(v <= 0 for v in vals):
+                raise ValueError("temperature must be positive (K)")
+            if self.flux != 0.0 or self.h_conv or self.radiation:
+                raise ValueError("a temperature face takes no flux, h_conv or radiation")
+        elif self.temperature is not None:
+            raise ValueError(f"temperature is only for type = 'temperature' (type is {self.type!r})")
+        if self.type == "adiabatic" and (self.flux != 0.0 or self.h_conv or self.radiation):
+            raise ValueError("an adiabatic face takes no flux, h_conv or radiation (use type = 'flux')")
+        return self
+
+
+FACE_OF = {"front": "z-", "back": "z+", "x_min": "x-", "x_max": "x+", "y_min": "y-", "y_max": "y+"}
+
+
+class BoundarySpec(Strict):
+    """Face conditions. front = z- (irradiated), back = z+; ``sides`` sets every lateral face
+    not given individually. Default: adiabatic."""
+
+    front: FaceBC | None = None
+    back: FaceBC | None = None
+    x_min: FaceBC | None = None
+    x_max: FaceBC | None = None
+    y_min: FaceBC | None = None
+    y_max: FaceBC | None = None
+    sides: FaceBC | None = None
+
+
+class GeometrySpec(Strict):
+    """A box of particles on a node-centred lattice; the last axis is depth (z, along the beam).
+    1-D: [z]; 2-D: [x, z]; 3-D: [x, y, z]."""
+
+    dim: Literal[1, 2, 3] = Field(description="dimension")
+    lengths: list[float] = Field(description="edge lengths per axis, m")
+    spacing: float | list[float] | None = Field(None, description="particle spacing, m (scalar or per axis)")
+    counts: list[int] | None = Field(None, description="particles per axis (instead of spacing)")
+    h_over_dx: float = Field(1.2, gt=0, description="smoothing length / spacing")
+    kernel: Literal["cubic_spline", "wendland_c2", "quintic_spline"] = Field(
+        "cubic_spline", description="smoothing kernel")
+
+    @model_validator(mode="after")
+    def _shape(self):
+        if len(self.lengths) != self.dim:
+            raise ValueError(f"lengths has {len(self.lengths)} entries for dim = {self.dim}")
+        if any(not (math.isfinite(x) and x > 0) for x in self.lengths):
+            raise ValueError("lengths must be positive")
+        if (self.spacing is None) == (self.counts is None):
+            raise ValueError("give exactly one of spacing or counts")
+        if self.counts is not None and (len(self.counts) != self.dim or min(self.counts) < 2):
+            raise ValueError(f"counts needs {self.dim} entries >= 2")
+        if self.spacing is not None:
+            sp = self.spacing if isinstance(self.spacing, list) else [self.spacing]
+            if any(not (math.isfinite(s) and s > 0) for s in sp):
+                raise ValueError("spacing must be positive")
+            for L, s in zip(self.lengths, sp * self.dim if len(sp) == 1 else sp):
+                r = L / s
+                if abs(r - round(r)) > 1e-6 * max(r, 1) or round(r) < 1:
+                    raise ValueError(f"length {L} m is not a whole multiple of spacing {s} m")
+        return self
+
+
+class TimeSpec(Strict):
+    dt: float = Field(gt=0, description="time step, s")
+    end: float = Field(gt=0, description="end time, s")
+    scheme: Literal["euler", "heun"] = Field("euler", description="forward Euler (the paper's) or Heun RK2")
+    stability_T_max: float | None = Field(
+        None, gt=0, description="highest temperature assumed by the time-step check, K (default: "
+                                "the highest prescribed temperature, else the top of the property tables)")
+
+
+class OutputSpec(Strict):
+    interval: float | None = Field(None, gt=0, description="probe/history output interval, s "
+                                                           "(default: end/200)")
+    directory: str | None = Field(None, description="run directory (default: runs/<name>)")
+
+
+class Case(Strict):
+    """A run: geometry, material, initial state, boundary conditions, probes, time, output."""
+
+    name: str = Field("case", description="case name")
+    description: str = Field("", description="free text")
+    geometry: GeometrySpec
+    material: MaterialSpec
+    initial_temperature: float = Field(gt=0, description="uniform initial temperature, K")
+    boundary: BoundarySpec = Field(default_factory=BoundarySpec)
+    probes: dict[str, list[float]] = Field(default_factory=dict,
+                                           description="name = position [m] (d coordinates)")
+    time: TimeSpec
+    output: OutputSpec = Field(default_factory=OutputSpec)
+
+    @model_validator(mode="after")
+    def _cross(self):
+        d = self.geometry.dim
+        probs = []
+        lateral = {1: [], 2: ["x_min", "x_max"], 3: ["x_min", "x_max", "y_min", "y_max"]}[d]
+        for key in ("x_min", "x_max", "y_min", "y_max"):
+            if getattr(self.boundary, key) is not None and key not in lateral:
+                probs.append(f"boundary.{key}: no such face in a {d}-D body")
+        if self.boundary.sides is not None and d == 1:
+            probs.append("boundary.sides: a 1-D body has no sides")
+        for name, pos in self.probes.items():
+            if len(pos) != d:
+                probs.append(f"probes.{name}: needs {d} coordinate(s), got {pos}")
+                continue
+            for a, (x, L) in enumerate(zip(pos, self.geometry.lengths)):
+                if not (-1e-12 * L <= x <= L * (1 + 1e-12)):
+                    probs.append(f"probes.{name}: position {pos} lies outside the body "
+                                 f"[0, {L}] along axis {a}")
+                    break
+        if self.time.dt > self.time.end:
+            probs.append(f"time.dt: {self.time.dt} s exceeds time.end = {self.time.end} s")
+        if probs:
+            raise ValueError("\n".join(probs))
+        return self
+
+    def face_conditions(self) -> dict[str, FaceBC]:
+        """Condition per face name of :mod:`msph.geometry` (every face of the body)."""
+        from .geometry import face_names
+
+        out = {}
+        for key, face in FACE_OF.items():
+            if face not in face_names(self.geometry.dim):
+                continue
+            bc = getattr(self.boundary, key)
+            if bc is None and key not in ("front", "back"):
+                bc = self.boundary.sides
+            out[face] = bc or FaceBC()
+        return out
+
+
+# ----------------------------------------------------------------------------------------------
+# loading
+
+
+def format_errors(exc: ValidationError) -> list[str]:
+    """One line per offending key path: ``path: message (got value)``."""
+    by_path: dict[str, list[dict]] = {}
+    for e in exc.errors():
+        # union branches and validators add non-key entries ('float', 'list[...]', 'function-...')
+        loc = [str(x) for x in e["loc"]
+               if isinstance(x, int) or not any(c in str(x) for c in "[]()") and str(x) not in ("float", "int", "str", "bool")]
+        by_path.setdefault(".".join(loc) or "(top level)", []).append(e)
+    lines = []
+    for path, errs in by_path.items():
+        types = {e["type"] for e in errs}
+        got = errs[0].get("input")
+        if len(errs) > 1 and types <= {"float_parsing", "float_type", "list_type", "too_short",
+                                       "too_long", "int_type", "int_parsing"}:
+            msg = "must be a number or a table of [x, value] rows"
+        else:
+            msg = "; ".join(dict.fromkeys(
+                "unknown key" if e["type"] == "extra_forbidden" else e["msg"].removeprefix("Value error, ")
+                for e in errs))
+        shown = "" if isinstance(got, dict) or "missing" in types or "got" in msg else f" (got {got!r})"
+        for part in msg.split("\n"):
+            lines.append(f"{path}: {part}{shown if part == msg else ''}")
+    return lines
+
+
+def builtin_cases() -> dict[str, Path]:
+    root = resources.files("msph") / "data" / "cases"
+    return {p.name.removesuffix(".toml"): Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
+
+
+def material_presets() -> dict[str, Path]:
+    root = resources.files("msph") / "data" / "materials"
+    return {p.name.removesuffix(".toml"): Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _resolve_material(raw: dict, problems: list[str]) -> None:
+    mat = raw.get("material")
+    preset = None
+    if isinstance(mat, str):
+        preset, over = mat, {}
+    elif isinstance(mat, dict) and "preset" in mat:
+        over = {k: v for k, v in mat.items() if k != "preset"}
+        preset = mat["preset"]
+    else:
+        return
+    presets = material_presets()
+    if preset not in presets:
+        problems.append(f"material.preset: unknown material {preset!r} (presets: "
+                        f"{', '.join(sorted(presets))})")
+        raw.pop("material")
+        return
+    with open(presets[preset], "rb") as f:
+        raw["material"] = _deep_merge(tomllib.load(f), over)
+
+
+def parse_value(text: str):
+    """A --set value: a TOML value if it parses as one (number, bool, array, string in
+    quotes), else the text itself."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(raw: dict, overrides: list[str] | None) -> None:
+    for item in overrides or []:
+        if "=" not in item:
+            raise CaseError([f"--set {item!r}: expected KEY=VALUE (e.g. time.end=5)"], "command line")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        if not all(parts):
+            raise CaseError([f"--set {item!r}: malformed key {key!r}"], "command line")
+        node = raw
+        for p in parts[:-1]:
+            if not isinstance(node.get(p, {}), dict):
+                raise CaseError([f"--set {key}: {p} is not a table"], "command line")
+            node = node.setdefault(p, {})
+        node[parts[-1]] = parse_value(text.strip())
+
+
+def load_raw(source: str | Path) -> tuple[dict, str]:
+    """TOML text of a path or a built-in case name -> (dict, label)."""
+    src = str(source)
+    cases = builtin_cases()
+    path = Path(src)
+    if not path.exists() and src in cases:
+        path = cases[src]
+    elif not path.exists():
+        raise CaseError([f"no such case file or built-in case {src!r} (built-in: "
+                         f"{', '.join(sorted(cases))})"], src)
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f), str(path)
+    except tomllib.TOMLDecodeError as exc:
+        raise CaseError([f"malformed TOML: {exc}"], str(path)) from None
+    except OSError as exc:
+        raise CaseError([f"cannot read: {exc.strerror}"], str(path)) from None
+
+
+def validate(raw: dict, label: str = "case") -> Case:
+    problems: list[str] = []
+    raw = copy.deepcopy(raw)
+    _resolve_material(raw, problems)
+    try:
+        case = Case.model_validate(raw)
+    except ValidationError as exc:
+        problems.extend(format_errors(exc))
+        raise CaseError(problems, label) from None
+    if problems:
+        raise CaseError(problems, label)
+    return case
+
+
+def load(source: str | Path, overrides: list[str] | None = None) -> Case:
+    """Load and validate a case (a path or a built-in name), with dotted-key overrides
+    (``["time.end=5"]``). Raises :class:`CaseError` listing every problem."""
+    raw, label = load_raw(source)
+    apply_overrides(raw, overrides)
+    return validate(raw, label)

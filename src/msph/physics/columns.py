@@ -1,0 +1,69 @@
+"""Particle columns along the beam (z), for the gas-flux integral (3) and the laser (§4).
+
+A column is the set of particles with the same lateral lattice position (for a non-lattice
+cloud, the same bin of one spacing in x-y), ordered by z. Integrals along columns are
+vectorised over all columns at once (no loop over columns or particles in Python).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Columns:
+    def __init__(self, points: np.ndarray, lateral_spacing):
+        n, d = points.shape
+        self.z = points[:, -1].copy()
+        if d == 1:
+            col = np.zeros(n, dtype=np.int64)
+        else:
+            lat = points[:, :-1]
+            dx = np.broadcast_to(np.asarray(lateral_spacing, dtype=float), (d - 1,))
+            bins = np.rint((lat - lat.min(axis=0)) / dx).astype(np.int64)
+            _, col = np.unique(bins, axis=0, return_inverse=True)
+            col = col.ravel()
+        self.column_of = col
+        self.count = int(col.max()) + 1 if n else 0
+        self.order = np.lexsort((self.z, col))  # by column, then z ascending (front first)
+        self.set_alive(np.ones(n, dtype=bool))
+
+    def set_alive(self, alive: np.ndarray) -> None:
+        """Restrict the columns to the live particles (after ablation)."""
+        o = self.order[alive[self.order]]
+        self._o = o
+        c = self.column_of[o]
+        first = np.r_[True, c[1:] != c[:-1]]
+        last = np.r_[c[1:] != c[:-1], True]
+        self.front = o[first]  # first live particle of each non-empty column
+        self.back = o[last]
+        self._same = ~last[:-1]  # segment k joins o[k], o[k+1] of one column
+        # index (into o) of the last particle of each particle's column
+        last_idx = np.flatnonzero(last)
+        self._end_of = np.repeat(last_idx, np.diff(np.r_[-1, last_idx]))
+
+    def integral_to_back(self, f: np.ndarray) -> np.ndarray:
+        """F_i = integral of f from z_i to the column's back end (trapezoidal rule)."""
+        o = self._o
+        v, z = f[o], self.z[o]
+        seg = np.where(self._same, 0.5 * (v[1:] + v[:-1]) * (z[1:] - z[:-1]), 0.0)
+        S = np.r_[np.cumsum(seg[::-1])[::-1], 0.0]  # S_k = sum of seg_l for l >= k
+        out = np.zeros_like(f)
+        out[o] = S - S[self._end_of]
+        return out
+
+    def crossing_depth(self, values: np.ndarray, column_particle: int, level: float,
+                       z_front: float) -> float:
+        """Depth below z_front where ``values`` first reaches ``level`` going from the front
+        of the column of ``column_particle`` into the body (linear interpolation); 0 if the
+        front value already reaches it, the column depth if none does."""
+        c = self.column_of[column_particle]
+        o = self._o[self.column_of[self._o] == c]
+        v, z = values[o], self.z[o]
+        k = np.flatnonzero(v >= level)
+        if k.size == 0:
+            return float(z[-1] - z_front)
+        k = int(k[0])
+        if k == 0:
+            return float(z[0] - z_front)
+        t = (level - v[k - 1]) / (v[k] - v[k - 1])
+        return float(z[k - 1] + t * (z[k] - z[k - 1]) - z_front)

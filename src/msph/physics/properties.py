@@ -1,0 +1,81 @@
+"""Temperature-dependent property functions: constants and piecewise-linear tables.
+
+A property is a constant or a table of (T [K], value) rows with T strictly increasing,
+interpolated linearly and held constant beyond its ends (the clamp is reported once per
+property by :meth:`Property.out_of_range`). :meth:`Property.integral` gives
+``∫_{T_ref}^{T} P dT'`` exactly for the piecewise-linear function (used for h = h_ref + ∫cp).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Property:
+    """P(T): a constant or a piecewise-linear table."""
+
+    def __init__(self, value, name: str = "property"):
+        self.name = name
+        if np.ndim(value) == 0:
+            self.T = None
+            self.v = float(value)
+            return
+        a = np.asarray(value, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] < 2:
+            raise ValueError(f"{name}: a table needs at least two [T, value] rows")
+        if np.any(np.diff(a[:, 0]) <= 0):
+            raise ValueError(f"{name}: table temperatures must be strictly increasing")
+        self.T = a[:, 0].copy()
+        self.v = a[:, 1].copy()
+        # cumulative integral at the nodes (trapezoids are exact for a linear segment)
+        self._cum = np.concatenate([[0.0], np.cumsum(0.5 * (self.v[1:] + self.v[:-1]) * np.diff(self.T))])
+
+    @property
+    def is_constant(self) -> bool:
+        return self.T is None
+
+    @property
+    def range(self) -> tuple[float, float]:
+        return (-np.inf, np.inf) if self.T is None else (float(self.T[0]), float(self.T[-1]))
+
+    def __call__(self, T):
+        if self.T is None:
+            return np.full(np.shape(T), self.v)
+        return np.interp(T, self.T, self.v)
+
+    def slope(self, T):
+        """dP/dT (piecewise constant; 0 beyond the table and for constants)."""
+        if self.T is None:
+            return np.zeros(np.shape(T))
+        s = np.diff(self.v) / np.diff(self.T)
+        k = np.clip(np.searchsorted(self.T, T, side="right") - 1, 0, len(s) - 1)
+        inside = (T >= self.T[0]) & (T <= self.T[-1])
+        return np.where(inside, s[k], 0.0)
+
+    def _primitive(self, T):
+        T = np.asarray(T, dtype=np.float64)
+        if self.T is None:
+            return self.v * T
+        Tc = np.clip(T, self.T[0], self.T[-1])
+        k = np.clip(np.searchsorted(self.T, Tc, side="right") - 1, 0, len(self.T) - 2)
+        t0 = self.T[k]
+        v0 = self.v[k]
+        s = (self.v[k + 1] - v0) / (self.T[k + 1] - t0)
+        dt = Tc - t0
+        inside = self._cum[k] + v0 * dt + 0.5 * s * dt * dt
+        below = np.minimum(T - self.T[0], 0.0) * self.v[0]
+        above = np.maximum(T - self.T[-1], 0.0) * self.v[-1]
+        return inside + below + above
+
+    def integral(self, T, T_ref: float):
+        """∫_{T_ref}^{T} P(T') dT' (with the constant extension beyond the table)."""
+        return self._primitive(T) - self._primitive(np.float64(T_ref))
+
+    def max_over(self, lo: float, hi: float) -> float:
+        """max of P on [lo, hi] (nodes inside plus the ends)."""
+        pts = [lo, hi] if self.T is None else [lo, hi, *self.T[(self.T > lo) & (self.T < hi)]]
+        return float(np.max(self(np.asarray(pts))))
+
+    def min_over(self, lo: float, hi: float) -> float:
+        pts = [lo, hi] if self.T is None else [lo, hi, *self.T[(self.T > lo) & (self.T < hi)]]
+        return float(np.min(self(np.asarray(pts))))

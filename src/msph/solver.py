@@ -1,0 +1,414 @@
+"""The thermal-pyrolysis solver: orchestration of PHYSICS.md §2-§5 and §8 on a particle box.
+
+Per step (forward Euler; Heun averages two such stages):
+  1. kinetics: chi^{n+1} exact over dt at T^n (§3.1), drho/dt = (rho^{n+1} - rho^n)/dt
+  2. gas mass flux mdot_g from drho/dt along the columns (eqs. 2-3)
+  3. properties at (T^n, rho^n) (§3.2)
+  4. boundary: flux conditions -> prescribed normal derivatives gamma (§5)
+  5. MSPH derivatives of T (with gamma) -> conduction; energy equation (1) -> dT/dt
+  6. T^{n+1} = T^n + dt dT/dt; Dirichlet particles take T_b(t^{n+1})
+The C++ core does the neighbour sums; everything here is vectorised numpy over particles.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time as _time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from . import __version__, geometry, operators
+from .case import Case, CaseError
+from .physics import energy
+from .physics.boundary import Boundary
+from .physics.columns import Columns
+from .physics.material import SIGMA_SB, from_spec
+from .stability import Spectrum, extreme_eigenvalues
+
+HISTORY_COLUMNS = [
+    "time", "T_max", "mass_loss_kg", "char_front_m", "virgin_front_m", "gas_flux_front",
+    "energy_in_J", "energy_lost_J", "energy_gas_J", "energy_stored_J", "energy_error",
+]
+
+
+class BlowUp(RuntimeError):
+    """The solution left the physical range (NaN/Inf, T <= 0 or absurdly high)."""
+
+
+@dataclass
+class StabilityReport:
+    dt_max: float  # largest stable explicit step, s
+    spectrum: Spectrum
+    kappa_max: float  # m^2/s, worst-case diffusivity assumed
+    T_at: float
+    phase: str
+
+    def describe(self) -> str:
+        return (f"stable dt <= {self.dt_max:.4g} s (most negative eigenvalue "
+                f"{self.spectrum.lambda_min:.4g} 1/s of the assembled conduction operator at the "
+                f"largest diffusivity {self.kappa_max:.3g} m^2/s: {self.phase} at {self.T_at:.0f} K)")
+
+
+class Simulation:
+    """A case set up on particles: state, operators, boundary conditions, columns, probes."""
+
+    def __init__(self, case: Case, force: bool = False):
+        self.case = case
+        g = case.geometry
+        self.dim = g.dim
+        if g.counts is not None:
+            self.box = geometry.box(g.lengths, counts=g.counts)
+        else:
+            self.box = geometry.box(g.lengths, spacing=g.spacing)
+        b = self.box
+        self.material = from_spec(case.material)
+        self.boundary = Boundary(b, case.face_conditions(), case.initial_temperature)
+        h = g.h_over_dx * float(np.max(b.spacing))
+        self.op = operators.build(b.points, b.volumes, h, g.kernel, constraints=self.boundary.constraints)
+        self.grad_op = operators.build(b.points, b.volumes, h, g.kernel, gradient_only=True)
+        self.CW = self.op.constraint_weights()
+        self.columns = Columns(b.points, b.spacing[:-1])
+        self.axes = {1: [2], 2: [0, 2], 3: [0, 1, 2]}[self.dim]
+        # lateral area represented by each particle (for column fluxes): V / (its z weight)
+        on_z = (b.face_mask & (b.face_bit("z-") | b.face_bit("z+"))) != 0
+        self.lateral_area = b.volumes / np.where(on_z, 0.5, 1.0) / b.spacing[-1]
+        # centre column: the one nearest the lateral centre of the front face
+        centre = b.origin + 0.5 * b.lengths
+        front = self.columns.front
+        lat = b.points[front, :-1] - centre[:-1]
+        self.centre_particle = int(front[np.argmin((lat**2).sum(axis=1))]) if self.dim > 1 else int(front[0])
+        self.z_front0 = float(b.origin[-1])
+        # state
+        n = b.size
+        self.T = np.full(n, case.initial_temperature)
+        self.boundary.dirichlet_values(0.0, self.T)
+        self.chi = np.zeros((len(self.material.reactions), n))
+        self.t = 0.0
+        self.step_index = 0
+        self.E_in = self.E_lost = self.E_gas = 0.0
+        self.D = None
+        self.stability = self.check_time_step(force)
+        self.E0 = self.stored_energy()
+        self._probe_setup()
+
+    # -- properties and diagnostics ------------------------------------------------------------
+    @property
+    def rho(self):
+        return self.material.density(self.chi)
+
+    def stored_energy(self) -> float:
+        rho = self.rho
+        return float(np.sum(self.box.volumes * rho * self.material.enthalpy(self.T, rho)))
+
+    def mass_loss(self) -> float:
+        return float(np.sum(self.box.volumes * (self.material.virgin.density - self.rho)))
+
+    def _probe_setup(self):
+        names = list(self.case.probes)
+        self.probe_names = names
+        if not names:
+            self.probe_ids = np.zeros(0, dtype=int)
+            self.probe_offsets = np.zeros((0, self.dim))
+            return
+        pos = np.array([self.case.probes[k] for k in names], dtype=float)
+        tree = cKDTree(self.box.points)
+        _, ids = tree.query(pos)
+        self.probe_ids = np.asarray(ids, dtype=int)
+        self.probe_offsets = pos - self.box.points[self.probe_ids]
+
+    def probe_values(self) -> np.ndarray:
+        """T at the probes: nearest particle plus its second-order Taylor expansion (exact on
+        particles; second-order accurate between them)."""
+        ids = self.probe_ids
+        if ids.size == 0:
+            return np.zeros(0)
+        out = self.T[ids].copy()
+        if self.D is not None:
+            dlt = self.probe_offsets
+            g = self.D[ids, : self.dim]
+            H = self.D[ids, self.dim:]
+            out += np.einsum("pa,pa->p", g, dlt)
+            for p, (a, b) in enumerate(operators.hessian_pairs(self.dim)):
+                out += (0.5 if a == b else 1.0) * H[:, p] * dlt[:, a] * dlt[:, b]
+        return out
+
+    # -- the energy equation -------------------------------------------------------------------
+    def rates(self, T, rho, rho_dot, t):
+        """dT/dt of eq. (1) and the boundary power (in, lost, gas outflow) at this state."""
+        m = self.material
+        d = self.dim
+        xv = m.virgin_fraction(rho)
+        cp = m.mix(m.virgin.cp(T), m.char.cp(T), xv)
+        kp = m.k_principal(T, rho)
+        if m.isotropic:
+            K = kp[:, 0, None, None] * np.eye(d)[None]
+        else:
+            K = m.conductivity_tensor(kp, d)
+        h_g = m.gas_h(T)
+        mdot = energy.gas_mass_flux(self.columns, rho_dot)
+        D = self.op.derivatives(T)
+        need_eps = self.boundary.slot_rad.any()
+        eps = m.emissivity(T, rho) if need_eps else np.zeros_like(T)
+        q_net, q_in, q_loss = self.boundary.slot_fluxes(t, T, eps)
+        cons = self.boundary.constraints
+        if cons.ids.size:
+            gamma = self.boundary.solve_gamma(D, self.CW, K, q_net)
+            D[cons.ids] += np.einsum("mk,mkq->mq", gamma[cons.ids], self.CW[cons.ids])
+        grad, hess = D[:, :d], D[:, d:]
+        if m.isotropic:
+            div_K = self.grad_op.gradient(kp[:, 0])
+        else:
+            grad_k = np.stack([self.grad_op.gradient(kp[:, i]) for i in range(3)])
+            div_K = energy.divergence_of_K(m.rotation, grad_k, self.axes)
+        q = energy.conduction(K, grad, hess, div_K)
+        if m.reactions:
+            dhg_dz = self.grad_op.gradient(h_g)[:, -1]
+            q += energy.decomposition(h_g, m.hbar(T), rho_dot)
+            q += energy.transpiration(mdot, dhg_dz)
+        dTdt = q / (rho * cp)
+        dTdt[self.boundary.dirichlet] = 0.0
+        P_in, P_loss = self.boundary.energy_rates(q_in, q_loss)
+        f = self.columns.front
+        P_gas = float(np.sum(mdot[f] * h_g[f] * self.lateral_area[f]))
+        self.D = D
+        self._mdot = mdot
+        return dTdt, np.array([P_in, P_loss, P_gas])
+
+    def step(self, dt: float):
+        m = self.material
+        rho0 = self.rho
+        t = self.t
+        if self.case.time.scheme == "euler":
+            chi1 = m.advance(self.chi, self.T, dt)
+            rdot = (m.density(chi1) - rho0) / dt
+            k1, P = self.rates(self.T, rho0, rdot, t)
+            self.T = self.T + dt * k1
+            self.chi = chi1
+        else:  # Heun (RK2)
+            chi1 = m.advance(self.chi, self.T, dt)
+            rho1 = m.density(chi1)
+            k1, P1 = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
+            T1 = self.T + dt * k1
+            self.boundary.dirichlet_values(t + dt, T1)
+            chi2 = m.advance(self.chi, T1, dt)
+            k2, P2 = self.rates(T1, rho1, (m.density(chi2) - rho0) / dt, t + dt)
+            self.T = self.T + 0.5 * dt * (k1 + k2)
+            self.chi = 0.5 * (chi1 + chi2)
+            P = 0.5 * (P1 + P2)
+        self.t = t + dt
+        self.step_index += 1
+        self.boundary.dirichlet_values(self.t, self.T)
+        self.E_in += dt * P[0]
+        self.E_lost += dt * P[1]
+        self.E_gas += dt * P[2]
+        self._check_finite()
+
+    def _check_finite(self):
+        T = self.T
+        bad = ~np.isfinite(T) | (T <= 0.0) | (T > 1.0e5)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            lim = self.stability.dt_max if self.stability else float("nan")
+            raise BlowUp(
+                f"numerical blow-up at step {self.step_index} (t = {self.t:.6g} s): particle {i} "
+                f"at {np.array2string(self.box.points[i], precision=6)} has T = {T[i]!r} K. "
+                f"Likely cause: time.dt = {self.case.time.dt:g} s against a stable limit of "
+                f"{lim:.4g} s, or properties evaluated beyond their tables.")
+
+    def history_row(self) -> list:
+        cp = self.centre_particle
+        tau = self.material.tau(self.rho)
+        stored = self.stored_energy() - self.E0
+        if self.boundary.has_dirichlet:
+            err = ""  # the heat through a prescribed-temperature face is not prescribed
+        else:
+            net = self.E_in - self.E_lost - self.E_gas
+            scale = max(abs(self.E_in), abs(stored), abs(self.E_lost) + abs(self.E_gas), 1e-300)
+            err = (stored - net) / scale
+        mdot = self._mdot[self.columns.front[self.columns.column_of[self.columns.front] ==
+                                             self.columns.column_of[cp]][0]] if self.D is not None else 0.0
+        return [self.t, float(self.T.max()), self.mass_loss(),
+                self.columns.crossing_depth(tau, cp, 0.02, self.z_front0),
+                self.columns.crossing_depth(tau, cp, 0.98, self.z_front0),
+                float(mdot), self.E_in, self.E_lost, self.E_gas, stored, err]
+
+    # -- stability of the explicit scheme (§7-§8) ----------------------------------------------
+    def conduction_matrix(self, K: np.ndarray, rho_cp: float, h_lin: np.ndarray | None = None) -> sp.csr_matrix:
+        """The assembled, linearised semi-discrete operator dT/dt = A T for uniform
+        conductivity K (d x d) and heat capacity rho_cp, boundary conditions included
+        (flux faces homogeneous, convection/radiation linearised with ``h_lin`` per slot,
+        Dirichlet particles removed)."""
+        d = self.dim
+        indptr, idx, w = self.op.weights()
+        n = self.box.size
+        pairs = operators.hessian_pairs(d)
+        coefK = np.array([(1.0 if a == b else 2.0) * K[a, b] for a, b in pairs])
+        row_coef = np.zeros((n, w.shape[1]))
+        row_coef[:, d:] = coefK
+        diag = np.zeros(n)
+        cons = self.boundary.constraints
+        if cons.ids.size:
+            if h_lin is None:
+                h_lin = self.boundary.slot_hc
+            for c in range(1, d + 1):
+                sel = cons.counts == c
+                if not sel.any():
+                    continue
+                i = cons.ids[sel]
+                nK = np.einsum("mka,ab->mkb", cons.directions[sel, :c], K)
+                Cg = self.CW[i, :c, :d]
+                M = np.einsum("mkb,mlb->mkl", nK, Cg)
+                e = self.CW[i, :c, d:] @ coefK  # conduction per unit gamma_l
+                Minv_T_e = np.linalg.solve(np.transpose(M, (0, 2, 1)), e[..., None])[..., 0]
+                u = np.einsum("mkb,mk->mb", nK, Minv_T_e)  # gamma = -M^-1 (nK G0 + h T_i)
+                row_coef[i, :d] = -u
+                diag[i] = -np.einsum("mk,mk->m", Minv_T_e, h_lin[sel, :c])
+        rows = np.repeat(np.arange(n), np.diff(indptr))
+        vals = np.einsum("kq,kq->k", w, row_coef[rows])
+        A = sp.csr_matrix((vals, idx, indptr), shape=(n, n)) + sp.diags(diag)
+        keep = np.flatnonzero(~self.boundary.dirichlet)
+        return (A[keep][:, keep] / rho_cp).tocsr()
+
+    def check_time_step(self, force: bool) -> StabilityReport:
+        case = self.case
+        T_lo = case.initial_temperature
+        T_hi = case.time.stability_T_max
+        if T_hi is None:
+            T_hi = max(self.boundary.dirichlet_max(), T_lo)
+            if not self.boundary.has_dirichlet or T_hi <= T_lo:
+                tabs = [p.range[1] for ph in (self.material.virgin, self.material.char)
+                        for p in (ph.cp, *ph.k) if not p.is_constant]
+                T_hi = max(tabs) if tabs else T_lo
+        T_lo = min(T_lo, T_hi)
+        kappa, T_at, phase = self.material.max_diffusivity(T_lo, max(T_hi, T_lo + 1e-9))
+        kp = np.array([k(np.array([T_at]))[0] for k in phase.k])
+        K = self.material.conductivity_tensor(kp[None], self.dim)[0]
+        rho_cp = phase.density * float(phase.cp(np.array([T_at]))[0])
+        # radiation linearised at the hottest temperature assumed
+        h_lin = self.boundary.slot_hc + np.where(self.boundary.slot_rad,
+                                                 4 * SIGMA_SB * max(T_hi, T_lo) ** 3, 0.0)
+        A = self.conduction_matrix(K, rho_cp, h_lin)
+        pure_neumann = not self.boundary.has_dirichlet and not np.any(h_lin > 0)
+        spec = extreme_eigenvalues(A, deflate=np.ones(A.shape[0]) if pure_neumann else None,
+                                   tol=1e-8, maxiter=20000)
+        report = StabilityReport(spec.stable_dt(), spec, kappa, T_at,
+                                 "virgin" if phase is self.material.virgin else "char")
+        problems = []
+        if spec.lambda_max > 1e-8 * abs(spec.lambda_min):
+            problems.append(
+                f"geometry: the assembled conduction operator has a growing mode (eigenvalue "
+                f"{spec.lambda_max:.3g} 1/s > 0) whatever the time step; change geometry.kernel "
+                f"or geometry.h_over_dx (cubic_spline 1.1-1.25, wendland_c2 1.2-1.5)")
+        if case.time.dt > report.dt_max:
+            problems.append(f"time.dt: {case.time.dt:g} s is unstable: {report.describe()}; "
+                            f"use time.dt <= {report.dt_max:.4g}")
+        if problems and not force:
+            raise CaseError(problems, case.name)
+        if problems:
+            for p in problems:
+                print(f"warning (--force): {p}", file=sys.stderr)
+        return report
+
+
+# ----------------------------------------------------------------------------------------------
+# running a case
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    steps: int
+    wall_s: float
+    status: str
+
+    def probes(self) -> dict[str, np.ndarray]:
+        return read_csv(self.out_dir / "probes.csv")
+
+    def history(self) -> dict[str, np.ndarray]:
+        return read_csv(self.out_dir / "history.csv")
+
+
+def read_csv(path) -> dict[str, np.ndarray]:
+    """A CSV written by msph as {column: float array} (empty cells -> NaN)."""
+    with open(path) as f:
+        header = f.readline().strip().split(",")
+        rows = [line.rstrip("\n").split(",") for line in f if line.strip()]
+    data = np.array([[float(x) if x != "" else np.nan for x in r] for r in rows]).reshape(-1, len(header))
+    return {k: data[:, i] for i, k in enumerate(header)}
+
+
+def _fmt(x) -> str:
+    return "" if x == "" else repr(float(x))
+
+
+def prepare_output(case: Case, out: str | os.PathLike | None, overwrite: bool) -> Path:
+    out_dir = Path(out) if out is not None else Path(case.output.directory or f"runs/{case.name}")
+    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
+        raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not empty; choose another "
+                         f"with --out or pass --overwrite"], case.name)
+    return out_dir
+
+
+def run(case: Case, out=None, force: bool = False, overwrite: bool = False,
+        log=None) -> RunResult:
+    """Run a validated case. Writes probes.csv, history.csv and run.json into the run
+    directory (created only once the case has passed every check)."""
+    out_dir = prepare_output(case, out, overwrite)
+    sim = Simulation(case, force=force)  # raises CaseError before anything is written
+    dt, end = case.time.dt, case.time.end
+    nsteps = max(1, math.ceil(end / dt - 1e-9))
+    interval = case.output.interval or end / 200
+    every = max(1, round(interval / dt))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "msph_version": __version__, "case": case.model_dump(mode="json"),
+        "particles": sim.box.size, "dim": sim.dim, "ranks": 1,
+        "threads": operators._core.get_max_threads(), "dt_max_s": sim.stability.dt_max,
+        "stability": sim.stability.describe(), "status": "running",
+    }
+    (out_dir / "run.json").write_text(json.dumps(meta, indent=2))
+    t0 = _time.perf_counter()
+    status = "completed"
+    loop_s = 0.0
+    with open(out_dir / "probes.csv", "w") as fp, open(out_dir / "history.csv", "w") as fh:
+        fp.write(",".join(["time", *sim.probe_names]) + "\n")
+        fh.write(",".join(HISTORY_COLUMNS) + "\n")
+
+        def emit():
+            fp.write(",".join(_fmt(x) for x in [sim.t, *sim.probe_values()]) + "\n")
+            fh.write(",".join(_fmt(x) for x in sim.history_row()) + "\n")
+            fp.flush()
+            fh.flush()
+
+        sim.rates(sim.T, sim.rho, np.zeros(sim.box.size), 0.0)  # derivatives for the first row
+        emit()
+        last_log = _time.perf_counter()
+        tl = _time.perf_counter()
+        try:
+            for k in range(1, nsteps + 1):
+                step_dt = min(dt, end - sim.t) if k == nsteps else dt
+                if step_dt <= 0:
+                    break
+                sim.step(step_dt)
+                sim.t = min(k * dt, end)  # no drift from summing dt
+                if k % every == 0 or k == nsteps:
+                    emit()
+                if log is not None and _time.perf_counter() - last_log > 5.0:
+                    last_log = _time.perf_counter()
+                    log(f"t = {sim.t:.4g} s / {end:g} s, step {k}/{nsteps}, T_max = {sim.T.max():.1f} K")
+        except BlowUp as exc:
+            status = f"failed: {exc}"
+            raise
+        finally:
+            loop_s = _time.perf_counter() - tl
+            meta.update(status=status, steps=sim.step_index, wall_s=_time.perf_counter() - t0,
+                        step_loop_s=loop_s, end_time_s=sim.t)
+            (out_dir / "run.json").write_text(json.dumps(meta, indent=2))
+    return RunResult(out_dir, sim.step_index, meta["wall_s"], status)

@@ -1,0 +1,135 @@
+"""Case files: validation with one clear line per problem naming the key path, exit code 2,
+nothing written; overrides; presets."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from msph import case as casemod
+
+GOOD = """
+name = "good"
+initial_temperature = 300.0
+[geometry]
+dim = 1
+lengths = [0.01]
+spacing = 0.001
+[material]
+[material.virgin]
+density = 1000.0
+cp = 1000.0
+k = 1.0
+[material.char]
+density = 1000.0
+cp = 1000.0
+k = 1.0
+[boundary.front]
+type = "flux"
+flux = 1e4
+[probes]
+surface = [0.0]
+[time]
+dt = 0.01
+end = 0.1
+"""
+
+
+def cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "msph", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_good_case_runs(tmp_path):
+    f = tmp_path / "good.toml"
+    f.write_text(GOOD)
+    r = cli("run", str(f), "--out", str(tmp_path / "out"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    for name in ("probes.csv", "history.csv", "run.json"):
+        assert (tmp_path / "out" / name).exists()
+
+
+BAD = [
+    ("unknown key", GOOD.replace("dt = 0.01", "dt = 0.01\nstep = 3"), ["time.step: unknown key"]),
+    ("wrong type", GOOD.replace("end = 0.1", 'end = "long"'), ["time.end:"]),
+    ("negative density", GOOD.replace("density = 1000.0\ncp", "density = -5.0\ncp", 1),
+     ["material.virgin.density:", "greater than 0"]),
+    ("table not increasing", GOOD.replace("cp = 1000.0\nk = 1.0\n[material.char]",
+                                          "cp = [[300.0, 900.0], [300.0, 950.0]]\nk = 1.0\n[material.char]"),
+     ["material.virgin.cp", "strictly increasing"]),
+    ("unstable dt", GOOD.replace("dt = 0.01", "dt = 5.0").replace("end = 0.1", "end = 10.0"),
+     ["time.dt: 5 s is unstable", "use time.dt <="]),
+    ("probe outside", GOOD.replace("surface = [0.0]", "surface = [0.02]"),
+     ["probes.surface: position [0.02] lies outside the body"]),
+    ("two problems", GOOD.replace("dim = 1", "dim = 1\ncolour = 2").replace("k = 1.0", "k = -1.0", 1),
+     ["geometry.colour: unknown key", "material.virgin.k"]),
+    ("malformed toml", GOOD.replace("[probes]", "[probes"), ["malformed TOML"]),
+    ("unknown preset", GOOD.replace('name = "good"', 'name = "good"\nmaterial = "unobtainium"')
+     .split("[material]")[0] + GOOD.split("[material.char]")[1].split("\n", 5)[-1],
+     ["material.preset: unknown material 'unobtainium'"]),
+    ("face of another dimension", GOOD.replace("[probes]", "[boundary.y_min]\ntype = 'adiabatic'\n[probes]"),
+     ["boundary.y_min: no such face in a 1-D body"]),
+]
+
+
+@pytest.mark.parametrize("label, text, expected", BAD, ids=[b[0] for b in BAD])
+def test_bad_case_exit_2_names_key_and_writes_nothing(tmp_path, label, text, expected):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    out = tmp_path / "out"
+    r = cli("run", str(f), "--out", str(out))
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr
+    for e in expected:
+        assert e in r.stderr, r.stderr
+    assert not out.exists()
+
+
+def test_one_line_per_problem():
+    with pytest.raises(casemod.CaseError) as exc:
+        casemod.validate(casemod.tomllib.loads(
+            GOOD.replace("dim = 1", "dim = 1\nfoo = 1\nbar = 2")), "x")
+    lines = exc.value.problems
+    assert lines == ["geometry.foo: unknown key (got 1)", "geometry.bar: unknown key (got 2)"]
+
+
+def test_overrides_and_builtin_name():
+    c = casemod.load("tacot-tc1", ["time.end=5", "geometry.spacing=2e-4", "name='short'"])
+    assert c.time.end == 5.0 and c.geometry.spacing == 2e-4 and c.name == "short"
+    with pytest.raises(casemod.CaseError, match="KEY=VALUE"):
+        casemod.load("tacot-tc1", ["time.end"])
+    with pytest.raises(casemod.CaseError, match="no such case file or built-in case"):
+        casemod.load("no-such-case")
+
+
+def test_existing_run_directory_is_not_overwritten(tmp_path):
+    f = tmp_path / "good.toml"
+    f.write_text(GOOD)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "precious.csv").write_text("1,2,3\n")
+    r = cli("run", str(f), "--out", str(out))
+    assert r.returncode == 2 and "exists and is not empty" in r.stderr
+    assert (out / "precious.csv").read_text() == "1,2,3\n"
+
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "tacot"
+
+
+@pytest.mark.skipif(not SHARED.exists(), reason="shared/data/tacot not beside the checkout")
+def test_tacot_preset_matches_shared_data():
+    """The preset transcribes the PATO tables; h = h_ref + int cp reproduces their h column."""
+    from msph.physics.material import from_spec
+
+    c = casemod.load("tacot-tc1")
+    m = from_spec(c.material)
+    for phase, fn in ((m.virgin, "virgin.csv"), (m.char, "char.csv")):
+        a = np.loadtxt(SHARED / fn, delimiter=",", skiprows=2)
+        np.testing.assert_allclose(phase.cp(a[:, 0]), a[:, 1], rtol=1e-6)
+        np.testing.assert_allclose(phase.k[0](a[:, 0]), a[:, 3], rtol=1e-6)
+        h = m.phase_enthalpy(phase, a[:, 0])
+        assert np.abs(h - a[:, 2]).max() < 2e3  # J/kg: table rounding (range ~7e6 J/kg)
+    g = np.loadtxt(SHARED / "gas_1atm.csv", delimiter=",", skiprows=2)
+    np.testing.assert_allclose(m.gas_h(g[:, 0]), g[:, 2], rtol=1e-6)
+    assert sum(r.drho for r in m.reactions) == pytest.approx(60.0)
