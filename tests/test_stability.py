@@ -95,7 +95,7 @@ def test_flux_boundary_boxes(kernel, hdx, growing, jitter):
     dx = b.spacing[0]
     op = operators.build(b.points, b.volumes, hdx * dx, kernel, constraints=b.constraints())
     lam_min, lam_max = dense_extremes(op)
-    s = stability.operator_spectrum(op)
+    s = stability.operator_spectrum(op, dense_limit=0)  # the iterative path, checked densely
     assert s.lambda_min == pytest.approx(lam_min, rel=1e-6)
     assert s.lambda_max == pytest.approx(lam_max, rel=1e-3, abs=1e-6 * abs(lam_min))
     if growing:
@@ -114,10 +114,10 @@ def test_extreme_eigenvalues_of_known_matrix():
     A = np.diag(-2.0 * np.ones(n)) + np.diag(np.ones(n - 1), 1) + np.diag(np.ones(n - 1), -1)
     A[0, 0] = A[-1, -1] = -1.0
     exact = -2 + 2 * np.cos(np.pi * np.arange(n) / n)
-    s = stability.extreme_eigenvalues(A, deflate=np.ones(n), tol=1e-13, maxiter=200000)
+    s = stability.extreme_eigenvalues(A, deflate=np.ones(n), tol=1e-13, maxiter=200000, dense_limit=0)
     assert s.lambda_min == pytest.approx(exact.min(), rel=1e-6)
     assert s.lambda_max == pytest.approx(exact[1], rel=1e-3)
     # a matrix with a growing mode
     B = A + np.diag(np.r_[0.5, np.zeros(n - 1)])
-    s = stability.extreme_eigenvalues(B)
+    s = stability.extreme_eigenvalues(B, dense_limit=0)
     assert s.lambda_max == pytest.approx(np.linalg.eigvals(B).real.max(), rel=1e-6)

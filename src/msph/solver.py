@@ -296,9 +296,13 @@ class Simulation:
                                                  4 * SIGMA_SB * max(T_hi, T_lo) ** 3, 0.0)
         A = self.conduction_matrix(K, rho_cp, h_lin)
         pure_neumann = not self.boundary.has_dirichlet and not np.any(h_lin > 0)
+        self.stability_matrix = A  # kept for inspection (tests compare with dense eigenvalues)
         spec = extreme_eigenvalues(A, deflate=np.ones(A.shape[0]) if pure_neumann else None,
                                    tol=1e-8, maxiter=20000)
-        report = StabilityReport(spec.stable_dt(), spec, kappa, T_at,
+        if not spec.converged:
+            print("warning: the eigenvalue iteration of the time-step check did not converge; "
+                  "the stable dt reported is an estimate", file=sys.stderr)
+        report = StabilityReport(spec.stable_dt(case.time.scheme), spec, kappa, T_at,
                                  "virgin" if phase is self.material.virgin else "char")
         problems = []
         if spec.lambda_max > 1e-8 * abs(spec.lambda_min):

@@ -94,14 +94,47 @@ def lattice_symbol(kernel: str = operators.DEFAULT_KERNEL,
 
 @dataclass(frozen=True)
 class Spectrum:
-    lambda_min: float  # most negative eigenvalue (dominant magnitude)
+    lambda_min: float  # most negative real part (the explicit time-step limit comes from it)
     lambda_max: float  # largest real part (after deflation of the given null vector)
     iterations: int
     converged: bool
+    dominant: np.ndarray | None = None  # eigenvalues of largest magnitude (complex)
 
-    def stable_dt(self, safety: float = 1.0) -> float:
-        """Largest forward-Euler step for du/dt = A u: dt <= 2 / |lambda_min|."""
-        return safety * 2.0 / abs(self.lambda_min)
+    def stable_dt(self, scheme: str = "euler", safety: float = 1.0) -> float:
+        """Largest step with |R(dt lambda)| <= 1 for every known eigenvalue, R the
+        amplification factor of forward Euler (1 + z) or Heun (1 + z + z^2/2). For real
+        spectra both give dt = 2/|lambda_min|; complex eigenvalues (anisotropy, boundaries)
+        tighten it."""
+        lams = [complex(self.lambda_min)]
+        if self.dominant is not None:
+            lams += [complex(x) for x in self.dominant]
+        best = np.inf
+        for lam in lams:
+            if lam.real >= 0 or abs(lam) == 0:
+                continue
+            best = min(best, _max_stable_step(lam, scheme))
+        return safety * best
+
+
+def _max_stable_step(lam: complex, scheme: str) -> float:
+    if scheme == "euler":
+        return -2.0 * lam.real / abs(lam) ** 2
+    if scheme != "heun":
+        raise ValueError(f"unknown scheme {scheme!r}")
+
+    def amp(s):
+        z = s * lam
+        return abs(1 + z + 0.5 * z * z)
+
+    lo, hi = 0.0, 4.0 / abs(lam)
+    # the stable set along the ray is an interval [0, s*]: bisection on its end
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if amp(mid) <= 1.0 + 1e-15:
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
 
 def _power(apply, v, tol, maxiter, project):
@@ -124,21 +157,33 @@ def _power(apply, v, tol, maxiter, project):
     return est_old, v, maxiter, False
 
 
-def extreme_eigenvalues(A, deflate=None, tol: float = 1e-10, maxiter: int = 50000,
-                        seed: int = 0) -> Spectrum:
-    """Most negative eigenvalue and most positive real part of the square matrix ``A``
-    (sparse, dense or anything with ``@``).
+DENSE_LIMIT = 1500
 
-    1. Power iteration on A gives the dominant eigenvalue lambda_d (for a diffusion operator,
-       the most negative one).
-    2. Power iteration on the explicit-Euler propagator M = I + A/|lambda_d| gives its
-       dominant |mu| = 1 + lambda_max/|lambda_d| (exact for real spectra): |mu| > 1 means a
-       growing mode. ``deflate`` (a right null vector of A, e.g. ones for a Laplacian with
-       no Dirichlet condition, whose constant mode has lambda = 0) is projected out first.
+
+def extreme_eigenvalues(A, deflate=None, tol: float = 1e-10, maxiter: int = 50000,
+                        seed: int = 0, dense_limit: int = DENSE_LIMIT) -> Spectrum:
+    """Most negative and most positive real parts of the eigenvalues of the square matrix
+    ``A`` (sparse or dense), and its eigenvalues of largest magnitude.
+
+    Up to ``dense_limit`` rows: all eigenvalues, densely (exact). Beyond:
+    1. Arnoldi iteration (ARPACK, the Krylov form of the power iteration) for the eigenvalues
+       of largest magnitude -- for a diffusion operator the most negative ones, which set the
+       explicit time step (:meth:`Spectrum.stable_dt`);
+    2. power iteration on the explicit-Euler propagator M = I + A/|lambda_d|, whose dominant
+       |mu| = 1 + lambda_max/|lambda_d| (exact for real spectra): |mu| > 1 means a growing mode.
+    ``deflate``: a right null vector of A (ones for a Laplacian with no Dirichlet or loss
+    condition: its constant mode has lambda = 0) removed from the answer for lambda_max.
     """
     n = A.shape[0]
     if A.shape != (n, n):
         raise ValueError(f"A must be square, got shape {A.shape}")
+    if n <= dense_limit:
+        dense = A.toarray() if sp.issparse(A) else np.asarray(A, dtype=np.float64)
+        ev = np.linalg.eigvals(dense)
+        rest = ev
+        if deflate is not None and ev.size > 1:
+            rest = np.delete(ev, np.argmin(np.abs(ev)))
+        return Spectrum(float(ev.real.min()), float(rest.real.max()), 0, True, ev)
     rng = np.random.default_rng(seed)
     if deflate is not None:
         u = np.asarray(deflate, dtype=np.float64)
@@ -150,17 +195,27 @@ def extreme_eigenvalues(A, deflate=None, tol: float = 1e-10, maxiter: int = 5000
         def project(v):
             return v
 
-    lam_d, _, it1, ok1 = _power(lambda v: A @ v, rng.standard_normal(n), tol, maxiter, project)
-    s = abs(lam_d)
+    from scipy.sparse.linalg import ArpackNoConvergence, eigs
+
+    try:
+        dom = eigs(sp.csr_matrix(A) if sp.issparse(A) else A, k=min(8, n - 2), which="LM",
+                   tol=1e-8, v0=rng.standard_normal(n), maxiter=max(1000, n))[0]
+        it1, ok1 = 0, True
+    except ArpackNoConvergence as exc:  # keep what converged, else fall back to power
+        dom = exc.eigenvalues
+        it1, ok1 = 0, dom.size > 0
+    if dom.size == 0:
+        lam_d, _, it1, ok1 = _power(lambda v: A @ v, rng.standard_normal(n), tol, maxiter, project)
+        dom = np.array([lam_d], dtype=complex)
+    lam_min = float(dom.real.min())
+    s = float(np.abs(dom).max())
     if s == 0.0:
-        return Spectrum(0.0, 0.0, it1, ok1)
-    if lam_d > 0:  # the dominant mode itself grows; the most negative one is found by a shift
-        sh, _, it2, ok2 = _power(lambda v: A @ v - lam_d * v, rng.standard_normal(n), tol,
-                                 maxiter, project)
-        return Spectrum(min(sh + lam_d, 0.0), lam_d, it1 + it2, ok1 and ok2)
+        return Spectrum(0.0, 0.0, it1, ok1, dom)
+    if dom.real.max() > 0:  # a dominant mode grows
+        return Spectrum(lam_min, float(dom.real.max()), it1, ok1, dom)
     mu, _, it2, ok2 = _power(lambda v: v + (A @ v) / s, rng.standard_normal(n), tol, maxiter,
                              project)
-    return Spectrum(lam_d, (abs(mu) - 1.0) * s, it1 + it2, ok1 and ok2)
+    return Spectrum(lam_min, (abs(mu) - 1.0) * s, it1 + it2, ok1 and ok2, dom)
 
 
 def operator_spectrum(op: "operators.Operator", **kw) -> Spectrum:
