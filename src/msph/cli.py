@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+#: The case ``msph run`` runs when none is named.
+DEFAULT_CASE = "tacot-tc1"
+
 
 def _info(args) -> int:
     import msph
@@ -46,7 +49,8 @@ def make_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("info", help="version, build, threads, MPI availability")
     s.set_defaults(func=_info)
     s = sub.add_parser("run", help="run a case (a TOML file or a built-in case name)")
-    s.add_argument("case", help="case file or built-in case name")
+    s.add_argument("case", nargs="?", default=DEFAULT_CASE,
+                   help=f"case file or built-in case name (default: {DEFAULT_CASE})")
     s.add_argument("--out", help="run directory (default: output.directory or runs/<name>)")
     s.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a case value by its dotted key, e.g. --set time.end=5")

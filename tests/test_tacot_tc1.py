@@ -1,0 +1,59 @@
+"""Ablation Workshop Test Case 1.0 (PHYSICS.md §11) through the command line.
+
+The built-in case (dx = 0.1 mm, dt = 2 ms) is compared with an independent run at half the
+spacing and a quarter of the step (dx = 0.05 mm, dt = 0.5 ms, made with
+``msph run tacot-tc1 --set geometry.spacing=5e-5 --set time.dt=5e-4``): the thermocouple
+temperatures are converged to within 1 K (measured 0.19 K), the claim of the case file.
+"""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from msph.solver import read_csv
+
+REFERENCE = {  # t (s): tc_1mm, tc_2mm, tc_4mm, tc_8mm, tc_12mm, tc_16mm, tc_24mm, back (K)
+    10: [1387.99, 1170.70, 831.33, 445.42, 323.78, 300.93, 298.01, 298.00],
+    20: [1455.36, 1288.03, 1006.95, 634.36, 420.37, 333.98, 299.62, 298.00],
+    30: [1486.38, 1344.06, 1099.59, 749.60, 520.10, 388.36, 308.08, 298.00],
+    40: [1505.29, 1378.79, 1157.93, 822.16, 602.82, 447.69, 324.13, 298.01],
+    50: [1518.41, 1403.09, 1199.07, 876.25, 668.14, 504.71, 345.49, 298.07],
+    60: [1528.22, 1421.35, 1230.32, 920.47, 717.87, 556.23, 370.03, 298.31],
+}
+NAMES = ["tc_1mm", "tc_2mm", "tc_4mm", "tc_8mm", "tc_12mm", "tc_16mm", "tc_24mm", "back"]
+
+
+@pytest.fixture(scope="module")
+def tc1_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tc1") / "run"
+    r = subprocess.run([sys.executable, "-m", "msph", "run", "tacot-tc1", "--out", str(out), "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_tc1_thermocouples_converged_within_1K(tc1_run):
+    p = read_csv(tc1_run / "probes.csv")
+    assert list(p) == ["time", *NAMES]
+    for t, ref in REFERENCE.items():
+        i = int(np.argmin(np.abs(p["time"] - t)))
+        assert p["time"][i] == pytest.approx(t)
+        got = np.array([p[k][i] for k in NAMES])
+        assert np.abs(got - ref).max() < 1.0, (t, got - ref)
+
+
+def test_tc1_fronts_gas_flux_and_metadata(tc1_run):
+    h = read_csv(tc1_run / "history.csv")
+    # converged values of the fine run at 60 s
+    assert h["char_front_m"][-1] == pytest.approx(2.722e-3, abs=2e-5)
+    assert h["virgin_front_m"][-1] == pytest.approx(15.042e-3, abs=2e-5)
+    assert h["gas_flux_front"][-1] == pytest.approx(5.386e-3, rel=2e-3)
+    assert np.all(np.diff(h["char_front_m"]) >= -1e-12)  # fronts only advance
+    assert np.isnan(h["energy_error"]).all()  # prescribed-temperature face: no balance
+    meta = json.loads((tc1_run / "run.json").read_text())
+    assert meta["status"] == "completed" and meta["steps"] == 30000 and meta["particles"] == 501
+    for key in ("msph_version", "case", "ranks", "threads", "wall_s", "step_loop_s"):
+        assert key in meta
