@@ -100,6 +100,7 @@ NB_MODULE(_core, m) {
              for (std::size_t k = 0; k < ids.shape(0); ++k)
                op.set_constraints(ids(k), counts(k), dirs.data() + k * op.dim() * op.dim());
            })
+      .def("set_removed", [](MsphOperator& op, In1<std::int32_t> ids) { op.set_removed(ids.data(), ids.shape(0)); })
       .def("build", [](MsphOperator& op) {
         nb::gil_scoped_release release;
         op.build();

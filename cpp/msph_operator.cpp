@@ -147,6 +147,14 @@ void MsphOperator::set_constraints(std::int64_t i, int count, const double* dirs
   }
 }
 
+void MsphOperator::set_removed(const std::int32_t* ids, std::int64_t m) {
+  for (std::int64_t k = 0; k < m; ++k) {
+    if (ids[k] < 0 || ids[k] >= n_) throw std::out_of_range("particle id out of range");
+    alive_[ids[k]] = 0;
+    status_[ids[k]] = static_cast<std::int8_t>(Status::Removed);
+  }
+}
+
 void MsphOperator::build() {
   NeighbourLists nl = cell_list_neighbours(x_.data(), n_, dim_, support(kernel_) * h_, alive_.data());
   row_start_ = std::move(nl.offsets);

@@ -52,7 +52,9 @@ class MsphOperator {
   // normalised here). Takes effect at the next build() / reassemble().
   void set_constraints(std::int64_t i, int count, const double* dirs);
 
-  // Neighbour search and assembly of every particle.
+  // Marks particles removed before build() (a full rebuild on a subset, ids unchanged).
+  void set_removed(const std::int32_t* ids, std::int64_t m);
+  // Neighbour search and assembly of every live particle.
   void build();
   // Re-assembles the listed particles (after a change of their constraints).
   void reassemble(const std::int32_t* ids, std::int64_t m);

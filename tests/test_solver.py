@@ -125,7 +125,7 @@ def energy_balance_run(dx, scheme="heun"):
                     front={"type": "flux", "flux": 3.0e5, "h_conv": 20.0, "radiation": True})
     raw["time"]["scheme"] = scheme
     sim = simulate(raw)
-    return sim, sim.history_row()
+    return sim, sim.history()
 
 
 def test_energy_balance_with_pyrolysis_falls_with_resolution():
@@ -133,8 +133,8 @@ def test_energy_balance_with_pyrolysis_falls_with_resolution():
     for dx in (2e-4, 1e-4, 5e-5):
         sim, row = energy_balance_run(dx)
         assert sim.mass_loss() > 0.2 * 300 * 0.01 * 0.05  # pyrolysis happened
-        assert row[7] > 0 and row[8] != 0  # losses and gas enthalpy outflow are booked
-        errors.append(abs(row[-1]))
+        assert row["energy_lost_J"] > 0 and row["energy_gas_J"] != 0  # both are booked
+        errors.append(abs(row["energy_error"]))
     print(f"\nenergy balance relative errors (51, 101, 201 particles): {errors}")
     assert errors[0] > errors[1] > errors[2]
     assert errors[2] <= 1e-3

@@ -69,8 +69,12 @@ class PhaseSpec(Strict):
                     "in plane across them, k3 through the thickness (z); rotated by "
                     "material.ply_angle_deg")
     emissivity: ScalarOrTable = Field(0.9, description="total hemispherical emissivity, -")
+    absorptance: ScalarOrTable | None = Field(None, description="laser absorptance of the surface, - "
+                                                                "(needed with a laser)")
+    extinction: ScalarOrTable | None = Field(None, description="laser extinction coefficient mu, 1/m "
+                                                               "(needed with laser.absorption = 'volume')")
 
-    _tables = field_validator("cp", "k", "emissivity")(_check_table)
+    _tables = field_validator("cp", "k", "emissivity", "absorptance", "extinction")(_check_table)
 
     @field_validator("cp", "k")
     @classmethod
@@ -86,13 +90,20 @@ class PhaseSpec(Strict):
                 _positive(x, "k_principal")
         return v
 
-    @field_validator("emissivity")
+    @field_validator("emissivity", "absorptance")
     @classmethod
-    def _eps(cls, v):
+    def _eps(cls, v, info):
+        if v is None:
+            return v
         vals = [row[1] for row in v] if isinstance(v, list) else [v]
         if any(not 0 <= x <= 1 for x in vals):
-            raise ValueError("emissivity must be in [0, 1]")
+            raise ValueError(f"{info.field_name} must be in [0, 1]")
         return v
+
+    @field_validator("extinction")
+    @classmethod
+    def _mu(cls, v):
+        return v if v is None else _positive(v, "extinction")
 
     @model_validator(mode="after")
     def _one_k(self):
@@ -270,6 +281,59 @@ class OutputSpec(Strict):
     directory: str | None = Field(None, description="run directory (default: runs/<name>)")
 
 
+class LaserSpec(Strict):
+    """The beam (PHYSICS.md §4), along +z onto the front face."""
+
+    profile: Literal["gaussian", "top_hat", "uniform"] = Field("gaussian", description="spatial profile")
+    radius: float | None = Field(None, gt=0, description="1/e^2 radius (gaussian) or radius (top_hat), m")
+    centre: list[float] | None = Field(None, description="beam centre on the front face (lateral "
+                                                         "coordinates), m (default: face centre)")
+    power: float | None = Field(None, ge=0, description="beam power, W (3-D bodies)")
+    peak_intensity: float | None = Field(None, ge=0, description="peak incident intensity, W/m^2")
+    absorption: Literal["surface", "volume"] = Field(
+        "surface", description="surface: absorbed at the front particle of each column; volume: "
+                               "Beer-Lambert along the column")
+    temporal: Literal["continuous", "pulsed", "table"] = Field("continuous", description="temporal profile")
+    on: float = Field(0.0, ge=0, description="switch-on time, s")
+    off: float | None = Field(None, gt=0, description="switch-off time, s (default: never)")
+    repetition_rate: float | None = Field(None, gt=0, description="pulse repetition rate, Hz (pulsed)")
+    pulse_length: float | None = Field(None, gt=0, description="pulse length, s (pulsed)")
+    table: Table | None = Field(None, description="[[t (s), power factor], ...] (temporal = 'table')")
+
+    _t = field_validator("table")(lambda v: _check_table(v, "time"))
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if (self.power is None) == (self.peak_intensity is None):
+            raise ValueError("give exactly one of power or peak_intensity")
+        if self.profile != "uniform" and self.radius is None:
+            raise ValueError(f"a {self.profile} beam needs radius")
+        if self.profile == "uniform" and self.power is not None:
+            raise ValueError("a uniform beam is given by peak_intensity, not power")
+        if self.temporal == "pulsed":
+            if self.repetition_rate is None or self.pulse_length is None:
+                raise ValueError("a pulsed beam needs repetition_rate and pulse_length")
+            if self.pulse_length > 1.0 / self.repetition_rate:
+                raise ValueError(f"pulse_length {self.pulse_length} s exceeds the period "
+                                 f"{1.0 / self.repetition_rate} s")
+        if self.temporal == "table" and self.table is None:
+            raise ValueError("temporal = 'table' needs table")
+        if self.table is not None and any(r[1] < 0 for r in self.table):
+            raise ValueError("table power factors must be >= 0")
+        if self.off is not None and self.off <= self.on:
+            raise ValueError(f"off ({self.off} s) must be after on ({self.on} s)")
+        return self
+
+
+class AblationSpec(Strict):
+    """Removal of surface particles (PHYSICS.md §6)."""
+
+    temperature: float = Field(gt=0, description="ablation temperature T_abl, K")
+    tau_max: float | None = Field(None, ge=0, le=1, description="ablate only once charred: tau <= tau_max")
+    latent_heat: float = Field(0.0, ge=0, description="latent heat of ablation, J/kg (0: remove on "
+                                                      "reaching T_abl)")
+
+
 class Case(Strict):
     """A run: geometry, material, initial state, boundary conditions, probes, time, output."""
 
@@ -281,6 +345,8 @@ class Case(Strict):
     boundary: BoundarySpec = Field(default_factory=BoundarySpec)
     probes: dict[str, list[float]] = Field(default_factory=dict,
                                            description="name = position [m] (d coordinates)")
+    laser: LaserSpec | None = Field(None, description="laser beam")
+    ablation: AblationSpec | None = Field(None, description="ablation of surface particles")
     time: TimeSpec
     output: OutputSpec = Field(default_factory=OutputSpec)
 
@@ -305,6 +371,38 @@ class Case(Strict):
                     break
         if self.time.dt > self.time.end:
             probs.append(f"time.dt: {self.time.dt} s exceeds time.end = {self.time.end} s")
+        las = self.laser
+        lateral = self.geometry.lengths[:-1]
+        if las is not None:
+            if las.power is not None and d != 3:
+                probs.append(f"laser.power: a {d}-D body takes laser.peak_intensity (W/m^2)")
+            for ph in ("virgin", "char"):
+                if getattr(self.material, ph).absorptance is None:
+                    probs.append(f"material.{ph}.absorptance: needed with a laser")
+                if las.absorption == "volume" and getattr(self.material, ph).extinction is None:
+                    probs.append(f"material.{ph}.extinction: needed with laser.absorption = 'volume'")
+            if las.radius is not None and lateral and las.radius > 100 * max(lateral):
+                probs.append(f"laser.radius: {las.radius} m is more than 100 times the body's "
+                             f"width ({max(lateral)} m); use profile = 'uniform'")
+            sp = self.geometry.spacing
+            dx = (sp if not isinstance(sp, list) else min(sp)) if sp is not None else min(
+                L / (n - 1) for L, n in zip(self.geometry.lengths, self.geometry.counts))
+            if las.radius is not None and d > 1 and las.radius < dx:
+                probs.append(f"laser.radius: {las.radius} m is smaller than the particle spacing "
+                             f"{dx:.4g} m: the spot is not resolved")
+            if las.centre is not None:
+                if len(las.centre) != d - 1:
+                    probs.append(f"laser.centre: needs {d - 1} lateral coordinate(s), got {las.centre}")
+                elif any(not (0 <= c <= L) for c, L in zip(las.centre, lateral)):
+                    probs.append(f"laser.centre: {las.centre} lies outside the front face")
+        if self.ablation is not None:
+            if self.ablation.temperature <= self.initial_temperature:
+                probs.append(f"ablation.temperature: {self.ablation.temperature} K is not above "
+                             f"initial_temperature = {self.initial_temperature} K")
+            front = self.boundary.front
+            if front is not None and front.type == "temperature":
+                probs.append("ablation: the front face has a prescribed temperature; ablation needs "
+                             "a flux or adiabatic front")
         if probs:
             raise ValueError("\n".join(probs))
         return self

@@ -259,14 +259,16 @@ class Operator:
 
 def build(points, volumes, h: float, kernel: str = DEFAULT_KERNEL,
           constraints: Constraints | None = None, cond_limit: float = DEFAULT_COND_LIMIT,
-          check: bool = True, gradient_only: bool = False) -> Operator:
+          check: bool = True, gradient_only: bool = False, removed=None) -> Operator:
     """Assemble the MSPH operator of a particle cloud.
 
     points: (N, d) coordinates [m], d = 1, 2 or 3; volumes: (N,) particle volumes V_j [m^d];
     h: smoothing length [m]; kernel: ``cubic_spline`` (default), ``wendland_c2`` or
     ``quintic_spline``. With ``check`` (default) an :class:`OperatorError` (a ValueError)
     names every particle whose Taylor system cannot be solved reliably. ``gradient_only``
-    stores only the gradient weights (d per neighbour instead of d + d(d+1)/2).
+    stores only the gradient weights (d per neighbour instead of d + d(d+1)/2). ``removed``:
+    ids left out of the neighbour search from the start (ids of the others unchanged) -- a
+    full rebuild, the reference for :meth:`Operator.remove`.
     """
     x = as_points(points)
     n, dim = x.shape
@@ -289,6 +291,8 @@ def build(points, volumes, h: float, kernel: str = DEFAULT_KERNEL,
     if not cond_limit > 0:
         raise ValueError(f"cond_limit must be positive, got {cond_limit!r}")
     core = _core.MsphOperator(x, vol, h, kid, bool(gradient_only))
+    if removed is not None:
+        core.set_removed(as_ids(removed, n, "removed"))
     if constraints is not None:
         c = Constraints.from_arrays(constraints.ids, constraints.counts, constraints.directions,
                                     n, dim)

@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from . import __version__, geometry, operators
 from .case import Case, CaseError
-from .physics import energy
+from .physics import ablation, energy, laser
 from .physics.boundary import Boundary
 from .physics.columns import Columns
 from .physics.material import SIGMA_SB, from_spec
@@ -34,7 +34,9 @@ from .stability import Spectrum, extreme_eigenvalues
 
 HISTORY_COLUMNS = [
     "time", "T_max", "mass_loss_kg", "char_front_m", "virgin_front_m", "gas_flux_front",
-    "energy_in_J", "energy_lost_J", "energy_gas_J", "energy_stored_J", "energy_error",
+    "ablation_depth_m", "ablation_depth_centre_m", "removed_mass_kg", "absorbed_laser_J",
+    "energy_in_J", "energy_lost_J", "energy_gas_J", "energy_removed_J", "energy_stored_J",
+    "energy_error",
 ]
 
 
@@ -59,8 +61,14 @@ class StabilityReport:
 class Simulation:
     """A case set up on particles: state, operators, boundary conditions, columns, probes."""
 
-    def __init__(self, case: Case, force: bool = False):
+    def __init__(self, case: Case, force: bool = False, rebuild: str = "local"):
+        """``rebuild``: after ablation, re-assemble only the particles whose neighbour set or
+        boundary status changed (``local``, the default) or rebuild both operators from scratch
+        on the remaining particles (``full``, the reference path)."""
+        if rebuild not in ("local", "full"):
+            raise ValueError(f"rebuild must be 'local' or 'full', got {rebuild!r}")
         self.case = case
+        self.rebuild = rebuild
         g = case.geometry
         self.dim = g.dim
         if g.counts is not None:
@@ -68,35 +76,59 @@ class Simulation:
         else:
             self.box = geometry.box(g.lengths, spacing=g.spacing)
         b = self.box
+        n = b.size
         self.material = from_spec(case.material)
         self.boundary = Boundary(b, case.face_conditions(), case.initial_temperature)
-        h = g.h_over_dx * float(np.max(b.spacing))
-        self.op = operators.build(b.points, b.volumes, h, g.kernel, constraints=self.boundary.constraints)
-        self.grad_op = operators.build(b.points, b.volumes, h, g.kernel, gradient_only=True)
-        self.CW = self.op.constraint_weights()
+        self.h = g.h_over_dx * float(np.max(b.spacing))
+        self.alive = np.ones(n, dtype=bool)
+        self._build_operators()
         self.columns = Columns(b.points, b.spacing[:-1])
         self.axes = {1: [2], 2: [0, 2], 3: [0, 1, 2]}[self.dim]
         # lateral area represented by each particle (for column fluxes): V / (its z weight)
         on_z = (b.face_mask & (b.face_bit("z-") | b.face_bit("z+"))) != 0
         self.lateral_area = b.volumes / np.where(on_z, 0.5, 1.0) / b.spacing[-1]
-        # centre column: the one nearest the lateral centre of the front face
-        centre = b.origin + 0.5 * b.lengths
+        # centre column: the one nearest the lateral centre of the front face (or the beam)
         front = self.columns.front
-        lat = b.points[front, :-1] - centre[:-1]
-        self.centre_particle = int(front[np.argmin((lat**2).sum(axis=1))]) if self.dim > 1 else int(front[0])
+        centre = b.origin[:-1] + 0.5 * b.lengths[:-1]
+        if case.laser is not None and case.laser.centre is not None:
+            centre = np.asarray(case.laser.centre, dtype=float)
+        lat = b.points[front, :-1] - centre
+        cp = int(front[np.argmin((lat**2).sum(axis=1))]) if self.dim > 1 else int(front[0])
+        self.centre_column = int(self.columns.column_of[cp])
         self.z_front0 = float(b.origin[-1])
+        self.laser = laser.Laser(case.laser, b) if case.laser is not None else None
+        self.surface = b.on_face("z-") & ~self.boundary.dirichlet  # may ablate
         # state
-        n = b.size
         self.T = np.full(n, case.initial_temperature)
         self.boundary.dirichlet_values(0.0, self.T)
         self.chi = np.zeros((len(self.material.reactions), n))
+        self.e_abl = np.zeros(n)  # energy accumulated above T_abl (latent heat), J/m^3
         self.t = 0.0
         self.step_index = 0
-        self.E_in = self.E_lost = self.E_gas = 0.0
+        self.E_in = self.E_lost = self.E_gas = self.E_laser = self.E_removed = 0.0
+        self.M_removed = self.M_removed_pyro = 0.0
         self.D = None
+        self._mdot = np.zeros(n)
         self.stability = self.check_time_step(force)
         self.E0 = self.stored_energy()
         self._probe_setup()
+
+    def _build_operators(self):
+        b = self.box
+        g = self.case.geometry
+        dead = np.flatnonzero(~self.alive)
+        self.op = operators.build(b.points, b.volumes, self.h, g.kernel,
+                                  constraints=self.boundary.constraints(self.alive),
+                                  removed=dead if dead.size else None)
+        self.grad_op = operators.build(b.points, b.volumes, self.h, g.kernel, gradient_only=True,
+                                       removed=dead if dead.size else None)
+        self._refresh_constraints()
+
+    def _refresh_constraints(self):
+        self.CW = self.op.constraint_weights()
+        self.cons_ids = self.boundary.constraints(self.alive).ids.astype(np.int64)
+        self._cons_pos = -np.ones(self.box.size, dtype=np.int64)
+        self._cons_pos[self.cons_ids] = np.arange(self.cons_ids.size)
 
     # -- properties and diagnostics ------------------------------------------------------------
     @property
@@ -104,11 +136,16 @@ class Simulation:
         return self.material.density(self.chi)
 
     def stored_energy(self) -> float:
+        """Sum of V (rho h + e_abl) over the live particles (J; per m or m^2 in 2-D/1-D)."""
         rho = self.rho
-        return float(np.sum(self.box.volumes * rho * self.material.enthalpy(self.T, rho)))
+        a = self.alive
+        e = rho[a] * self.material.enthalpy(self.T[a], rho[a]) + self.e_abl[a]
+        return float(np.sum(self.box.volumes[a] * e))
 
     def mass_loss(self) -> float:
-        return float(np.sum(self.box.volumes * (self.material.virgin.density - self.rho)))
+        """Mass turned into pyrolysis gas, removed particles included."""
+        a = self.alive
+        return float(np.sum(self.box.volumes[a] * (self.material.virgin.density - self.rho[a]))) + self.M_removed_pyro
 
     def _probe_setup(self):
         names = list(self.case.probes)
@@ -130,6 +167,7 @@ class Simulation:
         if ids.size == 0:
             return np.zeros(0)
         out = self.T[ids].copy()
+        dead = ~self.alive[ids]
         if self.D is not None:
             dlt = self.probe_offsets
             g = self.D[ids, : self.dim]
@@ -137,13 +175,15 @@ class Simulation:
             out += np.einsum("pa,pa->p", g, dlt)
             for p, (a, b) in enumerate(operators.hessian_pairs(self.dim)):
                 out += (0.5 if a == b else 1.0) * H[:, p] * dlt[:, a] * dlt[:, b]
+        out[dead] = np.nan  # an ablated probe reads as empty
         return out
 
     # -- the energy equation -------------------------------------------------------------------
     def rates(self, T, rho, rho_dot, t):
-        """dT/dt of eq. (1) and the boundary power (in, lost, gas outflow) at this state."""
+        """dT/dt of eq. (1) and the powers [boundary in, lost, gas outflow, laser absorbed]."""
         m = self.material
         d = self.dim
+        alive = self.alive
         xv = m.virgin_fraction(rho)
         cp = m.mix(m.virgin.cp(T), m.char.cp(T), xv)
         kp = m.k_principal(T, rho)
@@ -154,13 +194,13 @@ class Simulation:
         h_g = m.gas_h(T)
         mdot = energy.gas_mass_flux(self.columns, rho_dot)
         D = self.op.derivatives(T)
-        need_eps = self.boundary.slot_rad.any()
-        eps = m.emissivity(T, rho) if need_eps else np.zeros_like(T)
-        q_net, q_in, q_loss = self.boundary.slot_fluxes(t, T, eps)
-        cons = self.boundary.constraints
-        if cons.ids.size:
-            gamma = self.boundary.solve_gamma(D, self.CW, K, q_net)
-            D[cons.ids] += np.einsum("mk,mkq->mq", gamma[cons.ids], self.CW[cons.ids])
+        eps = m.emissivity(T, rho) if self.boundary.has_radiation() else np.zeros_like(T)
+        ids = self.cons_ids
+        extra, P_laser, q_vol = self._laser(T, rho, t)
+        q_net, q_in, q_loss = self.boundary.slot_fluxes(t, T, eps, ids, extra)
+        if ids.size:
+            gamma = self.boundary.solve_gamma(D, self.CW, K, q_net, ids)
+            D[ids] += np.einsum("mk,mkq->mq", gamma, self.CW[ids])
         grad, hess = D[:, :d], D[:, d:]
         if m.isotropic:
             div_K = self.grad_op.gradient(kp[:, 0])
@@ -172,14 +212,46 @@ class Simulation:
             dhg_dz = self.grad_op.gradient(h_g)[:, -1]
             q += energy.decomposition(h_g, m.hbar(T), rho_dot)
             q += energy.transpiration(mdot, dhg_dz)
+        if q_vol is not None:
+            q += q_vol
         dTdt = q / (rho * cp)
-        dTdt[self.boundary.dirichlet] = 0.0
-        P_in, P_loss = self.boundary.energy_rates(q_in, q_loss)
+        dTdt[self.boundary.dirichlet | ~alive] = 0.0
+        P_in, P_loss = self.boundary.energy_rates(q_in, q_loss, ids)
         f = self.columns.front
         P_gas = float(np.sum(mdot[f] * h_g[f] * self.lateral_area[f]))
         self.D = D
         self._mdot = mdot
-        return dTdt, np.array([P_in, P_loss, P_gas])
+        # the laser's surface share is inside P_in (it enters through the flux condition)
+        return dTdt, np.array([P_in + (P_laser if q_vol is not None else 0.0), P_loss, P_gas, P_laser])
+
+    def _laser(self, T, rho, t):
+        """Surface mode: absorbed flux per constraint slot of the column fronts; volume mode:
+        the Beer-Lambert source. Returns (extra slot flux or None, absorbed power, q_vol or None)."""
+        if self.laser is None:
+            return None, 0.0, None
+        pts = self.box.points
+        f = self.columns.front
+        I0_front = self.laser.intensity(pts[f], t)
+        if not I0_front.any():
+            return None, 0.0, None
+        a_front = laser.mixed(self.material, rho[f], T[f], "absorptance")
+        if self.laser.mode == "surface":
+            pos = self._cons_pos[f]
+            slot, cos = self.boundary.beam_slot(f)
+            ok = (pos >= 0) & (cos > 0)
+            extra = np.zeros((self.cons_ids.size, self.dim))
+            q = a_front * I0_front * cos
+            extra[pos[ok], slot[ok]] = q[ok]
+            P = float(np.sum(q[ok] * self.boundary.area[f[ok], slot[ok]]))
+            return extra, P, None
+        absorbed = np.zeros(pts.shape[0])
+        absorbed[f] = a_front * I0_front
+        front_of = self.columns.front_of_particle()
+        alive = self.alive
+        absorbed[alive] = absorbed[front_of[alive]]
+        mu = laser.mixed(self.material, rho, T, "extinction")
+        q_vol = np.where(alive, laser.beer_lambert(self.columns, mu, absorbed), 0.0)
+        return None, float(np.sum(self.box.volumes * q_vol)), q_vol
 
     def step(self, dt: float):
         m = self.material
@@ -208,11 +280,89 @@ class Simulation:
         self.E_in += dt * P[0]
         self.E_lost += dt * P[1]
         self.E_gas += dt * P[2]
+        self.E_laser += dt * P[3]
+        if self.case.ablation is not None:
+            self.ablate()
         self._check_finite()
+
+    # -- ablation (§6) -------------------------------------------------------------------------
+    def ablate(self) -> int:
+        """Remove the surface particles that meet the ablation criterion (repeatedly, since a
+        removal exposes new ones); returns how many were removed."""
+        spec = self.case.ablation
+        m = self.material
+        vol = self.box.volumes
+        total = 0
+        detached = np.zeros(0, dtype=np.int64)
+        for _ in range(1000):
+            rho = self.rho
+            eligible = self.alive & self.surface
+            cand = ablation.candidates(self.T, m.tau(rho), eligible, spec)
+            if spec.latent_heat > 0:
+                hot = np.flatnonzero(cand & (self.T > spec.temperature))
+                cp = m.cp(self.T[hot], rho[hot])
+                self.e_abl[hot] += rho[hot] * cp * (self.T[hot] - spec.temperature)
+                self.T[hot] = spec.temperature
+                cand &= self.e_abl >= rho * spec.latent_heat
+            ids = np.union1d(np.flatnonzero(cand), detached).astype(np.int64)
+            if ids.size == 0:
+                break
+            total += ids.size
+            hh = m.enthalpy(self.T[ids], rho[ids])
+            self.E_removed += float(np.sum(vol[ids] * (rho[ids] * hh + self.e_abl[ids])))
+            self.M_removed += float(np.sum(vol[ids] * rho[ids]))
+            self.M_removed_pyro += float(np.sum(vol[ids] * (m.virgin.density - rho[ids])))
+            detached = self._remove(ids)
+        return total
+
+    def _remove(self, ids: np.ndarray) -> np.ndarray:
+        """Take particles out; expose their neighbours; returns particles left without a
+        solvable Taylor system (detached debris, removed next)."""
+        b = self.box
+        self.alive[ids] = False
+        self.e_abl[ids] = 0.0
+        if self.rebuild == "local":
+            affected = self.op.remove(ids, check=False)
+            self.grad_op.remove(ids, check=False)
+        else:
+            affected = np.flatnonzero(self.alive)
+        exposed = ablation.exposed_by(b.points, ids, np.asarray(affected, dtype=np.int64),
+                                      float(b.spacing.min()))
+        exposed = exposed[~self.boundary.dirichlet[exposed]]
+        if exposed.size:
+            normals = ablation.indicator_normals(b.points, b.volumes, self.alive, exposed, self.h,
+                                                 self.case.geometry.kernel)
+            self.boundary.expose(exposed, normals, b.spacing)
+            self.surface[exposed] = True
+        self.columns.set_alive(self.alive)
+        if self.rebuild == "local":
+            if exposed.size:
+                c = self.boundary.constraints()
+                sel = np.isin(c.ids, exposed)
+                self.op.set_constraints(operators.Constraints(c.ids[sel], c.counts[sel], c.directions[sel]),
+                                        check=False)
+            self._refresh_constraints()
+        else:
+            self._build_operators_unchecked()
+        status = self.op._core.status()
+        live = np.flatnonzero(self.alive)
+        bad = live[(status[live] != 0) | ~(self.op.condition_numbers[live] <= self.op.cond_limit)]
+        return bad.astype(np.int64)
+
+    def _build_operators_unchecked(self):
+        b = self.box
+        g = self.case.geometry
+        dead = np.flatnonzero(~self.alive)
+        self.op = operators.build(b.points, b.volumes, self.h, g.kernel,
+                                  constraints=self.boundary.constraints(self.alive), removed=dead,
+                                  check=False)
+        self.grad_op = operators.build(b.points, b.volumes, self.h, g.kernel, gradient_only=True,
+                                       removed=dead, check=False)
+        self._refresh_constraints()
 
     def _check_finite(self):
         T = self.T
-        bad = ~np.isfinite(T) | (T <= 0.0) | (T > 1.0e5)
+        bad = self.alive & (~np.isfinite(T) | (T <= 0.0) | (T > 1.0e5))
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             lim = self.stability.dt_max if self.stability else float("nan")
@@ -222,22 +372,42 @@ class Simulation:
                 f"Likely cause: time.dt = {self.case.time.dt:g} s against a stable limit of "
                 f"{lim:.4g} s, or properties evaluated beyond their tables.")
 
+    def ablation_depths(self) -> tuple[float, float]:
+        """(deepest recession of a column front below the original front, that of the centre
+        column); an emptied column counts its full depth."""
+        cols = self.columns
+        full = float(self.box.lengths[-1])
+        zf = self.box.points[cols.front, -1] - self.z_front0
+        deepest = full if cols.empty_columns else float(zf.max(initial=0.0))
+        here = cols.column_of[cols.front] == self.centre_column
+        centre = float(zf[here][0]) if here.any() else full
+        return deepest, centre
+
+    def history(self) -> dict:
+        """The current history row as {column: value}."""
+        return dict(zip(HISTORY_COLUMNS, self.history_row()))
+
     def history_row(self) -> list:
-        cp = self.centre_particle
+        a = self.alive
         tau = self.material.tau(self.rho)
         stored = self.stored_energy() - self.E0
         if self.boundary.has_dirichlet:
             err = ""  # the heat through a prescribed-temperature face is not prescribed
         else:
             net = self.E_in - self.E_lost - self.E_gas
-            scale = max(abs(self.E_in), abs(stored), abs(self.E_lost) + abs(self.E_gas), 1e-300)
-            err = (stored - net) / scale
-        mdot = self._mdot[self.columns.front[self.columns.column_of[self.columns.front] ==
-                                             self.columns.column_of[cp]][0]] if self.D is not None else 0.0
-        return [self.t, float(self.T.max()), self.mass_loss(),
-                self.columns.crossing_depth(tau, cp, 0.02, self.z_front0),
-                self.columns.crossing_depth(tau, cp, 0.98, self.z_front0),
-                float(mdot), self.E_in, self.E_lost, self.E_gas, stored, err]
+            scale = max(abs(self.E_in), abs(stored) + abs(self.E_removed),
+                        abs(self.E_lost) + abs(self.E_gas), 1e-300)
+            err = (stored + self.E_removed - net) / scale
+        deepest, centre = self.ablation_depths()
+        cols = self.columns
+        here = cols.front[cols.column_of[cols.front] == self.centre_column]
+        mdot = float(self._mdot[here[0]]) if here.size else 0.0
+        full = float(self.box.lengths[-1])
+        return [self.t, float(self.T[a].max()), self.mass_loss(),
+                cols.crossing_depth(tau, self.centre_column, 0.02, self.z_front0, full),
+                cols.crossing_depth(tau, self.centre_column, 0.98, self.z_front0, full),
+                mdot, deepest, centre, self.M_removed, self.E_laser, self.E_in, self.E_lost,
+                self.E_gas, self.E_removed, stored, err]
 
     # -- stability of the explicit scheme (§7-§8) ----------------------------------------------
     def conduction_matrix(self, K: np.ndarray, rho_cp: float, h_lin: np.ndarray | None = None) -> sp.csr_matrix:
@@ -253,27 +423,28 @@ class Simulation:
         row_coef = np.zeros((n, w.shape[1]))
         row_coef[:, d:] = coefK
         diag = np.zeros(n)
-        cons = self.boundary.constraints
+        cons = self.boundary.constraints(self.alive)
         if cons.ids.size:
             if h_lin is None:
-                h_lin = self.boundary.slot_hc
+                h_lin = self.boundary.slot_params(np.arange(n))[2]
             for c in range(1, d + 1):
                 sel = cons.counts == c
                 if not sel.any():
                     continue
                 i = cons.ids[sel]
                 nK = np.einsum("mka,ab->mkb", cons.directions[sel, :c], K)
+                hl = h_lin[i, :c]
                 Cg = self.CW[i, :c, :d]
                 M = np.einsum("mkb,mlb->mkl", nK, Cg)
                 e = self.CW[i, :c, d:] @ coefK  # conduction per unit gamma_l
                 Minv_T_e = np.linalg.solve(np.transpose(M, (0, 2, 1)), e[..., None])[..., 0]
                 u = np.einsum("mkb,mk->mb", nK, Minv_T_e)  # gamma = -M^-1 (nK G0 + h T_i)
                 row_coef[i, :d] = -u
-                diag[i] = -np.einsum("mk,mk->m", Minv_T_e, h_lin[sel, :c])
+                diag[i] = -np.einsum("mk,mk->m", Minv_T_e, hl)
         rows = np.repeat(np.arange(n), np.diff(indptr))
         vals = np.einsum("kq,kq->k", w, row_coef[rows])
         A = sp.csr_matrix((vals, idx, indptr), shape=(n, n)) + sp.diags(diag)
-        keep = np.flatnonzero(~self.boundary.dirichlet)
+        keep = np.flatnonzero(~self.boundary.dirichlet & self.alive)
         return (A[keep][:, keep] / rho_cp).tocsr()
 
     def check_time_step(self, force: bool) -> StabilityReport:
@@ -292,8 +463,8 @@ class Simulation:
         K = self.material.conductivity_tensor(kp[None], self.dim)[0]
         rho_cp = phase.density * float(phase.cp(np.array([T_at]))[0])
         # radiation linearised at the hottest temperature assumed
-        h_lin = self.boundary.slot_hc + np.where(self.boundary.slot_rad,
-                                                 4 * SIGMA_SB * max(T_hi, T_lo) ** 3, 0.0)
+        _, _, hc, _, rad = self.boundary.slot_params(np.arange(self.box.size))
+        h_lin = hc + np.where(rad, 4 * SIGMA_SB * max(T_hi, T_lo) ** 3, 0.0)
         A = self.conduction_matrix(K, rho_cp, h_lin)
         pure_neumann = not self.boundary.has_dirichlet and not np.any(h_lin > 0)
         self.stability_matrix = A  # kept for inspection (tests compare with dense eigenvalues)
@@ -349,7 +520,8 @@ def read_csv(path) -> dict[str, np.ndarray]:
 
 
 def _fmt(x) -> str:
-    return "" if x == "" else repr(float(x))
+    """A CSV cell: empty for "" and NaN (an ablated probe, an undefined balance)."""
+    return "" if (isinstance(x, str) or not np.isfinite(x)) else repr(float(x))
 
 
 def prepare_output(case: Case, out: str | os.PathLike | None, overwrite: bool) -> Path:

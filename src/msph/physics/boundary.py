@@ -12,6 +12,11 @@ with grad T_i = G0_i + sum_l C_il gamma_l (G0: the neighbour part, C: the constr
 of the operator). For isotropic K this is gamma_k = q_k / k; with anisotropy the tangential
 derivatives enter and a c x c system per particle is solved (vectorised). Nonlinear losses use
 the particle's current T (explicit).
+
+Surfaces exposed by ablation (§6) take the front face's condition, with the normal
+``n_i = -m_i/|m_i|``, ``m_i = sum_j (x_j - x_i) W_ij V_j`` (see :mod:`msph.physics.ablation`).
+All per-particle data are dense arrays indexed by particle id, so exposing a particle is an
+assignment.
 """
 
 from __future__ import annotations
@@ -29,57 +34,88 @@ class Boundary:
         self.box = box
         d = box.dim
         n = box.size
+        self.dim = d
         self.faces = faces
-        dirichlet_faces = [f for f, bc in faces.items() if bc.type == "temperature"]
+        self.face_list = list(box.faces)
         self.dirichlet = np.zeros(n, dtype=bool)
         self.dirichlet_groups = []  # (ids, Property of t)
-        claimed = np.zeros(n, dtype=bool)
-        for f in dirichlet_faces:
-            ids = np.flatnonzero(box.on_face(f) & ~claimed)
-            claimed[ids] = True
-            self.dirichlet[ids] = True
-            self.dirichlet_groups.append((ids, Property(faces[f].temperature, f"boundary {f}")))
-        # constraints: one slot per non-Dirichlet face of each non-Dirichlet boundary particle
-        cons_ids = np.flatnonzero(box.boundary & ~self.dirichlet)
-        counts = np.zeros(cons_ids.size, dtype=np.int8)
-        dirs = np.zeros((cons_ids.size, d, d))
-        slot_face = -np.ones((cons_ids.size, d), dtype=np.int64)
-        area = np.zeros((cons_ids.size, d))
-        self.face_list = list(box.faces)
+        for f in self.face_list:
+            if faces[f].type == "temperature":
+                ids = np.flatnonzero(box.on_face(f) & ~self.dirichlet)
+                self.dirichlet[ids] = True
+                self.dirichlet_groups.append((ids, Property(faces[f].temperature, f"boundary {f}")))
+        self.has_dirichlet = bool(self.dirichlet.any())
+        # dense per-particle constraint slots
+        self.counts = np.zeros(n, dtype=np.int8)
+        self.dirs = np.zeros((n, d, d))
+        self.slot_face = -np.ones((n, d), dtype=np.int64)
+        self.area = np.zeros((n, d))
         for fi, f in enumerate(self.face_list):
             if faces[f].type == "temperature":
                 continue
-            on = box.on_face(f)[cons_ids]
-            axis = fi // 2
-            dirs[on, counts[on]] = box.outward_normal(f)
-            slot_face[on, counts[on]] = fi
-            # face area represented by the particle: its volume / (half spacing normal to the face)
-            area[on, counts[on]] = box.volumes[cons_ids[on]] / (0.5 * box.spacing[axis])
-            counts[on] += 1
-        keep = counts > 0
-        self.constraints = Constraints(cons_ids[keep].astype(np.int32), counts[keep], dirs[keep])
-        self.slot_face = slot_face[keep]
-        self.area = area[keep]
+            on = np.flatnonzero(box.on_face(f) & ~self.dirichlet)
+            c = self.counts[on]
+            self.dirs[on, c] = box.outward_normal(f)
+            self.slot_face[on, c] = fi
+            # face area represented by the particle: its volume / (half the spacing across the face)
+            self.area[on, c] = box.volumes[on] / (0.5 * box.spacing[fi // 2])
+            self.counts[on] += 1
+        # per-face parameters; the extra last entry is "a surface exposed by ablation", which
+        # takes the front face's condition
+        self.ablated_face = len(self.face_list)
+        front = faces.get("z-", FaceBC())
+        params = [faces[f] for f in self.face_list] + [front]
+        self._hc = np.array([bc.h_conv if bc.type == "flux" else 0.0 for bc in params])
+        self._Tinf = np.array([bc.T_inf if bc.type == "flux" and bc.T_inf is not None else T_initial
+                               for bc in params])
+        self._rad = np.array([bc.type == "flux" and bc.radiation for bc in params])
+        self._flux = [Property(bc.flux if bc.type == "flux" else 0.0, "flux") for bc in params]
         self.T_initial = T_initial
-        # per-face parameters, broadcast to slots
-        nf = len(self.face_list)
-        self._hc = np.zeros(nf)
-        self._Tinf = np.full(nf, T_initial)
-        self._rad = np.zeros(nf, dtype=bool)
-        self._flux = [Property(0.0)] * nf
-        for fi, f in enumerate(self.face_list):
-            bc = faces[f]
-            if bc.type == "flux":
-                self._hc[fi] = bc.h_conv
-                self._Tinf[fi] = bc.T_inf if bc.T_inf is not None else T_initial
-                self._rad[fi] = bc.radiation
-                self._flux[fi] = Property(bc.flux, f"boundary {f} flux")
-        self.active = self.slot_face >= 0
-        sf = np.where(self.active, self.slot_face, 0)
-        self.slot_hc = np.where(self.active, self._hc[sf], 0.0)
-        self.slot_Tinf = self._Tinf[sf]
-        self.slot_rad = self.active & self._rad[sf]
-        self.has_dirichlet = bool(self.dirichlet.any())
+
+    # -- the constraint set --------------------------------------------------------------------
+    def constraints(self, alive=None) -> Constraints:
+        sel = self.counts > 0
+        if alive is not None:
+            sel &= alive
+        ids = np.flatnonzero(sel).astype(np.int32)
+        return Constraints(ids, self.counts[ids], self.dirs[ids])
+
+    def expose(self, ids: np.ndarray, normals: np.ndarray, spacing: np.ndarray) -> np.ndarray:
+        """Make particles surfaces exposed by ablation: slot 0 the outward normal, then each
+        box face they lie on (other than the front) whose normal is independent enough.
+        Returns the ids whose constraints changed."""
+        box = self.box
+        d = self.dim
+        for k, i in enumerate(ids):
+            n = normals[k]
+            dirs = [n]
+            faces = [self.ablated_face]
+            for fi, f in enumerate(self.face_list):
+                if f == "z-" or not box.on_face(f)[i] or self.faces[f].type == "temperature":
+                    continue
+                m = box.outward_normal(f)
+                if abs(float(m @ n)) < 0.8 and len(dirs) < d:
+                    dirs.append(m)
+                    faces.append(fi)
+            self.counts[i] = len(dirs)
+            self.dirs[i] = 0.0
+            self.slot_face[i] = -1
+            self.area[i] = 0.0
+            for s, (m, fi) in enumerate(zip(dirs, faces)):
+                self.dirs[i, s] = m
+                self.slot_face[i, s] = fi
+                axis = int(np.argmax(np.abs(m)))
+                self.area[i, s] = box.volumes[i] / spacing[axis]
+        return np.asarray(ids, dtype=np.int32)
+
+    def beam_slot(self, ids: np.ndarray):
+        """For each particle, the slot whose normal faces the beam (most negative z
+        component) and that cosine -n_z (0 if none faces it)."""
+        nz = self.dirs[ids, :, -1]
+        nz = np.where(np.arange(self.dim)[None, :] < self.counts[ids, None], nz, np.inf)
+        slot = np.argmin(nz, axis=1)
+        cos = -nz[np.arange(ids.size), slot]
+        return slot, np.where(np.isfinite(cos) & (cos > 0), cos, 0.0)
 
     # -- values --------------------------------------------------------------------------------
     def dirichlet_values(self, t: float, T: np.ndarray) -> None:
@@ -91,48 +127,56 @@ class Boundary:
         vals = [float(np.max(p.v)) for _, p in self.dirichlet_groups]
         return max(vals) if vals else -np.inf
 
-    def slot_fluxes(self, t: float, T: np.ndarray, emissivity: np.ndarray, extra_in=None):
-        """(q_net, q_in, q_loss) per constraint slot (m, d), W/m^2; ``extra_in`` (m, d) adds an
-        absorbed flux (the laser's surface mode)."""
-        ids = self.constraints.ids
-        qin = np.zeros(self.active.shape)
+    def slot_params(self, ids):
+        sf = self.slot_face[ids]
+        active = sf >= 0
+        sfi = np.where(active, sf, 0)
+        hc = np.where(active, self._hc[sfi], 0.0)
+        return active, sfi, hc, self._Tinf[sfi], active & self._rad[sfi]
+
+    def has_radiation(self) -> bool:
+        return bool(self._rad.any())
+
+    def slot_fluxes(self, t: float, T: np.ndarray, emissivity: np.ndarray, ids: np.ndarray,
+                    extra_in=None):
+        """(q_net, q_in, q_loss) per constraint slot (m, d) of the particles ``ids``, W/m^2;
+        ``extra_in`` (m, d) adds an absorbed flux (the laser in surface mode)."""
+        active, sfi, hc, Tinf, rad = self.slot_params(ids)
+        qin = np.zeros(active.shape)
         for fi, prop in enumerate(self._flux):
-            on = self.slot_face == fi
-            if on.any():
-                qin = np.where(on, prop(np.float64(t)), qin)
+            if prop.is_constant and prop.v == 0.0:
+                continue
+            qin = np.where(sfi == fi, prop(np.float64(t)), qin)
         if extra_in is not None:
             qin = qin + extra_in
         Ti = T[ids][:, None]
-        conv = self.slot_hc * (Ti - self.slot_Tinf)
-        rad = np.where(self.slot_rad, emissivity[ids][:, None] * SIGMA_SB * (Ti**4 - self.slot_Tinf**4), 0.0)
-        qin = np.where(self.active, qin, 0.0)
-        loss = np.where(self.active, conv + rad, 0.0)
+        loss = hc * (Ti - Tinf)
+        if rad.any():
+            loss = loss + np.where(rad, emissivity[ids][:, None] * SIGMA_SB * (Ti**4 - Tinf**4), 0.0)
+        qin = np.where(active, qin, 0.0)
+        loss = np.where(active, loss, 0.0)
         return qin - loss, qin, loss
 
-    def solve_gamma(self, D0: np.ndarray, CW: np.ndarray, K: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Prescribed normal derivatives gamma (N, d) from (K grad T).n_k = q_k.
-
-        D0 (N, ncomp): derivatives with gamma = 0; CW (N, d, ncomp): constraint weights;
-        K (N, d, d); q (m, d) per slot."""
-        ids = self.constraints.ids
-        counts = self.constraints.counts
-        d = K.shape[1]
-        gamma = np.zeros((D0.shape[0], d))
-        normals = self.constraints.directions
+    def solve_gamma(self, D0: np.ndarray, CW: np.ndarray, K: np.ndarray, q: np.ndarray,
+                    ids: np.ndarray) -> np.ndarray:
+        """Prescribed normal derivatives gamma (m, d) of the particles ``ids`` from
+        (K grad T).n_k = q_k. D0 (N, ncomp): derivatives with gamma = 0; CW (N, d, ncomp):
+        constraint weights; K (N, d, d); q (m, d) per slot."""
+        d = self.dim
+        counts = self.counts[ids]
+        gamma = np.zeros((ids.size, d))
         for c in range(1, d + 1):
-            sel = counts == c
-            if not sel.any():
+            sel = np.flatnonzero(counts == c)
+            if sel.size == 0:
                 continue
             i = ids[sel]
-            Ki = K[i]
-            n = normals[sel, :c]  # (m, c, d)
-            nK = np.einsum("mka,mab->mkb", n, Ki)  # n_k . K
-            Cg = CW[i, :c, :d]  # (m, c, d): gradient weights of gamma_l
-            M = np.einsum("mkb,mlb->mkl", nK, Cg)
+            nK = np.einsum("mka,mab->mkb", self.dirs[i, :c], K[i])  # n_k . K
+            M = np.einsum("mkb,mlb->mkl", nK, CW[i, :c, :d])
             rhs = q[sel, :c] - np.einsum("mkb,mb->mk", nK, D0[i, :d])
-            gamma[i, :c] = np.linalg.solve(M, rhs[..., None])[..., 0]
+            gamma[sel, :c] = np.linalg.solve(M, rhs[..., None])[..., 0]
         return gamma
 
-    def energy_rates(self, q_in: np.ndarray, q_loss: np.ndarray) -> tuple[float, float]:
-        """Heat entering and lost through the flux faces, W (per m or m^2 in 2-D/1-D)."""
-        return float((q_in * self.area).sum()), float((q_loss * self.area).sum())
+    def energy_rates(self, q_in: np.ndarray, q_loss: np.ndarray, ids: np.ndarray) -> tuple[float, float]:
+        """Heat entering and lost through the flux surfaces, W (per m or m^2 in 2-D/1-D)."""
+        a = self.area[ids]
+        return float((q_in * a).sum()), float((q_loss * a).sum())

@@ -35,6 +35,7 @@ class Columns:
         first = np.r_[True, c[1:] != c[:-1]]
         last = np.r_[c[1:] != c[:-1], True]
         self.front = o[first]  # first live particle of each non-empty column
+        self.empty_columns = self.count - self.front.size
         self.back = o[last]
         self._same = ~last[:-1]  # segment k joins o[k], o[k+1] of one column
         # index (into o) of the last particle of each particle's column
@@ -51,13 +52,30 @@ class Columns:
         out[o] = S - S[self._end_of]
         return out
 
-    def crossing_depth(self, values: np.ndarray, column_particle: int, level: float,
-                       z_front: float) -> float:
+    def integral_from_front(self, f: np.ndarray) -> np.ndarray:
+        """F_i = integral of f from the column's front (its first live particle) to z_i."""
+        total = self.integral_to_back(f)
+        return total[self.front_of_particle()] - total
+
+    def front_of_particle(self) -> np.ndarray:
+        """Id of the front particle of each live particle's column (-1 for dead particles)."""
+        out = -np.ones(self.z.size, dtype=np.int64)
+        o = self._o
+        c = self.column_of[o]
+        first = np.r_[True, c[1:] != c[:-1]]
+        start_idx = np.maximum.accumulate(np.where(first, np.arange(o.size), 0))
+        out[o] = o[start_idx]
+        return out
+
+    def crossing_depth(self, values: np.ndarray, column: int, level: float,
+                       z_front: float, empty_depth: float) -> float:
         """Depth below z_front where ``values`` first reaches ``level`` going from the front
-        of the column of ``column_particle`` into the body (linear interpolation); 0 if the
-        front value already reaches it, the column depth if none does."""
-        c = self.column_of[column_particle]
-        o = self._o[self.column_of[self._o] == c]
+        of column ``column`` into the body (linear interpolation); the depth of its front if
+        the front value already reaches it, the column's depth if none does, ``empty_depth``
+        if the column has been ablated away."""
+        o = self._o[self.column_of[self._o] == column]
+        if o.size == 0:
+            return float(empty_depth)
         v, z = values[o], self.z[o]
         k = np.flatnonzero(v >= level)
         if k.size == 0:

@@ -188,8 +188,10 @@ def from_spec(spec) -> Material:
             ks = (k, k, k)
         else:
             ks = tuple(Property(v, f"material.{which}.k_principal[{i}]") for i, v in enumerate(p.k_principal))
+        opt = {name: None if getattr(p, name) is None else Property(getattr(p, name), f"material.{which}.{name}")
+               for name in ("absorptance", "extinction")}
         return Phase(density=p.density, cp=Property(p.cp, f"material.{which}.cp"), h_ref=p.h_ref,
-                     k=ks, emissivity=Property(p.emissivity, f"material.{which}.emissivity"))
+                     k=ks, emissivity=Property(p.emissivity, f"material.{which}.emissivity"), **opt)
 
     g = spec.gas
     if g.h is not None:
