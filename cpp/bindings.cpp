@@ -109,6 +109,16 @@ NB_MODULE(_core, m) {
         nb::gil_scoped_release release;
         op.reassemble(ids.data(), ids.shape(0));
       })
+      .def("set_volumes",
+           [](MsphOperator& op, In1<std::int32_t> ids, In1<double> vols) {
+             if (ids.shape(0) != vols.shape(0)) throw std::invalid_argument("ids and volumes differ in length");
+             std::vector<std::int32_t> affected;
+             {
+               nb::gil_scoped_release release;
+               affected = op.set_volumes(ids.data(), vols.data(), ids.shape(0));
+             }
+             return to_numpy(affected);
+           })
       .def("remove",
            [](MsphOperator& op, In1<std::int32_t> ids) {
              std::vector<std::int32_t> affected;

@@ -174,6 +174,26 @@ void MsphOperator::reassemble(const std::int32_t* ids, std::int64_t m) {
   for (std::int64_t k = 0; k < m; ++k) assemble(ids[k]);
 }
 
+std::vector<std::int32_t> MsphOperator::set_volumes(const std::int32_t* ids, const double* volumes,
+                                                   std::int64_t m) {
+  if (row_start_.empty()) throw std::logic_error("build() first");
+  std::vector<std::int32_t> affected;
+  for (std::int64_t k = 0; k < m; ++k) {
+    const std::int32_t i = ids[k];
+    if (i < 0 || i >= n_) throw std::out_of_range("particle id out of range");
+    if (!(volumes[k] > 0.0) || !std::isfinite(volumes[k]))
+      throw std::invalid_argument("volumes must be positive and finite");
+    vol_[i] = volumes[k];
+    // symmetric relation: the particles that see i are i's own neighbours
+    for (std::int64_t s = row_start_[i]; s < row_start_[i] + row_len_[i]; ++s)
+      if (alive_[nbr_[s]]) affected.push_back(nbr_[s]);
+  }
+  std::sort(affected.begin(), affected.end());
+  affected.erase(std::unique(affected.begin(), affected.end()), affected.end());
+  reassemble(affected.data(), static_cast<std::int64_t>(affected.size()));
+  return affected;
+}
+
 std::vector<std::int32_t> MsphOperator::remove(const std::int32_t* ids, std::int64_t m) {
   if (row_start_.empty()) throw std::logic_error("build() first");
   for (std::int64_t k = 0; k < m; ++k)

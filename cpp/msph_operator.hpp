@@ -58,6 +58,10 @@ class MsphOperator {
   void build();
   // Re-assembles the listed particles (after a change of their constraints).
   void reassemble(const std::int32_t* ids, std::int64_t m);
+  // Changes particle volumes (a surface exposed by ablation keeps only the part of its cell
+  // inside the body) and re-assembles every live particle that has one of them as a
+  // neighbour (V_j enters B, eq. 11); returns those ids (sorted).
+  std::vector<std::int32_t> set_volumes(const std::int32_t* ids, const double* volumes, std::int64_t m);
   // Removes particles; recomputes the neighbour lists and weights of exactly the particles
   // whose neighbour set changed; returns those ids (sorted).
   std::vector<std::int32_t> remove(const std::int32_t* ids, std::int64_t m);

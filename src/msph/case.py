@@ -447,7 +447,8 @@ def format_errors(exc: ValidationError) -> list[str]:
                 for e in errs))
         shown = "" if isinstance(got, dict) or "missing" in types or "got" in msg else f" (got {got!r})"
         for part in msg.split("\n"):
-            lines.append(f"{path}: {part}{shown if part == msg else ''}")
+            named = path == "(top level)" and ":" in part and " " not in part.split(":", 1)[0]
+            lines.append(part if named else f"{path}: {part}{shown if part == msg else ''}")
     return lines
 
 

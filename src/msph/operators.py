@@ -221,6 +221,24 @@ class Operator:
             self.check(affected)
         return affected
 
+    def set_volumes(self, ids, volumes, check: bool = True) -> np.ndarray:
+        """Change particle volumes and re-assemble every particle that has one of them as a
+        neighbour (V_j enters eq. 11); returns those ids."""
+        ids_a = np.asarray(ids, dtype=np.int32).ravel()
+        vols = np.ascontiguousarray(volumes, dtype=np.float64).ravel()
+        if ids_a.size != vols.size:
+            raise ValueError("set_volumes: ids and volumes differ in length")
+        if ids_a.size and (ids_a.min() < 0 or ids_a.max() >= self.size):
+            raise ValueError(f"set_volumes: particle id out of range [0, {self.size})")
+        if not (np.isfinite(vols).all() and (vols > 0).all()):
+            raise ValueError("set_volumes: volumes must be positive and finite")
+        affected = self._core.set_volumes(ids_a, vols)
+        self.volumes = self.volumes.copy()
+        self.volumes[ids_a] = vols
+        if check:
+            self.check(affected)
+        return affected
+
     def set_constraints(self, constraints: Constraints, check: bool = True) -> None:
         """Change the constraint directions of some particles and re-assemble only those."""
         self._core.set_constraints(constraints.ids, constraints.counts, constraints.directions)

@@ -81,6 +81,7 @@ class Simulation:
         self.boundary = Boundary(b, case.face_conditions(), case.initial_temperature)
         self.h = g.h_over_dx * float(np.max(b.spacing))
         self.alive = np.ones(n, dtype=bool)
+        self.vol = b.volumes.copy()  # surfaces exposed by ablation keep part of their cell
         self._build_operators()
         self.columns = Columns(b.points, b.spacing[:-1])
         self.axes = {1: [2], 2: [0, 2], 3: [0, 1, 2]}[self.dim]
@@ -102,7 +103,9 @@ class Simulation:
         self.T = np.full(n, case.initial_temperature)
         self.boundary.dirichlet_values(0.0, self.T)
         self.chi = np.zeros((len(self.material.reactions), n))
-        self.e_abl = np.zeros(n)  # energy accumulated above T_abl (latent heat), J/m^3
+        self.e_abl = np.zeros(n)  # energy received by an ablation front (latent heat), J/m^3
+        self.front_clamped = np.zeros(n, dtype=bool)  # ablation fronts held at T_abl
+        self._e_rate = np.zeros(n)
         self.t = 0.0
         self.step_index = 0
         self.E_in = self.E_lost = self.E_gas = self.E_laser = self.E_removed = 0.0
@@ -113,15 +116,15 @@ class Simulation:
         self.E0 = self.stored_energy()
         self._probe_setup()
 
-    def _build_operators(self):
+    def _build_operators(self, check: bool = True):
         b = self.box
         g = self.case.geometry
         dead = np.flatnonzero(~self.alive)
-        self.op = operators.build(b.points, b.volumes, self.h, g.kernel,
+        self.op = operators.build(b.points, self.vol, self.h, g.kernel,
                                   constraints=self.boundary.constraints(self.alive),
-                                  removed=dead if dead.size else None)
-        self.grad_op = operators.build(b.points, b.volumes, self.h, g.kernel, gradient_only=True,
-                                       removed=dead if dead.size else None)
+                                  removed=dead if dead.size else None, check=check)
+        self.grad_op = operators.build(b.points, self.vol, self.h, g.kernel, gradient_only=True,
+                                       removed=dead if dead.size else None, check=check)
         self._refresh_constraints()
 
     def _refresh_constraints(self):
@@ -140,12 +143,12 @@ class Simulation:
         rho = self.rho
         a = self.alive
         e = rho[a] * self.material.enthalpy(self.T[a], rho[a]) + self.e_abl[a]
-        return float(np.sum(self.box.volumes[a] * e))
+        return float(np.sum(self.vol[a] * e))
 
     def mass_loss(self) -> float:
         """Mass turned into pyrolysis gas, removed particles included."""
         a = self.alive
-        return float(np.sum(self.box.volumes[a] * (self.material.virgin.density - self.rho[a]))) + self.M_removed_pyro
+        return float(np.sum(self.vol[a] * (self.material.virgin.density - self.rho[a]))) + self.M_removed_pyro
 
     def _probe_setup(self):
         names = list(self.case.probes)
@@ -216,6 +219,20 @@ class Simulation:
             q += q_vol
         dTdt = q / (rho * cp)
         dTdt[self.boundary.dirichlet | ~alive] = 0.0
+        self._e_rate = np.zeros_like(T)
+        fronts = np.flatnonzero(self.front_clamped & alive)
+        if fronts.size:  # Stefan condition of the ablation fronts (see ablate)
+            dTdt[fronts] = 0.0
+            gfree = self.grad_op.gradient(T)[fronts]
+            pos = self._cons_pos[fronts]
+            ok = pos >= 0
+            f, pz = fronts[ok], pos[ok]
+            n = self.boundary.dirs[f]  # (m, d, d) outward normals per slot
+            Kg = np.einsum("mab,mb->ma", K[f], gfree[ok])
+            conducted = np.einsum("mka,ma->mk", n, Kg)  # (K grad T).n per slot, into the body
+            active = np.arange(d)[None, :] < self.boundary.counts[f][:, None]
+            net = np.where(active, (q_net[pz] - conducted) * self.boundary.area[f], 0.0).sum(axis=1)
+            self._e_rate[f] = net / self.vol[f]
         P_in, P_loss = self.boundary.energy_rates(q_in, q_loss, ids)
         f = self.columns.front
         P_gas = float(np.sum(mdot[f] * h_g[f] * self.lateral_area[f]))
@@ -251,7 +268,7 @@ class Simulation:
         absorbed[alive] = absorbed[front_of[alive]]
         mu = laser.mixed(self.material, rho, T, "extinction")
         q_vol = np.where(alive, laser.beer_lambert(self.columns, mu, absorbed), 0.0)
-        return None, float(np.sum(self.box.volumes * q_vol)), q_vol
+        return None, float(np.sum(self.vol * q_vol)), q_vol
 
     def step(self, dt: float):
         m = self.material
@@ -262,16 +279,19 @@ class Simulation:
             rdot = (m.density(chi1) - rho0) / dt
             k1, P = self.rates(self.T, rho0, rdot, t)
             self.T = self.T + dt * k1
+            self.e_abl += dt * self._e_rate
             self.chi = chi1
         else:  # Heun (RK2)
             chi1 = m.advance(self.chi, self.T, dt)
             rho1 = m.density(chi1)
             k1, P1 = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
+            e1 = self._e_rate
             T1 = self.T + dt * k1
             self.boundary.dirichlet_values(t + dt, T1)
             chi2 = m.advance(self.chi, T1, dt)
             k2, P2 = self.rates(T1, rho1, (m.density(chi2) - rho0) / dt, t + dt)
             self.T = self.T + 0.5 * dt * (k1 + k2)
+            self.e_abl += 0.5 * dt * (e1 + self._e_rate)
             self.chi = 0.5 * (chi1 + chi2)
             P = 0.5 * (P1 + P2)
         self.t = t + dt
@@ -288,77 +308,106 @@ class Simulation:
     # -- ablation (§6) -------------------------------------------------------------------------
     def ablate(self) -> int:
         """Remove the surface particles that meet the ablation criterion (repeatedly, since a
-        removal exposes new ones); returns how many were removed."""
+        removal exposes new ones); returns how many were removed.
+
+        A surface particle that reaches T_abl (with tau <= tau_max if set) becomes an
+        ablation front: its temperature is held at T_abl, it acts on its neighbours like a
+        prescribed-temperature particle, and the energy it receives -- the surface flux minus
+        the heat conducted into the body, (K grad T).n from the gradient-only operator (a
+        Stefan condition) -- accumulates in e_abl (J/m^3). It leaves once e_abl has paid for
+        everything that leaves with it: the latent heat L of its own cell, and the heating to
+        T_abl plus L of the outer half cells of the lattice neighbours it exposes (a
+        node-centred surface particle owns half a cell, so each removal moves the surface by
+        a whole spacing). Removing at the bare T >= T_abl would take those half cells away
+        unpaid: the recession would be too fast by O(dx)."""
         spec = self.case.ablation
         m = self.material
-        vol = self.box.volumes
+        vol = self.vol
+        L = spec.latent_heat
+        shape = self.box.shape
         total = 0
         detached = np.zeros(0, dtype=np.int64)
         for _ in range(1000):
             rho = self.rho
             eligible = self.alive & self.surface
             cand = ablation.candidates(self.T, m.tau(rho), eligible, spec)
-            if spec.latent_heat > 0:
-                hot = np.flatnonzero(cand & (self.T > spec.temperature))
-                cp = m.cp(self.T[hot], rho[hot])
-                self.e_abl[hot] += rho[hot] * cp * (self.T[hot] - spec.temperature)
-                self.T[hot] = spec.temperature
-                cand &= self.e_abl >= rho * spec.latent_heat
-            ids = np.union1d(np.flatnonzero(cand), detached).astype(np.int64)
+            new = np.flatnonzero(cand & ~self.front_clamped)
+            # the enthalpy above T_abl opens the front's energy account
+            cp = m.cp(self.T[new], rho[new])
+            self.e_abl[new] += rho[new] * cp * (self.T[new] - spec.temperature)
+            self.T[new] = spec.temperature
+            self.front_clamped[new] = True
+            # a front that lost its energy (the laser went off) is solid again
+            back = np.flatnonzero(self.front_clamped & self.alive & (self.e_abl < 0))
+            if back.size:
+                cpb = m.cp(self.T[back], rho[back])
+                self.T[back] += self.e_abl[back] / (rho[back] * cpb)
+                self.e_abl[back] = 0.0
+                self.front_clamped[back] = False
+            fid = np.flatnonzero(self.front_clamped & self.alive)
+            need = vol[fid] * rho[fid] * L
+            for _a, _s, p, valid in ablation.lattice_neighbours(shape, fid):
+                ok = valid & self.alive[p] & ~self.boundary.dirichlet[p] & ~self.front_clamped[p]
+                q = p[ok]
+                if q.size:
+                    h_abl = m.enthalpy(np.full(q.size, spec.temperature), rho[q])
+                    need[ok] += 0.5 * vol[q] * rho[q] * (h_abl - m.enthalpy(self.T[q], rho[q]) + L)
+            ready = fid[self.e_abl[fid] * vol[fid] >= need]
+            ids = np.union1d(ready, detached).astype(np.int64)
             if ids.size == 0:
                 break
             total += ids.size
-            hh = m.enthalpy(self.T[ids], rho[ids])
-            self.E_removed += float(np.sum(vol[ids] * (rho[ids] * hh + self.e_abl[ids])))
-            self.M_removed += float(np.sum(vol[ids] * rho[ids]))
-            self.M_removed_pyro += float(np.sum(vol[ids] * (m.virgin.density - rho[ids])))
+            self._book_removed(ids, vol[ids])
+            self.front_clamped[ids] = False
             detached = self._remove(ids)
         return total
 
+    def _book_removed(self, ids, volume):
+        m = self.material
+        rho = self.rho[ids]
+        e = rho * m.enthalpy(self.T[ids], rho) + self.e_abl[ids]  # J/m^3
+        self.E_removed += float(np.sum(volume * e))
+        self.M_removed += float(np.sum(volume * rho))
+        self.M_removed_pyro += float(np.sum(volume * (m.virgin.density - rho)))
+
     def _remove(self, ids: np.ndarray) -> np.ndarray:
-        """Take particles out; expose their neighbours; returns particles left without a
-        solvable Taylor system (detached debris, removed next)."""
+        """Take particles out; expose their lattice neighbours (constraints, normals, the part
+        of their cell left); returns particles left without a solvable Taylor system
+        (detached debris, removed next)."""
         b = self.box
         self.alive[ids] = False
         self.e_abl[ids] = 0.0
-        if self.rebuild == "local":
-            affected = self.op.remove(ids, check=False)
-            self.grad_op.remove(ids, check=False)
-        else:
-            affected = np.flatnonzero(self.alive)
-        exposed = ablation.exposed_by(b.points, ids, np.asarray(affected, dtype=np.int64),
-                                      float(b.spacing.min()))
+        exposed = ablation.exposed_by(b.shape, self.alive, ids)
         exposed = exposed[~self.boundary.dirichlet[exposed]]
         if exposed.size:
-            normals = ablation.indicator_normals(b.points, b.volumes, self.alive, exposed, self.h,
+            new_vol = ablation.surface_volumes(b.shape, self.alive, b.volumes, exposed)
+            shrink = self.vol[exposed] - new_vol
+            lost = shrink > 0
+            if lost.any():  # the part of the cell now outside the body leaves with the removal
+                self._book_removed(exposed[lost], shrink[lost])
+            self.vol[exposed] = new_vol
+            normals = ablation.indicator_normals(b.points, self.vol, self.alive, exposed, self.h,
                                                  self.case.geometry.kernel)
-            self.boundary.expose(exposed, normals, b.spacing)
+            self.boundary.expose(exposed, normals, b.spacing, self.vol)
             self.surface[exposed] = True
         self.columns.set_alive(self.alive)
         if self.rebuild == "local":
+            self.op.remove(ids, check=False)
+            self.grad_op.remove(ids, check=False)
             if exposed.size:
                 c = self.boundary.constraints()
                 sel = np.isin(c.ids, exposed)
                 self.op.set_constraints(operators.Constraints(c.ids[sel], c.counts[sel], c.directions[sel]),
                                         check=False)
+                self.op.set_volumes(exposed, self.vol[exposed], check=False)
+                self.grad_op.set_volumes(exposed, self.vol[exposed], check=False)
             self._refresh_constraints()
         else:
-            self._build_operators_unchecked()
+            self._build_operators(check=False)
         status = self.op._core.status()
         live = np.flatnonzero(self.alive)
         bad = live[(status[live] != 0) | ~(self.op.condition_numbers[live] <= self.op.cond_limit)]
         return bad.astype(np.int64)
-
-    def _build_operators_unchecked(self):
-        b = self.box
-        g = self.case.geometry
-        dead = np.flatnonzero(~self.alive)
-        self.op = operators.build(b.points, b.volumes, self.h, g.kernel,
-                                  constraints=self.boundary.constraints(self.alive), removed=dead,
-                                  check=False)
-        self.grad_op = operators.build(b.points, b.volumes, self.h, g.kernel, gradient_only=True,
-                                       removed=dead, check=False)
-        self._refresh_constraints()
 
     def _check_finite(self):
         T = self.T

@@ -6,9 +6,14 @@ A surface particle (on the front face, or exposed by earlier removals) is remove
   excess ``rho cp (T - T_abl)`` accumulates; it is removed when the accumulated energy
   reaches ``rho L``.
 A removed particle's enthalpy (and accumulated energy) is booked as "removed by ablation".
-The particles left within ~one spacing of a removed one become surface particles, with the
+The live lattice face-neighbours of a removed particle become surface particles, with the
 outward normal ``n_i = -m_i/|m_i|``, ``m_i = sum_j (x_j - x_i) W_ij V_j`` over their live
-neighbours (the kernel gradient of the particle indicator).
+neighbours (the kernel gradient of the particle indicator). Like the faces of the original
+box (node-centred lattice, trapezoidal volumes), a surface particle keeps only the part of its
+cell inside the body: its volume is halved once per side on which its lattice neighbour is
+gone, and the part that left is booked as removed. Without this the exposed particle would
+carry a full cell while its Taylor system, which holds the flux condition, heats it like half a
+cell: the energy ledger would not close and the recession would be too fast.
 """
 
 from __future__ import annotations
@@ -27,13 +32,31 @@ def candidates(T, tau, eligible, spec):
     return ok
 
 
-def exposed_by(points, removed_ids, affected_ids, spacing_min: float) -> np.ndarray:
-    """Among ``affected_ids``, those within 1.2 spacings of a removed particle."""
-    if removed_ids.size == 0 or affected_ids.size == 0:
-        return np.zeros(0, dtype=np.int64)
-    tree = cKDTree(points[removed_ids])
-    dist, _ = tree.query(points[affected_ids], k=1)
-    return affected_ids[dist < 1.2 * spacing_min]
+def lattice_neighbours(shape, ids: np.ndarray):
+    """Face neighbours on the box lattice: yields (axis, side, neighbour ids, valid mask)."""
+    idx = np.stack(np.unravel_index(ids, shape), axis=1)
+    for a in range(len(shape)):
+        for side in (-1, 1):
+            j = idx.copy()
+            j[:, a] += side
+            valid = (j[:, a] >= 0) & (j[:, a] < shape[a])
+            jj = np.where(valid[:, None], j, 0)
+            yield a, side, np.ravel_multi_index(tuple(jj.T), shape), valid
+
+
+def exposed_by(shape, alive: np.ndarray, removed: np.ndarray) -> np.ndarray:
+    """Live lattice face-neighbours of the removed particles (sorted, unique)."""
+    out = [nb[valid & alive[nb]] for _, _, nb, valid in lattice_neighbours(shape, removed)]
+    return np.unique(np.concatenate(out)) if out else np.zeros(0, dtype=np.int64)
+
+
+def surface_volumes(shape, alive: np.ndarray, box_volumes: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Volume of each particle's cell left inside the body: its box volume halved once per
+    side whose lattice neighbour has been removed."""
+    v = box_volumes[ids].copy()
+    for _, _, nb, valid in lattice_neighbours(shape, ids):
+        v[valid & ~alive[nb]] *= 0.5
+    return v
 
 
 def indicator_normals(points, volumes, alive, ids, h: float, kernel: str) -> np.ndarray:

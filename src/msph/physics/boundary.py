@@ -80,7 +80,8 @@ class Boundary:
         ids = np.flatnonzero(sel).astype(np.int32)
         return Constraints(ids, self.counts[ids], self.dirs[ids])
 
-    def expose(self, ids: np.ndarray, normals: np.ndarray, spacing: np.ndarray) -> np.ndarray:
+    def expose(self, ids: np.ndarray, normals: np.ndarray, spacing: np.ndarray,
+               volumes: np.ndarray) -> np.ndarray:
         """Make particles surfaces exposed by ablation: slot 0 the outward normal, then each
         box face they lie on (other than the front) whose normal is independent enough.
         Returns the ids whose constraints changed."""
@@ -105,7 +106,8 @@ class Boundary:
                 self.dirs[i, s] = m
                 self.slot_face[i, s] = fi
                 axis = int(np.argmax(np.abs(m)))
-                self.area[i, s] = box.volumes[i] / spacing[axis]
+                # area of the surface the particle represents: its (half) cell / half spacing
+                self.area[i, s] = volumes[i] / (0.5 * spacing[axis])
         return np.asarray(ids, dtype=np.int32)
 
     def beam_slot(self, ids: np.ndarray):

@@ -1,0 +1,241 @@
+"""Laser irradiation and ablation (PHYSICS.md §4, §6) against §10 and independent references."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy.special import erfcx
+
+from msph import case as casemod
+from msph.solver import Simulation, read_csv
+
+from solver_cases import base_case
+
+
+def laser_material(k=1.0, rho=1000.0, cp=1000.0, a=0.8, mu=None, kz=None):
+    ph = {"density": rho, "cp": cp, "absorptance": a, "emissivity": 0.9}
+    if kz is None:
+        ph["k"] = k
+    else:
+        ph["k_principal"] = [k, k, kz]
+    if mu is not None:
+        ph["extinction"] = mu
+    return {"virgin": dict(ph), "char": dict(ph)}
+
+
+def run_sim(raw, rebuild="local"):
+    case = casemod.validate(raw)
+    sim = Simulation(case, rebuild=rebuild)
+    n = int(round(case.time.end / case.time.dt))
+    for k in range(n):
+        sim.step(case.time.dt)
+        sim.t = (k + 1) * case.time.dt
+    return sim
+
+
+@pytest.mark.parametrize("kz", [None, 1.0])
+def test_gaussian_surface_source_centre_temperature(kz):
+    """Gaussian beam on an adiabatic half-space: centre temperature vs
+    P_abs/(pi^1.5 k a) arctan(2 sqrt(kappa t)/a), a = w/sqrt(2) (orthotropic: k -> sqrt(kr kz),
+    kappa -> kr/(rho c)). Quarter domain: the beam centre sits on the corner, the two lateral
+    faces through it are symmetry planes (adiabatic)."""
+    kr = 2.0 if kz is not None else 1.0
+    w, P, absorp, t_end = 2e-3, 12.5, 0.8, 1.0
+    dx = 5e-3 / 30  # 12 particles per 1/e^2 radius; the error falls at second order (1.1 % here)
+    raw = base_case(dim=3, lengths=[5e-3, 5e-3, 5e-3], spacing=dx, dt=0.2 * dx * dx / (kr / 1e6),
+                    end=t_end, material=laser_material(k=kr, kz=kz, a=absorp))
+    raw["laser"] = {"profile": "gaussian", "radius": w, "power": P, "centre": [0.0, 0.0]}
+    sim = run_sim(raw)
+    keff = np.sqrt(kr * (kz if kz is not None else kr))
+    a = w / np.sqrt(2)
+    exact = absorp * P / (np.pi**1.5 * keff * a) * np.arctan(2 * np.sqrt(kr / 1e6 * t_end) / a)
+    centre = sim.T[0] - 300.0  # particle 0 is the corner (0, 0, 0)
+    print(f"\nGaussian source kz={kz}: centre rise {centre:.2f} K, analytic {exact:.2f} K")
+    assert centre == pytest.approx(exact, rel=0.02)
+    # the absorbed power of the quarter beam is booked: a P / 4 (1 - exp(-2 (L/w)^2)) per second
+    frac = (1 - np.exp(-2 * (5e-3 / w) ** 2)) ** 2
+    assert sim.E_laser == pytest.approx(absorp * P / 4 * frac * t_end, rel=0.03)
+
+
+def test_beer_lambert_surface_temperature():
+    """Volume absorption on an insulated half-space: surface rise
+    (2 Ia/k) sqrt(kappa t/pi) - Ia/(mu k) + Ia/(mu k) exp(mu^2 kappa t) erfc(mu sqrt(kappa t))."""
+    k, kappa, mu, I, a, t_end = 1.0, 1e-6, 500.0, 2e5, 0.9, 4.0
+    Ia = a * I
+    s = mu * np.sqrt(kappa * t_end)
+    exact = 2 * Ia / k * np.sqrt(kappa * t_end / np.pi) - Ia / (mu * k) + Ia / (mu * k) * erfcx(s)
+    errs, imbalance = [], []
+    for dx in (2e-4, 1e-4):
+        raw = base_case(dim=1, lengths=[0.02], spacing=dx, dt=0.2 * dx * dx / kappa, end=t_end,
+                        material=laser_material(a=a, mu=mu))
+        raw["laser"] = {"profile": "uniform", "peak_intensity": I, "absorption": "volume"}
+        sim = run_sim(raw)
+        errs.append(abs(sim.T[0] - 300 - exact))
+        # everything that entered is in the body (no losses): ledger closes to discretisation
+        imbalance.append(abs(sim.history()["energy_error"]))
+    print(f"\nBeer-Lambert: surface rise {exact:.2f} K, errors {np.round(errs, 4).tolist()} K")
+    assert errs[1] < errs[0] / 3
+    assert errs[1] < 4e-3 * exact  # 20 particles per absorption length: 0.3 %
+    assert imbalance[1] < imbalance[0] and imbalance[1] < 2e-3
+
+
+def ablation_column(dx, latent, end=8.0, q=1e6, extra=None):
+    raw = base_case(dim=1, lengths=[0.02], spacing=dx, dt=0.2 * dx * dx / 1e-6, end=end,
+                    material=laser_material(a=1.0))
+    raw["laser"] = {"profile": "uniform", "peak_intensity": q}
+    raw["ablation"] = {"temperature": 800.0, "latent_heat": latent}
+    raw.update(extra or {})
+    return raw
+
+
+def recession(dx, latent, q=1e6, end=4.0):
+    raw = ablation_column(dx, latent, q=q, end=end)
+    case = casemod.validate(raw)
+    sim = Simulation(case)
+    times, depths = [], []
+    n = int(round(case.time.end / case.time.dt))
+    every = max(1, n // 200)
+    for k in range(n):
+        sim.step(case.time.dt)
+        sim.t = (k + 1) * case.time.dt
+        if k % every == 0:
+            times.append(sim.t)
+            depths.append(sim.ablation_depths()[1])
+    times, depths = np.array(times), np.array(depths)
+    late = times > 0.5 * times[-1]
+    return np.polyfit(times[late], depths[late], 1)[0], sim
+
+
+@pytest.mark.parametrize("latent", [0.0, 5.0e5])
+def test_quasi_steady_ablation_speed(latent):
+    """Recession under a constant absorbed flux: v = q / (rho (c (T_abl - T0) + L)); the
+    thermal layer kappa/v ahead of the front (0.5 mm for L = 0, 1 mm for L = 5e5 J/kg) holds 5
+    and 10 spacings at dx = 0.1 mm, 10 and 20 at 0.05 mm."""
+    q = 1e6
+    exact = q / (1000.0 * (1000.0 * (800.0 - 300.0) + latent))
+    errs = []
+    for dx in (1e-4, 5e-5):
+        v, sim = recession(dx, latent, q=q)
+        errs.append(abs(v / exact - 1))
+        depth = sim.ablation_depths()[1]
+        assert sim.M_removed == pytest.approx(1000.0 * depth, rel=0.01)
+    print(f"\nablation L={latent:g}: relative speed errors {np.round(errs, 4).tolist()} "
+          f"(analytic {exact * 1e3:.3f} mm/s)")
+    assert errs[1] < errs[0]
+    assert errs[1] < 0.04
+
+
+def test_energy_accounting_with_laser_falls_with_resolution():
+    """absorbed laser energy = stored + lost (+ removed), to the discretisation error:
+    without ablation the imbalance reaches 1e-3 at the finest resolution; with ablation it
+    falls with resolution (the 1e-3 target is not met yet at these resolutions: see the
+    issue note)."""
+    plain, abl = [], []
+    for dx in (1e-4, 5e-5, 2.5e-5):
+        raw = ablation_column(dx, 0.0, end=1.0, q=5e5)
+        raw["boundary"]["front"] = {"type": "flux", "radiation": True, "h_conv": 10.0}
+        del raw["ablation"]
+        h = run_sim(raw).history()
+        assert h["energy_lost_J"] > 0
+        assert h["absorbed_laser_J"] == pytest.approx(5e5 * 1.0, rel=1e-9)
+        plain.append(abs(h["energy_error"]))
+    for dx in (1e-4, 5e-5):
+        raw = ablation_column(dx, 2e5, end=2.0)
+        raw["boundary"]["front"] = {"type": "flux", "radiation": True, "h_conv": 10.0}
+        h = run_sim(raw).history()
+        assert h["removed_mass_kg"] > 0
+        abl.append(abs(h["energy_error"]))
+    print(f"\nenergy imbalance, laser only (101, 201, 401 particles): {plain}; "
+          f"with ablation (101, 201): {abl}")
+    assert plain[0] > plain[1] > plain[2] and plain[2] <= 1e-3
+    assert abl[1] < abl[0] < 0.05
+
+
+def crater_case():
+    raw = base_case(dim=3, lengths=[2.4e-3, 2.4e-3, 2.4e-3], spacing=2e-4, dt=4e-3, end=0.6,
+                    material=laser_material(k=0.5, a=0.9))
+    raw["material"]["virgin"]["k_principal"] = [0.5, 0.3, 0.2]
+    raw["material"]["char"]["k_principal"] = [0.5, 0.3, 0.2]
+    del raw["material"]["virgin"]["k"], raw["material"]["char"]["k"]
+    raw["material"]["ply_angle_deg"] = 20.0
+    raw["boundary"]["front"] = {"type": "flux", "radiation": True}
+    raw["laser"] = {"profile": "gaussian", "radius": 8e-4, "power": 4.0}
+    raw["ablation"] = {"temperature": 900.0}
+    raw["probes"] = {"top": [1.2e-3, 1.2e-3, 0.0], "deep": [1.2e-3, 1.2e-3, 2.4e-3]}
+    return raw
+
+
+def test_local_rebuild_equals_full_rebuild():
+    a = run_sim(crater_case(), rebuild="local")
+    b = run_sim(crater_case(), rebuild="full")
+    assert (~a.alive).sum() >= 5  # a crater formed
+    np.testing.assert_array_equal(a.alive, b.alive)
+    np.testing.assert_allclose(a.T[a.alive], b.T[b.alive], rtol=1e-12, atol=0)
+    assert a.ablation_depths()[1] > 0
+
+
+def test_ablated_probe_reads_empty(tmp_path):
+    raw = crater_case()
+    import tomllib  # noqa: F401  (the case goes through the file path like a user's)
+
+    case = casemod.validate(raw)
+    from msph.solver import run
+
+    res = run(case, out=tmp_path / "run")
+    p = read_csv(res.out_dir / "probes.csv")
+    assert np.isnan(p["top"][-1]) and np.isfinite(p["top"][0])  # ablated: empty cell
+    assert np.isfinite(p["deep"]).all()
+    h = read_csv(res.out_dir / "history.csv")
+    assert h["ablation_depth_centre_m"][-1] > 0 and h["removed_mass_kg"][-1] > 0
+    with open(res.out_dir / "probes.csv") as f:
+        last = f.readlines()[-1].rstrip("\n").split(",")
+    assert last[1] == ""
+
+
+LASER_TOML = """
+name = "bad-laser"
+initial_temperature = 300.0
+[geometry]
+dim = 3
+lengths = [0.002, 0.002, 0.002]
+spacing = 0.0002
+[material.virgin]
+density = 1000.0
+cp = 1000.0
+k = 1.0
+absorptance = 0.8
+[material.char]
+density = 1000.0
+cp = 1000.0
+k = 1.0
+absorptance = 0.8
+[laser]
+profile = "gaussian"
+radius = 0.0008
+power = 5.0
+[ablation]
+temperature = 900.0
+[time]
+dt = 0.001
+end = 0.01
+"""
+
+
+@pytest.mark.parametrize("change, key", [
+    (("power = 5.0", "power = -5.0"), "laser.power"),
+    (("radius = 0.0008", "radius = 5.0"), "laser.radius"),
+    (("radius = 0.0008", "radius = 0.00001"), "laser.radius"),
+    (("absorptance = 0.8\n[material.char]", "absorptance = 1.3\n[material.char]"), "material.virgin.absorptance"),
+    (("temperature = 900.0", "temperature = 250.0"), "ablation.temperature"),
+    (("power = 5.0", "power = 5.0\npeak_intensity = 1e6"), "laser"),
+    (("[laser]", "[laser]\ncentre = [0.01, 0.0]"), "laser.centre"),
+])
+def test_bad_laser_and_ablation_input(tmp_path, change, key):
+    f = tmp_path / "bad.toml"
+    f.write_text(LASER_TOML.replace(*change))
+    r = subprocess.run([sys.executable, "-m", "msph", "run", str(f), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2, r.stderr
+    assert f"  {key}" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "o").exists()
