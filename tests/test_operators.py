@@ -247,3 +247,18 @@ def test_gradient_only_operator_equals_full_gradient():
     assert grad.storage_bytes < 0.6 * full.storage_bytes
     with pytest.raises(ValueError, match="gradient weights only"):
         grad.laplacian(f)
+
+
+def test_set_volumes_equals_full_rebuild():
+    b = geometry.box([1, 1, 1], counts=9, jitter=0.1, seed=4)
+    h = 1.2 * b.spacing[0]
+    op = operators.build(b.points, b.volumes, h)
+    ids = np.array([40, 41, 100])
+    vols = b.volumes.copy()
+    vols[ids] *= 0.5
+    affected = op.set_volumes(ids, vols[ids])
+    ref = operators.build(b.points, vols, h)
+    np.testing.assert_array_equal(op.weights()[2], ref.weights()[2])
+    assert set(affected) == set(np.concatenate([op.neighbours(i) for i in ids]))
+    with pytest.raises(ValueError, match="positive"):
+        op.set_volumes([1], [0.0])

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 #: The case ``msph run`` runs when none is named.
-DEFAULT_CASE = "tacot-tc1"
+DEFAULT_CASE = "gfrp-laser"
 
 
 def _info(args) -> int:
