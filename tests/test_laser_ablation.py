@@ -239,3 +239,32 @@ def test_bad_laser_and_ablation_input(tmp_path, change, key):
     assert r.returncode == 2, r.stderr
     assert f"  {key}" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "o").exists()
+
+
+def test_beam_profiles_and_temporal_shapes():
+    from msph.geometry import box
+    from msph.physics.laser import Laser
+
+    b = box([0.01, 0.01, 0.01], counts=11)
+
+    def beam(**kw):
+        raw = {"profile": "gaussian", "radius": 2e-3, "power": 10.0, **kw}
+        return Laser(casemod.LaserSpec.model_validate(raw), b)
+
+    g = beam()
+    pts = np.array([[0.005, 0.005, 0.0], [0.007, 0.005, 0.0]])
+    I = g.intensity(pts, 0.0)
+    assert I[0] == pytest.approx(2 * 10.0 / (np.pi * 4e-6))
+    assert I[1] / I[0] == pytest.approx(np.exp(-2 * (2e-3) ** 2 / (2e-3) ** 2))
+    th = beam(profile="top_hat", radius=1.5e-3)
+    assert th.intensity(pts, 0.0).tolist() == [10.0 / (np.pi * 1.5e-3**2), 0.0]
+    u = Laser(casemod.LaserSpec.model_validate({"profile": "uniform", "peak_intensity": 5e5}), b)
+    assert u.intensity(pts, 3.0).tolist() == [5e5, 5e5]
+    cw = beam(on=1.0, off=2.0)
+    assert [cw.temporal(t) for t in (0.5, 1.0, 1.5, 2.0)] == [0.0, 1.0, 1.0, 0.0]
+    pulsed = beam(temporal="pulsed", repetition_rate=10.0, pulse_length=0.02)
+    assert [pulsed.temporal(t) for t in (0.0, 0.019, 0.021, 0.1, 0.115, 0.13)] == [1, 1, 0, 1, 1, 0]
+    tab = beam(temporal="table", table=[[0.0, 0.0], [1.0, 1.0], [2.0, 0.0]])
+    assert [tab.temporal(t) for t in (0.5, 1.0, 1.5, 3.0)] == [0.5, 1.0, 0.5, 0.0]
+    with pytest.raises(Exception, match="pulse_length"):
+        beam(temporal="pulsed", repetition_rate=100.0, pulse_length=0.5)
