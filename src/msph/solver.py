@@ -201,6 +201,9 @@ class Simulation:
         ids = self.cons_ids
         extra, P_laser, q_vol = self._laser(T, rho, t)
         q_net, q_in, q_loss = self.boundary.slot_fluxes(t, T, eps, ids, extra)
+        fronts = np.flatnonzero(self.front_clamped & alive)
+        fronts = fronts[self._cons_pos[fronts] >= 0]
+        D0_fronts = D[fronts].copy()
         if ids.size:
             gamma = self.boundary.solve_gamma(D, self.CW, K, q_net, ids)
             D[ids] += np.einsum("mk,mkq->mq", gamma, self.CW[ids])
@@ -210,7 +213,8 @@ class Simulation:
         else:
             grad_k = np.stack([self.grad_op.gradient(kp[:, i]) for i in range(3)])
             div_K = energy.divergence_of_K(m.rotation, grad_k, self.axes)
-        q = energy.conduction(K, grad, hess, div_K)
+        cond = energy.conduction(K, grad, hess, div_K)
+        q = cond.copy()
         if m.reactions:
             dhg_dz = self.grad_op.gradient(h_g)[:, -1]
             q += energy.decomposition(h_g, m.hbar(T), rho_dot)
@@ -220,19 +224,26 @@ class Simulation:
         dTdt = q / (rho * cp)
         dTdt[self.boundary.dirichlet | ~alive] = 0.0
         self._e_rate = np.zeros_like(T)
-        fronts = np.flatnonzero(self.front_clamped & alive)
-        if fronts.size:  # Stefan condition of the ablation fronts (see ablate)
-            dTdt[fronts] = 0.0
-            gfree = self.grad_op.gradient(T)[fronts]
-            pos = self._cons_pos[fronts]
-            ok = pos >= 0
-            f, pz = fronts[ok], pos[ok]
+        if fronts.size:  # energy account of the ablation fronts (see ablate)
+            # A front is held at T_abl; its cell (half a cell at a flat surface) receives the
+            # surface heat q_net A, gives (K grad T).n A to the body across the surface, and
+            # its own conduction V div(K grad T) is the difference between what crosses the
+            # surface and what crosses the inner side of its cell. Both with the actual,
+            # one-sided gradient of the temperature field (gradient-only operator), not with
+            # the flux condition, which no longer holds at a front absorbing latent heat.
+            f = fronts
+            pz = self._cons_pos[f]
+            gfree = self.grad_op.gradient(T)[f]
             n = self.boundary.dirs[f]  # (m, d, d) outward normals per slot
-            Kg = np.einsum("mab,mb->ma", K[f], gfree[ok])
-            conducted = np.einsum("mka,ma->mk", n, Kg)  # (K grad T).n per slot, into the body
             active = np.arange(d)[None, :] < self.boundary.counts[f][:, None]
+            gamma_free = np.where(active, np.einsum("mka,ma->mk", n, gfree), 0.0)
+            Df = D0_fronts + np.einsum("mk,mkq->mq", gamma_free, self.CW[f])
+            cond_free = energy.conduction(K[f], Df[:, :d], Df[:, d:], div_K[f])
+            Kg = np.einsum("mab,mb->ma", K[f], gfree)
+            conducted = np.einsum("mka,ma->mk", n, Kg)  # (K grad T).n per slot
             net = np.where(active, (q_net[pz] - conducted) * self.boundary.area[f], 0.0).sum(axis=1)
-            self._e_rate[f] = net / self.vol[f]
+            self._e_rate[f] = q[f] - cond[f] + cond_free + net / self.vol[f]
+            dTdt[f] = 0.0
         P_in, P_loss = self.boundary.energy_rates(q_in, q_loss, ids)
         f = self.columns.front
         P_gas = float(np.sum(mdot[f] * h_g[f] * self.lateral_area[f]))
