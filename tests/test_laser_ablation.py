@@ -268,3 +268,25 @@ def test_beam_profiles_and_temporal_shapes():
     assert [tab.temporal(t) for t in (0.5, 1.0, 1.5, 3.0)] == [0.5, 1.0, 0.5, 0.0]
     with pytest.raises(Exception, match="pulse_length"):
         beam(temporal="pulsed", repetition_rate=100.0, pulse_length=0.5)
+
+
+def test_indicator_normals_point_out_of_the_body():
+    """n = -m/|m|, m = sum_j (x_j - x_i) W_ij V_j: on a flat face the face normal, at a
+    crater wall a normal pointing into the crater."""
+    from msph.geometry import box
+    from msph.physics.ablation import indicator_normals
+
+    b = box([1.0, 1.0, 1.0], counts=9)
+    h = 1.2 * b.spacing[0]
+    alive = np.ones(b.size, dtype=bool)
+    inner = np.all(np.abs(b.points[:, :2] - 0.5) < 0.2, axis=1)  # beyond the support from the sides
+    front = np.flatnonzero(b.on_face("z-") & inner)
+    n = indicator_normals(b.points, b.volumes, alive, front, h, "cubic_spline")
+    np.testing.assert_allclose(n, np.tile([0, 0, -1.0], (front.size, 1)), atol=1e-12)
+    # remove the particles with x > 0.5 in the top two layers: the wall at x = 0.5 faces +x
+    gone = (b.points[:, 0] > 0.5 + 1e-9) & (b.points[:, 2] < 0.25 + 1e-9)
+    alive[gone] = False
+    wall = np.flatnonzero(np.isclose(b.points[:, 0], 0.5) & np.isclose(b.points[:, 2], 0.125)
+                          & np.isclose(b.points[:, 1], 0.5))
+    n = indicator_normals(b.points, b.volumes, alive, wall, h, "cubic_spline")
+    assert np.all(n[:, 0] > 0.7) and np.all(np.abs(n[:, 1]) < 1e-9)

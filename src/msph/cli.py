@@ -40,6 +40,35 @@ def _run(args) -> int:
     return 0
 
 
+def _case_description(path) -> str:
+    import tomllib
+
+    with open(path, "rb") as f:
+        return tomllib.load(f).get("description", "")
+
+
+def _cases(args) -> int:
+    from .case import builtin_cases
+
+    cases = builtin_cases()
+    width = max(len(n) for n in cases)
+    for name in sorted(cases):
+        mark = " (default)" if name == DEFAULT_CASE else ""
+        print(f"{name:<{width}}  {_case_description(cases[name])}{mark}")
+    return 0
+
+
+def _show_case(args) -> int:
+    from .case import CaseError, builtin_cases
+
+    cases = builtin_cases()
+    if args.name not in cases:
+        raise CaseError([f"no built-in case {args.name!r} (built-in: {', '.join(sorted(cases))})"],
+                        "show-case")
+    sys.stdout.write(cases[args.name].read_text())
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     from msph import __version__
 
@@ -59,6 +88,11 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--overwrite", action="store_true", help="reuse a non-empty run directory")
     s.add_argument("--quiet", action="store_true", help="no progress or summary output")
     s.set_defaults(func=_run)
+    s = sub.add_parser("cases", help="list the built-in cases")
+    s.set_defaults(func=_cases)
+    s = sub.add_parser("show-case", help="print a built-in case file (to copy and edit)")
+    s.add_argument("name")
+    s.set_defaults(func=_show_case)
     return p
 
 

@@ -60,17 +60,19 @@ def surface_volumes(shape, alive: np.ndarray, box_volumes: np.ndarray, ids: np.n
 
 
 def indicator_normals(points, volumes, alive, ids, h: float, kernel: str) -> np.ndarray:
-    """Outward unit normals -m_i/|m_i| of the particles ``ids`` (live neighbours only)."""
+    """Outward unit normals -m_i/|m_i| of the particles ``ids`` (live neighbours only),
+    vectorised over all pairs within the support."""
     d = points.shape[1]
     live = np.flatnonzero(alive)
-    tree = cKDTree(points[live])
-    R = kernels.support(kernel) * h
+    R = kernels.support(kernel) * h * (1 - 1e-12)
+    pairs = cKDTree(points[ids]).sparse_distance_matrix(cKDTree(points[live]), R, output_type="coo_matrix")
+    i, j, r = pairs.row, live[pairs.col], pairs.data
+    w, _, _ = kernels.evaluate(kernel, d, r, h)
+    m = np.zeros((ids.size, d))
+    np.add.at(m, i, (points[j] - points[ids][i]) * (w * volumes[j])[:, None])
+    nrm = np.linalg.norm(m, axis=1)
     out = np.zeros((ids.size, d))
-    for k, i in enumerate(ids):
-        nb = live[tree.query_ball_point(points[i], R * (1 - 1e-12))]
-        dx = points[nb] - points[i]
-        w, _, _ = kernels.evaluate(kernel, d, np.linalg.norm(dx, axis=1), h)
-        m = (dx * (w * volumes[nb])[:, None]).sum(axis=0)
-        nrm = np.linalg.norm(m)
-        out[k] = -m / nrm if nrm > 0 else np.eye(d)[-1] * -1.0
+    out[:, -1] = -1.0  # an isolated particle: face the beam
+    ok = nrm > 0
+    out[ok] = -m[ok] / nrm[ok, None]
     return out
