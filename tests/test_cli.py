@@ -6,8 +6,9 @@ import sys
 import msph
 
 
-def run(*args):
-    return subprocess.run([sys.executable, "-m", "msph", *args], capture_output=True, text=True)
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "msph", *args], capture_output=True, text=True,
+                          cwd=cwd)
 
 
 def test_version():
@@ -38,3 +39,14 @@ def test_cases_and_show_case(tmp_path):
     assert msph.load_case(str(f)).name == "tacot-tc1"
     r = run("show-case", "nope")
     assert r.returncode == 2 and "no built-in case 'nope'" in r.stderr
+
+
+def test_check_good_and_bad(tmp_path):
+    r = run("check", "tacot-tc1", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    for key in ("particles       501", "neighbours      min", "worst condition number",
+                "stable dt <=", "steps           30000", "memory", "estimate"):
+        assert key in r.stdout, r.stdout
+    r = run("check", "tacot-tc1", "--set", "time.dt=0.05", cwd=tmp_path)
+    assert r.returncode == 2 and "time.dt: 0.05 s is unstable" in r.stderr
+    assert not any(tmp_path.iterdir())  # check writes nothing

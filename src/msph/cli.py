@@ -40,6 +40,43 @@ def _run(args) -> int:
     return 0
 
 
+def _check(args) -> int:
+    """Validate a case and report what a run would do, without writing anything."""
+    import math
+    import time
+
+    import numpy as np
+
+    from . import case as casemod
+    from . import get_max_threads
+    from .solver import Simulation
+
+    c = casemod.load(args.case, args.set)
+    t0 = time.perf_counter()
+    sim = Simulation(c, force=args.force)
+    setup = time.perf_counter() - t0
+    nb = sim.op.neighbour_counts[sim.alive]
+    cond = sim.op.condition_numbers[sim.alive]
+    steps = max(1, math.ceil(c.time.end / c.time.dt - 1e-9))
+    probe = min(3, steps)
+    t1 = time.perf_counter()
+    for _ in range(probe):
+        sim.step(c.time.dt)
+    per_step = (time.perf_counter() - t1) / probe
+    mem = sim.op.storage_bytes + sim.grad_op.storage_bytes
+    print(f"case {c.name}: valid")
+    print(f"  particles       {sim.box.size} ({sim.dim}-D, spacing {np.round(sim.box.spacing * 1e3, 6).tolist()} mm, "
+          f"{c.geometry.kernel}, h/dx = {c.geometry.h_over_dx})")
+    print(f"  neighbours      min {nb.min()}, mean {nb.mean():.1f}, max {nb.max()} per particle (itself included)")
+    print(f"  Taylor systems  worst condition number {cond.max():.3g} (limit {sim.op.cond_limit:.3g})")
+    print(f"  time step       dt = {c.time.dt:g} s, {sim.stability.describe()}")
+    print(f"  steps           {steps} ({c.time.scheme})")
+    print(f"  memory          {mem / 1e6:.1f} MB of operators ({mem / sim.box.size:.0f} B/particle)")
+    print(f"  estimate        setup {setup:.1f} s, {per_step * 1e3:.1f} ms/step -> about "
+          f"{setup + per_step * steps:.0f} s for the run ({get_max_threads()} threads)")
+    return 0
+
+
 def _case_description(path) -> str:
     import tomllib
 
@@ -88,6 +125,12 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--overwrite", action="store_true", help="reuse a non-empty run directory")
     s.add_argument("--quiet", action="store_true", help="no progress or summary output")
     s.set_defaults(func=_run)
+    s = sub.add_parser("check", help="validate a case and report particles, neighbours, "
+                                     "conditioning, stable dt, memory and a time estimate")
+    s.add_argument("case", nargs="?", default=DEFAULT_CASE, help="case file or built-in case name")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case value")
+    s.add_argument("--force", action="store_true", help="report even if dt is unstable")
+    s.set_defaults(func=_check)
     s = sub.add_parser("cases", help="list the built-in cases")
     s.set_defaults(func=_cases)
     s = sub.add_parser("show-case", help="print a built-in case file (to copy and edit)")
