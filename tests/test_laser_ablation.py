@@ -127,10 +127,11 @@ def test_quasi_steady_ablation_speed(latent):
 
 
 def test_energy_accounting_with_laser_falls_with_resolution():
-    """absorbed laser energy = stored + lost (+ removed), to the discretisation error:
-    without ablation the imbalance reaches 1e-3 at the finest resolution; with ablation it
-    falls with resolution (the 1e-3 target is not met yet at these resolutions: see the
-    issue note)."""
+    """absorbed laser energy = stored + lost (+ removed), to the discretisation error, which
+    falls with resolution (MSPH is not discretely conservative; nothing corrects it). Without
+    ablation it is second order; with ablation about first order (each removal hands the
+    surface to a new particle), so the 1e-3 level is reached at a finer spacing: 12.5 um,
+    56 particles across the 0.7 mm thermal layer ahead of the front."""
     plain, abl = [], []
     for dx in (1e-4, 5e-5, 2.5e-5):
         raw = ablation_column(dx, 0.0, end=1.0, q=5e5)
@@ -140,16 +141,17 @@ def test_energy_accounting_with_laser_falls_with_resolution():
         assert h["energy_lost_J"] > 0
         assert h["absorbed_laser_J"] == pytest.approx(5e5 * 1.0, rel=1e-9)
         plain.append(abs(h["energy_error"]))
-    for dx in (1e-4, 5e-5):
-        raw = ablation_column(dx, 2e5, end=2.0)
+    for dx in (1e-4, 5e-5, 2.5e-5, 1.25e-5):
+        raw = ablation_column(dx, 2e5, end=1.0)
+        raw["geometry"]["lengths"] = [0.008]
         raw["boundary"]["front"] = {"type": "flux", "radiation": True, "h_conv": 10.0}
         h = run_sim(raw).history()
-        assert h["removed_mass_kg"] > 0
+        assert h["removed_mass_kg"] > 0.8  # kg/m^2: about 0.9 mm ablated
         abl.append(abs(h["energy_error"]))
     print(f"\nenergy imbalance, laser only (101, 201, 401 particles): {plain}; "
-          f"with ablation (101, 201): {abl}")
+          f"with ablation (81, 161, 321, 641 particles): {abl}")
     assert plain[0] > plain[1] > plain[2] and plain[2] <= 1e-3
-    assert abl[1] < abl[0] < 0.05
+    assert abl[0] > abl[1] > abl[2] > abl[3] and abl[3] <= 1e-3
 
 
 def crater_case():
@@ -290,3 +292,20 @@ def test_indicator_normals_point_out_of_the_body():
                           & np.isclose(b.points[:, 1], 0.5))
     n = indicator_normals(b.points, b.volumes, alive, wall, h, "cubic_spline")
     assert np.all(n[:, 0] > 0.7) and np.all(np.abs(n[:, 1]) < 1e-9)
+
+
+def test_columns_on_a_jittered_cloud():
+    """Columns bin a non-lattice cloud by the lateral spacing; the column integral of
+    f = z is z_b^2/2 - z^2/2 (exact for the trapezoidal rule up to the jitter's z shifts)."""
+    from msph.geometry import box
+    from msph.physics.columns import Columns
+
+    b = box([1.0, 1.0, 1.0], counts=11, jitter=0.2, seed=2)
+    cols = Columns(b.points, b.spacing[:-1])
+    assert cols.count == 121
+    assert np.all(np.bincount(cols.column_of) == 11)
+    z = b.points[:, -1]
+    F = cols.integral_to_back(np.ones_like(z))
+    np.testing.assert_allclose(F, 1.0 - z, atol=1e-12)  # back face at z = 1 stays on its face
+    G = cols.integral_from_front(np.ones_like(z))
+    np.testing.assert_allclose(G, z, atol=1e-12)
