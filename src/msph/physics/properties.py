@@ -43,15 +43,6 @@ class Property:
             return np.full(np.shape(T), self.v)
         return np.interp(T, self.T, self.v)
 
-    def slope(self, T):
-        """dP/dT (piecewise constant; 0 beyond the table and for constants)."""
-        if self.T is None:
-            return np.zeros(np.shape(T))
-        s = np.diff(self.v) / np.diff(self.T)
-        k = np.clip(np.searchsorted(self.T, T, side="right") - 1, 0, len(s) - 1)
-        inside = (T >= self.T[0]) & (T <= self.T[-1])
-        return np.where(inside, s[k], 0.0)
-
     def _primitive(self, T):
         T = np.asarray(T, dtype=np.float64)
         if self.T is None:
@@ -70,12 +61,3 @@ class Property:
     def integral(self, T, T_ref: float):
         """∫_{T_ref}^{T} P(T') dT' (with the constant extension beyond the table)."""
         return self._primitive(T) - self._primitive(np.float64(T_ref))
-
-    def max_over(self, lo: float, hi: float) -> float:
-        """max of P on [lo, hi] (nodes inside plus the ends)."""
-        pts = [lo, hi] if self.T is None else [lo, hi, *self.T[(self.T > lo) & (self.T < hi)]]
-        return float(np.max(self(np.asarray(pts))))
-
-    def min_over(self, lo: float, hi: float) -> float:
-        pts = [lo, hi] if self.T is None else [lo, hi, *self.T[(self.T > lo) & (self.T < hi)]]
-        return float(np.min(self(np.asarray(pts))))
