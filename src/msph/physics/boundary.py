@@ -86,28 +86,26 @@ class Boundary:
         box face they lie on (other than the front) whose normal is independent enough.
         Returns the ids whose constraints changed."""
         box = self.box
-        d = self.dim
-        for k, i in enumerate(ids):
-            n = normals[k]
-            dirs = [n]
-            faces = [self.ablated_face]
-            for fi, f in enumerate(self.face_list):
-                if f == "z-" or not box.on_face(f)[i] or self.faces[f].type == "temperature":
-                    continue
-                m = box.outward_normal(f)
-                if abs(float(m @ n)) < 0.8 and len(dirs) < d:
-                    dirs.append(m)
-                    faces.append(fi)
-            self.counts[i] = len(dirs)
-            self.dirs[i] = 0.0
-            self.slot_face[i] = -1
-            self.area[i] = 0.0
-            for s, (m, fi) in enumerate(zip(dirs, faces)):
-                self.dirs[i, s] = m
-                self.slot_face[i, s] = fi
-                axis = int(np.argmax(np.abs(m)))
-                # area of the surface the particle represents: its (half) cell / half spacing
-                self.area[i, s] = volumes[i] / (0.5 * spacing[axis])
+        ids = np.asarray(ids, dtype=np.int64)
+        self.dirs[ids] = 0.0
+        self.slot_face[ids] = -1
+        self.area[ids] = 0.0
+        self.dirs[ids, 0] = normals
+        self.slot_face[ids, 0] = self.ablated_face
+        self.counts[ids] = 1
+        for fi, f in enumerate(self.face_list):  # axis order, as at construction
+            if f == "z-" or self.faces[f].type == "temperature":
+                continue
+            m = box.outward_normal(f)
+            sel = box.on_face(f)[ids] & (np.abs(normals @ m) < 0.8) & (self.counts[ids] < self.dim)
+            i = ids[sel]
+            self.dirs[i, self.counts[i]] = m
+            self.slot_face[i, self.counts[i]] = fi
+            self.counts[i] += 1
+        # area of the surface each slot represents: the (part-)cell / half the spacing across it
+        axis = np.argmax(np.abs(self.dirs[ids]), axis=2)  # (m, d)
+        used = np.arange(self.dim)[None, :] < self.counts[ids, None]
+        self.area[ids] = np.where(used, volumes[ids, None] / (0.5 * spacing[axis]), 0.0)
         return np.asarray(ids, dtype=np.int32)
 
     def beam_slot(self, ids: np.ndarray):
