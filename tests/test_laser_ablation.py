@@ -8,7 +8,8 @@ import pytest
 from scipy.special import erfcx
 
 from msph import case as casemod
-from msph.solver import Simulation, read_csv
+from msph.output import read_csv
+from msph.solver import Simulation
 
 from solver_cases import base_case
 
@@ -182,7 +183,7 @@ def test_ablated_probe_reads_empty(tmp_path):
     import tomllib  # noqa: F401  (the case goes through the file path like a user's)
 
     case = casemod.validate(raw)
-    from msph.solver import run
+    from msph.driver import run
 
     res = run(case, out=tmp_path / "run")
     p = read_csv(res.out_dir / "probes.csv")

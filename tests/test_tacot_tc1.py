@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from msph.solver import read_csv
+from msph.output import read_csv
 
 REFERENCE = {  # t (s): tc_1mm, tc_2mm, tc_4mm, tc_8mm, tc_12mm, tc_16mm, tc_24mm, back (K)
     10: [1387.99, 1170.70, 831.33, 445.42, 323.78, 300.93, 298.01, 298.00],

@@ -157,6 +157,9 @@ class MaterialSpec(Strict):
     reactions: list[ReactionSpec] = Field(default_factory=list, description="parallel reactions")
     gas: GasSpec = Field(default_factory=lambda: GasSpec(cp=1000.0),
                          description="pyrolysis gas")
+    beyond_tables: Literal["clamp", "stop"] = Field(
+        "clamp", description="when a temperature leaves the range of the property tables: "
+                             "clamp (hold the end values, warn once) or stop the run")
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -279,6 +282,24 @@ class OutputSpec(Strict):
     interval: float | None = Field(None, gt=0, description="probe/history output interval, s "
                                                            "(default: end/200)")
     directory: str | None = Field(None, description="run directory (default: runs/<name>)")
+    fields_interval: float | None = Field(
+        None, ge=0, description="interval of the particle fields written to fields.vtkhdf, s "
+                                "(default: end/20; 0: no fields file)")
+    precision: Literal["single", "double"] = Field(
+        "single", description="floating-point precision of the fields in fields.vtkhdf "
+                              "(CSV files always carry full double precision)")
+
+
+class CheckpointSpec(Strict):
+    """Restart files (``msph run --restart RUN_DIR``), written atomically with a checksum into
+    RUN_DIR/checkpoints; one is also written when a run is interrupted (SIGINT/SIGTERM)."""
+
+    interval: float | None = Field(None, gt=0, description="checkpoint interval in simulated "
+                                                           "time, s (default: none)")
+    wall_interval: float | None = Field(
+        600.0, gt=0, description="checkpoint interval in wall-clock time, s (default 600; "
+                                 "set a very large value to disable)")
+    keep: int = Field(2, ge=1, le=100, description="how many of the newest checkpoints are kept")
 
 
 class LaserSpec(Strict):
@@ -349,6 +370,8 @@ class Case(Strict):
     ablation: AblationSpec | None = Field(None, description="ablation of surface particles")
     time: TimeSpec
     output: OutputSpec = Field(default_factory=OutputSpec)
+    checkpoint: CheckpointSpec = Field(default_factory=CheckpointSpec,
+                                       description="restart files")
 
     @model_validator(mode="after")
     def _cross(self):

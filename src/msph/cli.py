@@ -25,16 +25,31 @@ def _info(args) -> int:
 
 
 def _run(args) -> int:
-    from . import case as casemod
-    from .solver import BlowUp, run
+    import signal
 
-    c = casemod.load(args.case, args.set)
-    log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    from . import case as casemod
+    from .driver import Interrupted, case_of_run, run
+    from .solver import BlowUp
+
+    if args.restart is not None:
+        c = case_of_run(args.restart) if args.case is None else casemod.load(args.case, args.set)
+        if args.case is None and args.set:
+            raw = c.model_dump(mode="json")
+            casemod.apply_overrides(raw, args.set)
+            c = casemod.validate(raw, f"{args.restart}/run.json")
+    else:
+        c = casemod.load(args.case or DEFAULT_CASE, args.set)
+    progress = "off" if (args.quiet or args.no_progress) else "auto"
+    log = (lambda msg: None) if args.quiet else None
     try:
-        res = run(c, out=args.out, force=args.force, overwrite=args.overwrite, log=log)
+        res = run(c, out=args.out, force=args.force, overwrite=args.overwrite, log=log,
+                  progress=progress, restart=args.restart)
     except BlowUp as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 3
+    except Interrupted as exc:
+        print(f"stopped: {exc}", file=sys.stderr)
+        return 128 + exc.signum if exc.signum else 4
     if not args.quiet:
         print(f"{c.name}: {res.steps} steps in {res.wall_s:.2f} s -> {res.out_dir}")
     return 0
@@ -115,9 +130,14 @@ def make_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("info", help="version, build, threads, MPI availability")
     s.set_defaults(func=_info)
     s = sub.add_parser("run", help="run a case (a TOML file or a built-in case name)")
-    s.add_argument("case", nargs="?", default=DEFAULT_CASE,
-                   help=f"case file or built-in case name (default: {DEFAULT_CASE})")
+    s.add_argument("case", nargs="?", default=None,
+                   help=f"case file or built-in case name (default: {DEFAULT_CASE}; with "
+                        f"--restart, the case the run was started with)")
     s.add_argument("--out", help="run directory (default: output.directory or runs/<name>)")
+    s.add_argument("--restart", metavar="RUN_DIR",
+                   help="continue RUN_DIR from its newest valid checkpoint (only time.end may change)")
+    s.add_argument("--no-progress", action="store_true",
+                   help="no progress bar or periodic log lines")
     s.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a case value by its dotted key, e.g. --set time.end=5")
     s.add_argument("--force", action="store_true",
@@ -146,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     from .case import CaseError
+    from .checkpoint import CheckpointError
     from .operators import OperatorError
 
     try:
@@ -155,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         for p in exc.problems:
             print(f"  {p}", file=sys.stderr)
         return 2
-    except OperatorError as exc:
+    except (OperatorError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 

@@ -12,19 +12,15 @@ The C++ core does the neighbour sums; everything here is vectorised numpy over p
 
 from __future__ import annotations
 
-import json
-import math
-import os
-import sys
-import time as _time
 from dataclasses import dataclass
-from pathlib import Path
+
+import sys
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from . import __version__, geometry, operators
+from . import geometry, operators
 from .case import Case, CaseError
 from .physics import ablation, energy, laser
 from .physics.boundary import Boundary
@@ -112,6 +108,8 @@ class Simulation:
         self.M_removed = self.M_removed_pyro = 0.0
         self.D = None
         self._mdot = np.zeros(n)
+        self._q_laser = np.zeros(n)  # absorbed laser power density, W/m^3 (output only)
+        self.removal_log: list[np.ndarray] = []  # every _remove batch, in order (restart replay)
         self.stability = self.check_time_step(force)
         self.E0 = self.stored_energy()
         self._probe_setup()
@@ -261,6 +259,7 @@ class Simulation:
         f = self.columns.front
         I0_front = self.laser.intensity(pts[f], t)
         if not I0_front.any():
+            self._q_laser = np.zeros(pts.shape[0])
             return None, 0.0, None
         a_front = laser.mixed(self.material, rho[f], T[f], "absorptance")
         if self.laser.mode == "surface":
@@ -270,8 +269,10 @@ class Simulation:
             extra = np.zeros((self.cons_ids.size, self.dim))
             q = a_front * I0_front * cos
             extra[pos[ok], slot[ok]] = q[ok]
-            P = float(np.sum(q[ok] * self.boundary.area[f[ok], slot[ok]]))
-            return extra, P, None
+            power = q[ok] * self.boundary.area[f[ok], slot[ok]]
+            self._q_laser = np.zeros(pts.shape[0])
+            np.add.at(self._q_laser, f[ok], power / self.vol[f[ok]])
+            return extra, float(np.sum(power)), None
         absorbed = np.zeros(pts.shape[0])
         absorbed[f] = a_front * I0_front
         front_of = self.columns.front_of_particle()
@@ -279,12 +280,17 @@ class Simulation:
         absorbed[alive] = absorbed[front_of[alive]]
         mu = laser.mixed(self.material, rho, T, "extinction")
         q_vol = np.where(alive, laser.beer_lambert(self.columns, mu, absorbed), 0.0)
+        self._q_laser = q_vol
         return None, float(np.sum(self.vol * q_vol)), q_vol
 
     def step(self, dt: float):
+        """Advance by dt. On a blow-up the state is put back to the start of the step (the
+        last good state) before :class:`BlowUp` is raised."""
         m = self.material
         rho0 = self.rho
         t = self.t
+        good = (self.T, self.chi, self.e_abl.copy(), self.t, self.step_index,
+                (self.E_in, self.E_lost, self.E_gas, self.E_laser))
         if self.case.time.scheme == "euler":
             chi1 = m.advance(self.chi, self.T, dt)
             rdot = (m.density(chi1) - rho0) / dt
@@ -312,9 +318,14 @@ class Simulation:
         self.E_lost += dt * P[1]
         self.E_gas += dt * P[2]
         self.E_laser += dt * P[3]
+        try:
+            self._check_finite()
+        except BlowUp:
+            self.T, self.chi, self.e_abl, self.t, self.step_index, E = good
+            self.E_in, self.E_lost, self.E_gas, self.E_laser = E
+            raise
         if self.case.ablation is not None:
             self.ablate()
-        self._check_finite()
 
     # -- ablation (§6) -------------------------------------------------------------------------
     def ablate(self) -> int:
@@ -386,6 +397,7 @@ class Simulation:
         of their cell left); returns particles left without a solvable Taylor system
         (detached debris, removed next)."""
         b = self.box
+        self.removal_log.append(np.asarray(ids, dtype=np.int64).copy())
         self.alive[ids] = False
         self.e_abl[ids] = 0.0
         exposed = ablation.exposed_by(b.shape, self.alive, ids)
@@ -420,17 +432,73 @@ class Simulation:
         bad = live[(status[live] != 0) | ~(self.op.condition_numbers[live] <= self.op.cond_limit)]
         return bad.astype(np.int64)
 
+    # -- restart state and output fields --------------------------------------------------------
+    _STATE_ARRAYS = ("T", "chi", "e_abl", "front_clamped", "alive", "vol", "surface", "D",
+                     "_mdot", "_q_laser")
+    _STATE_SCALARS = ("t", "step_index", "E_in", "E_lost", "E_gas", "E_laser", "E_removed",
+                      "M_removed", "M_removed_pyro", "E0")
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Everything that evolves, as arrays (a checkpoint). The operators, boundary slots
+        and columns are not stored: they are functions of the removal history, which is
+        (``removal_log``) and is replayed by :meth:`restore`."""
+        out = {k: np.asarray(getattr(self, k)) for k in self._STATE_ARRAYS if getattr(self, k) is not None}
+        out.update({k: np.asarray(getattr(self, k)) for k in self._STATE_SCALARS})
+        log = self.removal_log
+        out["removal_ids"] = np.concatenate(log) if log else np.zeros(0, dtype=np.int64)
+        out["removal_sizes"] = np.array([b.size for b in log], dtype=np.int64)
+        return out
+
+    def restore(self, st: dict[str, np.ndarray]) -> None:
+        """Continue from :meth:`state` of a run of the same case: replay the removals (which
+        rebuild operators, boundary slots and columns exactly as they were built), then
+        overwrite the evolving fields and the ledger."""
+        if self.removal_log or self.step_index:
+            raise RuntimeError("restore() needs a freshly set-up Simulation")
+        ids = st["removal_ids"]
+        start = 0
+        for size in st["removal_sizes"]:
+            self._remove(ids[start: start + int(size)])
+            start += int(size)
+        for k in self._STATE_ARRAYS:
+            if k in st:
+                setattr(self, k, np.array(st[k]))
+        for k in self._STATE_SCALARS:
+            v = st[k]
+            setattr(self, k, int(v) if k == "step_index" else float(v))
+
+    def output_fields(self, rank: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """(live particle ids, {field: values of the live particles}) for ``fields.vtkhdf``."""
+        a = np.flatnonzero(self.alive)
+        rho = self.rho
+        return a, {
+            "T": self.T[a], "rho": rho[a], "tau": self.material.tau(rho)[a],
+            "mdot_g": self._mdot[a], "q_laser": self._q_laser[a],
+            "boundary": (self.box.face_mask[a].astype(np.int64)
+                         | np.where(self.surface & ~self.box.on_face("z-"), 64, 0)[a]),
+            "rank": (np.zeros(a.size, dtype=np.int64) if rank is None else rank[a]),
+            "id": a,
+        }
+
     def _check_finite(self):
         T = self.T
         bad = self.alive & (~np.isfinite(T) | (T <= 0.0) | (T > 1.0e5))
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             lim = self.stability.dt_max if self.stability else float("nan")
+            lo, hi = self.material.table_range()
+            if self.case.time.dt > lim:
+                cause = (f"time.dt = {self.case.time.dt:g} s is above the stable limit {lim:.4g} s "
+                         f"(the run was forced)")
+            else:
+                cause = (f"time.dt = {self.case.time.dt:g} s against a stable limit of {lim:.4g} s "
+                         f"at the assumed T_max; the temperature may have left the property tables "
+                         f"[{lo:g}, {hi:g}] K, where a lower stable dt applies (time.stability_T_max)")
             raise BlowUp(
-                f"numerical blow-up at step {self.step_index} (t = {self.t:.6g} s): particle {i} "
-                f"at {np.array2string(self.box.points[i], precision=6)} has T = {T[i]!r} K. "
-                f"Likely cause: time.dt = {self.case.time.dt:g} s against a stable limit of "
-                f"{lim:.4g} s, or properties evaluated beyond their tables.")
+                f"numerical blow-up at step {self.step_index} (t = {self.t:.6g} s): particle {i} at "
+                f"{np.array2string(self.box.points[i], precision=6)} m would have T = {T[i]!r} K "
+                f"(physical range 0 < T <= 1e5 K). Likely cause: {cause}. The outputs hold the "
+                f"last good state, that of the step before.")
 
     def ablation_depths(self) -> tuple[float, float]:
         """(deepest recession of a column front below the original front, that of the centre
@@ -550,101 +618,3 @@ class Simulation:
             for p in problems:
                 print(f"warning (--force): {p}", file=sys.stderr)
         return report
-
-
-# ----------------------------------------------------------------------------------------------
-# running a case
-
-
-@dataclass
-class RunResult:
-    out_dir: Path
-    steps: int
-    wall_s: float
-    status: str
-
-    def probes(self) -> dict[str, np.ndarray]:
-        return read_csv(self.out_dir / "probes.csv")
-
-    def history(self) -> dict[str, np.ndarray]:
-        return read_csv(self.out_dir / "history.csv")
-
-
-def read_csv(path) -> dict[str, np.ndarray]:
-    """A CSV written by msph as {column: float array} (empty cells -> NaN)."""
-    with open(path) as f:
-        header = f.readline().strip().split(",")
-        rows = [line.rstrip("\n").split(",") for line in f if line.strip()]
-    data = np.array([[float(x) if x != "" else np.nan for x in r] for r in rows]).reshape(-1, len(header))
-    return {k: data[:, i] for i, k in enumerate(header)}
-
-
-def _fmt(x) -> str:
-    """A CSV cell: empty for "" and NaN (an ablated probe, an undefined balance)."""
-    return "" if (isinstance(x, str) or not np.isfinite(x)) else repr(float(x))
-
-
-def prepare_output(case: Case, out: str | os.PathLike | None, overwrite: bool) -> Path:
-    out_dir = Path(out) if out is not None else Path(case.output.directory or f"runs/{case.name}")
-    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
-        raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not empty; choose another "
-                         f"with --out or pass --overwrite"], case.name)
-    return out_dir
-
-
-def run(case: Case, out=None, force: bool = False, overwrite: bool = False,
-        log=None) -> RunResult:
-    """Run a validated case. Writes probes.csv, history.csv and run.json into the run
-    directory (created only once the case has passed every check)."""
-    out_dir = prepare_output(case, out, overwrite)
-    sim = Simulation(case, force=force)  # raises CaseError before anything is written
-    dt, end = case.time.dt, case.time.end
-    nsteps = max(1, math.ceil(end / dt - 1e-9))
-    interval = case.output.interval or end / 200
-    every = max(1, round(interval / dt))
-    out_dir.mkdir(parents=True, exist_ok=True)
-    meta = {
-        "msph_version": __version__, "case": case.model_dump(mode="json"),
-        "particles": sim.box.size, "dim": sim.dim, "ranks": 1,
-        "threads": operators._core.get_max_threads(), "dt_max_s": sim.stability.dt_max,
-        "stability": sim.stability.describe(), "status": "running",
-    }
-    (out_dir / "run.json").write_text(json.dumps(meta, indent=2))
-    t0 = _time.perf_counter()
-    status = "completed"
-    loop_s = 0.0
-    with open(out_dir / "probes.csv", "w") as fp, open(out_dir / "history.csv", "w") as fh:
-        fp.write(",".join(["time", *sim.probe_names]) + "\n")
-        fh.write(",".join(HISTORY_COLUMNS) + "\n")
-
-        def emit():
-            fp.write(",".join(_fmt(x) for x in [sim.t, *sim.probe_values()]) + "\n")
-            fh.write(",".join(_fmt(x) for x in sim.history_row()) + "\n")
-            fp.flush()
-            fh.flush()
-
-        sim.rates(sim.T, sim.rho, np.zeros(sim.box.size), 0.0)  # derivatives for the first row
-        emit()
-        last_log = _time.perf_counter()
-        tl = _time.perf_counter()
-        try:
-            for k in range(1, nsteps + 1):
-                step_dt = min(dt, end - sim.t) if k == nsteps else dt
-                if step_dt <= 0:
-                    break
-                sim.step(step_dt)
-                sim.t = min(k * dt, end)  # no drift from summing dt
-                if k % every == 0 or k == nsteps:
-                    emit()
-                if log is not None and _time.perf_counter() - last_log > 5.0:
-                    last_log = _time.perf_counter()
-                    log(f"t = {sim.t:.4g} s / {end:g} s, step {k}/{nsteps}, T_max = {sim.T.max():.1f} K")
-        except BlowUp as exc:
-            status = f"failed: {exc}"
-            raise
-        finally:
-            loop_s = _time.perf_counter() - tl
-            meta.update(status=status, steps=sim.step_index, wall_s=_time.perf_counter() - t0,
-                        step_loop_s=loop_s, end_time_s=sim.t)
-            (out_dir / "run.json").write_text(json.dumps(meta, indent=2))
-    return RunResult(out_dir, sim.step_index, meta["wall_s"], status)

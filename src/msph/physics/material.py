@@ -96,6 +96,18 @@ class Material:
         """True if k1 = k2 = k3 in both phases (then the rotation does not matter)."""
         return all(p.k[0] is p.k[1] is p.k[2] for p in (self.virgin, self.char))
 
+    def table_range(self) -> tuple[float, float]:
+        """The temperature range (K) inside every tabulated property of both phases (constants
+        have no range); beyond it the tables are held at their end values."""
+        lo, hi = -np.inf, np.inf
+        for p in (self.virgin, self.char):
+            props = [p.cp, p.emissivity, *p.k, p.absorptance, p.extinction]
+            for prop in props:
+                if prop is not None and not prop.is_constant:
+                    a, b = prop.range
+                    lo, hi = max(lo, a), min(hi, b)
+        return lo, hi
+
     # -- mixture -------------------------------------------------------------------------------
     def density(self, chi: np.ndarray) -> np.ndarray:
         """rho = rho_v - sum_i drho_i chi_i; chi has shape (n_reactions, N)."""

@@ -1,0 +1,271 @@
+"""Run outputs: CSV time series and the time-dependent VTKHDF particle file.
+
+``fields.vtkhdf`` follows the VTKHDF 2.x specification for a temporal ``UnstructuredGrid``
+(https://docs.vtk.org/en/latest/vtk_file_formats/vtkhdf_file_format/): one partition per
+step, one ``VTK_VERTEX`` cell per particle, the per-particle quantities as point data.
+Everything is appended along the first axis of resizable datasets; the ``/VTKHDF/Steps``
+group says where each step starts. A step whose particle set did not change (no ablation
+since the previous output) reuses the previous step's points and cells through those
+offsets, and so do the constant fields (``id``, ``boundary``, ``rank``), so a long run costs
+only its changing fields per output.
+
+Crash safety: the file is opened, appended to and closed at every output, data before
+the step table, the step count last. A run killed in the middle of an append leaves at
+worst trailing data that no step refers to; :func:`repair` (run on restart) trims it.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+#: point fields written per output: name -> (unit, description)
+FIELDS = {
+    "T": ("K", "temperature"),
+    "rho": ("kg/m^3", "bulk density of the solid"),
+    "tau": ("-", "char fraction tau = (rho_v - rho)/(rho_v - rho_c), 0 virgin .. 1 char"),
+    "mdot_g": ("kg/(m^2 s)", "pyrolysis-gas mass flux towards the heated face"),
+    "q_laser": ("W/m^3", "absorbed laser power per unit volume (surface absorption spread "
+                         "over the front particle's volume)"),
+    "boundary": ("-", "face bit mask: 1 x-, 2 x+, 4 y-, 8 y+, 16 z- (front), 32 z+ (back), "
+                          "64 surface exposed by ablation"),
+    "rank": ("-", "MPI rank that owns the particle"),
+    "id": ("-", "particle id (C order of the initial lattice)"),
+}
+#: fields that never change for a particle: written once per particle set
+STATIC_FIELDS = ("boundary", "rank", "id")
+VTK_VERTEX = 1
+
+
+def _ds(g, name, shape_tail=(), dtype="f8"):
+    return g.create_dataset(name, shape=(0, *shape_tail), maxshape=(None, *shape_tail),
+                            dtype=dtype, chunks=(4096, *shape_tail) if not shape_tail or shape_tail[0] < 8
+                            else True)
+
+
+def _append(ds, values):
+    values = np.asarray(values, dtype=ds.dtype)
+    n = ds.shape[0]
+    ds.resize(n + values.shape[0], axis=0)
+    ds[n:] = values
+    return n
+
+
+class VTKHDFWriter:
+    """Appends one step at a time to ``path`` (created by :meth:`create`)."""
+
+    def __init__(self, path: str | os.PathLike, precision: str = "single"):
+        self.path = Path(path)
+        self.ftype = "f4" if precision == "single" else "f8"
+        self._last_ids: np.ndarray | None = None
+
+    def create(self):
+        import h5py
+
+        with h5py.File(self.path, "w") as f:
+            v = f.create_group("VTKHDF")
+            v.attrs["Version"] = np.array([2, 0], dtype=np.int64)
+            v.attrs.create("Type", np.bytes_(b"UnstructuredGrid"))
+            for name in ("NumberOfPoints", "NumberOfCells", "NumberOfConnectivityIds"):
+                _ds(v, name, dtype="i8")
+            _ds(v, "Points", (3,), "f8")
+            _ds(v, "Types", dtype="u1")
+            _ds(v, "Connectivity", dtype="i8")
+            _ds(v, "Offsets", dtype="i8")
+            pd = v.create_group("PointData")
+            for name in FIELDS:
+                _ds(pd, name, dtype="i8" if name in STATIC_FIELDS else self.ftype)
+            v.create_group("CellData")
+            v.create_group("FieldData")
+            s = v.create_group("Steps")
+            s.attrs["NSteps"] = np.int64(0)
+            for name in ("Values",):
+                _ds(s, name, dtype="f8")
+            for name in ("PartOffsets", "NumberOfParts", "PointOffsets", "CellOffsets",
+                         "ConnectivityIdOffsets"):
+                _ds(s, name, dtype="i8")
+            po = s.create_group("PointDataOffsets")
+            for name in FIELDS:
+                _ds(po, name, dtype="i8")
+            s.create_group("CellDataOffsets")
+            s.create_group("FieldDataOffsets")
+
+    def resume(self, nsteps: int):
+        """Continue an existing file after its first ``nsteps`` steps (the rest is cut)."""
+        repair(self.path, nsteps)
+        self._last_ids = None
+
+    def append(self, t: float, ids: np.ndarray, points: np.ndarray, fields: dict[str, np.ndarray]):
+        """One output step: the live particles ``ids`` at ``points`` (n, 1..3) with
+        ``fields[name]`` per particle for every name in :data:`FIELDS`."""
+        import h5py
+
+        n = ids.size
+        pts = np.zeros((n, 3))
+        pts[:, : points.shape[1]] = points
+        if points.shape[1] == 1:  # 1-D runs along z: put it on the z axis
+            pts[:, 2], pts[:, 0] = pts[:, 0], 0.0
+        elif points.shape[1] == 2:  # 2-D (x, z)
+            pts[:, 2], pts[:, 1] = pts[:, 1], 0.0
+        same = self._last_ids is not None and np.array_equal(self._last_ids, ids)
+        with h5py.File(self.path, "a") as f:
+            v = f["VTKHDF"]
+            s = v["Steps"]
+            k = int(s.attrs["NSteps"])
+            if same:  # the previous step's partition: points, cells and sizes
+                part = int(s["PartOffsets"][k - 1])
+                p_off = int(s["PointOffsets"][k - 1])
+                c_off = int(s["CellOffsets"][k - 1])
+                q_off = int(s["ConnectivityIdOffsets"][k - 1])
+            else:
+                # readers find this partition's n + 1 cell offsets at CellOffsets + PartOffsets
+                part = _append(v["NumberOfPoints"], [n])
+                _append(v["NumberOfCells"], [n])
+                _append(v["NumberOfConnectivityIds"], [n])
+                p_off = _append(v["Points"], pts)
+                c_off = _append(v["Types"], np.full(n, VTK_VERTEX, dtype=np.uint8))
+                q_off = _append(v["Connectivity"], np.arange(n))
+                _append(v["Offsets"], np.arange(n + 1))
+            for name in FIELDS:
+                off = s["PointDataOffsets"][name]
+                if same and name in STATIC_FIELDS:
+                    o = int(off[k - 1])
+                else:
+                    o = _append(v["PointData"][name], np.asarray(fields[name])[:n] if name != "id" else ids)
+                _append(off, [o])
+            _append(s["PartOffsets"], [part])
+            _append(s["NumberOfParts"], [1])
+            _append(s["PointOffsets"], [p_off])
+            _append(s["CellOffsets"], [c_off])
+            _append(s["ConnectivityIdOffsets"], [q_off])
+            _append(s["Values"], [t])
+            s.attrs["NSteps"] = np.int64(k + 1)  # last: the step exists once this is written
+        self._last_ids = ids.copy()
+
+
+def _complete_steps(f) -> int:
+    s = f["VTKHDF/Steps"]
+    lens = [int(s.attrs["NSteps"])]
+    lens += [s[name].shape[0] for name in ("Values", "PartOffsets", "NumberOfParts", "PointOffsets",
+                                           "CellOffsets", "ConnectivityIdOffsets")]
+    lens += [s["PointDataOffsets"][name].shape[0] for name in s["PointDataOffsets"]]
+    return min(lens)
+
+
+def repair(path, nsteps: int | None = None) -> int:
+    """Cut ``path`` to its first ``nsteps`` steps (default: all complete steps) and drop the
+    data no kept step refers to. Returns the number of steps kept."""
+    import h5py
+
+    with h5py.File(path, "a") as f:
+        v = f["VTKHDF"]
+        s = v["Steps"]
+        k = _complete_steps(f)
+        if nsteps is not None:
+            if nsteps > k:
+                raise ValueError(f"{path}: has {k} complete steps, cannot keep {nsteps}")
+            k = nsteps
+        for name in ("Values", "PartOffsets", "NumberOfParts", "PointOffsets", "CellOffsets",
+                     "ConnectivityIdOffsets"):
+            s[name].resize(k, axis=0)
+        for name in s["PointDataOffsets"]:
+            s["PointDataOffsets"][name].resize(k, axis=0)
+        part = s["PartOffsets"][:k]
+        parts = int(part.max()) + 1 if k else 0
+        npts = v["NumberOfPoints"][:parts]
+        for name in ("NumberOfPoints", "NumberOfCells", "NumberOfConnectivityIds"):
+            v[name].resize(parts, axis=0)
+
+        def end(offsets, extra=0):  # the furthest a kept step reaches into a data array
+            return int(np.max(offsets + npts[part] + extra)) if k else 0
+
+        v["Points"].resize(end(s["PointOffsets"][:k]), axis=0)
+        v["Types"].resize(end(s["CellOffsets"][:k]), axis=0)
+        v["Connectivity"].resize(end(s["ConnectivityIdOffsets"][:k]), axis=0)
+        v["Offsets"].resize(end(s["CellOffsets"][:k] + part, 1), axis=0)
+        for name in v["PointData"]:
+            v["PointData"][name].resize(end(s["PointDataOffsets"][name][:k]), axis=0)
+        s.attrs["NSteps"] = np.int64(k)
+    return k
+
+
+@dataclass
+class Fields:
+    """A ``fields.vtkhdf`` read back: ``times`` (s) and, per step, the particle ``ids``,
+    ``points`` (n, 3) and ``data[name]`` arrays."""
+
+    times: np.ndarray
+    steps: list[dict[str, np.ndarray]]
+
+    def __len__(self):
+        return len(self.steps)
+
+    def step(self, k: int) -> dict[str, np.ndarray]:
+        return self.steps[k]
+
+
+def read_fields(path) -> Fields:
+    """Read every complete step of a ``fields.vtkhdf`` into numpy arrays."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        v = f["VTKHDF"]
+        s = v["Steps"]
+        k = _complete_steps(f)
+        times = s["Values"][:k]
+        steps = []
+        for i in range(k):
+            n = int(v["NumberOfPoints"][s["PartOffsets"][i]])
+            p = int(s["PointOffsets"][i])
+            d = {"points": v["Points"][p: p + n]}
+            for name in v["PointData"]:
+                o = int(s["PointDataOffsets"][name][i])
+                d[name] = v["PointData"][name][o: o + n]
+            steps.append(d)
+    return Fields(times, steps)
+
+
+class CSVWriter:
+    """A CSV time series, flushed row by row (a killed run keeps every flushed row)."""
+
+    def __init__(self, path, header: list[str], resume_rows: int | None = None):
+        self.path = Path(path)
+        if resume_rows is None:
+            self.f = open(self.path, "w")
+            self.f.write(",".join(header) + "\n")
+            self.f.flush()
+        else:
+            truncate_csv(self.path, resume_rows)
+            self.f = open(self.path, "a")
+
+    def write(self, cells: list[str]):
+        self.f.write(",".join(cells) + "\n")
+        self.f.flush()
+
+    def close(self):
+        self.f.close()
+
+
+def truncate_csv(path, rows: int):
+    """Keep the header and the first ``rows`` complete data rows of ``path``."""
+    with open(path, "rb") as f:
+        data = f.read()
+    lines = data.split(b"\n")
+    complete = lines[:-1]  # the last piece has no newline: incomplete (or empty)
+    if len(complete) < rows + 1:
+        raise ValueError(f"{path}: has {len(complete) - 1} complete rows, the checkpoint needs {rows}")
+    keep = b"\n".join(complete[: rows + 1]) + b"\n"
+    with open(path, "wb") as f:
+        f.write(keep)
+
+
+def read_csv(path) -> dict[str, np.ndarray]:
+    """A CSV written by msph as {column: float array} (empty cells -> NaN)."""
+    with open(path) as f:
+        header = f.readline().strip().split(",")
+        rows = [line.rstrip("\n").split(",") for line in f if line.strip()]
+    data = np.array([[float(x) if x != "" else np.nan for x in r] for r in rows]).reshape(-1, len(header))
+    return {k: data[:, i] for i, k in enumerate(header)}
