@@ -92,6 +92,22 @@ def _check(args) -> int:
     return 0
 
 
+def _plot(args) -> int:
+    from pathlib import Path
+
+    from .case import CaseError
+
+    d = Path(args.run_dir)
+    for f in ("run.json", "probes.csv", "history.csv"):
+        if not (d / f).is_file():
+            raise CaseError([f"RUN_DIR: {str(d)!r} has no {f}; is it an msph run directory?"], "plot")
+    from .plot import plot_run
+
+    for path in plot_run(d, args.out):
+        print(path)
+    return 0
+
+
 def _case_description(path) -> str:
     import tomllib
 
@@ -151,6 +167,11 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case value")
     s.add_argument("--force", action="store_true", help="report even if dt is unstable")
     s.set_defaults(func=_check)
+    s = sub.add_parser("plot", help="PNG figures of a run: probes, depth profiles, fronts, "
+                                    "energy balance, mid-plane maps")
+    s.add_argument("run_dir", metavar="RUN_DIR")
+    s.add_argument("--out", help="where to write the PNGs (default: RUN_DIR/plots)")
+    s.set_defaults(func=_plot)
     s = sub.add_parser("cases", help="list the built-in cases")
     s.set_defaults(func=_cases)
     s = sub.add_parser("show-case", help="print a built-in case file (to copy and edit)")

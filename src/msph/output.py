@@ -26,7 +26,7 @@ import numpy as np
 FIELDS = {
     "T": ("K", "temperature"),
     "rho": ("kg/m^3", "bulk density of the solid"),
-    "tau": ("-", "char fraction tau = (rho_v - rho)/(rho_v - rho_c), 0 virgin .. 1 char"),
+    "tau": ("-", "degree of decomposition left, tau = (rho - rho_c)/(rho_v - rho_c): 1 virgin, 0 char"),
     "mdot_g": ("kg/(m^2 s)", "pyrolysis-gas mass flux towards the heated face"),
     "q_laser": ("W/m^3", "absorbed laser power per unit volume (surface absorption spread "
                          "over the front particle's volume)"),
@@ -263,9 +263,10 @@ def truncate_csv(path, rows: int):
 
 
 def read_csv(path) -> dict[str, np.ndarray]:
-    """A CSV written by msph as {column: float array} (empty cells -> NaN)."""
+    """A CSV written by msph as {column: float array} (empty cells -> NaN). A last line
+    without its newline (a run killed while writing it) is ignored."""
     with open(path) as f:
         header = f.readline().strip().split(",")
-        rows = [line.rstrip("\n").split(",") for line in f if line.strip()]
+        rows = [line.rstrip("\n").split(",") for line in f if line.endswith("\n") and line.strip()]
     data = np.array([[float(x) if x != "" else np.nan for x in r] for r in rows]).reshape(-1, len(header))
     return {k: data[:, i] for i, k in enumerate(header)}

@@ -1,0 +1,149 @@
+"""Run outputs: fields.vtkhdf read back by VTK itself, CSVs, msph plot."""
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+from run_cases import ablating_case, cli
+
+import msph
+from msph import output
+
+vtk = pytest.importorskip("vtk")
+from vtk.util.numpy_support import vtk_to_numpy  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def ablated_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "ablating"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the clamp warning of the property tables
+        res = msph.run(ablating_case(), out=out, progress="off")
+    return res
+
+
+def read_with_vtk(path):
+    r = vtk.vtkHDFReader()
+    r.SetFileName(str(path))
+    r.UpdateInformation()
+    steps = []
+    for k in range(r.GetNumberOfSteps()):
+        r.SetStep(k)
+        r.Update()
+        o = r.GetOutput()
+        pd = o.GetPointData()
+        steps.append({
+            "points": vtk_to_numpy(o.GetPoints().GetData()),
+            "cells": o.GetNumberOfCells(),
+            **{pd.GetArrayName(i): vtk_to_numpy(pd.GetArray(i)) for i in range(pd.GetNumberOfArrays())},
+        })
+    times = r.GetOutputInformation(0).Get(vtk.vtkStreamingDemandDrivenPipeline.TIME_STEPS())
+    return np.asarray(times), steps
+
+
+def test_vtkhdf_read_by_vtk(ablated_run):
+    """Steps, times and particle counts per step as VTK reads them, before and after
+    ablation; VTK's arrays equal what the run wrote (our reader) and the particle set of
+    each step is exactly the live particles (history: removed mass > 0 at the end)."""
+    res = ablated_run
+    times, steps = read_with_vtk(res.out_dir / "fields.vtkhdf")
+    ours = res.fields()
+    dt, fi, end = 2e-3, 0.04, 0.4
+    expect_t = np.arange(0, round(end / fi) + 1) * fi
+    assert len(steps) == len(ours) == expect_t.size == 11
+    np.testing.assert_allclose(times, expect_t, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ours.times, expect_t, rtol=0, atol=1e-12)
+    counts = [s["points"].shape[0] for s in steps]
+    assert counts[0] == 12**3
+    assert counts[-1] < counts[0], "the case should ablate"
+    assert all(b <= a for a, b in zip(counts, counts[1:]))
+    for sv, so in zip(steps, ours.steps):
+        assert sv["cells"] == sv["points"].shape[0]
+        for name in output.FIELDS:
+            np.testing.assert_array_equal(sv[name], so[name])
+        np.testing.assert_array_equal(sv["points"], so["points"])
+        # the particles are the lattice points of their ids (C order, z fastest)
+        ids = so["id"]
+        assert np.all(np.diff(ids) > 0)
+    h = res.history()
+    assert h["removed_mass_kg"][-1] > 0
+    # T of the last step is the run's final field: its max is history's last T_max
+    assert float(ours.steps[-1]["T"].max()) == pytest.approx(h["T_max"][-1], rel=1e-6)
+    # single precision by default, exact int fields
+    assert ours.steps[0]["T"].dtype == np.float32
+    assert ours.steps[0]["id"].dtype == np.int64
+
+
+def test_fields_reuse_geometry_only_while_unchanged(ablated_run):
+    """Steps without removals share points (written once); each removal writes a new set."""
+    import h5py
+
+    with h5py.File(ablated_run.out_dir / "fields.vtkhdf") as f:
+        s = f["VTKHDF/Steps"]
+        po = s["PointOffsets"][:]
+        npts = f["VTKHDF/NumberOfPoints"][:]
+        distinct = len(np.unique(po))
+        assert distinct == npts.size  # one partition per distinct particle set
+        assert f["VTKHDF/Points"].shape[0] == npts.sum()
+        assert distinct < s.attrs["NSteps"]
+
+
+def test_repair_cuts_trailing_steps(tmp_path):
+    """A file cut back to k steps (what a restart does) reads as exactly those k steps, and
+    appending after it continues correctly -- also across a particle-set change."""
+    w = output.VTKHDFWriter(tmp_path / "f.vtkhdf", "double")
+    w.create()
+    pts = np.random.default_rng(1).random((10, 3))
+
+    def fields(ids, t):
+        return {k: ids * 1.0 + t for k in output.FIELDS}
+
+    sets = [np.arange(10), np.arange(10), np.arange(3, 10), np.arange(3, 10), np.arange(5, 10)]
+    for t, ids in enumerate(sets):
+        w.append(float(t), ids, pts[ids], fields(ids, t))
+    w2 = output.VTKHDFWriter(tmp_path / "f.vtkhdf", "double")
+    w2.resume(3)
+    assert len(output.read_fields(tmp_path / "f.vtkhdf")) == 3
+    for t, ids in list(enumerate(sets))[3:]:
+        w2.append(float(t), ids, pts[ids], fields(ids, t))
+    times, steps = read_with_vtk(tmp_path / "f.vtkhdf")
+    assert len(steps) == 5
+    for t, (ids, s) in enumerate(zip(sets, steps)):
+        np.testing.assert_array_equal(s["id"], ids)
+        np.testing.assert_array_equal(s["T"], ids + float(t))
+        np.testing.assert_array_equal(s["points"], pts[ids])
+
+
+def test_csv_and_run_json(ablated_run):
+    d = ablated_run.out_dir
+    meta = json.loads((d / "run.json").read_text())
+    assert meta["status"] == "completed"
+    assert meta["fields"]["T"]["unit"] == "K"
+    p = ablated_run.probes()
+    assert p["time"].size == 21 and p["time"][-1] == pytest.approx(0.4)
+    # an incomplete last line (a run killed while writing) is ignored by the reader
+    text = (d / "probes.csv").read_text()
+    (d / "partial.csv").write_text(text + "0.42,1")
+    q = output.read_csv(d / "partial.csv")
+    assert q["time"].size == 21
+
+
+def test_plot_writes_pngs(ablated_run, tmp_path):
+    r = cli("plot", str(ablated_run.out_dir), "--out", str(tmp_path / "plots"))
+    assert r.returncode == 0, r.stderr
+    from msph.plot import FIGURES
+
+    for name in FIGURES:
+        f = tmp_path / "plots" / name
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert f.stat().st_size > 10_000, name  # a figure, not an empty canvas
+    r = cli("plot", str(tmp_path / "nothing-here"))
+    assert r.returncode == 2 and "run.json" in r.stderr
+
+
+def test_no_fields_file_when_disabled(tmp_path):
+    c = ablating_case("output.fields_interval=0", "time.end=0.02")
+    res = msph.run(c, out=tmp_path / "r", progress="off")
+    assert not (res.out_dir / "fields.vtkhdf").exists()
+    assert res.history()["time"].size == 2
