@@ -533,6 +533,8 @@ def apply_overrides(raw: dict, overrides: list[str] | None) -> None:
         if not all(parts):
             raise CaseError([f"--set {item!r}: malformed key {key!r}"], "command line")
         node = raw
+        if len(parts) > 1 and parts[0] == "material" and isinstance(raw.get("material"), str):
+            raw["material"] = {"preset": raw["material"]}  # override keys of a preset
         for p in parts[:-1]:
             if not isinstance(node.get(p, {}), dict):
                 raise CaseError([f"--set {key}: {p} is not a table"], "command line")

@@ -80,6 +80,8 @@ def read(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
     if not data.startswith(MAGIC):
         raise CheckpointError(f"{path}: not an msph checkpoint (bad header)")
     nl = data.find(b"\n", len(MAGIC))
+    if nl < 0:
+        raise CheckpointError(f"{path}: truncated (incomplete header, {len(data)} bytes)")
     try:
         meta = json.loads(data[len(MAGIC): nl])
         size, digest = int(meta["bytes"]), str(meta["sha256"])

@@ -186,6 +186,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    import warnings
+
+    warnings.showwarning = lambda message, *a, **k: print(f"warning: {message}", file=sys.stderr)
     from .case import CaseError
     from .checkpoint import CheckpointError
     from .operators import OperatorError

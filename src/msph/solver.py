@@ -496,7 +496,7 @@ class Simulation:
                          f"[{lo:g}, {hi:g}] K, where a lower stable dt applies (time.stability_T_max)")
             raise BlowUp(
                 f"numerical blow-up at step {self.step_index} (t = {self.t:.6g} s): particle {i} at "
-                f"{np.array2string(self.box.points[i], precision=6)} m would have T = {T[i]!r} K "
+                f"{np.array2string(self.box.points[i], precision=6)} m would have T = {float(T[i]):.6g} K "
                 f"(physical range 0 < T <= 1e5 K). Likely cause: {cause}. The outputs hold the "
                 f"last good state, that of the step before.")
 
