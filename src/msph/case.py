@@ -152,8 +152,8 @@ class MaterialSpec(Strict):
     rotation: list[list[float]] | None = Field(
         None, description="general 3x3 rotation matrix of the principal axes (columns); "
                           "overrides ply_angle_deg")
-    virgin: PhaseSpec
-    char: PhaseSpec
+    virgin: PhaseSpec = Field(description="virgin (undecomposed) phase")
+    char: PhaseSpec = Field(description="char (fully decomposed) phase")
     reactions: list[ReactionSpec] = Field(default_factory=list, description="parallel reactions")
     gas: GasSpec = Field(default_factory=lambda: GasSpec(cp=1000.0),
                          description="pyrolysis gas")
@@ -224,13 +224,14 @@ class BoundarySpec(Strict):
     """Face conditions. front = z- (irradiated), back = z+; ``sides`` sets every lateral face
     not given individually. Default: adiabatic."""
 
-    front: FaceBC | None = None
-    back: FaceBC | None = None
-    x_min: FaceBC | None = None
-    x_max: FaceBC | None = None
-    y_min: FaceBC | None = None
-    y_max: FaceBC | None = None
-    sides: FaceBC | None = None
+    front: FaceBC | None = Field(None, description="front face z- (the irradiated one)")
+    back: FaceBC | None = Field(None, description="back face z+")
+    x_min: FaceBC | None = Field(None, description="lateral face x- (2-D and 3-D)")
+    x_max: FaceBC | None = Field(None, description="lateral face x+ (2-D and 3-D)")
+    y_min: FaceBC | None = Field(None, description="lateral face y- (3-D)")
+    y_max: FaceBC | None = Field(None, description="lateral face y+ (3-D)")
+    sides: FaceBC | None = Field(None, description="every lateral face not given individually "
+                                                   "(2-D and 3-D)")
 
 
 class GeometrySpec(Strict):
@@ -339,16 +340,17 @@ class Case(Strict):
 
     name: str = Field("case", description="case name")
     description: str = Field("", description="free text")
-    geometry: GeometrySpec
-    material: MaterialSpec
+    geometry: GeometrySpec = Field(description="the particle box")
+    material: MaterialSpec = Field(description="the composite (a table, or the name of a preset)")
     initial_temperature: float = Field(gt=0, description="uniform initial temperature, K")
-    boundary: BoundarySpec = Field(default_factory=BoundarySpec)
+    boundary: BoundarySpec = Field(default_factory=BoundarySpec,
+                                   description="face conditions (default: adiabatic)")
     probes: dict[str, list[float]] = Field(default_factory=dict,
                                            description="name = position [m] (d coordinates)")
     laser: LaserSpec | None = Field(None, description="laser beam")
     ablation: AblationSpec | None = Field(None, description="ablation of surface particles")
-    time: TimeSpec
-    output: OutputSpec = Field(default_factory=OutputSpec)
+    time: TimeSpec = Field(description="time stepping")
+    output: OutputSpec = Field(default_factory=OutputSpec, description="run outputs")
 
     @model_validator(mode="after")
     def _cross(self):
