@@ -112,3 +112,18 @@ def test_reference_command(tmp_path):
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert out.read_text(encoding="utf-8") == case_reference()
+
+
+def test_relative_links_resolve():
+    """Links between the README and docs/*.md point at files that exist."""
+    import re
+
+    bad = []
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text(encoding="utf-8")):
+            if target.startswith(("http://", "https://", "#", "mailto:")):
+                continue
+            path = target.split("#", 1)[0]
+            if not (page.parent / path).exists():
+                bad.append(f"{page.relative_to(ROOT)} -> {target}")
+    assert not bad, "broken links: " + ", ".join(bad)
