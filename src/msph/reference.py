@@ -24,7 +24,6 @@ from pathlib import Path
 
 import annotated_types as at
 from pydantic import BaseModel
-from pydantic_core import PydanticUndefined
 
 from . import case as casemod
 
