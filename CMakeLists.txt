@@ -22,4 +22,5 @@ target_include_directories(_core PRIVATE cpp)
 target_link_libraries(_core PRIVATE OpenMP::OpenMP_CXX)
 # -O3 without -ffast-math: results must be reproducible and IEEE-exact across thread counts.
 target_compile_options(_core PRIVATE -O3 -Wall -Wextra)
+target_compile_definitions(_core PRIVATE "MSPH_BUILD_TYPE=\"${CMAKE_BUILD_TYPE}\"")
 install(TARGETS _core LIBRARY DESTINATION msph)

@@ -52,6 +52,15 @@ NB_MODULE(_core, m) {
   m.def("set_num_threads", [](int n) { omp_set_num_threads(n); });
   m.def("get_max_threads", []() { return omp_get_max_threads(); });
   m.def("kernel_support", &support);
+  m.def("build_info", []() {
+    nb::dict d;
+    d["compiler"] = __VERSION__;
+    d["cxx_standard"] = static_cast<long>(__cplusplus);
+    d["openmp"] = static_cast<long>(_OPENMP);
+    d["build_type"] = MSPH_BUILD_TYPE;
+    d["flags"] = "-O3, no -ffast-math";
+    return d;
+  }, "Compiler, C++ standard, OpenMP version (yyyymm), build type and optimisation flags of the core.");
 
   m.def(
       "kernel_eval",

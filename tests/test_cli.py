@@ -21,6 +21,7 @@ def test_info():
     r = run("info")
     assert r.returncode == 0
     assert "OpenMP threads" in r.stdout
+    assert "core: compiler" in r.stdout and "MPI:" in r.stdout
 
 
 def test_cases_and_show_case(tmp_path):

@@ -14,11 +14,19 @@ def _info(args) -> int:
 
     print(f"msph {msph.__version__}")
     print(f"python {sys.version.split()[0]}")
-    print(f"OpenMP threads: {msph.get_max_threads()}")
-    try:
-        import mpi4py  # noqa: F401
+    b = msph.operators._core.build_info()
+    print(f"core: compiler {b['compiler']}, C++ {b['cxx_standard']}, OpenMP {b['openmp']}, "
+          f"{b['build_type']} {b['flags']}")
+    print(f"OpenMP threads: {msph.get_max_threads()} (set OMP_NUM_THREADS to change)")
+    import numpy
+    import scipy
 
-        print("MPI: mpi4py available")
+    print(f"numpy {numpy.__version__}, scipy {scipy.__version__}")
+    try:
+        import mpi4py
+        from mpi4py import MPI
+
+        print(f"MPI: mpi4py {mpi4py.__version__}, {MPI.Get_library_version().splitlines()[0].strip()}")
     except ImportError:
         print("MPI: not available (pip install 'msph[mpi]')")
     return 0
