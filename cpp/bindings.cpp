@@ -150,6 +150,20 @@ NB_MODULE(_core, m) {
           },
           nb::arg("f"), nb::arg("gamma").none())
       .def(
+          "apply_gradients",
+          [](const MsphOperator& op, In2<double> F) {
+            if (F.shape(0) != static_cast<std::size_t>(op.size())) throw std::invalid_argument("F: one row per particle");
+            const int m = static_cast<int>(F.shape(1));
+            double* out;
+            auto res = empty<double>(op.size(), static_cast<std::int64_t>(m) * op.dim(), &out);
+            {
+              nb::gil_scoped_release release;
+              op.apply_gradients(F.data(), m, out);
+            }
+            return res;
+          },
+          nb::arg("F"))
+      .def(
           "apply_laplacian",
           [](const MsphOperator& op, In1<double> f, std::optional<In2<double>> gamma) {
             double* out;

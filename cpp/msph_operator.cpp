@@ -357,31 +357,90 @@ void MsphOperator::assemble(std::int64_t i) {
   }
 }
 
-void MsphOperator::apply(const double* f, const double* gamma, double* out) const {
-  const int nc = nstore_, d = dim_;
+namespace {
+// D_i = sum_j w_ij f_j + sum_k cw_ik gamma_ik  (eq. 11 solved: gradient and Hessian of f at x_i,
+// plus the prescribed directional derivatives of its constraints). NC > 0: compile-time width.
+template <int NC>
+void apply_kernel(std::int64_t n, int nc_rt, int d, const std::uint8_t* alive,
+                  const std::int64_t* row_start, const std::int32_t* row_len, const std::int32_t* nbr,
+                  const double* w_all, const std::int8_t* ncon, const double* cw_all,
+                  const double* f, const double* gamma, double* out) {
+  const int nc = NC ? NC : nc_rt;
   const double nan = std::numeric_limits<double>::quiet_NaN();
 #pragma omp parallel for schedule(static)
-  for (std::int64_t i = 0; i < n_; ++i) {
+  for (std::int64_t i = 0; i < n; ++i) {
     double* o = out + i * nc;
-    if (!alive_[i]) {
+    if (!alive[i]) {
       for (int q = 0; q < nc; ++q) o[q] = nan;
       continue;
     }
     double acc[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
-    const std::int64_t start = row_start_[i];
-    for (std::int64_t s = 0; s < row_len_[i]; ++s) {
-      const double fj = f[nbr_[start + s]];
-      const double* w = &w_[(start + s) * nc];
+    const std::int64_t start = row_start[i];
+    for (std::int64_t s = 0; s < row_len[i]; ++s) {
+      const double fj = f[nbr[start + s]];
+      const double* w = w_all + (start + s) * nc;
       for (int q = 0; q < nc; ++q) acc[q] += w[q] * fj;
     }
     if (gamma != nullptr)
-      for (int k = 0; k < ncon_[i]; ++k) {
+      for (int k = 0; k < ncon[i]; ++k) {
         const double gk = gamma[i * d + k];
-        const double* cw = &cw_[(i * d + k) * nc];
+        const double* cw = cw_all + (i * d + k) * nc;
         for (int q = 0; q < nc; ++q) acc[q] += cw[q] * gk;
       }
     for (int q = 0; q < nc; ++q) o[q] = acc[q];
   }
+}
+}  // namespace
+
+void MsphOperator::apply(const double* f, const double* gamma, double* out) const {
+  auto run = [&](auto kernel) {
+    kernel(n_, nstore_, dim_, alive_.data(), row_start_.data(), row_len_.data(), nbr_.data(),
+           w_.data(), ncon_.data(), cw_.data(), f, gamma, out);
+  };
+  if (nstore_ == 9) run(apply_kernel<9>);
+  else if (nstore_ == 3) run(apply_kernel<3>);
+  else run(apply_kernel<0>);
+}
+
+namespace {
+// grad f_c(x_i) = sum_j w_ij f_c(x_j) for c < m, a = 0..d-1 (the gradient rows of the weights).
+// M, D > 0: compile-time sizes (unrolled inner loops); 0: run-time m, d.
+template <int M, int D>
+void gradients_kernel(std::int64_t n, int m_rt, int d_rt, int nc, const std::uint8_t* alive,
+                      const std::int64_t* row_start, const std::int32_t* row_len,
+                      const std::int32_t* nbr, const double* w_all, const double* F, double* out) {
+  const int m = M ? M : m_rt, d = D ? D : d_rt;
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+#pragma omp parallel for schedule(static)
+  for (std::int64_t i = 0; i < n; ++i) {
+    double* o = out + i * m * d;
+    if (!alive[i]) {
+      for (int q = 0; q < m * d; ++q) o[q] = nan;
+      continue;
+    }
+    double acc[8 * 3] = {};
+    const std::int64_t start = row_start[i];
+    for (std::int64_t s = 0; s < row_len[i]; ++s) {
+      const double* fj = F + static_cast<std::int64_t>(nbr[start + s]) * m;
+      const double* w = w_all + (start + s) * nc;
+      for (int c = 0; c < m; ++c)
+        for (int a = 0; a < d; ++a) acc[c * d + a] += w[a] * fj[c];
+    }
+    for (int q = 0; q < m * d; ++q) o[q] = acc[q];
+  }
+}
+}  // namespace
+
+void MsphOperator::apply_gradients(const double* F, int m, double* out) const {
+  if (m < 1 || m > 8) throw std::invalid_argument("apply_gradients: 1 to 8 fields");
+  const std::uint8_t* al = alive_.data();
+  auto run = [&](auto kernel) {
+    kernel(n_, m, dim_, nstore_, al, row_start_.data(), row_len_.data(), nbr_.data(), w_.data(), F, out);
+  };
+  if (dim_ == 3 && m == 2) run(gradients_kernel<2, 3>);
+  else if (dim_ == 3 && m == 4) run(gradients_kernel<4, 3>);
+  else if (dim_ == 3 && m == 1) run(gradients_kernel<1, 3>);
+  else run(gradients_kernel<0, 0>);
 }
 
 void MsphOperator::apply_laplacian(const double* f, const double* gamma, double* out) const {

@@ -69,6 +69,10 @@ class MsphOperator {
   // out (n x ncomp()) = D for the field f (n). gamma (n x dim, may be null = all zero) holds the
   // constraint values of each particle in the order of its directions. Removed rows are NaN.
   void apply(const double* f, const double* gamma, double* out) const;
+  // The gradients of m fields at once (no constraints): F (n x m, row-major), out (n x m x dim).
+  // One pass over the neighbour lists reads each weight once for all m fields; per field the
+  // sums are those of apply() in the same order, so the results are bitwise identical.
+  void apply_gradients(const double* F, int m, double* out) const;
   // out (n) = trace of the Hessian (the Laplacian).
   void apply_laplacian(const double* f, const double* gamma, double* out) const;
 

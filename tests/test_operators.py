@@ -262,3 +262,22 @@ def test_set_volumes_equals_full_rebuild():
     assert set(affected) == set(np.concatenate([op.neighbours(i) for i in ids]))
     with pytest.raises(ValueError, match="positive"):
         op.set_volumes([1], [0.0])
+
+
+@pytest.mark.parametrize("dim,m", [(3, 1), (3, 2), (3, 4), (3, 5), (2, 3), (1, 2)])
+def test_gradients_of_many_fields_equal_single_gradients_bitwise(dim, m, rng):
+    """gradients(F): one pass for m fields (compile-time kernels for the common 3-D sizes, a
+    generic one otherwise), each column bit-identical to gradient(F[:, c]); removed rows NaN."""
+    b = geometry.box([1.0] * dim, counts=[9] * dim, jitter=0.2, seed=3)
+    for gradient_only in (False, True):
+        op = operators.build(b.points, b.volumes, 1.2 * b.spacing.max(), gradient_only=gradient_only)
+        gone = [0, 7] if dim > 1 else [0]
+        op.remove(gone)
+        F = rng.standard_normal((b.size, m))
+        G = op.gradients(F)
+        assert G.shape == (m, b.size, dim)
+        for c in range(m):
+            np.testing.assert_array_equal(G[c], op.gradient(F[:, c]))
+        assert np.isnan(G[:, gone]).all()
+    with pytest.raises(ValueError, match="1 <= m <= 8"):
+        op.gradients(np.zeros((b.size, 9)))

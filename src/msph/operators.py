@@ -177,6 +177,16 @@ class Operator:
         """(N, d) gradient of f."""
         return self.derivatives(f, gamma)[:, : self.dim]
 
+    def gradients(self, F) -> np.ndarray:
+        """(m, N, d) gradients of the m columns of F (N, m), m <= 8, without constraints: one
+        pass over the neighbour lists for all of them; each equals ``gradient(F[:, c])``
+        bit for bit."""
+        F = np.ascontiguousarray(F, dtype=np.float64)
+        if F.ndim != 2 or F.shape[0] != self.size or not 1 <= F.shape[1] <= 8:
+            raise ValueError(f"F: expected shape ({self.size}, m) with 1 <= m <= 8, got {F.shape}")
+        m = F.shape[1]
+        return self._core.apply_gradients(F).reshape(self.size, m, self.dim).transpose(1, 0, 2)
+
     @property
     def gradient_only(self) -> bool:
         """True if only gradient weights are stored (``build(..., gradient_only=True)``)."""

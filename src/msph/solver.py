@@ -206,15 +206,17 @@ class Simulation:
             gamma = self.boundary.solve_gamma(D, self.CW, K, q_net, ids)
             D[ids] += np.einsum("mk,mkq->mq", gamma, self.CW[ids])
         grad, hess = D[:, :d], D[:, d:]
+        # the gradients of k (1 or 3 principal values) and of h_g in one pass
+        nk = 1 if m.isotropic else 3
+        G = self.grad_op.gradients(np.column_stack([kp[:, :nk], h_g]))
         if m.isotropic:
-            div_K = self.grad_op.gradient(kp[:, 0])
+            div_K = G[0]
         else:
-            grad_k = np.stack([self.grad_op.gradient(kp[:, i]) for i in range(3)])
-            div_K = energy.divergence_of_K(m.rotation, grad_k, self.axes)
+            div_K = energy.divergence_of_K(m.rotation, G[:3], self.axes)
         cond = energy.conduction(K, grad, hess, div_K)
         q = cond.copy()
         if m.reactions:
-            dhg_dz = self.grad_op.gradient(h_g)[:, -1]
+            dhg_dz = G[nk][:, -1]
             q += energy.decomposition(h_g, m.hbar(T), rho_dot)
             q += energy.transpiration(mdot, dhg_dz)
         if q_vol is not None:

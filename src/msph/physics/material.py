@@ -169,7 +169,8 @@ class Material:
     def conductivity_tensor(self, kp: np.ndarray, dim: int) -> np.ndarray:
         """(N, d, d) K = R diag(k1, k2, k3) R^T restricted to the body's axes (§3.4)."""
         R = self.rotation
-        K3 = np.einsum("ai,ni,bi->nab", R, kp, R)
+        M = np.einsum("ai,bi->iab", R, R).reshape(3, 9)  # K_ab = sum_i R_ai R_bi k_i
+        K3 = (kp @ M).reshape(-1, 3, 3)
         axes = {1: [2], 2: [0, 2], 3: [0, 1, 2]}[dim]
         return K3[:, axes][:, :, axes]
 
