@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import sys
+from time import perf_counter as _clock
 
 import numpy as np
 import scipy.sparse as sp
@@ -60,9 +61,12 @@ class Simulation:
     def __init__(self, case: Case, force: bool = False, rebuild: str = "local"):
         """``rebuild``: after ablation, re-assemble only the particles whose neighbour set or
         boundary status changed (``local``, the default) or rebuild both operators from scratch
-        on the remaining particles (``full``, the reference path)."""
-        if rebuild not in ("local", "full"):
-            raise ValueError(f"rebuild must be 'local' or 'full', got {rebuild!r}")
+        on the remaining particles (``full``); ``every-step`` is the paper's algorithm, the
+        reference of the benchmark: neighbour search and every MSPH system rebuilt at every
+        stage of every step."""
+        if rebuild not in ("local", "full", "every-step"):
+            raise ValueError(f"rebuild must be 'local', 'full' or 'every-step', got {rebuild!r}")
+        self.timers: dict[str, float] = {}  # wall seconds per phase of the step
         self.case = case
         self.rebuild = rebuild
         g = case.geometry
@@ -113,6 +117,12 @@ class Simulation:
         self.stability = self.check_time_step(force)
         self.E0 = self.stored_energy()
         self._probe_setup()
+
+    def _tick(self, phase: str, t0: float) -> float:
+        """Add the time since t0 to ``phase`` in :attr:`timers`; returns now."""
+        now = _clock()
+        self.timers[phase] = self.timers.get(phase, 0.0) + now - t0
+        return now
 
     def _build_operators(self, check: bool = True):
         b = self.box
@@ -185,6 +195,12 @@ class Simulation:
         m = self.material
         d = self.dim
         alive = self.alive
+        tick = self._tick
+        if self.rebuild == "every-step":  # the paper's algorithm: search + systems every stage
+            t0 = _clock()
+            self._build_operators(check=False)
+            tick("operator rebuild (reference)", t0)
+        t0 = _clock()
         xv = m.virgin_fraction(rho)
         cp = m.mix(m.virgin.cp(T), m.char.cp(T), xv)
         kp = m.k_principal(T, rho)
@@ -193,11 +209,15 @@ class Simulation:
         else:
             K = m.conductivity_tensor(kp, d)
         h_g = m.gas_h(T)
-        mdot = energy.gas_mass_flux(self.columns, rho_dot)
-        D = self.op.derivatives(T)
         eps = m.emissivity(T, rho) if self.boundary.has_radiation() else np.zeros_like(T)
+        t0 = tick("properties", t0)
+        mdot = energy.gas_mass_flux(self.columns, rho_dot)
+        t0 = tick("gas-flux columns", t0)
+        D = self.op.derivatives(T)
+        t0 = tick("conduction operator", t0)
         ids = self.cons_ids
         extra, P_laser, q_vol = self._laser(T, rho, t)
+        t0 = tick("laser columns", t0)
         q_net, q_in, q_loss = self.boundary.slot_fluxes(t, T, eps, ids, extra)
         fronts = np.flatnonzero(self.front_clamped & alive)
         fronts = fronts[self._cons_pos[fronts] >= 0]
@@ -205,6 +225,7 @@ class Simulation:
         if ids.size:
             gamma = self.boundary.solve_gamma(D, self.CW, K, q_net, ids)
             D[ids] += np.einsum("mk,mkq->mq", gamma, self.CW[ids])
+        t0 = tick("boundary collocation", t0)
         grad, hess = D[:, :d], D[:, d:]
         # the gradients of k (1 or 3 principal values) and of h_g in one pass
         nk = 1 if m.isotropic else 3
@@ -213,6 +234,7 @@ class Simulation:
             div_K = G[0]
         else:
             div_K = energy.divergence_of_K(m.rotation, G[:3], self.axes)
+        t0 = tick("conduction operator", t0)
         cond = energy.conduction(K, grad, hess, div_K)
         q = cond.copy()
         if m.reactions:
@@ -244,6 +266,7 @@ class Simulation:
             net = np.where(active, (q_net[pz] - conducted) * self.boundary.area[f], 0.0).sum(axis=1)
             self._e_rate[f] = q[f] - cond[f] + cond_free + net / self.vol[f]
             dTdt[f] = 0.0
+        tick("energy equation", t0)
         P_in, P_loss = self.boundary.energy_rates(q_in, q_loss, ids)
         f = self.columns.front
         P_gas = float(np.sum(mdot[f] * h_g[f] * self.lateral_area[f]))
@@ -293,6 +316,7 @@ class Simulation:
         t = self.t
         good = (self.T, self.chi, self.e_abl.copy(), self.t, self.step_index,
                 (self.E_in, self.E_lost, self.E_gas, self.E_laser))
+        t0 = _clock()
         if self.case.time.scheme == "euler":
             chi1 = m.advance(self.chi, self.T, dt)
             rdot = (m.density(chi1) - rho0) / dt
@@ -327,7 +351,9 @@ class Simulation:
             self.E_in, self.E_lost, self.E_gas, self.E_laser = E
             raise
         if self.case.ablation is not None:
+            t0 = _clock()
             self.ablate()
+            self._tick("ablation (criterion, removal, local rebuild)", t0)
 
     # -- ablation (§6) -------------------------------------------------------------------------
     def ablate(self) -> int:
