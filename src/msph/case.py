@@ -7,11 +7,14 @@ schema) for every key with its unit and default.
 from __future__ import annotations
 
 import copy
+import json
 import math
+import re
 import tomllib
+import types
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal, Union, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -426,30 +429,135 @@ class Case(Strict):
 # loading
 
 
-def format_errors(exc: ValidationError) -> list[str]:
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_ONE_KEY = r'(?:[A-Za-z0-9_-]+|"(?:[^"\\]|\\.)*")'
+#: a message that starts with a (dotted, maybe quoted) key path: 'lengths: ...'
+_KEY_PREFIX = re.compile(rf"{_ONE_KEY}(?:\.{_ONE_KEY})*: ")
+
+
+def _quote(text: str) -> str:
+    """A TOML basic string on one printable line (line breaks, control and other
+    non-printable characters escaped)."""
+    return "".join(c if c.isprintable() else f"\\u{ord(c):04x}" if ord(c) < 0x10000
+                   else f"\\U{ord(c):08x}" for c in json.dumps(text, ensure_ascii=False))
+
+
+def key_path(parts) -> str:
+    """A dotted key path as in a TOML file: ``boundary.front.flux``, list indices as numbers
+    (``material.virgin.cp.0``), keys that are not bare TOML keys quoted (``probes."a b"``)."""
+    out = []
+    for p in parts:
+        p = str(p) if isinstance(p, int) else p
+        out.append(p if _BARE_KEY.fullmatch(p) else _quote(p))
+    return ".".join(out)
+
+
+def _unwrap(tp):
+    """(kind, arg) of an annotation: ('model', cls), ('dict', value type), ('list', item type),
+    ('union', None) or ('leaf', None); Optional[X] is X."""
+    while get_origin(tp) is Annotated:
+        tp = get_args(tp)[0]
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return _unwrap(args[0])
+        return "union", None
+    if origin is dict:
+        return "dict", get_args(tp)[1]
+    if origin is list:
+        return "list", get_args(tp)[0]
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return "model", tp
+    return "leaf", None
+
+
+def _loc_keys(loc, model=None) -> tuple[list, str | None]:
+    """The key path of a pydantic error location: the keys and list indices, without the
+    union-branch labels pydantic inserts ('float', 'list[list[float]]', ...), and the label of
+    the last union branch crossed (None if none). Follows the schema, so that a user key that
+    happens to read 'float' is kept."""
+    model = model or Case
+    kind, arg = "model", model
+    parts = []
+    skip = False
+    branch = None
+    for x in loc:
+        if skip:  # the label of a union branch: the branches below are lists and numbers
+            skip = False
+            kind, arg = "any", None
+            branch = str(x)
+            continue
+        parts.append(x)
+        if kind == "model":
+            f = arg.model_fields.get(x) if isinstance(x, str) else None
+            kind, arg = _unwrap(f.annotation) if f is not None else ("leaf", None)
+        elif kind == "dict":
+            kind, arg = _unwrap(arg)
+        elif kind == "list":
+            kind, arg = _unwrap(arg)
+        elif kind == "any":
+            kind, arg = "any", None
+        if kind == "union":
+            skip = True
+    return parts, branch
+
+
+def format_errors(exc: ValidationError, model=None) -> list[str]:
     """One line per offending key path: ``path: message (got value)``."""
     by_path: dict[str, list[dict]] = {}
-    for e in exc.errors():
-        # union branches and validators add non-key entries ('float', 'list[...]', 'function-...')
-        loc = [str(x) for x in e["loc"]
-               if isinstance(x, int) or not any(c in str(x) for c in "[]()") and str(x) not in ("float", "int", "str", "bool")]
-        by_path.setdefault(".".join(loc) or "(top level)", []).append(e)
+    located = [(*_loc_keys(e["loc"], model), e) for e in exc.errors()]
+    for parts, branch, e in located:
+        # a table given for a number-or-table: the scalar branch's "should be a valid number"
+        # is noise when the table branch names the offending row
+        if (branch is not None and isinstance(e.get("input"), list) and
+                e["type"] in ("float_type", "int_type") and
+                any(len(p) > len(parts) and p[:len(parts)] == parts for p, _, _ in located)):
+            continue
+        path = key_path(parts)
+        by_path.setdefault(path or "(top level)", []).append(e)
     lines = []
     for path, errs in by_path.items():
-        types = {e["type"] for e in errs}
+        types_ = {e["type"] for e in errs}
         got = errs[0].get("input")
-        if len(errs) > 1 and types <= {"float_parsing", "float_type", "list_type", "too_short",
-                                       "too_long", "int_type", "int_parsing"}:
-            msg = "must be a number or a table of [x, value] rows"
+        if len(errs) > 1 and types_ <= {"float_parsing", "float_type", "list_type", "too_short",
+                                        "too_long", "int_type", "int_parsing", "finite_number"}:
+            msg = ("must be a finite number or a table of [x, value] rows" if "finite_number" in types_
+                   else "must be a number or a table of [x, value] rows")
         else:
             msg = "; ".join(dict.fromkeys(
                 "unknown key" if e["type"] == "extra_forbidden" else e["msg"].removeprefix("Value error, ")
                 for e in errs))
-        shown = "" if isinstance(got, dict) or "missing" in types or "got" in msg else f" (got {got!r})"
+        hide = (isinstance(got, dict) and types_ != {"extra_forbidden"}) or "missing" in types_ or "got" in msg
+        shown = "" if hide else f" (got {_show(got)})"
         for part in msg.split("\n"):
-            named = path == "(top level)" and ":" in part and " " not in part.split(":", 1)[0]
-            lines.append(part if named else f"{path}: {part}{shown if part == msg else ''}")
+            # a model validator names the key it is about: 'lengths: ...' below 'geometry'
+            if _KEY_PREFIX.match(part):
+                lines.append(part if path == "(top level)" else f"{path}.{part}")
+            else:
+                lines.append(f"{path}: {part}{shown if part == msg else ''}")
     return lines
+
+
+def _toml_repr(v) -> str:
+    """A value as TOML writes it: true, "text", nan, inf, [1.0, 2.0], {a = 1}."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
+    if isinstance(v, str):
+        return _quote(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_repr(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{key_path([k])} = {_toml_repr(x)}" for k, x in v.items()) + "}"
+    return "".join(c if c.isprintable() else f"\\u{ord(c):04x}" for c in repr(v))
+
+
+def _show(value, limit: int = 80) -> str:
+    """A value as TOML writes it, shortened."""
+    r = _toml_repr(value)
+    return r if len(r) <= limit else r[:limit] + " ..."
 
 
 def builtin_cases() -> dict[str, Path]:
@@ -483,7 +591,7 @@ def _resolve_material(raw: dict, problems: list[str]) -> None:
     else:
         return
     presets = material_presets()
-    if preset not in presets:
+    if not isinstance(preset, str) or preset not in presets:
         problems.append(f"material.preset: unknown material {preset!r} (presets: "
                         f"{', '.join(sorted(presets))})")
         raw.pop("material")
@@ -496,23 +604,29 @@ def parse_value(text: str):
     """A --set value: a TOML value if it parses as one (number, bool, array, string in
     quotes), else the text itself."""
     try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+        parsed = tomllib.loads(f"v = {text}")
+    except (tomllib.TOMLDecodeError, RecursionError):
         return text
+    # 'v = 1\nw = 2' parses too: that is not one value
+    return parsed["v"] if list(parsed) == ["v"] else text
 
 
 def apply_overrides(raw: dict, overrides: list[str] | None) -> None:
     for item in overrides or []:
-        if "=" not in item:
+        if not isinstance(item, str) or "=" not in item:
             raise CaseError([f"--set {item!r}: expected KEY=VALUE (e.g. time.end=5)"], "command line")
         key, text = item.split("=", 1)
-        parts = key.strip().split(".")
+        parts = [p.strip() for p in key.split(".")]
         if not all(parts):
-            raise CaseError([f"--set {item!r}: malformed key {key!r}"], "command line")
+            raise CaseError([f"--set {item!r}: malformed key {key!r} (expected dotted names, "
+                             f"e.g. time.end=5)"], "command line")
         node = raw
-        for p in parts[:-1]:
+        for i, p in enumerate(parts[:-1]):
+            if i == 0 and p == "material" and isinstance(node.get(p), str):
+                node[p] = {"preset": node[p]}  # material = "preset": override its values
             if not isinstance(node.get(p, {}), dict):
-                raise CaseError([f"--set {key}: {p} is not a table"], "command line")
+                raise CaseError([f"--set {key_path(parts)}: {key_path(parts[:i + 1])} is "
+                                 f"{node[p]!r}, not a table"], "command line")
             node = node.setdefault(p, {})
         node[parts[-1]] = parse_value(text.strip())
 
@@ -522,9 +636,13 @@ def load_raw(source: str | Path) -> tuple[dict, str]:
     src = str(source)
     cases = builtin_cases()
     path = Path(src)
-    if not path.exists() and src in cases:
+    try:
+        exists = path.exists()
+    except (OSError, ValueError):  # a name no file can have (NUL, too long)
+        exists = False
+    if not exists and src in cases:
         path = cases[src]
-    elif not path.exists():
+    elif not exists:
         raise CaseError([f"no such case file or built-in case {src!r} (built-in: "
                          f"{', '.join(sorted(cases))})"], src)
     try:
@@ -532,11 +650,19 @@ def load_raw(source: str | Path) -> tuple[dict, str]:
             return tomllib.load(f), str(path)
     except tomllib.TOMLDecodeError as exc:
         raise CaseError([f"malformed TOML: {exc}"], str(path)) from None
+    except UnicodeDecodeError as exc:
+        raise CaseError([f"malformed TOML: not UTF-8 text (byte {exc.object[exc.start:exc.start + 1]!r} "
+                         f"at offset {exc.start})"], str(path)) from None
+    except RecursionError:
+        raise CaseError(["malformed TOML: arrays or tables nested too deeply"], str(path)) from None
     except OSError as exc:
         raise CaseError([f"cannot read: {exc.strerror}"], str(path)) from None
 
 
 def validate(raw: dict, label: str = "case") -> Case:
+    """A raw case (as read from TOML) -> :class:`Case`; :class:`CaseError` lists every problem."""
+    if not isinstance(raw, dict):
+        raise CaseError([f"(top level): a case is a table of keys, got {type(raw).__name__}"], label)
     problems: list[str] = []
     raw = copy.deepcopy(raw)
     _resolve_material(raw, problems)
