@@ -34,11 +34,18 @@ class CaseError(ValueError):
         super().__init__(f"{source}: " + "; ".join(problems))
 
 
+#: Highest temperature msph handles, K (a run above it is declared a blow-up).
+T_MAX = 1.0e5
+
+
 def _check_table(v, what: str = "temperature"):
     if isinstance(v, list):
         xs = [row[0] for row in v]
         if any(not math.isfinite(x) for row in v for x in row):
             raise ValueError("table values must be finite")
+        if what == "temperature" and max(xs) > T_MAX:
+            raise ValueError(f"table temperatures (first column) must not exceed {T_MAX:g} K, "
+                             f"got {max(xs):g}")
         if any(b <= a for a, b in zip(xs, xs[1:])):
             raise ValueError(f"table {what}s (first column) must be strictly increasing, got {xs}")
     elif v is not None and not math.isfinite(v):
@@ -54,7 +61,10 @@ def _positive(v, name="value"):
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_default=True)
+    # strict: no silent coercion of a bool or a string to a number (``cp = true``, ``dt = "1"``)
+    # or of a float to an integer; numbers must be finite (no nan/inf).
+    model_config = ConfigDict(extra="forbid", validate_default=True, strict=True,
+                              allow_inf_nan=False)
 
 
 class PhaseSpec(Strict):
@@ -123,7 +133,7 @@ class ReactionSpec(Strict):
     E: float = Field(ge=0, description="activation energy, J/mol")
     m: float = Field(1.0, ge=0, description="reaction order in (1 - chi), -")
     n: float = Field(0.0, description="temperature exponent, -")
-    T_onset: float = Field(0.0, ge=0, description="no reaction below this temperature, K")
+    T_onset: float = Field(0.0, ge=0, le=T_MAX, description="no reaction below this temperature, K")
 
 
 class GasSpec(Strict):
@@ -148,7 +158,7 @@ class MaterialSpec(Strict):
 
     name: str = Field("material", description="label")
     description: str = Field("", description="free text, sources")
-    T_ref: float = Field(298.0, gt=0, description="reference temperature of h_ref, K")
+    T_ref: float = Field(298.0, gt=0, le=T_MAX, description="reference temperature of h_ref, K")
     eta: float = Field(0.0, ge=0, description="char porosity constant of h-bar (0 = FIAT/CMA form)")
     ply_angle_deg: float = Field(0.0, description="rotation of the principal conductivity axes "
                                                   "about z, degrees")
@@ -168,7 +178,7 @@ class MaterialSpec(Strict):
                              f"({self.virgin.density})")
         total = sum(r.drho for r in self.reactions)
         dv = self.virgin.density - self.char.density
-        if self.reactions and not math.isclose(total, dv, rel_tol=1e-6):
+        if self.reactions and not abs(total - dv) <= 1e-6 * abs(dv):
             raise ValueError(f"reactions: drho adds up to {total:g} kg/m^3, but virgin.density - "
                              f"char.density = {dv:g} kg/m^3")
         if dv > 0 and not self.reactions:
@@ -180,9 +190,11 @@ class MaterialSpec(Strict):
         if self.rotation is not None:
             import numpy as np
 
+            if len(self.rotation) != 3 or any(len(row) != 3 for row in self.rotation):
+                raise ValueError(f"rotation: must be a 3x3 matrix (3 rows of 3), got {self.rotation}")
             R = np.asarray(self.rotation, dtype=float)
-            if R.shape != (3, 3) or not np.allclose(R.T @ R, np.eye(3), atol=1e-9):
-                raise ValueError("rotation must be an orthonormal 3x3 matrix")
+            if not np.allclose(R.T @ R, np.eye(3), atol=1e-9):
+                raise ValueError(f"rotation: must be an orthonormal 3x3 matrix, got {self.rotation}")
         return self
 
 
@@ -197,7 +209,7 @@ class FaceBC(Strict):
     flux: ScalarOrTable = Field(0.0, description="absorbed inward heat flux q_in: W/m^2, or "
                                                  "[[t (s), q (W/m^2)], ...]")
     h_conv: float = Field(0.0, ge=0, description="convection coefficient, W/(m^2 K)")
-    T_inf: float | None = Field(None, gt=0, description="ambient temperature for convection and "
+    T_inf: float | None = Field(None, gt=0, le=T_MAX, description="ambient temperature for convection and "
                                                         "radiation, K (default: initial temperature)")
     radiation: bool = Field(False, description="re-radiation with the material's emissivity")
 
@@ -211,6 +223,8 @@ class FaceBC(Strict):
             vals = [r[1] for r in self.temperature] if isinstance(self.temperature, list) else [self.temperature]
             if any(v <= 0 for v in vals):
                 raise ValueError("temperature must be positive (K)")
+            if any(v > T_MAX for v in vals):
+                raise ValueError(f"temperature must not exceed {T_MAX:g} K")
             if self.flux != 0.0 or self.h_conv or self.radiation:
                 raise ValueError("a temperature face takes no flux, h_conv or radiation")
         elif self.temperature is not None:
@@ -236,6 +250,39 @@ class BoundarySpec(Strict):
     sides: FaceBC | None = None
 
 
+#: Most particles a case may have: the core numbers particles with 32-bit ids, and 10^8
+#: particles already need hundreds of GB of operators.
+MAX_PARTICLES = 100_000_000
+#: Particle spacings accepted, m (beyond them volumes and 1/dx^2 leave the floating-point range).
+MIN_SPACING, MAX_SPACING = 1e-9, 1e3
+#: Most time steps a run may take (time.end / time.dt).
+MAX_STEPS = 1_000_000_000
+#: Kernel support radius in units of h (as msph.kernels.support; repeated here so that
+#: validating a case needs no compiled core).
+KERNEL_SUPPORT = {"cubic_spline": 2.0, "wendland_c2": 2.0, "quintic_spline": 3.0}
+#: Bytes of operator storage (Laplacian and gradient operators, stability matrix) per
+#: neighbour pair, and per particle, for the memory estimate of :meth:`GeometrySpec.memory_estimate`.
+BYTES_PER_PAIR = 160
+BYTES_PER_PARTICLE = 1000
+
+
+def physical_memory() -> int | None:
+    """Bytes of physical memory of this machine (None if unknown)."""
+    import os
+
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _no_bool(v):
+    """A TOML boolean is not an integer (pydantic's Literal[1, 2, 3] would take true as 1)."""
+    if isinstance(v, bool):
+        raise ValueError("must be an integer, not a boolean")
+    return v
+
+
 class GeometrySpec(Strict):
     """A box of particles on a node-centred lattice; the last axis is depth (z, along the beam).
     1-D: [z]; 2-D: [x, z]; 3-D: [x, y, z]."""
@@ -244,29 +291,80 @@ class GeometrySpec(Strict):
     lengths: list[float] = Field(description="edge lengths per axis, m")
     spacing: float | list[float] | None = Field(None, description="particle spacing, m (scalar or per axis)")
     counts: list[int] | None = Field(None, description="particles per axis (instead of spacing)")
-    h_over_dx: float = Field(1.2, gt=0, description="smoothing length / spacing")
+    h_over_dx: float = Field(1.2, ge=0.5, le=5.0, description="smoothing length / spacing (0.5 to 5)")
     kernel: Literal["cubic_spline", "wendland_c2", "quintic_spline"] = Field(
         "cubic_spline", description="smoothing kernel")
 
+    _dim = field_validator("dim", mode="before")(_no_bool)
+
     @model_validator(mode="after")
     def _shape(self):
-        if len(self.lengths) != self.dim:
-            raise ValueError(f"lengths has {len(self.lengths)} entries for dim = {self.dim}")
+        d = self.dim
+        if len(self.lengths) != d:
+            raise ValueError(f"lengths: {len(self.lengths)} entries {self.lengths} for dim = {d}")
         if any(not (math.isfinite(x) and x > 0) for x in self.lengths):
-            raise ValueError("lengths must be positive")
+            raise ValueError(f"lengths: must be positive, got {self.lengths}")
         if (self.spacing is None) == (self.counts is None):
             raise ValueError("give exactly one of spacing or counts")
-        if self.counts is not None and (len(self.counts) != self.dim or min(self.counts) < 2):
-            raise ValueError(f"counts needs {self.dim} entries >= 2")
-        if self.spacing is not None:
+        if self.counts is not None:
+            if len(self.counts) != d or min(self.counts) < 2:
+                raise ValueError(f"counts: needs {d} entries >= 2, got {self.counts}")
+            n = list(self.counts)
+        else:
             sp = self.spacing if isinstance(self.spacing, list) else [self.spacing]
+            if len(sp) not in (1, d):
+                raise ValueError(f"spacing: needs 1 or {d} entries, got {self.spacing}")
             if any(not (math.isfinite(s) and s > 0) for s in sp):
-                raise ValueError("spacing must be positive")
-            for L, s in zip(self.lengths, sp * self.dim if len(sp) == 1 else sp):
+                raise ValueError(f"spacing: must be positive, got {self.spacing}")
+            n = []
+            for L, s in zip(self.lengths, sp * d if len(sp) == 1 else sp):
                 r = L / s
+                if not math.isfinite(r) or r > MAX_PARTICLES:
+                    raise ValueError(f"spacing: {s} m gives {r:.3g} particles along a length of "
+                                     f"{L} m (geometry.lengths), more than the limit of "
+                                     f"{MAX_PARTICLES:.0e} particles")
                 if abs(r - round(r)) > 1e-6 * max(r, 1) or round(r) < 1:
-                    raise ValueError(f"length {L} m is not a whole multiple of spacing {s} m")
+                    raise ValueError(f"spacing: length {L} m is not a whole multiple of spacing "
+                                     f"{s} m")
+                n.append(round(r) + 1)
+        total = math.prod(n)
+        via = "counts" if self.counts is not None else "spacing"
+        for a, (L, k) in enumerate(zip(self.lengths, n)):
+            dx = L / (k - 1)
+            if not MIN_SPACING <= dx <= MAX_SPACING:
+                raise ValueError(f"{via}: a particle spacing of {dx:.3g} m along axis {a} "
+                                 f"(geometry.lengths {self.lengths}, {via} {getattr(self, via)}); "
+                                 f"spacings must lie between {MIN_SPACING:g} and {MAX_SPACING:g} m")
+        if total > MAX_PARTICLES:
+            raise ValueError(f"{via}: {' x '.join(map(str, n))} = {total:.3g} particles, more than "
+                             f"the limit of {MAX_PARTICLES:.0e}")
+        nsys = 1 + d + d * (d + 1) // 2
+        if total < nsys:
+            raise ValueError(f"{via}: {' x '.join(map(str, n))} = {total} particles are too few "
+                             f"for a {d}-D MSPH system ({nsys} unknowns)")
         return self
+
+    def particle_counts(self) -> list[int]:
+        """Particles per axis."""
+        if self.counts is not None:
+            return list(self.counts)
+        sp = self.spacing if isinstance(self.spacing, list) else [self.spacing]
+        sp = sp * self.dim if len(sp) == 1 else sp
+        return [round(L / s) + 1 for L, s in zip(self.lengths, sp)]
+
+    def memory_estimate(self) -> tuple[int, float, float]:
+        """(particles, estimated neighbours per particle, estimated bytes of operators)."""
+        n = self.particle_counts()
+        total = math.prod(n)
+        dx = [L / (k - 1) for L, k in zip(self.lengths, n)]
+        reach = KERNEL_SUPPORT[self.kernel] * self.h_over_dx * max(dx)  # support radius, m
+        # lattice points inside the support ellipsoid: its volume in lattice cells, each
+        # semi-axis capped at the body's extent along that axis
+        r = [min(reach / s, k) for s, k in zip(dx, n)]
+        ball = (2 * r[0] + 1 if self.dim == 1 else math.pi * r[0] * r[1] if self.dim == 2
+                else 4 / 3 * math.pi * r[0] * r[1] * r[2])
+        nb = min(float(total), max(1.0, ball))
+        return total, nb, total * (nb * BYTES_PER_PAIR + BYTES_PER_PARTICLE)
 
 
 class TimeSpec(Strict):
@@ -274,14 +372,35 @@ class TimeSpec(Strict):
     end: float = Field(gt=0, description="end time, s")
     scheme: Literal["euler", "heun"] = Field("euler", description="forward Euler (the paper's) or Heun RK2")
     stability_T_max: float | None = Field(
-        None, gt=0, description="highest temperature assumed by the time-step check, K (default: "
+        None, gt=0, le=T_MAX, description="highest temperature assumed by the time-step check, K (default: "
                                 "the highest prescribed temperature, else the top of the property tables)")
+
+    @model_validator(mode="after")
+    def _steps(self):
+        steps = self.end / self.dt
+        if not steps <= MAX_STEPS:  # also catches an overflow to inf
+            raise ValueError(f"dt: time.end / time.dt = {self.end:g} / {self.dt:g} = {steps:.3g} "
+                             f"steps, more than the limit of {MAX_STEPS:.0e}; use a larger time.dt "
+                             f"or a shorter time.end")
+        return self
+
+
+def _path_text(v):
+    """A name that becomes (part of) a path: no control characters, not blank."""
+    if v is not None:
+        if not v.strip():
+            raise ValueError("must not be empty")
+        if any(ord(c) < 32 or ord(c) == 127 for c in v):
+            raise ValueError(f"must not contain control characters, got {v!r}")
+    return v
 
 
 class OutputSpec(Strict):
     interval: float | None = Field(None, gt=0, description="probe/history output interval, s "
                                                            "(default: end/200)")
     directory: str | None = Field(None, description="run directory (default: runs/<name>)")
+
+    _dir = field_validator("directory")(_path_text)
 
 
 class LaserSpec(Strict):
@@ -331,7 +450,7 @@ class LaserSpec(Strict):
 class AblationSpec(Strict):
     """Removal of surface particles (PHYSICS.md §6)."""
 
-    temperature: float = Field(gt=0, description="ablation temperature T_abl, K")
+    temperature: float = Field(gt=0, le=T_MAX, description="ablation temperature T_abl, K")
     tau_max: float | None = Field(None, ge=0, le=1, description="ablate only once charred: tau <= tau_max")
     latent_heat: float = Field(0.0, ge=0, description="latent heat of ablation, J/kg (0: remove on "
                                                       "reaching T_abl)")
@@ -344,7 +463,7 @@ class Case(Strict):
     description: str = Field("", description="free text")
     geometry: GeometrySpec
     material: MaterialSpec
-    initial_temperature: float = Field(gt=0, description="uniform initial temperature, K")
+    initial_temperature: float = Field(gt=0, le=T_MAX, description="uniform initial temperature, K")
     boundary: BoundarySpec = Field(default_factory=BoundarySpec)
     probes: dict[str, list[float]] = Field(default_factory=dict,
                                            description="name = position [m] (d coordinates)")
@@ -352,6 +471,8 @@ class Case(Strict):
     ablation: AblationSpec | None = Field(None, description="ablation of surface particles")
     time: TimeSpec
     output: OutputSpec = Field(default_factory=OutputSpec)
+
+    _name = field_validator("name")(_path_text)
 
     @model_validator(mode="after")
     def _cross(self):
@@ -365,13 +486,20 @@ class Case(Strict):
             probs.append("boundary.sides: a 1-D body has no sides")
         for name, pos in self.probes.items():
             if len(pos) != d:
-                probs.append(f"probes.{name}: needs {d} coordinate(s), got {pos}")
+                probs.append(f"{key_path(['probes', name])}: needs {d} coordinate(s), got {pos}")
                 continue
             for a, (x, L) in enumerate(zip(pos, self.geometry.lengths)):
                 if not (-1e-12 * L <= x <= L * (1 + 1e-12)):
-                    probs.append(f"probes.{name}: position {pos} lies outside the body "
+                    probs.append(f"{key_path(['probes', name])}: position {pos} lies outside the body "
                                  f"[0, {L}] along axis {a}")
                     break
+        n, nb, need = self.geometry.memory_estimate()
+        have = physical_memory()
+        if have and need > have:
+            probs.append(f"geometry: {n} particles with about {nb:.0f} neighbours each need about "
+                         f"{need / 1e9:.3g} GB of operators, more than this machine's "
+                         f"{have / 1e9:.3g} GB; use fewer particles (geometry.counts or "
+                         f"geometry.spacing) or a smaller geometry.h_over_dx")
         if self.time.dt > self.time.end:
             probs.append(f"time.dt: {self.time.dt} s exceeds time.end = {self.time.end} s")
         las = self.laser
