@@ -49,7 +49,7 @@ def _check(args) -> int:
 
     from . import case as casemod
     from . import get_max_threads
-    from .solver import Simulation
+    from .solver import BlowUp, Simulation
 
     c = casemod.load(args.case, args.set)
     t0 = time.perf_counter()
@@ -60,8 +60,12 @@ def _check(args) -> int:
     steps = max(1, math.ceil(c.time.end / c.time.dt - 1e-9))
     probe = min(3, steps)
     t1 = time.perf_counter()
-    for _ in range(probe):
-        sim.step(c.time.dt)
+    try:
+        for _ in range(probe):
+            sim.step(c.time.dt)
+    except BlowUp as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
     per_step = (time.perf_counter() - t1) / probe
     mem = sim.op.storage_bytes + sim.grad_op.storage_bytes
     print(f"case {c.name}: valid")

@@ -314,6 +314,9 @@ class Simulation:
         self.E_laser += dt * P[3]
         if self.case.ablation is not None:
             self.ablate()
+            if not self.alive.any():
+                raise BlowUp(f"at step {self.step_index} (t = {self.t:.6g} s) every particle has "
+                             f"ablated: nothing is left of the body to compute")
         self._check_finite()
 
     # -- ablation (§6) -------------------------------------------------------------------------

@@ -32,8 +32,8 @@ class Columns:
         o = self.order[alive[self.order]]
         self._o = o
         c = self.column_of[o]
-        first = np.r_[True, c[1:] != c[:-1]]
-        last = np.r_[c[1:] != c[:-1], True]
+        first = np.r_[True, c[1:] != c[:-1]] if o.size else np.zeros(0, dtype=bool)
+        last = np.r_[c[1:] != c[:-1], True] if o.size else np.zeros(0, dtype=bool)
         self.front = o[first]  # first live particle of each non-empty column
         self.empty_columns = self.count - self.front.size
         self.back = o[last]
