@@ -589,6 +589,9 @@ def _fmt(x) -> str:
 
 def prepare_output(case: Case, out: str | os.PathLike | None, overwrite: bool) -> Path:
     out_dir = Path(out) if out is not None else Path(case.output.directory or f"runs/{case.name}")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not a directory; "
+                         f"choose another with --out"], case.name)
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
         raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not empty; choose another "
                          f"with --out or pass --overwrite"], case.name)
@@ -605,7 +608,11 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False,
     nsteps = max(1, math.ceil(end / dt - 1e-9))
     interval = case.output.interval or end / 200
     every = max(1, round(interval / dt))
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CaseError([f"output.directory: cannot create {str(out_dir)!r}: {exc.strerror}; "
+                         f"choose another with --out"], case.name) from None
     meta = {
         "msph_version": __version__, "case": case.model_dump(mode="json"),
         "particles": sim.box.size, "dim": sim.dim, "ranks": 1,
