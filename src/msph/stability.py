@@ -118,7 +118,8 @@ class Spectrum:
 
 def _max_stable_step(lam: complex, scheme: str) -> float:
     if scheme == "euler":
-        return -2.0 * lam.real / abs(lam) ** 2
+        a = abs(lam)  # -2 Re(lam) / |lam|^2, without overflowing |lam|^2
+        return -2.0 * (lam.real / a) / a
     if scheme != "heun":
         raise ValueError(f"unknown scheme {scheme!r}")
 
