@@ -161,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OperatorError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        print("  (set by the case keys geometry.kernel, geometry.h_over_dx and geometry.counts "
+              "or geometry.spacing)", file=sys.stderr)
         return 2
 
 
