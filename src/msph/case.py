@@ -620,9 +620,7 @@ def _loc_keys(loc, model=None) -> tuple[list, str | None]:
         if kind == "model":
             f = arg.model_fields.get(x) if isinstance(x, str) else None
             kind, arg = _unwrap(f.annotation) if f is not None else ("leaf", None)
-        elif kind == "dict":
-            kind, arg = _unwrap(arg)
-        elif kind == "list":
+        elif kind in ("dict", "list"):  # a key of a free table, or an index
             kind, arg = _unwrap(arg)
         elif kind == "any":
             kind, arg = "any", None
