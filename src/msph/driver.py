@@ -82,6 +82,9 @@ def _fmt(x) -> str:
 
 def prepare_output(case: Case, out, overwrite: bool) -> Path:
     out_dir = Path(out) if out is not None else Path(case.output.directory or f"runs/{case.name}")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not a directory; "
+                         f"choose another with --out"], case.name)
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
         raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not empty; choose another "
                          f"with --out, pass --overwrite, or continue it with --restart"], case.name)
@@ -226,7 +229,11 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     fields_at = None if fi == 0 else Schedule(fi or end / 20, dt, nsteps)
     cp = case.checkpoint
     ck_every = None if cp.interval is None else max(1, round(cp.interval / dt))
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CaseError([f"output.directory: cannot create {str(out_dir)!r}: {exc.strerror}; "
+                         f"choose another with --out"], case.name) from None
     ck_dir = out_dir / "checkpoints"
     fields_path = out_dir / "fields.vtkhdf"
     writer = output.VTKHDFWriter(fields_path, case.output.precision) if fields_at else None
@@ -334,6 +341,11 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         raise
     except KeyboardInterrupt:
         status = "killed by a second SIGINT (no checkpoint)"
+        raise
+    except Interrupted:
+        raise
+    except Exception as exc:
+        status = f"failed: {type(exc).__name__}: {exc}"
         raise
     finally:
         bar.close()

@@ -354,6 +354,9 @@ class Simulation:
             t0 = _clock()
             self.ablate()
             self._tick("ablation (criterion, removal, local rebuild)", t0)
+            if not self.alive.any():
+                raise BlowUp(f"at step {self.step_index} (t = {self.t:.6g} s) every particle has "
+                             f"ablated: nothing is left of the body to compute")
 
     # -- ablation (§6) -------------------------------------------------------------------------
     def ablate(self) -> int:
