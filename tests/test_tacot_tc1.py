@@ -55,5 +55,5 @@ def test_tc1_fronts_gas_flux_and_metadata(tc1_run):
     assert np.isnan(h["energy_error"]).all()  # prescribed-temperature face: no balance
     meta = json.loads((tc1_run / "run.json").read_text())
     assert meta["status"] == "completed" and meta["steps"] == 30000 and meta["particles"] == 501
-    for key in ("msph_version", "case", "ranks", "threads", "wall_s", "step_loop_s"):
+    for key in ("msph_version", "case", "ranks", "threads", "wall_s", "setup_s", "phase_s"):
         assert key in meta

@@ -120,6 +120,23 @@ def _plot(args) -> int:
     return 0
 
 
+def _bench(args) -> int:
+    import json
+
+    from . import bench
+
+    if args.what == "paper":
+        out = bench.paper(args.case, steps=args.steps, compare_reference=args.compare_reference,
+                          reference_steps=args.reference_steps, overrides=args.set)
+    else:
+        counts = [int(x) for x in args.counts.split(",")]
+        out = bench.size(args.case, counts=counts, steps=args.steps)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+    return 0
+
+
 def _case_description(path) -> str:
     import tomllib
 
@@ -184,6 +201,19 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("run_dir", metavar="RUN_DIR")
     s.add_argument("--out", help="where to write the PNGs (default: RUN_DIR/plots)")
     s.set_defaults(func=_plot)
+    s = sub.add_parser("bench", help="benchmarks: 'paper' (the paper's case, phases, the "
+                                     "paper's algorithm) or 'size' (cost vs particle count)")
+    s.add_argument("what", choices=["paper", "size"])
+    s.add_argument("--case", default=DEFAULT_CASE, help=f"case (default {DEFAULT_CASE})")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case value")
+    s.add_argument("--steps", type=int, default=50, help="steps to run and time (default 50)")
+    s.add_argument("--compare-reference", action="store_true",
+                   help="also time the paper's algorithm (rebuild every stage) and compare")
+    s.add_argument("--reference-steps", type=int, default=3,
+                   help="steps of the reference comparison (default 3)")
+    s.add_argument("--counts", default="20,40,60,80", help="'size': lattice counts per axis")
+    s.add_argument("--json", help="also write the numbers to this JSON file")
+    s.set_defaults(func=_bench)
     s = sub.add_parser("cases", help="list the built-in cases")
     s.set_defaults(func=_cases)
     s = sub.add_parser("show-case", help="print a built-in case file (to copy and edit)")

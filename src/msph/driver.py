@@ -199,7 +199,8 @@ class _Signals:
 
 
 def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=None,
-        progress: str = "auto", restart=None, stop_after: int | None = None) -> RunResult:
+        progress: str = "auto", restart=None, stop_after: int | None = None,
+        rebuild: str = "local") -> RunResult:
     """Run a validated case (the Python API of ``msph run``).
 
     ``out``: run directory (default ``output.directory`` or ``runs/<name>``); ``overwrite``
@@ -207,7 +208,8 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     checkpoint (its files are continued in place). ``progress``: ``"auto"`` (a bar on a
     terminal, log lines otherwise), ``"bar"``, ``"log"`` or ``"off"``; ``log`` is a callable
     for messages (default: stderr). ``stop_after``: stop (with a checkpoint, as on SIGTERM)
-    after that many steps -- for tests and job-length control.
+    after that many steps -- for tests and job-length control. ``rebuild``: see
+    :class:`~msph.solver.Simulation` (``every-step`` is the paper's algorithm, for benchmarks).
     Raises :class:`CaseError` before anything is written, :class:`BlowUp` on a numerical
     blow-up (after writing the last good state), :class:`Interrupted` on a signal."""
     say = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -221,7 +223,9 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     else:
         out_dir = prepare_output(case, out, overwrite)
         ck_state = None
-    sim = Simulation(case, force=force)  # raises CaseError before anything is written
+    t_setup = _time.perf_counter()
+    sim = Simulation(case, force=force, rebuild=rebuild)  # raises CaseError before anything is written
+    t_setup = _time.perf_counter() - t_setup
     dt, end = case.time.dt, case.time.end
     nsteps = max(1, math.ceil(end / dt - 1e-9))
     probes_at = Schedule(case.output.interval or end / 200, dt, nsteps)
@@ -263,19 +267,26 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     counts = {"rows": rows, "fields": fsteps}
 
     def emit_rows():
+        t_out = _time.perf_counter()
         fp.write([_fmt(x) for x in [sim.t, *sim.probe_values()]])
         fh.write([_fmt(x) for x in sim.history_row()])
         counts["rows"] += 1
+        sim._tick("output", t_out)
 
     def emit_fields():
+        t_out = _time.perf_counter()
         ids, f = sim.output_fields()
         writer.append(sim.t, ids, sim.box.points[ids], f)
         counts["fields"] += 1
+        sim._tick("output", t_out)
 
     def save_checkpoint():
         info = {"time": sim.t, "probe_rows": counts["rows"], "field_steps": counts["fields"],
                 "msph_version": __version__, "case": case.name}
-        return checkpoint.write(ck_dir, sim.step_index, sim.state(), info, keep=cp.keep)
+        t_ck = _time.perf_counter()
+        path = checkpoint.write(ck_dir, sim.step_index, sim.state(), info, keep=cp.keep)
+        sim._tick("checkpoints", t_ck)
+        return path
 
     mode = progress
     if mode == "auto":
@@ -352,7 +363,8 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         fp.close()
         fh.close()
         meta.update(status=status, steps=sim.step_index, wall_s=_time.perf_counter() - t0,
-                    end_time_s=sim.t)
+                    setup_s=t_setup, end_time_s=sim.t, phase_s=dict(sim.timers),
+                    operator_bytes=sim.op.storage_bytes + sim.grad_op.storage_bytes)
         tmp = out_dir / ".run.json.tmp"
         tmp.write_text(json.dumps(meta, indent=2))
         os.replace(tmp, out_dir / "run.json")

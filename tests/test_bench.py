@@ -1,0 +1,49 @@
+"""The benchmark's reference mode (the paper's algorithm) agrees with the cached path."""
+
+import warnings
+
+import numpy as np
+from run_cases import ablating_case, cli
+
+from msph.solver import Simulation
+
+
+def test_reference_mode_equals_cached_operators_through_ablation():
+    """Neighbour search and every MSPH system rebuilt at every stage (the paper's scheme)
+    against operators built once and updated locally after each removal: the same
+    temperatures, densities and removed particles, bit for bit (assembly is deterministic
+    and a local update equals a rebuild), over steps with several removal events."""
+    c = ablating_case()
+    sims = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for mode in ("local", "every-step"):
+            s = Simulation(c, rebuild=mode)
+            for _ in range(200):
+                s.step(c.time.dt)
+            sims[mode] = s
+    a, b = sims["local"], sims["every-step"]
+    assert len(a.removal_log) >= 1, "the comparison should cross removals"
+    np.testing.assert_array_equal(a.alive, b.alive)
+    np.testing.assert_array_equal(a.T, b.T)
+    np.testing.assert_array_equal(a.rho, b.rho)
+    assert a.timers["conduction operator"] > 0
+    assert "operator rebuild (reference)" in b.timers and "operator rebuild (reference)" not in a.timers
+
+
+def test_bench_paper_cli_smoke(tmp_path):
+    """The command runs, prints the phase table and the reference ratio, writes JSON."""
+    import json
+
+    out = tmp_path / "b.json"
+    r = cli("bench", "paper", "--case", "gfrp-laser-small", "--steps", "3", "--compare-reference",
+            "--reference-steps", "1", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    for text in ("per step", "ns per particle-step", "extrapolated", "conduction operator",
+                 "boundary collocation", "laser columns", "gas-flux columns", "properties",
+                 "B/particle", "ratio"):
+        assert text in r.stdout, text
+    d = json.loads(out.read_text())
+    assert d["particles"] == 8000 and d["steps_run"] == 3
+    assert d["reference"]["max_abs_dT_K"] == 0.0
+    assert d["reference_ratio"] > 1.0
