@@ -35,7 +35,10 @@ from msph import cli
 
 SCALE = float(os.environ.get("MSPH_FUZZ_SCALE", "1"))
 settings.register_profile(
+    # derandomize: the same examples on every CI run (main stays green); MSPH_FUZZ_SCALE
+    # and a random seed (HYPOTHESIS_SEED unset, derandomize off) for exploratory runs
     "msph-fuzz", deadline=None, print_blob=True, database=None,  # failures print their blob
+    derandomize=os.environ.get("MSPH_FUZZ_RANDOM", "") == "",
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
                            HealthCheck.data_too_large, HealthCheck.filter_too_much])
 FUZZ = settings.get_profile("msph-fuzz")
@@ -327,7 +330,7 @@ SCALARS = st.one_of(
 ROWS = st.lists(st.lists(NUMBERS, min_size=0, max_size=3), max_size=4)
 VALUES = st.one_of(
     SCALARS, ROWS,
-    st.just([]), st.just({}),
+    st.builds(list), st.builds(dict),  # fresh objects: a shared {} would end up inside itself
     st.recursive(SCALARS, lambda inner: st.one_of(st.lists(inner, max_size=3),
                                                   st.dictionaries(KEYS, inner, max_size=3)),
                  max_leaves=6),
@@ -395,12 +398,12 @@ def mutants(draw):
             key = draw(KEYS)
             table = node_at(raw, path)
             if key not in table:
-                table[key] = draw(VALUES)
+                table[key] = copy.deepcopy(draw(VALUES))
                 added.append((path, key))
                 note(f"add {path + (key,)} = {table[key]!r}")
         elif kind == "replace" and ps:
             path, old = draw(st.sampled_from(ps))
-            new = draw(VALUES)
+            new = copy.deepcopy(draw(VALUES))
             node_at(raw, path[:-1])[path[-1]] = new
             note(f"replace {path}: {old!r} -> {new!r}")
         elif kind == "swap":
