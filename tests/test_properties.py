@@ -27,3 +27,21 @@ def test_bad_tables():
         Property([[300.0, 1.0], [300.0, 2.0]])
     with pytest.raises(ValueError, match="two"):
         Property([[300.0, 1.0]])
+
+
+def test_conductivity_tensor_is_R_diag_k_Rt():
+    """K = R diag(k1, k2, k3) R^T per particle, against an explicit matrix product, and
+    restricted to the body's axes in 1-D (z) and 2-D (x, z)."""
+    from msph.physics.material import Material, Phase
+
+    rng = np.random.default_rng(4)
+    R, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    const = Property(1.0)
+    ph = Phase(density=1.0, cp=const, h_ref=0.0, k=(const, const, const), emissivity=const)
+    m = Material("t", ph, ph, [], const, rotation=R)
+    kp = rng.uniform(0.1, 3.0, (5, 3))
+    K3 = m.conductivity_tensor(kp, 3)
+    for i in range(5):
+        np.testing.assert_allclose(K3[i], R @ np.diag(kp[i]) @ R.T, rtol=1e-14, atol=1e-15)
+    np.testing.assert_array_equal(m.conductivity_tensor(kp, 2), K3[:, [0, 2]][:, :, [0, 2]])
+    np.testing.assert_array_equal(m.conductivity_tensor(kp, 1), K3[:, [2]][:, :, [2]])

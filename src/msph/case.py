@@ -60,6 +60,13 @@ def _positive(v, name="value"):
     return v
 
 
+def _exactly_one(model, a: str, b: str, what: str):
+    """Model check: exactly one of the fields a and b is given."""
+    if (getattr(model, a) is None) == (getattr(model, b) is None):
+        raise ValueError(f"give exactly one of {what}")
+    return model
+
+
 class Strict(BaseModel):
     # strict: no silent coercion of a bool or a string to a number (``cp = true``, ``dt = "1"``)
     # or of a float to an integer; numbers must be finite (no nan/inf).
@@ -118,11 +125,8 @@ class PhaseSpec(Strict):
     def _mu(cls, v):
         return v if v is None else _positive(v, "extinction")
 
-    @model_validator(mode="after")
-    def _one_k(self):
-        if (self.k is None) == (self.k_principal is None):
-            raise ValueError("give exactly one of k (isotropic) or k_principal")
-        return self
+    _one_k = model_validator(mode="after")(
+        lambda self: _exactly_one(self, "k", "k_principal", "k (isotropic) or k_principal"))
 
 
 class ReactionSpec(Strict):
@@ -146,11 +150,7 @@ class GasSpec(Strict):
 
     _tables = field_validator("h", "molar_mass")(_check_table)
 
-    @model_validator(mode="after")
-    def _one(self):
-        if (self.h is None) == (self.cp is None):
-            raise ValueError("give exactly one of h (table) or cp")
-        return self
+    _one = model_validator(mode="after")(lambda self: _exactly_one(self, "h", "cp", "h (table) or cp"))
 
 
 class MaterialSpec(Strict):

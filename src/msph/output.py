@@ -42,8 +42,7 @@ VTK_VERTEX = 1
 
 def _ds(g, name, shape_tail=(), dtype="f8"):
     return g.create_dataset(name, shape=(0, *shape_tail), maxshape=(None, *shape_tail),
-                            dtype=dtype, chunks=(4096, *shape_tail) if not shape_tail or shape_tail[0] < 8
-                            else True)
+                            dtype=dtype, chunks=(4096, *shape_tail))
 
 
 def _append(ds, values):

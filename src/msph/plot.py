@@ -119,7 +119,6 @@ def plot_run(run_dir, out_dir=None) -> list[Path]:
         return written
     lat = _lateral_axes(dim)
     centre = np.asarray(_centre(meta))
-    z0 = 0.0
 
     def column(step):
         p = step["points"]
@@ -135,7 +134,7 @@ def plot_run(run_dir, out_dir=None) -> list[Path]:
         s = fields.step(k)
         c = column(s)
         o = np.argsort(s["points"][c, 2])
-        ax.plot(1e3 * (s["points"][c, 2][o] - z0), s["T"][c][o], marker=".", ms=3,
+        ax.plot(1e3 * s["points"][c, 2][o], s["T"][c][o], marker=".", ms=3,
                 label=f"t = {fields.times[k]:.3g} s")
     ax.set(xlabel="depth z (mm)", ylabel="temperature (K)",
            title=f"{name}: temperature through the beam centre")

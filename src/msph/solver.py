@@ -284,7 +284,7 @@ class Simulation:
         f = self.columns.front
         I0_front = self.laser.intensity(pts[f], t)
         if not I0_front.any():
-            self._q_laser = np.zeros(pts.shape[0])
+            self._q_laser.fill(0.0)
             return None, 0.0, None
         a_front = laser.mixed(self.material, rho[f], T[f], "absorptance")
         if self.laser.mode == "surface":
@@ -295,7 +295,7 @@ class Simulation:
             q = a_front * I0_front * cos
             extra[pos[ok], slot[ok]] = q[ok]
             power = q[ok] * self.boundary.area[f[ok], slot[ok]]
-            self._q_laser = np.zeros(pts.shape[0])
+            self._q_laser.fill(0.0)  # in place: no allocation per stage
             np.add.at(self._q_laser, f[ok], power / self.vol[f[ok]])
             return extra, float(np.sum(power)), None
         absorbed = np.zeros(pts.shape[0])
@@ -314,7 +314,9 @@ class Simulation:
         m = self.material
         rho0 = self.rho
         t = self.t
-        good = (self.T, self.chi, self.e_abl.copy(), self.t, self.step_index,
+        # T, chi and e_abl are rebound below (never updated in place before the check), so
+        # references to the old arrays are the last good state, without copies
+        good = (self.T, self.chi, self.e_abl, self.t, self.step_index,
                 (self.E_in, self.E_lost, self.E_gas, self.E_laser))
         t0 = _clock()
         if self.case.time.scheme == "euler":
@@ -322,7 +324,7 @@ class Simulation:
             rdot = (m.density(chi1) - rho0) / dt
             k1, P = self.rates(self.T, rho0, rdot, t)
             self.T = self.T + dt * k1
-            self.e_abl += dt * self._e_rate
+            self.e_abl = self.e_abl + dt * self._e_rate
             self.chi = chi1
         else:  # Heun (RK2)
             chi1 = m.advance(self.chi, self.T, dt)
@@ -334,7 +336,7 @@ class Simulation:
             chi2 = m.advance(self.chi, T1, dt)
             k2, P2 = self.rates(T1, rho1, (m.density(chi2) - rho0) / dt, t + dt)
             self.T = self.T + 0.5 * dt * (k1 + k2)
-            self.e_abl += 0.5 * dt * (e1 + self._e_rate)
+            self.e_abl = self.e_abl + 0.5 * dt * (e1 + self._e_rate)
             self.chi = 0.5 * (chi1 + chi2)
             P = 0.5 * (P1 + P2)
         self.t = t + dt
