@@ -175,6 +175,13 @@ NB_MODULE(_core, m) {
             return res;
           },
           nb::arg("f"), nb::arg("gamma").none())
+      .def("set_lattice", [](MsphOperator& op, In1<double> spacing) {
+             if (spacing.shape(0) != static_cast<std::size_t>(op.dim()))
+               throw std::invalid_argument("spacing: one value per axis");
+             op.set_lattice(spacing.data());
+           })
+      .def("stencil_count", &MsphOperator::stencil_count)
+      .def("stencil_of", [](const MsphOperator& op) { return to_numpy(op.stencil_of()); })
       .def("row_len", [](const MsphOperator& op) { return to_numpy(op.row_len()); })
       .def("status", [](const MsphOperator& op) { return to_numpy(op.status()); })
       .def("condition", [](const MsphOperator& op) { return to_numpy(op.condition()); })

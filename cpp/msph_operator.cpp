@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <stdexcept>
 
@@ -165,6 +166,11 @@ void MsphOperator::build() {
   w_.assign(nbr_.size() * nstore_, 0.0);
 #pragma omp parallel for schedule(dynamic, 256)
   for (std::int64_t i = 0; i < n_; ++i) assemble(i);
+  if (!spacing_.empty()) {
+    std::vector<std::int32_t> all(n_);
+    for (std::int64_t i = 0; i < n_; ++i) all[i] = static_cast<std::int32_t>(i);
+    classify(all.data(), n_);
+  }
 }
 
 void MsphOperator::reassemble(const std::int32_t* ids, std::int64_t m) {
@@ -172,6 +178,7 @@ void MsphOperator::reassemble(const std::int32_t* ids, std::int64_t m) {
     if (ids[k] < 0 || ids[k] >= n_) throw std::out_of_range("particle id out of range");
 #pragma omp parallel for schedule(dynamic, 64)
   for (std::int64_t k = 0; k < m; ++k) assemble(ids[k]);
+  classify(ids, m);
 }
 
 std::vector<std::int32_t> MsphOperator::set_volumes(const std::int32_t* ids, const double* volumes,
@@ -228,31 +235,46 @@ std::vector<std::int32_t> MsphOperator::remove(const std::int32_t* ids, std::int
     row_len_[i] = static_cast<std::int32_t>(out - row_start_[i]);
     assemble(i);
   }
+  classify(affected.data(), na);
+  for (std::int32_t r : removed)
+    if (!stencil_of_.empty()) stencil_of_[r] = -1;
   return affected;
 }
 
 void MsphOperator::assemble(std::int64_t i) {
-  const int d = dim_, M = nsys_, nc = nstore_;
+  const int d = dim_;
   const std::int64_t start = row_start_[i], len = row_len_[i];
   if (!alive_[i]) {
     status_[i] = static_cast<std::int8_t>(Status::Removed);
     return;
   }
-  double* wrow = &w_[start * nc];
+  std::vector<double> dx(len * d), vols(len);
+  const double* xi = &x_[i * d];
+  for (std::int64_t s = 0; s < len; ++s) {
+    const std::int32_t j = nbr_[start + s];
+    for (int a = 0; a < d; ++a) dx[s * d + a] = x_[j * d + a] - xi[a];
+    vols[s] = vol_[j];
+  }
+  solve_weights(len, dx.data(), vols.data(), ncon_[i], &cdir_[i * d * d], &w_[start * nstore_],
+                &cw_[i * d * nstore_], status_[i], cond_[i]);
+}
+
+void MsphOperator::solve_weights(std::int64_t len, const double* dxs, const double* vols, int c,
+                                 const double* dirs, double* wrow, double* cw,
+                                 std::int8_t& status, double& cond) const {
+  const int d = dim_, M = nsys_, nc = nstore_;
   std::fill(wrow, wrow + len * nc, 0.0);
-  double* cw = &cw_[i * d * nc];
   std::fill(cw, cw + d * nc, 0.0);
-  const int c = ncon_[i];
   const int msys = M - c;
   if (len < msys) {
-    status_[i] = static_cast<std::int8_t>(Status::TooFewNeighbours);
-    cond_[i] = std::numeric_limits<double>::infinity();
+    status = static_cast<std::int8_t>(Status::TooFewNeighbours);
+    cond = std::numeric_limits<double>::infinity();
     return;
   }
   double Q[9], Qcopy[9], Qi[9];
-  if (!build_frame(&cdir_[i * d * d], c, d, Q)) {
-    status_[i] = static_cast<std::int8_t>(Status::BadConstraints);
-    cond_[i] = std::numeric_limits<double>::infinity();
+  if (!build_frame(dirs, c, d, Q)) {
+    status = static_cast<std::int8_t>(Status::BadConstraints);
+    cond = std::numeric_limits<double>::infinity();
     return;
   }
   std::copy(Q, Q + d * d, Qcopy);
@@ -267,16 +289,13 @@ void MsphOperator::assemble(std::int64_t i) {
     for (int p = 0; p < nh_; ++p) K[k++] = 1 + d + p;
   }
   const double h = h_, ih = 1.0 / h_, ih2 = ih * ih;
-  const double* xi = &x_[i * d];
 
-  // Phi_I (rows scaled by h^order) and Theta_J (columns scaled by h^-order) for neighbour j,
+  // Phi_I (rows scaled by h^order) and Theta_J (columns scaled by h^-order) for neighbour s,
   // the gradient parts in the frame Q. The scaling makes B dimensionless (condition number).
-  auto phi_theta = [&](std::int32_t j, double* phi, double* theta) {
-    double dx[3] = {0, 0, 0}, r2 = 0.0;
-    for (int a = 0; a < d; ++a) {
-      dx[a] = x_[j * d + a] - xi[a];
-      r2 += dx[a] * dx[a];
-    }
+  auto phi_theta = [&](std::int64_t s, double* phi, double* theta) {
+    const double* dx = dxs + s * d;
+    double r2 = 0.0;
+    for (int a = 0; a < d; ++a) r2 += dx[a] * dx[a];
     const KernelValue kv = evaluate(kernel_, d, std::sqrt(r2), h);
     phi[0] = kv.w;
     theta[0] = 1.0;
@@ -301,9 +320,8 @@ void MsphOperator::assemble(std::int64_t i) {
   double B[kMaxSys * kMaxSys] = {};
   double phi[kMaxSys], theta[kMaxSys];
   for (std::int64_t s = 0; s < len; ++s) {
-    const std::int32_t j = nbr_[start + s];
-    phi_theta(j, phi, theta);
-    const double vj = vol_[j];
+    phi_theta(s, phi, theta);
+    const double vj = vols[s];
     for (int I = 0; I < M; ++I)
       for (int J = 0; J < M; ++J) B[I * M + J] += phi[I] * theta[J] * vj;
   }
@@ -312,12 +330,12 @@ void MsphOperator::assemble(std::int64_t i) {
     for (int J = 0; J < msys; ++J) Br[I * msys + J] = B[K[I] * M + K[J]];
   const double bnorm = norm1(Br, msys);
   if (!invert(Br, msys, Binv)) {
-    status_[i] = static_cast<std::int8_t>(Status::Singular);
-    cond_[i] = std::numeric_limits<double>::infinity();
+    status = static_cast<std::int8_t>(Status::Singular);
+    cond = std::numeric_limits<double>::infinity();
     return;
   }
-  status_[i] = static_cast<std::int8_t>(Status::Ok);
-  cond_[i] = bnorm * norm1(Binv, msys);
+  status = static_cast<std::int8_t>(Status::Ok);
+  cond = bnorm * norm1(Binv, msys);
 
   // Scaled solution s (kept unknowns) -> global derivatives D (gradient[, Hessian]).
   auto to_global = [&](const double* sol, int known, double* D) {
@@ -335,9 +353,8 @@ void MsphOperator::assemble(std::int64_t i) {
 
   double rhs[kMaxSys], sol[kMaxSys];
   for (std::int64_t s = 0; s < len; ++s) {
-    const std::int32_t j = nbr_[start + s];
-    phi_theta(j, phi, theta);
-    for (int I = 0; I < msys; ++I) rhs[I] = phi[K[I]] * vol_[j];
+    phi_theta(s, phi, theta);
+    for (int I = 0; I < msys; ++I) rhs[I] = phi[K[I]] * vols[s];
     for (int I = 0; I < msys; ++I) {
       double acc = 0.0;
       for (int J = 0; J < msys; ++J) acc += Binv[I * msys + J] * rhs[J];
@@ -357,13 +374,96 @@ void MsphOperator::assemble(std::int64_t i) {
   }
 }
 
+void MsphOperator::set_lattice(const double* spacing) {
+  spacing_.assign(spacing, spacing + dim_);
+  for (double sp : spacing_)
+    if (!(sp > 0.0) || !std::isfinite(sp)) throw std::invalid_argument("lattice spacing must be positive");
+  stencil_of_.assign(n_, -1);
+}
+
+void MsphOperator::classify(const std::int32_t* ids, std::int64_t m) {
+  if (spacing_.empty()) return;
+  const int d = dim_, nc = nstore_;
+  std::vector<std::int64_t> key;
+  std::vector<double> dx, vols, scratch_cw(d * nc);
+  for (std::int64_t k = 0; k < m; ++k) {
+    const std::int32_t i = ids[k];
+    stencil_of_[i] = -1;
+    if (!alive_[i] || ncon_[i] != 0 || status_[i] != static_cast<std::int8_t>(Status::Ok)) continue;
+    const std::int64_t start = row_start_[i], len = row_len_[i];
+    key.assign(1, len);
+    bool lattice = true;
+    for (std::int64_t s = 0; s < len && lattice; ++s) {
+      const std::int32_t j = nbr_[start + s];
+      std::int64_t packed = 0;
+      for (int a = 0; a < d; ++a) {
+        const double q = (x_[j * d + a] - x_[i * d + a]) / spacing_[a];
+        const double r = std::nearbyint(q);
+        if (std::abs(q - r) > 1e-6 || std::abs(r) > 127) {
+          lattice = false;
+          break;
+        }
+        packed = packed * 256 + static_cast<std::int64_t>(r) + 128;
+      }
+      std::int64_t vbits;
+      static_assert(sizeof(vbits) == sizeof(double));
+      std::memcpy(&vbits, &vol_[j], sizeof(double));
+      key.push_back(packed);
+      key.push_back(vbits);
+    }
+    if (!lattice) continue;
+    auto it = st_index_.find(key);
+    std::int32_t sid;
+    if (it == st_index_.end()) {  // a new stencil: the Taylor system at the exact offsets
+      dx.resize(len * d);
+      vols.resize(len);
+      for (std::int64_t s = 0; s < len; ++s) {
+        std::int64_t packed = key[1 + 2 * s];
+        for (int a = d - 1; a >= 0; --a) {
+          dx[s * d + a] = static_cast<double>(packed % 256 - 128) * spacing_[a];
+          packed /= 256;
+        }
+        std::memcpy(&vols[s], &key[2 + 2 * s], sizeof(double));
+      }
+      const std::int64_t at = static_cast<std::int64_t>(st_w_.size()) / nc;
+      st_w_.resize((at + len) * nc);
+      std::int8_t st;
+      double cnd;
+      const double nodirs[9] = {};
+      solve_weights(len, dx.data(), vols.data(), 0, nodirs, &st_w_[at * nc], scratch_cw.data(), st, cnd);
+      if (st != static_cast<std::int8_t>(Status::Ok)) {
+        st_w_.resize(at * nc);
+        continue;
+      }
+      sid = static_cast<std::int32_t>(st_len_.size());
+      st_start_.push_back(at);
+      st_len_.push_back(static_cast<std::int32_t>(len));
+      st_index_.emplace(key, sid);
+    } else {
+      sid = it->second;
+    }
+    stencil_of_[i] = sid;
+    std::copy(&st_w_[st_start_[sid] * nc], &st_w_[(st_start_[sid] + len) * nc], &w_[start * nc]);
+  }
+}
+
 namespace {
+// The weights a row is applied with: its lattice stencil's (identical numbers, kept in cache)
+// or its own.
+inline const double* row_weights(std::int64_t i, std::int64_t start, int nc, const double* w_all,
+                                 const std::int32_t* sof, const double* st_w,
+                                 const std::int64_t* st_start) {
+  if (sof != nullptr && sof[i] >= 0) return st_w + st_start[sof[i]] * nc;
+  return w_all + start * nc;
+}
+
 // D_i = sum_j w_ij f_j + sum_k cw_ik gamma_ik  (eq. 11 solved: gradient and Hessian of f at x_i,
 // plus the prescribed directional derivatives of its constraints). NC > 0: compile-time width.
 template <int NC>
 void apply_kernel(std::int64_t n, int nc_rt, int d, const std::uint8_t* alive,
                   const std::int64_t* row_start, const std::int32_t* row_len, const std::int32_t* nbr,
                   const double* w_all, const std::int8_t* ncon, const double* cw_all,
+                  const std::int32_t* sof, const double* st_w, const std::int64_t* st_start,
                   const double* f, const double* gamma, double* out) {
   const int nc = NC ? NC : nc_rt;
   const double nan = std::numeric_limits<double>::quiet_NaN();
@@ -376,9 +476,10 @@ void apply_kernel(std::int64_t n, int nc_rt, int d, const std::uint8_t* alive,
     }
     double acc[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
     const std::int64_t start = row_start[i];
+    const double* wi = row_weights(i, start, nc, w_all, sof, st_w, st_start);
     for (std::int64_t s = 0; s < row_len[i]; ++s) {
       const double fj = f[nbr[start + s]];
-      const double* w = w_all + (start + s) * nc;
+      const double* w = wi + s * nc;
       for (int q = 0; q < nc; ++q) acc[q] += w[q] * fj;
     }
     if (gamma != nullptr)
@@ -395,7 +496,8 @@ void apply_kernel(std::int64_t n, int nc_rt, int d, const std::uint8_t* alive,
 void MsphOperator::apply(const double* f, const double* gamma, double* out) const {
   auto run = [&](auto kernel) {
     kernel(n_, nstore_, dim_, alive_.data(), row_start_.data(), row_len_.data(), nbr_.data(),
-           w_.data(), ncon_.data(), cw_.data(), f, gamma, out);
+           w_.data(), ncon_.data(), cw_.data(), stencils(), st_w_.data(), st_start_.data(), f,
+           gamma, out);
   };
   if (nstore_ == 9) run(apply_kernel<9>);
   else if (nstore_ == 3) run(apply_kernel<3>);
@@ -408,7 +510,9 @@ namespace {
 template <int M, int D>
 void gradients_kernel(std::int64_t n, int m_rt, int d_rt, int nc, const std::uint8_t* alive,
                       const std::int64_t* row_start, const std::int32_t* row_len,
-                      const std::int32_t* nbr, const double* w_all, const double* F, double* out) {
+                      const std::int32_t* nbr, const double* w_all, const std::int32_t* sof,
+                      const double* st_w, const std::int64_t* st_start, const double* F,
+                      double* out) {
   const int m = M ? M : m_rt, d = D ? D : d_rt;
   const double nan = std::numeric_limits<double>::quiet_NaN();
 #pragma omp parallel for schedule(static)
@@ -420,9 +524,10 @@ void gradients_kernel(std::int64_t n, int m_rt, int d_rt, int nc, const std::uin
     }
     double acc[8 * 3] = {};
     const std::int64_t start = row_start[i];
+    const double* wi = row_weights(i, start, nc, w_all, sof, st_w, st_start);
     for (std::int64_t s = 0; s < row_len[i]; ++s) {
       const double* fj = F + static_cast<std::int64_t>(nbr[start + s]) * m;
-      const double* w = w_all + (start + s) * nc;
+      const double* w = wi + s * nc;
       for (int c = 0; c < m; ++c)
         for (int a = 0; a < d; ++a) acc[c * d + a] += w[a] * fj[c];
     }
@@ -435,7 +540,8 @@ void MsphOperator::apply_gradients(const double* F, int m, double* out) const {
   if (m < 1 || m > 8) throw std::invalid_argument("apply_gradients: 1 to 8 fields");
   const std::uint8_t* al = alive_.data();
   auto run = [&](auto kernel) {
-    kernel(n_, m, dim_, nstore_, al, row_start_.data(), row_len_.data(), nbr_.data(), w_.data(), F, out);
+    kernel(n_, m, dim_, nstore_, al, row_start_.data(), row_len_.data(), nbr_.data(), w_.data(),
+           stencils(), st_w_.data(), st_start_.data(), F, out);
   };
   if (dim_ == 3 && m == 2) run(gradients_kernel<2, 3>);
   else if (dim_ == 3 && m == 4) run(gradients_kernel<4, 3>);
@@ -455,8 +561,9 @@ void MsphOperator::apply_laplacian(const double* f, const double* gamma, double*
     }
     double acc = 0.0;
     const std::int64_t start = row_start_[i];
+    const double* wi = row_weights(i, start, nc, w_.data(), stencils(), st_w_.data(), st_start_.data());
     for (std::int64_t s = 0; s < row_len_[i]; ++s) {
-      const double* w = &w_[(start + s) * nc + d];
+      const double* w = wi + s * nc + d;
       double lw = 0.0;
       for (int a = 0; a < d; ++a) lw += w[a];  // xx + yy + zz
       acc += lw * f[nbr_[start + s]];
@@ -477,7 +584,8 @@ std::size_t MsphOperator::storage_bytes() const {
          row_start_.size() * sizeof(std::int64_t) + row_len_.size() * sizeof(std::int32_t) +
          cw_.size() * sizeof(double) + cdir_.size() * sizeof(double) + ncon_.size() +
          status_.size() + cond_.size() * sizeof(double) + alive_.size() +
-         x_.size() * sizeof(double) + vol_.size() * sizeof(double);
+         x_.size() * sizeof(double) + vol_.size() * sizeof(double) +
+         stencil_of_.size() * sizeof(std::int32_t) + st_w_.size() * sizeof(double);
 }
 
 }  // namespace msph

@@ -20,6 +20,7 @@
 #pragma once
 
 #include <cstdint>
+#include <map>
 #include <vector>
 
 #include "kernels.hpp"
@@ -54,6 +55,18 @@ class MsphOperator {
 
   // Marks particles removed before build() (a full rebuild on a subset, ids unchanged).
   void set_removed(const std::int32_t* ids, std::int64_t m);
+  // Lattice stencils (optional, before build()): on a regular lattice of this spacing most
+  // particles' neighbourhoods are translates of each other. A particle without constraints
+  // whose neighbours all sit at integer lattice offsets gets the weights of its *stencil*: the
+  // Taylor system solved once for the exact offsets (offset * spacing) and the neighbours'
+  // volumes, which identify the stencil. Its stored weights are replaced by the stencil's (they
+  // differ from its own by round-off only), and apply() reads the stencil's weights -- a few
+  // kB that stay in cache -- instead of its row: far less memory traffic. The choice depends
+  // only on the particle's own neighbourhood, so it is the same after a local update as after
+  // a full rebuild.
+  void set_lattice(const double* spacing);
+  std::int64_t stencil_count() const { return static_cast<std::int64_t>(st_len_.size()); }
+  const std::vector<std::int32_t>& stencil_of() const { return stencil_of_; }
   // Neighbour search and assembly of every live particle.
   void build();
   // Re-assembles the listed particles (after a change of their constraints).
@@ -91,6 +104,14 @@ class MsphOperator {
 
  private:
   void assemble(std::int64_t i);
+  const std::int32_t* stencils() const { return stencil_of_.empty() ? nullptr : stencil_of_.data(); }
+  // Weights of a Taylor system: neighbour offsets dx (len x dim), volumes, constraint
+  // directions (c rows); writes wrow (len x nstore), cw (dim x nstore), status and cond.
+  void solve_weights(std::int64_t len, const double* dx, const double* vols, int c,
+                     const double* dirs, double* wrow, double* cw, std::int8_t& status,
+                     double& cond) const;
+  // Serial: stencil lookup/creation for the listed rows (after their assembly).
+  void classify(const std::int32_t* ids, std::int64_t m);
 
   std::int64_t n_;
   int dim_, nh_, ncomp_, nsys_, nstore_;
@@ -109,6 +130,13 @@ class MsphOperator {
   std::vector<double> cw_;    // n x dim x nstore
   std::vector<std::int8_t> status_;
   std::vector<double> cond_;  // 1-norm condition number of the (scaled) Taylor system
+  // lattice stencils (empty spacing_: off)
+  std::vector<double> spacing_;
+  std::vector<std::int32_t> stencil_of_;  // n, -1: own weights
+  std::vector<double> st_w_;              // concatenated stencil weights (len x nstore each)
+  std::vector<std::int64_t> st_start_;    // start of stencil k in st_w_ (in neighbours)
+  std::vector<std::int32_t> st_len_;
+  std::map<std::vector<std::int64_t>, std::int32_t> st_index_;  // key -> stencil id
 };
 
 }  // namespace msph

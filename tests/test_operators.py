@@ -281,3 +281,55 @@ def test_gradients_of_many_fields_equal_single_gradients_bitwise(dim, m, rng):
         assert np.isnan(G[:, gone]).all()
     with pytest.raises(ValueError, match="1 <= m <= 8"):
         op.gradients(np.zeros((b.size, 9)))
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_lattice_stencils_share_weights_and_change_only_round_off(dim):
+    """With lattice_spacing the unconstrained particles whose neighbourhood sits on the
+    lattice use one stencil per distinct neighbourhood (few: interior + the layers near the
+    faces, whose volumes and supports differ). Against per-particle weights: the same to
+    round-off, quadratics still exact; constrained rows keep their own weights."""
+    n = {1: 30, 2: 16, 3: 12}[dim]
+    b = geometry.box(np.ones(dim), counts=n)
+    h = 1.2 * b.spacing[0]
+    cons = b.constraints()
+    own = operators.build(b.points, b.volumes, h, constraints=cons)
+    st = operators.build(b.points, b.volumes, h, constraints=cons, lattice_spacing=b.spacing)
+    assert own.stencil_count == 0 and own.stencil_of.size == 0
+    on = st.stencil_of >= 0
+    assert not on[cons.ids].any()
+    interior = np.ones(b.size, bool)
+    interior[cons.ids] = False
+    assert on[interior].all()
+    assert st.stencil_count <= {1: 5, 2: 25, 3: 125}[dim]  # 2 layers per side + interior
+    f = np.exp(b.points @ np.linspace(0.3, 0.9, dim))
+    a, c = own.derivatives(f), st.derivatives(f)
+    assert np.abs(a - c).max() <= 1e-10 * np.abs(a).max()
+    np.testing.assert_array_equal(a[~on], c[~on])  # untouched rows: the very same numbers
+    q = (b.points**2).sum(axis=1)
+    np.testing.assert_allclose(st.laplacian(q)[on], 2.0 * dim, rtol=1e-10)  # (no gamma given)
+    # the stencil weights are what the row stores: the matrix export agrees with apply
+    L = st.laplacian_matrix()
+    np.testing.assert_allclose(L @ f, st.laplacian(f), rtol=1e-12, atol=1e-9)
+
+
+def test_lattice_stencils_after_removal_equal_a_full_rebuild():
+    """Stencil choice depends only on a particle's own neighbourhood: a local update after a
+    removal equals a full rebuild on the remaining particles bit for bit."""
+    b = geometry.box(np.ones(3), counts=12)
+    h = 1.2 * b.spacing[0]
+    op = operators.build(b.points, b.volumes, h, lattice_spacing=b.spacing)
+    removed = np.flatnonzero(np.linalg.norm(b.points - [0.5, 0.5, 0.0], axis=1) < 0.3)
+    op.remove(removed)
+    op.set_volumes(removed[:0], np.zeros(0))  # no-op
+    ref = operators.build(b.points, b.volumes, h, removed=removed, lattice_spacing=b.spacing)
+    np.testing.assert_array_equal(op.stencil_of >= 0, ref.stencil_of >= 0)  # ids: order found
+    f = np.exp(b.points.sum(axis=1))
+    np.testing.assert_array_equal(op.derivatives(f), ref.derivatives(f))
+    np.testing.assert_array_equal(op.gradients(np.c_[f, f**2]), ref.gradients(np.c_[f, f**2]))
+
+
+def test_jittered_cloud_gets_no_stencils():
+    b = geometry.box(np.ones(3), counts=8, jitter=0.2, seed=2)
+    op = operators.build(b.points, b.volumes, 1.2 * b.spacing[0], lattice_spacing=b.spacing)
+    assert op.stencil_count == 0 and (op.stencil_of < 0).all()

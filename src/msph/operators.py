@@ -188,6 +188,17 @@ class Operator:
         return self._core.apply_gradients(F).reshape(self.size, m, self.dim).transpose(1, 0, 2)
 
     @property
+    def stencil_count(self) -> int:
+        """Distinct lattice stencils (0 without ``lattice_spacing``)."""
+        return int(self._core.stencil_count())
+
+    @property
+    def stencil_of(self) -> np.ndarray:
+        """(N,) stencil id of each particle, -1 where it uses its own weights (empty without
+        ``lattice_spacing``)."""
+        return self._core.stencil_of()
+
+    @property
     def gradient_only(self) -> bool:
         """True if only gradient weights are stored (``build(..., gradient_only=True)``)."""
         return self._core.gradient_only
@@ -287,7 +298,8 @@ class Operator:
 
 def build(points, volumes, h: float, kernel: str = DEFAULT_KERNEL,
           constraints: Constraints | None = None, cond_limit: float = DEFAULT_COND_LIMIT,
-          check: bool = True, gradient_only: bool = False, removed=None) -> Operator:
+          check: bool = True, gradient_only: bool = False, removed=None,
+          lattice_spacing=None) -> Operator:
     """Assemble the MSPH operator of a particle cloud.
 
     points: (N, d) coordinates [m], d = 1, 2 or 3; volumes: (N,) particle volumes V_j [m^d];
@@ -296,7 +308,11 @@ def build(points, volumes, h: float, kernel: str = DEFAULT_KERNEL,
     names every particle whose Taylor system cannot be solved reliably. ``gradient_only``
     stores only the gradient weights (d per neighbour instead of d + d(d+1)/2). ``removed``:
     ids left out of the neighbour search from the start (ids of the others unchanged) -- a
-    full rebuild, the reference for :meth:`Operator.remove`.
+    full rebuild, the reference for :meth:`Operator.remove`. ``lattice_spacing`` (d values,
+    m): the cloud is (mostly) a regular lattice of this spacing; particles whose whole
+    neighbourhood sits on it share *stencils* (weights solved once per distinct
+    neighbourhood, at the exact offsets), which the applications read from cache instead of
+    per-particle rows. The weights then differ from per-particle ones by round-off only.
     """
     x = as_points(points)
     n, dim = x.shape
@@ -319,6 +335,11 @@ def build(points, volumes, h: float, kernel: str = DEFAULT_KERNEL,
     if not cond_limit > 0:
         raise ValueError(f"cond_limit must be positive, got {cond_limit!r}")
     core = _core.MsphOperator(x, vol, h, kid, bool(gradient_only))
+    if lattice_spacing is not None:
+        sp = np.broadcast_to(np.asarray(lattice_spacing, dtype=np.float64), (dim,)).copy()
+        if not (np.isfinite(sp).all() and (sp > 0).all()):
+            raise ValueError(f"lattice_spacing: must be positive and finite, got {lattice_spacing!r}")
+        core.set_lattice(sp)
     if removed is not None:
         core.set_removed(as_ids(removed, n, "removed"))
     if constraints is not None:

@@ -130,9 +130,11 @@ class Simulation:
         dead = np.flatnonzero(~self.alive)
         self.op = operators.build(b.points, self.vol, self.h, g.kernel,
                                   constraints=self.boundary.constraints(self.alive),
-                                  removed=dead if dead.size else None, check=check)
+                                  removed=dead if dead.size else None, check=check,
+                                  lattice_spacing=b.spacing)
         self.grad_op = operators.build(b.points, self.vol, self.h, g.kernel, gradient_only=True,
-                                       removed=dead if dead.size else None, check=check)
+                                       removed=dead if dead.size else None, check=check,
+                                       lattice_spacing=b.spacing)
         self._refresh_constraints()
 
     def _refresh_constraints(self):
