@@ -321,7 +321,6 @@ def test_lattice_stencils_after_removal_equal_a_full_rebuild():
     op = operators.build(b.points, b.volumes, h, lattice_spacing=b.spacing)
     removed = np.flatnonzero(np.linalg.norm(b.points - [0.5, 0.5, 0.0], axis=1) < 0.3)
     op.remove(removed)
-    op.set_volumes(removed[:0], np.zeros(0))  # no-op
     ref = operators.build(b.points, b.volumes, h, removed=removed, lattice_spacing=b.spacing)
     np.testing.assert_array_equal(op.stencil_of >= 0, ref.stencil_of >= 0)  # ids: order found
     f = np.exp(b.points.sum(axis=1))
