@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "kernels.hpp"
+#include "exact_sum.hpp"
 #include "msph_operator.hpp"
 #include "neighbours.hpp"
 
@@ -52,6 +53,18 @@ NB_MODULE(_core, m) {
   m.def("set_num_threads", [](int n) { omp_set_num_threads(n); });
   m.def("get_max_threads", []() { return omp_get_max_threads(); });
   m.def("kernel_support", &support);
+  m.def(
+      "exact_partials",
+      [](In1<double> x) {
+        std::vector<double> p;
+        {
+          nb::gil_scoped_release release;
+          p = exact_partials(x.data(), static_cast<std::int64_t>(x.shape(0)));
+        }
+        return to_numpy(p);
+      },
+      "Non-overlapping partial sums whose exact sum is that of x (Shewchuk; math.fsum of them "
+      "rounds the exact sum once).");
   m.def("build_info", []() {
     nb::dict d;
     d["compiler"] = __VERSION__;
@@ -110,6 +123,8 @@ NB_MODULE(_core, m) {
                op.set_constraints(ids(k), counts(k), dirs.data() + k * op.dim() * op.dim());
            })
       .def("set_removed", [](MsphOperator& op, In1<std::int32_t> ids) { op.set_removed(ids.data(), ids.shape(0)); })
+      .def("set_halo", [](MsphOperator& op, In1<std::int32_t> ids) { op.set_halo(ids.data(), ids.shape(0)); })
+      .def("halo", [](const MsphOperator& op) { return to_numpy(op.halo()); })
       .def("build", [](MsphOperator& op) {
         nb::gil_scoped_release release;
         op.build();

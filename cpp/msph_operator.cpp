@@ -125,6 +125,7 @@ MsphOperator::MsphOperator(const double* points, const double* volumes, std::int
   x_.assign(points, points + n * dim);
   vol_.assign(volumes, volumes + n);
   alive_.assign(n, 1);
+  halo_.assign(n, 0);
   ncon_.assign(n, 0);
   cdir_.assign(n * dim * dim, 0.0);
   cw_.assign(n * dim * nstore_, 0.0);
@@ -154,6 +155,12 @@ void MsphOperator::set_removed(const std::int32_t* ids, std::int64_t m) {
     alive_[ids[k]] = 0;
     status_[ids[k]] = static_cast<std::int8_t>(Status::Removed);
   }
+}
+
+void MsphOperator::set_halo(const std::int32_t* ids, std::int64_t m) {
+  for (std::int64_t k = 0; k < m; ++k)
+    if (ids[k] < 0 || ids[k] >= n_) throw std::out_of_range("particle id out of range");
+  for (std::int64_t k = 0; k < m; ++k) halo_[ids[k]] = 1;
 }
 
 void MsphOperator::build() {
@@ -246,6 +253,13 @@ void MsphOperator::assemble(std::int64_t i) {
   const std::int64_t start = row_start_[i], len = row_len_[i];
   if (!alive_[i]) {
     status_[i] = static_cast<std::int8_t>(Status::Removed);
+    return;
+  }
+  if (halo_[i]) {  // a ghost: its owner solves its system
+    std::fill(&w_[start * nstore_], &w_[(start + len) * nstore_], 0.0);
+    std::fill(&cw_[i * d * nstore_], &cw_[(i + 1) * d * nstore_], 0.0);
+    status_[i] = static_cast<std::int8_t>(Status::Ok);
+    cond_[i] = 0.0;
     return;
   }
   std::vector<double> dx(len * d), vols(len);
@@ -389,7 +403,8 @@ void MsphOperator::classify(const std::int32_t* ids, std::int64_t m) {
   for (std::int64_t k = 0; k < m; ++k) {
     const std::int32_t i = ids[k];
     stencil_of_[i] = -1;
-    if (!alive_[i] || ncon_[i] != 0 || status_[i] != static_cast<std::int8_t>(Status::Ok)) continue;
+    if (!alive_[i] || halo_[i] || ncon_[i] != 0 || status_[i] != static_cast<std::int8_t>(Status::Ok))
+      continue;
     const std::int64_t start = row_start_[i], len = row_len_[i];
     key.assign(1, len);
     bool lattice = true;
@@ -460,7 +475,7 @@ inline const double* row_weights(std::int64_t i, std::int64_t start, int nc, con
 // D_i = sum_j w_ij f_j + sum_k cw_ik gamma_ik  (eq. 11 solved: gradient and Hessian of f at x_i,
 // plus the prescribed directional derivatives of its constraints). NC > 0: compile-time width.
 template <int NC>
-void apply_kernel(std::int64_t n, int nc_rt, int d, const std::uint8_t* alive,
+void apply_kernel(std::int64_t n, int nc_rt, int d, const std::uint8_t* alive, const std::uint8_t* halo,
                   const std::int64_t* row_start, const std::int32_t* row_len, const std::int32_t* nbr,
                   const double* w_all, const std::int8_t* ncon, const double* cw_all,
                   const std::int32_t* sof, const double* st_w, const std::int64_t* st_start,
@@ -470,8 +485,8 @@ void apply_kernel(std::int64_t n, int nc_rt, int d, const std::uint8_t* alive,
 #pragma omp parallel for schedule(static)
   for (std::int64_t i = 0; i < n; ++i) {
     double* o = out + i * nc;
-    if (!alive[i]) {
-      for (int q = 0; q < nc; ++q) o[q] = nan;
+    if (!alive[i] || halo[i]) {  // removed: NaN; a ghost: computed by its owner
+      for (int q = 0; q < nc; ++q) o[q] = alive[i] ? 0.0 : nan;
       continue;
     }
     double acc[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
@@ -495,7 +510,7 @@ void apply_kernel(std::int64_t n, int nc_rt, int d, const std::uint8_t* alive,
 
 void MsphOperator::apply(const double* f, const double* gamma, double* out) const {
   auto run = [&](auto kernel) {
-    kernel(n_, nstore_, dim_, alive_.data(), row_start_.data(), row_len_.data(), nbr_.data(),
+    kernel(n_, nstore_, dim_, alive_.data(), halo_.data(), row_start_.data(), row_len_.data(), nbr_.data(),
            w_.data(), ncon_.data(), cw_.data(), stencils(), st_w_.data(), st_start_.data(), f,
            gamma, out);
   };
@@ -509,6 +524,7 @@ namespace {
 // M, D > 0: compile-time sizes (unrolled inner loops); 0: run-time m, d.
 template <int M, int D>
 void gradients_kernel(std::int64_t n, int m_rt, int d_rt, int nc, const std::uint8_t* alive,
+                      const std::uint8_t* halo,
                       const std::int64_t* row_start, const std::int32_t* row_len,
                       const std::int32_t* nbr, const double* w_all, const std::int32_t* sof,
                       const double* st_w, const std::int64_t* st_start, const double* F,
@@ -518,8 +534,8 @@ void gradients_kernel(std::int64_t n, int m_rt, int d_rt, int nc, const std::uin
 #pragma omp parallel for schedule(static)
   for (std::int64_t i = 0; i < n; ++i) {
     double* o = out + i * m * d;
-    if (!alive[i]) {
-      for (int q = 0; q < m * d; ++q) o[q] = nan;
+    if (!alive[i] || halo[i]) {
+      for (int q = 0; q < m * d; ++q) o[q] = alive[i] ? 0.0 : nan;
       continue;
     }
     double acc[8 * 3] = {};
@@ -540,7 +556,7 @@ void MsphOperator::apply_gradients(const double* F, int m, double* out) const {
   if (m < 1 || m > 8) throw std::invalid_argument("apply_gradients: 1 to 8 fields");
   const std::uint8_t* al = alive_.data();
   auto run = [&](auto kernel) {
-    kernel(n_, m, dim_, nstore_, al, row_start_.data(), row_len_.data(), nbr_.data(), w_.data(),
+    kernel(n_, m, dim_, nstore_, al, halo_.data(), row_start_.data(), row_len_.data(), nbr_.data(), w_.data(),
            stencils(), st_w_.data(), st_start_.data(), F, out);
   };
   if (dim_ == 3 && m == 2) run(gradients_kernel<2, 3>);
@@ -555,8 +571,8 @@ void MsphOperator::apply_laplacian(const double* f, const double* gamma, double*
   const double nan = std::numeric_limits<double>::quiet_NaN();
 #pragma omp parallel for schedule(static)
   for (std::int64_t i = 0; i < n_; ++i) {
-    if (!alive_[i]) {
-      out[i] = nan;
+    if (!alive_[i] || halo_[i]) {
+      out[i] = alive_[i] ? 0.0 : nan;
       continue;
     }
     double acc = 0.0;
@@ -583,7 +599,7 @@ std::size_t MsphOperator::storage_bytes() const {
   return nbr_.size() * sizeof(std::int32_t) + w_.size() * sizeof(double) +
          row_start_.size() * sizeof(std::int64_t) + row_len_.size() * sizeof(std::int32_t) +
          cw_.size() * sizeof(double) + cdir_.size() * sizeof(double) + ncon_.size() +
-         status_.size() + cond_.size() * sizeof(double) + alive_.size() +
+         status_.size() + cond_.size() * sizeof(double) + alive_.size() + halo_.size() +
          x_.size() * sizeof(double) + vol_.size() * sizeof(double) +
          stencil_of_.size() * sizeof(std::int32_t) + st_w_.size() * sizeof(double);
 }

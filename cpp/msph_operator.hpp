@@ -55,6 +55,12 @@ class MsphOperator {
 
   // Marks particles removed before build() (a full rebuild on a subset, ids unchanged).
   void set_removed(const std::int32_t* ids, std::int64_t m);
+  // Marks halo (ghost) particles before build(): copies of another MPI rank's particles,
+  // present as neighbours of this rank's own particles. Their neighbour lists are kept (the
+  // symmetric relation finds the rows a volume change or a removal affects) but their Taylor
+  // systems are not solved: their rows are computed by their owner, and apply() writes 0 there.
+  void set_halo(const std::int32_t* ids, std::int64_t m);
+  const std::vector<std::uint8_t>& halo() const { return halo_; }
   // Lattice stencils (optional, before build()): on a regular lattice of this spacing most
   // particles' neighbourhoods are translates of each other. A particle without constraints
   // whose neighbours all sit at integer lattice offsets gets the weights of its *stencil*: the
@@ -119,6 +125,7 @@ class MsphOperator {
   Kernel kernel_;
   std::vector<double> x_, vol_;
   std::vector<std::uint8_t> alive_;
+  std::vector<std::uint8_t> halo_;  // 1: ghost row, not assembled (set_halo)
   // Neighbour rows: row i occupies [row_start_[i], row_start_[i] + row_len_[i]); rows only
   // shrink (ablation removes particles), so the capacity of the first build is kept.
   std::vector<std::int64_t> row_start_;

@@ -51,16 +51,24 @@ def _run(args) -> int:
     log = (lambda msg: None) if args.quiet else None
     try:
         res = run(c, out=args.out, force=args.force, overwrite=args.overwrite, log=log,
-                  progress=progress, restart=args.restart)
+                  progress=progress, restart=args.restart, threads=args.threads)
     except BlowUp as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        _say(f"error: {exc}")
         return 3
     except Interrupted as exc:
-        print(f"stopped: {exc}", file=sys.stderr)
+        _say(f"stopped: {exc}")
         return 128 + exc.signum if exc.signum else 4
     if not args.quiet:
-        print(f"{c.name}: {res.steps} steps in {res.wall_s:.2f} s -> {res.out_dir}")
+        _say(f"{c.name}: {res.steps} steps in {res.wall_s:.2f} s -> {res.out_dir}", sys.stdout)
     return 0
+
+
+def _say(msg: str, stream=None) -> None:
+    """Print once per run: on rank 0 of an MPI run (every rank raises the same errors)."""
+    from .parallel import world
+
+    if world().rank == 0:
+        print(msg, file=stream or sys.stderr, flush=True)
 
 
 def _check(args) -> int:
@@ -189,6 +197,9 @@ def make_parser() -> argparse.ArgumentParser:
                    help="run even if the time step is above the stability limit")
     s.add_argument("--overwrite", action="store_true", help="reuse a non-empty run directory")
     s.add_argument("--quiet", action="store_true", help="no progress or summary output")
+    s.add_argument("--threads", type=int, metavar="N",
+                   help="OpenMP threads (per MPI rank under mpiexec; default OMP_NUM_THREADS "
+                        "or all cores)")
     s.set_defaults(func=_run)
     s = sub.add_parser("check", help="validate a case and report particles, neighbours, "
                                      "conditioning, stable dt, memory and a time estimate")
@@ -235,18 +246,31 @@ def main(argv: list[str] | None = None) -> int:
     from .checkpoint import CheckpointError
     from .operators import OperatorError
 
+    from .parallel import world
+
+    comm = world()
     try:
         return args.func(args)
     except CaseError as exc:
-        print(f"error: {exc.source}: {len(exc.problems)} problem(s):", file=sys.stderr)
-        for p in exc.problems:
-            print(f"  {p}", file=sys.stderr)
+        _say("\n".join([f"error: {exc.source}: {len(exc.problems)} problem(s):",
+                        *[f"  {p}" for p in exc.problems]]))
         return 2
     except (OperatorError, CheckpointError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        print("  (set by the case keys geometry.kernel, geometry.h_over_dx and geometry.counts "
-              "or geometry.spacing)", file=sys.stderr)
+        _say(f"error: {exc}\n  (set by the case keys geometry.kernel, geometry.h_over_dx and "
+             f"geometry.counts or geometry.spacing)")
         return 2
+    except BaseException as exc:
+        if comm.size == 1 or isinstance(exc, SystemExit):
+            raise
+        # an error on this rank alone: the others may be waiting for it in a collective
+        # operation; show it and stop every rank (mpiexec reports the abort)
+        import traceback
+
+        sys.stdout.flush()
+        print(f"msph: error on MPI rank {comm.rank} of {comm.size}: {type(exc).__name__}: {exc}\n"
+              + "".join(traceback.format_exception(exc)), file=sys.stderr, flush=True)
+        comm.abort(1)
+        return 1
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, checkpoint, operators, output
+from . import __version__, checkpoint, operators, output, parallel
 from .case import Case, CaseError, validate
 from .solver import HISTORY_COLUMNS, BlowUp, Simulation
 
@@ -151,13 +151,13 @@ class Progress:
         sim = self.sim
         rate, eta = self._rate()
         frac = min(1.0, sim.t / self.end)
+        h = sim.last_history  # the last history row (no collective operation here)
         if self.mode == "bar":
             w = 30
             bar = "#" * int(frac * w) + "." * (w - int(frac * w))
             self.stream.write(f"\r[{bar}] {100 * frac:5.1f}%  t = {sim.t:.4g}/{self.end:g} s  "
-                              f"{rate:.1f} steps/s  ETA {self._hms(eta)}  T_max {sim.T[sim.alive].max():.0f} K ")
+                              f"{rate:.1f} steps/s  ETA {self._hms(eta)}  T_max {h['T_max']:.0f} K ")
         else:
-            h = sim.history()
             err = h["energy_error"]
             err = f"{err:.2e}" if err != "" else "n/a"
             self.stream.write(
@@ -198,9 +198,32 @@ class _Signals:
         return False
 
 
+def _collective(comm: parallel.Comm, fn, root_only: bool = False):
+    """Run ``fn`` on every rank (or on rank 0 only, the result broadcast) so that an error
+    raised on any rank is raised on all of them, with the first failing rank's message:
+    nobody is left waiting in a collective operation."""
+    if comm.size == 1:
+        return fn()
+    result, error = None, None
+    if not root_only or comm.rank == 0:
+        try:
+            result = fn()
+        except (CaseError, checkpoint.CheckpointError, operators.OperatorError, BlowUp) as exc:
+            error = exc
+    if root_only:
+        result, error = comm.bcast((result, error), root=0)
+    else:
+        errors = [e for e in comm.allgather(error) if e is not None]
+        error = errors[0] if errors else None
+    if error is not None:
+        raise error
+    return result
+
+
 def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=None,
         progress: str = "auto", restart=None, stop_after: int | None = None,
-        rebuild: str = "local") -> RunResult:
+        rebuild: str = "local", comm: parallel.Comm | None = None,
+        threads: int | None = None) -> RunResult:
     """Run a validated case (the Python API of ``msph run``).
 
     ``out``: run directory (default ``output.directory`` or ``runs/<name>``); ``overwrite``
@@ -210,21 +233,36 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     for messages (default: stderr). ``stop_after``: stop (with a checkpoint, as on SIGTERM)
     after that many steps -- for tests and job-length control. ``rebuild``: see
     :class:`~msph.solver.Simulation` (``every-step`` is the paper's algorithm, for benchmarks).
+    ``comm``: the ranks of an MPI run (default :func:`msph.parallel.world`: all ranks of
+    ``mpiexec``, or serial); every rank calls ``run``, rank 0 writes the files. ``threads``:
+    OpenMP threads per rank (default: ``OMP_NUM_THREADS`` or all cores).
     Raises :class:`CaseError` before anything is written, :class:`BlowUp` on a numerical
-    blow-up (after writing the last good state), :class:`Interrupted` on a signal."""
-    say = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-    if restart is not None:
-        out_dir = Path(restart)
-        ckpt_path, ck_meta, ck_state = checkpoint.load_latest(out_dir / "checkpoints")
-        saved = case_of_run(out_dir)
+    blow-up (after writing the last good state), :class:`Interrupted` on a signal -- under
+    MPI on every rank alike."""
+    comm = parallel.world() if comm is None else comm
+    root = comm.rank == 0
+    if threads is not None:
+        operators._core.set_num_threads(int(threads))
+    quiet = (lambda msg: None)
+    say = (log or (lambda msg: print(msg, file=sys.stderr, flush=True))) if root else quiet
+
+    def open_restart():
+        d = Path(restart)
+        ckpt_path, ck_meta, ck_state = checkpoint.load_latest(d / "checkpoints")
+        saved = case_of_run(d)
         if saved.model_dump(exclude={"time": {"end"}}) != case.model_dump(exclude={"time": {"end"}}):
             raise CaseError(["--restart: the case differs from the one the run was started with "
                              "(only time.end may change)"], case.name)
+        return d, ckpt_path, ck_meta, ck_state
+
+    if restart is not None:
+        out_dir, ckpt_path, ck_meta, ck_state = _collective(comm, open_restart, root_only=True)
     else:
-        out_dir = prepare_output(case, out, overwrite)
+        out_dir = _collective(comm, lambda: prepare_output(case, out, overwrite), root_only=True)
         ck_state = None
     t_setup = _time.perf_counter()
-    sim = Simulation(case, force=force, rebuild=rebuild)  # raises CaseError before anything is written
+    # raises CaseError before anything is written
+    sim = _collective(comm, lambda: Simulation(case, force=force, rebuild=rebuild, comm=comm))
     t_setup = _time.perf_counter() - t_setup
     dt, end = case.time.dt, case.time.end
     nsteps = max(1, math.ceil(end / dt - 1e-9))
@@ -233,77 +271,99 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     fields_at = None if fi == 0 else Schedule(fi or end / 20, dt, nsteps)
     cp = case.checkpoint
     ck_every = None if cp.interval is None else max(1, round(cp.interval / dt))
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CaseError([f"output.directory: cannot create {str(out_dir)!r}: {exc.strerror}; "
-                         f"choose another with --out"], case.name) from None
+
+    def make_dir():
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise CaseError([f"output.directory: cannot create {str(out_dir)!r}: {exc.strerror}; "
+                             f"choose another with --out"], case.name) from None
+
+    _collective(comm, make_dir, root_only=True)
     ck_dir = out_dir / "checkpoints"
     fields_path = out_dir / "fields.vtkhdf"
-    writer = output.VTKHDFWriter(fields_path, case.output.precision) if fields_at else None
+    writer = output.VTKHDFWriter(fields_path, case.output.precision) if (fields_at and root) else None
+    threads_now = operators._core.get_max_threads()
     meta = {
         "msph_version": __version__, "case": case.model_dump(mode="json"),
-        "particles": sim.box.size, "dim": sim.dim, "ranks": 1,
-        "threads": operators._core.get_max_threads(), "dt_max_s": sim.stability.dt_max,
+        "particles": sim.n_global, "dim": sim.dim, "ranks": comm.size,
+        "threads": threads_now, "decomposition": list(sim.decomposition.grid),
+        "dt_max_s": sim.stability.dt_max,
         "stability": sim.stability.describe(), "status": "running",
         "fields": {k: {"unit": u, "description": d} for k, (u, d) in output.FIELDS.items()},
     }
+    if comm.size > 1:
+        say(f"{comm.size} MPI ranks x {threads_now} OpenMP threads, columns split "
+            f"{sim.decomposition.grid[0]} x {sim.decomposition.grid[1]}")
+    fp = fh = None
     if ck_state is not None:
         sim.restore(ck_state)
         rows, fsteps = int(ck_meta["probe_rows"]), int(ck_meta["field_steps"])
         meta["restarted_from"] = str(ckpt_path)
-        fp = output.CSVWriter(out_dir / "probes.csv", [], resume_rows=rows)
-        fh = output.CSVWriter(out_dir / "history.csv", [], resume_rows=rows)
-        if writer is not None:
-            writer.resume(fsteps)
+        if root:
+            fp = output.CSVWriter(out_dir / "probes.csv", [], resume_rows=rows)
+            fh = output.CSVWriter(out_dir / "history.csv", [], resume_rows=rows)
+            if writer is not None:
+                writer.resume(fsteps)
         say(f"restarting from {ckpt_path} (step {sim.step_index}, t = {sim.t:.6g} s)")
     else:
         rows = fsteps = 0
-        fp = output.CSVWriter(out_dir / "probes.csv", ["time", *sim.probe_names])
-        fh = output.CSVWriter(out_dir / "history.csv", HISTORY_COLUMNS)
-        if writer is not None:
-            writer.create()
-    (out_dir / "run.json").write_text(json.dumps(meta, indent=2))
+        if root:
+            fp = output.CSVWriter(out_dir / "probes.csv", ["time", *sim.probe_names])
+            fh = output.CSVWriter(out_dir / "history.csv", HISTORY_COLUMNS)
+            if writer is not None:
+                writer.create()
+    if root:
+        (out_dir / "run.json").write_text(json.dumps(meta, indent=2))
     counts = {"rows": rows, "fields": fsteps}
 
-    def emit_rows():
+    def emit_rows():  # collective
         t_out = _time.perf_counter()
-        fp.write([_fmt(x) for x in [sim.t, *sim.probe_values()]])
-        fh.write([_fmt(x) for x in sim.history_row()])
+        probes = sim.probe_values()
+        hist = sim.history_row()
+        if root:
+            fp.write([_fmt(x) for x in [sim.t, *probes]])
+            fh.write([_fmt(x) for x in hist])
         counts["rows"] += 1
         sim._tick("output", t_out)
 
-    def emit_fields():
+    def emit_fields():  # collective
         t_out = _time.perf_counter()
-        ids, f = sim.output_fields()
-        writer.append(sim.t, ids, sim.box.points[ids], f)
+        got = sim.output_fields()
+        if root and writer is not None:
+            ids, pts, f = got
+            writer.append(sim.t, ids, pts, f)
         counts["fields"] += 1
         sim._tick("output", t_out)
 
-    def save_checkpoint():
+    def save_checkpoint():  # collective
         info = {"time": sim.t, "probe_rows": counts["rows"], "field_steps": counts["fields"],
                 "msph_version": __version__, "case": case.name}
         t_ck = _time.perf_counter()
-        path = checkpoint.write(ck_dir, sim.step_index, sim.state(), info, keep=cp.keep)
+        st = sim.state()
+        path = checkpoint.write(ck_dir, sim.step_index, st, info, keep=cp.keep) if root else None
         sim._tick("checkpoints", t_ck)
-        return path
+        return comm.bcast(path, root=0)
 
     mode = progress
     if mode == "auto":
         mode = "bar" if sys.stderr.isatty() else "log"
-    bar = Progress(sim, end, nsteps, mode)
+    bar = Progress(sim, end, nsteps, mode if root else "off")
     t0 = _time.perf_counter()
     status = "completed"
     last_ck = _time.perf_counter()
     warned_range = False
     lo, hi = sim.material.table_range()
+    collective = True  # False after an error raised on this rank alone
     try:
         with _Signals() as sig:
             if ck_state is None:
                 sim.rates(sim.T, sim.rho, np.zeros(sim.box.size), 0.0)  # derivatives for row 0
                 emit_rows()
-                if writer is not None:
+                if writer is not None or fields_at is not None:
                     emit_fields()
+            else:
+                sim.history_row()  # for the progress display
             start = sim.step_index
             for k in range(start + 1, nsteps + 1):
                 step_dt = min(dt, end - sim.t) if k == nsteps else dt
@@ -312,39 +372,45 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
                 try:
                     sim.step(step_dt)
                 except BlowUp:
-                    if writer is not None:  # the last good state (step() restored it)
+                    if fields_at is not None:  # the last good state (step() restored it)
                         emit_fields()
                     save_checkpoint()
                     raise
                 sim.t = min(k * dt, end)  # no drift from summing dt
-                Tl = sim.T[sim.alive]
-                if not warned_range and (Tl.max() > hi or Tl.min() < lo):
-                    what = f"above {hi:g} K" if Tl.max() > hi else f"below {lo:g} K"
+                # one small collective per step: temperature range, signals, wall clock
+                Tm = sim.T[sim.mine]
+                wall_due = cp.wall_interval is not None and _time.perf_counter() - last_ck > cp.wall_interval
+                Tmax, negTmin, got_sig, wall_due = comm.max(
+                    [Tm.max(initial=-np.inf), -Tm.min(initial=np.inf),
+                     float(sig.received or 0), float(wall_due)])
+                received = int(got_sig) or None
+                if not warned_range and (Tmax > hi or -negTmin < lo):
+                    what = f"above {hi:g} K" if Tmax > hi else f"below {lo:g} K"
                     if case.material.beyond_tables == "stop":
                         save_checkpoint()
                         raise BlowUp(f"at step {k} (t = {sim.t:.6g} s) the temperature went {what}, "
                                      f"outside the property tables, and material.beyond_tables = "
                                      f"'stop'; extend the tables or set it to 'clamp'")
-                    warnings.warn(f"t = {sim.t:.6g} s: temperature {what}, beyond the property "
-                                  f"tables; properties are held at their end values (clamped). "
-                                  f"Set material.beyond_tables = 'stop' to stop instead.",
-                                  stacklevel=2)
+                    if root:
+                        warnings.warn(f"t = {sim.t:.6g} s: temperature {what}, beyond the property "
+                                      f"tables; properties are held at their end values (clamped). "
+                                      f"Set material.beyond_tables = 'stop' to stop instead.",
+                                      stacklevel=2)
                     warned_range = True
                 if probes_at(k):
                     emit_rows()
                 if fields_at is not None and fields_at(k):
                     emit_fields()
-                wall_due = cp.wall_interval is not None and _time.perf_counter() - last_ck > cp.wall_interval
                 if (ck_every is not None and k % ck_every == 0) or (wall_due and k < nsteps):
                     save_checkpoint()
                     last_ck = _time.perf_counter()
                 bar.update()
-                stop = sig.received is not None or (stop_after is not None and k - start >= stop_after)
+                stop = received is not None or (stop_after is not None and k - start >= stop_after)
                 if stop and k < nsteps:
                     path = save_checkpoint()
-                    name = signal.Signals(sig.received).name if sig.received else "stop_after"
+                    name = signal.Signals(received).name if received else "stop_after"
                     status = f"interrupted ({name}) at step {k}"
-                    raise Interrupted(sig.received or 0,
+                    raise Interrupted(received or 0,
                                       f"interrupted by {name} at step {k} (t = {sim.t:.6g} s); checkpoint "
                                       f"{path}; continue with: msph run --restart {out_dir}")
     except BlowUp as exc:
@@ -352,20 +418,32 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         raise
     except KeyboardInterrupt:
         status = "killed by a second SIGINT (no checkpoint)"
+        collective = False
         raise
     except Interrupted:
         raise
     except Exception as exc:
         status = f"failed: {type(exc).__name__}: {exc}"
+        collective = False
         raise
     finally:
         bar.close()
-        fp.close()
-        fh.close()
+        if root:
+            fp.close()
+            fh.close()
+        timers = dict(sim.timers)
+        ranks = None
+        if collective and comm.size > 1:  # per-rank timings and halo traffic
+            ranks = comm.allgather({"rank": comm.rank, "own": int(sim.owned.sum()),
+                                    "ghosts": sim.part.halo_size, "phase_s": timers,
+                                    **comm.stats})
         meta.update(status=status, steps=sim.step_index, wall_s=_time.perf_counter() - t0,
-                    setup_s=t_setup, end_time_s=sim.t, phase_s=dict(sim.timers),
+                    setup_s=t_setup, end_time_s=sim.t, phase_s=timers,
                     operator_bytes=sim.op.storage_bytes + sim.grad_op.storage_bytes)
-        tmp = out_dir / ".run.json.tmp"
-        tmp.write_text(json.dumps(meta, indent=2))
-        os.replace(tmp, out_dir / "run.json")
+        if ranks is not None:
+            meta["per_rank"] = ranks
+        if root:
+            tmp = out_dir / ".run.json.tmp"
+            tmp.write_text(json.dumps(meta, indent=2))
+            os.replace(tmp, out_dir / "run.json")
     return RunResult(out_dir, sim.step_index, meta["wall_s"], status)

@@ -86,16 +86,44 @@ class Box:
         return Constraints(ids.astype(np.int32), counts, dirs)
 
 
-def box(lengths, counts=None, spacing=None, origin=None, jitter: float = 0.0,
-        jitter_faces: bool = True, seed: int = 0) -> Box:
-    """Node-centred lattice filling a box.
+@dataclass(frozen=True)
+class Lattice:
+    """The node-centred lattice of a box, without its particles: ``shape`` nodes per axis,
+    ``spacing`` (m) between them, from ``origin`` to ``origin + lengths``. Particle ids run
+    over the nodes with the last axis (depth) fastest."""
 
-    lengths: (d,) edge lengths [m] (d = 1, 2, 3; axes as in :data:`AXES`). Give either
-    ``counts`` (particles per axis, >= 2) or ``spacing`` [m] (a scalar or per axis; each length
-    must be a multiple of it). ``jitter`` moves each coordinate by a uniform random amount in
-    ±jitter·dx (reproducible with ``seed``), never off its face: a face particle moves only
-    along the face, and only if ``jitter_faces``.
-    """
+    lengths: np.ndarray
+    shape: tuple[int, ...]
+    spacing: np.ndarray
+    origin: np.ndarray
+
+    @property
+    def dim(self) -> int:
+        return len(self.shape)
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape))
+
+    def axis(self, a: int) -> np.ndarray:
+        """Node coordinates along axis a (the same floats for a whole box and any part)."""
+        return self.origin[a] + self.spacing[a] * np.arange(self.shape[a])
+
+    def nearest(self, positions: np.ndarray) -> np.ndarray:
+        """Id of the node nearest to each position (per axis: the lattice is separable)."""
+        pos = np.atleast_2d(np.asarray(positions, dtype=float))
+        idx = [np.clip(np.rint((pos[:, a] - self.origin[a]) / self.spacing[a]), 0, self.shape[a] - 1)
+               .astype(np.int64) for a in range(self.dim)]
+        return np.ravel_multi_index(tuple(idx), self.shape)
+
+    def points(self, ids: np.ndarray) -> np.ndarray:
+        idx = np.unravel_index(np.asarray(ids, dtype=np.int64), self.shape)
+        return np.stack([self.axis(a)[idx[a]] for a in range(self.dim)], axis=1)
+
+
+def lattice(lengths, counts=None, spacing=None, origin=None) -> Lattice:
+    """Validated lattice of a box: give either ``counts`` (particles per axis, >= 2) or
+    ``spacing`` [m] (a scalar or per axis; each length must be a multiple of it)."""
     L = np.atleast_1d(np.asarray(lengths, dtype=np.float64))
     d = L.size
     if d not in (1, 2, 3):
@@ -118,28 +146,53 @@ def box(lengths, counts=None, spacing=None, origin=None, jitter: float = 0.0,
             raise ValueError(
                 f"spacing: each length must be a whole multiple (>= 1) of the spacing; "
                 f"lengths {L.tolist()} / spacing {dx.tolist()} = {ratio.tolist()}")
-    if not 0 <= jitter < 0.5:
-        raise ValueError(f"jitter: must be in [0, 0.5) particle spacings, got {jitter!r}")
     o = np.zeros(d) if origin is None else np.asarray(origin, dtype=np.float64).reshape(d)
-    h = L / (n - 1)
-    axes = [o[a] + h[a] * np.arange(n[a]) for a in range(d)]
-    # Particle order: the last axis (depth) fastest, so a column along z is contiguous.
-    grids = np.meshgrid(*axes, indexing="ij")
-    pts = np.stack([g.ravel() for g in grids], axis=1)
-    idx = np.stack([g.ravel() for g in np.meshgrid(*[np.arange(k) for k in n], indexing="ij")], axis=1)
+    return Lattice(L, tuple(int(k) for k in n), L / (n - 1), o)
+
+
+def box_part(lat: Lattice, ranges=None) -> Box:
+    """The particles of the lattice nodes in the index ranges ``[(lo, hi), ...]`` per axis
+    (default: all) as a :class:`Box` -- a whole box, or one MPI rank's window of it. A part
+    has the same coordinates, volumes and face tags as those particles in the whole box;
+    ``shape`` is the part's, ``lengths`` and ``origin`` the whole box's."""
+    d = lat.dim
+    n = lat.shape
+    ranges = [(0, k) for k in n] if ranges is None else [(int(lo), int(hi)) for lo, hi in ranges]
+    h = lat.spacing
+    sub = [np.arange(lo, hi) for lo, hi in ranges]
+    idx = np.stack([g.ravel() for g in np.meshgrid(*sub, indexing="ij")], axis=1)
+    pts = np.stack([lat.axis(a)[idx[:, a]] for a in range(d)], axis=1)
     face_mask = np.zeros(len(pts), dtype=np.int32)
     vol = np.ones(len(pts))
     for a in range(d):
         lo, hi = idx[:, a] == 0, idx[:, a] == n[a] - 1
         face_mask |= np.where(lo, 1 << (2 * a), 0) | np.where(hi, 1 << (2 * a + 1), 0)
         vol *= np.where(lo | hi, 0.5 * h[a], h[a])
+    return Box(np.ascontiguousarray(pts), vol, h.copy(), tuple(hi - lo for lo, hi in ranges),
+               lat.lengths, lat.origin, face_mask, face_names(d))
+
+
+def box(lengths, counts=None, spacing=None, origin=None, jitter: float = 0.0,
+        jitter_faces: bool = True, seed: int = 0) -> Box:
+    """Node-centred lattice filling a box.
+
+    lengths: (d,) edge lengths [m] (d = 1, 2, 3; axes as in :data:`AXES`). Give either
+    ``counts`` (particles per axis, >= 2) or ``spacing`` [m] (a scalar or per axis; each length
+    must be a multiple of it). ``jitter`` moves each coordinate by a uniform random amount in
+    ±jitter·dx (reproducible with ``seed``), never off its face: a face particle moves only
+    along the face, and only if ``jitter_faces``.
+    """
+    if not 0 <= jitter < 0.5:
+        raise ValueError(f"jitter: must be in [0, 0.5) particle spacings, got {jitter!r}")
+    lat = lattice(lengths, counts, spacing, origin)
+    b = box_part(lat)
     if jitter > 0:
+        d, h, face_mask = lat.dim, lat.spacing, b.face_mask
         rng = np.random.default_rng(seed)
-        shift = rng.uniform(-jitter, jitter, size=pts.shape) * h
+        shift = rng.uniform(-jitter, jitter, size=b.points.shape) * h
         on_axis_face = np.stack([(face_mask >> (2 * a)) & 3 != 0 for a in range(d)], axis=1)
         movable = ~on_axis_face
         if not jitter_faces:
             movable &= (face_mask == 0)[:, None]
-        pts = pts + np.where(movable, shift, 0.0)
-    return Box(np.ascontiguousarray(pts), vol, h, tuple(int(k) for k in n), L, o, face_mask,
-               face_names(d))
+        b.points = np.ascontiguousarray(b.points + np.where(movable, shift, 0.0))
+    return b

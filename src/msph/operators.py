@@ -299,7 +299,7 @@ class Operator:
 def build(points, volumes, h: float, kernel: str = DEFAULT_KERNEL,
           constraints: Constraints | None = None, cond_limit: float = DEFAULT_COND_LIMIT,
           check: bool = True, gradient_only: bool = False, removed=None,
-          lattice_spacing=None) -> Operator:
+          lattice_spacing=None, halo=None) -> Operator:
     """Assemble the MSPH operator of a particle cloud.
 
     points: (N, d) coordinates [m], d = 1, 2 or 3; volumes: (N,) particle volumes V_j [m^d];
@@ -313,6 +313,9 @@ def build(points, volumes, h: float, kernel: str = DEFAULT_KERNEL,
     neighbourhood sits on it share *stencils* (weights solved once per distinct
     neighbourhood, at the exact offsets), which the applications read from cache instead of
     per-particle rows. The weights then differ from per-particle ones by round-off only.
+    ``halo``: ids of ghost particles (another MPI rank's, present as neighbours): they take
+    part as neighbours, but their own rows are not assembled and apply 0 (their owner
+    computes them).
     """
     x = as_points(points)
     n, dim = x.shape
@@ -342,6 +345,8 @@ def build(points, volumes, h: float, kernel: str = DEFAULT_KERNEL,
         core.set_lattice(sp)
     if removed is not None:
         core.set_removed(as_ids(removed, n, "removed"))
+    if halo is not None:
+        core.set_halo(as_ids(halo, n, "halo"))
     if constraints is not None:
         c = Constraints.from_arrays(constraints.ids, constraints.counts, constraints.directions,
                                     n, dim)

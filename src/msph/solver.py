@@ -19,10 +19,10 @@ from time import perf_counter as _clock
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
-from . import geometry, operators
+from . import geometry, operators, parallel
 from .case import Case, CaseError
+from .kernels import support
 from .physics import ablation, energy, laser
 from .physics.boundary import Boundary
 from .physics.columns import Columns
@@ -58,28 +58,44 @@ class StabilityReport:
 class Simulation:
     """A case set up on particles: state, operators, boundary conditions, columns, probes."""
 
-    def __init__(self, case: Case, force: bool = False, rebuild: str = "local"):
+    def __init__(self, case: Case, force: bool = False, rebuild: str = "local",
+                 comm: parallel.Comm | None = None):
         """``rebuild``: after ablation, re-assemble only the particles whose neighbour set or
         boundary status changed (``local``, the default) or rebuild both operators from scratch
         on the remaining particles (``full``); ``every-step`` is the paper's algorithm, the
         reference of the benchmark: neighbour search and every MSPH system rebuilt at every
-        stage of every step."""
+        stage of every step.
+
+        ``comm``: the communication of an MPI run (:class:`msph.parallel.MPIComm`); this rank
+        then holds its window of the box (:attr:`part`; ``box`` is the window, ``gid`` the
+        global ids of its particles, ``owned`` those it computes). Serial: the whole box,
+        through the same code (results are bitwise identical for any number of ranks)."""
         if rebuild not in ("local", "full", "every-step"):
             raise ValueError(f"rebuild must be 'local', 'full' or 'every-step', got {rebuild!r}")
         self.timers: dict[str, float] = {}  # wall seconds per phase of the step
         self.case = case
         self.rebuild = rebuild
+        self.comm = comm if comm is not None else parallel.Comm()
         g = case.geometry
         self.dim = g.dim
-        if g.counts is not None:
-            self.box = geometry.box(g.lengths, counts=g.counts)
-        else:
-            self.box = geometry.box(g.lengths, spacing=g.spacing)
+        lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
+        self.lattice = lat
+        self.n_global = lat.size
+        self.h = g.h_over_dx * float(np.max(lat.spacing))
+        try:
+            self.decomposition = parallel.Decomposition(lat.shape, lat.spacing,
+                                                        support(g.kernel) * self.h, self.comm.size)
+        except parallel.DecompositionError as exc:
+            raise CaseError([f"geometry.counts: {exc}"], case.name) from None
+        self.part = self.decomposition.part(self.comm.rank)
+        self.box = geometry.box_part(lat, self.part.ranges)
+        self.gid = self.part.ids
+        self.owned = self.part.owned
+        self._halo = self.part.ghosts
         b = self.box
         n = b.size
         self.material = from_spec(case.material)
         self.boundary = Boundary(b, case.face_conditions(), case.initial_temperature)
-        self.h = g.h_over_dx * float(np.max(b.spacing))
         self.alive = np.ones(n, dtype=bool)
         self.vol = b.volumes.copy()  # surfaces exposed by ablation keep part of their cell
         self._build_operators()
@@ -89,13 +105,21 @@ class Simulation:
         on_z = (b.face_mask & (b.face_bit("z-") | b.face_bit("z+"))) != 0
         self.lateral_area = b.volumes / np.where(on_z, 0.5, 1.0) / b.spacing[-1]
         # centre column: the one nearest the lateral centre of the front face (or the beam)
-        front = self.columns.front
         centre = b.origin[:-1] + 0.5 * b.lengths[:-1]
         if case.laser is not None and case.laser.centre is not None:
             centre = np.asarray(case.laser.centre, dtype=float)
-        lat = b.points[front, :-1] - centre
-        cp = int(front[np.argmin((lat**2).sum(axis=1))]) if self.dim > 1 else int(front[0])
-        self.centre_column = int(self.columns.column_of[cp])
+        if self.dim > 1:  # nearest front node (the first of equally near ones, in id order)
+            axes = np.meshgrid(*[lat.axis(k) for k in range(self.dim - 1)], indexing="ij")
+            dl = np.stack([x.ravel() for x in axes], axis=1) - centre
+            lat_idx = np.unravel_index(int(np.argmin((dl**2).sum(axis=1))), lat.shape[:-1])
+            cg = int(np.ravel_multi_index((*lat_idx, 0), lat.shape))
+        else:
+            cg = 0
+        self.centre_owner = int(self.decomposition.rank_of([cg])[0])
+        cl = self.part.local_of([cg], lat.shape)
+        self.centre_column = int(self.columns.column_of[cl[0]]) if self.centre_owner == self.comm.rank else -1
+        own_cols = np.unique(self.columns.column_of[self.owned])
+        self._n_owned_columns = own_cols.size
         self.z_front0 = float(b.origin[-1])
         self.laser = laser.Laser(case.laser, b) if case.laser is not None else None
         self.surface = b.on_face("z-") & ~self.boundary.dirichlet  # may ablate
@@ -118,6 +142,13 @@ class Simulation:
         self.E0 = self.stored_energy()
         self._probe_setup()
 
+    def _exchange(self, arrays) -> None:
+        """Halo exchange (MPI): the ghosts of ``arrays`` take their owners' values."""
+        if self.comm.size > 1:
+            t0 = _clock()
+            self.comm.exchange(self.part, arrays)
+            self._tick("halo exchange", t0)
+
     def _tick(self, phase: str, t0: float) -> float:
         """Add the time since t0 to ``phase`` in :attr:`timers`; returns now."""
         now = _clock()
@@ -128,18 +159,20 @@ class Simulation:
         b = self.box
         g = self.case.geometry
         dead = np.flatnonzero(~self.alive)
+        halo = self._halo if self._halo.size else None
         self.op = operators.build(b.points, self.vol, self.h, g.kernel,
                                   constraints=self.boundary.constraints(self.alive),
                                   removed=dead if dead.size else None, check=check,
-                                  lattice_spacing=b.spacing)
+                                  lattice_spacing=b.spacing, halo=halo)
         self.grad_op = operators.build(b.points, self.vol, self.h, g.kernel, gradient_only=True,
                                        removed=dead if dead.size else None, check=check,
-                                       lattice_spacing=b.spacing)
+                                       lattice_spacing=b.spacing, halo=halo)
         self._refresh_constraints()
 
     def _refresh_constraints(self):
         self.CW = self.op.constraint_weights()
-        self.cons_ids = self.boundary.constraints(self.alive).ids.astype(np.int64)
+        ids = self.boundary.constraints(self.alive).ids.astype(np.int64)
+        self.cons_ids = ids[self.owned[ids]]  # ghosts' boundary conditions: their owners'
         self._cons_pos = -np.ones(self.box.size, dtype=np.int64)
         self._cons_pos[self.cons_ids] = np.arange(self.cons_ids.size)
 
@@ -148,17 +181,33 @@ class Simulation:
     def rho(self):
         return self.material.density(self.chi)
 
+    @property
+    def mine(self) -> np.ndarray:
+        """The live particles this rank computes (serial: all live ones)."""
+        return self.alive & self.owned
+
     def stored_energy(self) -> float:
         """Sum of V (rho h + e_abl) over the live particles (J; per m or m^2 in 2-D/1-D)."""
-        rho = self.rho
-        a = self.alive
-        e = rho[a] * self.material.enthalpy(self.T[a], rho[a]) + self.e_abl[a]
-        return float(np.sum(self.vol[a] * e))
+        return self._energy_and_mass()[0]
 
     def mass_loss(self) -> float:
         """Mass turned into pyrolysis gas, removed particles included."""
-        a = self.alive
-        return float(np.sum(self.vol[a] * (self.material.virgin.density - self.rho[a]))) + self.M_removed_pyro
+        return self._energy_and_mass()[1] + self.M_removed_pyro
+
+    def _energy_and_mass(self) -> tuple[float, float]:
+        """(stored energy, mass turned into gas by the live particles): exactly rounded sums
+        over all ranks."""
+        rho = self.rho
+        a = self.mine
+        e = rho[a] * self.material.enthalpy(self.T[a], rho[a]) + self.e_abl[a]
+        E, M = self.comm.sum(self.vol[a] * e, self.vol[a] * (self.material.virgin.density - rho[a]))
+        return E, M
+
+    def T_range(self) -> tuple[float, float]:
+        """(min, max) temperature of the live particles over all ranks."""
+        T = self.T[self.mine]
+        hi, neg_lo = self.comm.max([T.max(initial=-np.inf), -T.min(initial=np.inf)])
+        return float(-neg_lo), float(hi)
 
     def _probe_setup(self):
         names = list(self.case.probes)
@@ -168,21 +217,31 @@ class Simulation:
             self.probe_offsets = np.zeros((0, self.dim))
             return
         pos = np.array([self.case.probes[k] for k in names], dtype=float)
-        tree = cKDTree(self.box.points)
-        _, ids = tree.query(pos)
-        self.probe_ids = np.asarray(ids, dtype=int)
-        self.probe_offsets = pos - self.box.points[self.probe_ids]
+        gids = self.lattice.nearest(pos)
+        self.probe_offsets = pos - self.lattice.points(gids)
+        self._probe_owner = self.decomposition.rank_of(gids)
+        loc = np.full(gids.size, -1, dtype=np.int64)
+        here = self._probe_owner == self.comm.rank
+        loc[here] = self.part.local_of(gids[here], self.lattice.shape)
+        self.probe_ids = loc  # window index on the owning rank, -1 elsewhere
 
     def probe_values(self) -> np.ndarray:
         """T at the probes: nearest particle plus its second-order Taylor expansion (exact on
-        particles; second-order accurate between them)."""
-        ids = self.probe_ids
+        particles; second-order accurate between them). Collective: every rank gets all."""
+        here = np.flatnonzero(self.probe_ids >= 0)
+        mine = self._probe_values(self.probe_ids[here], self.probe_offsets[here])
+        out = np.zeros(self.probe_ids.size)
+        for idx, vals in self.comm.allgather((here, mine)):
+            out[idx] = vals
+        return out
+
+    def _probe_values(self, ids, offsets) -> np.ndarray:
         if ids.size == 0:
             return np.zeros(0)
         out = self.T[ids].copy()
         dead = ~self.alive[ids]
         if self.D is not None:
-            dlt = self.probe_offsets
+            dlt = offsets
             g = self.D[ids, : self.dim]
             H = self.D[ids, self.dim:]
             out += np.einsum("pa,pa->p", g, dlt)
@@ -269,9 +328,13 @@ class Simulation:
             self._e_rate[f] = q[f] - cond[f] + cond_free + net / self.vol[f]
             dTdt[f] = 0.0
         tick("energy equation", t0)
-        P_in, P_loss = self.boundary.energy_rates(q_in, q_loss, ids)
+        e_in, e_loss = self.boundary.energy_terms(q_in, q_loss, ids)
+        own = self.owned[ids]
         f = self.columns.front
-        P_gas = float(np.sum(mdot[f] * h_g[f] * self.lateral_area[f]))
+        f = f[self.owned[f]]
+        P_in, P_loss, P_gas, P_laser = self.comm.sum(
+            e_in[own], e_loss[own], mdot[f] * h_g[f] * self.lateral_area[f], P_laser)
+        t0 = tick("reductions", t0)
         self.D = D
         self._mdot = mdot
         # the laser's surface share is inside P_in (it enters through the flux condition)
@@ -279,15 +342,17 @@ class Simulation:
 
     def _laser(self, T, rho, t):
         """Surface mode: absorbed flux per constraint slot of the column fronts; volume mode:
-        the Beer-Lambert source. Returns (extra slot flux or None, absorbed power, q_vol or None)."""
+        the Beer-Lambert source. Returns (extra slot flux or None, the absorbed power of this
+        rank's particles (terms of a sum), q_vol or None)."""
+        none = np.zeros(0)
         if self.laser is None:
-            return None, 0.0, None
+            return None, none, None
         pts = self.box.points
         f = self.columns.front
         I0_front = self.laser.intensity(pts[f], t)
         if not I0_front.any():
             self._q_laser.fill(0.0)
-            return None, 0.0, None
+            return None, none, None
         a_front = laser.mixed(self.material, rho[f], T[f], "absorptance")
         if self.laser.mode == "surface":
             pos = self._cons_pos[f]
@@ -299,7 +364,7 @@ class Simulation:
             power = q[ok] * self.boundary.area[f[ok], slot[ok]]
             self._q_laser.fill(0.0)  # in place: no allocation per stage
             np.add.at(self._q_laser, f[ok], power / self.vol[f[ok]])
-            return extra, float(np.sum(power)), None
+            return extra, power[self.owned[f[ok]]], None
         absorbed = np.zeros(pts.shape[0])
         absorbed[f] = a_front * I0_front
         front_of = self.columns.front_of_particle()
@@ -308,7 +373,8 @@ class Simulation:
         mu = laser.mixed(self.material, rho, T, "extinction")
         q_vol = np.where(alive, laser.beer_lambert(self.columns, mu, absorbed), 0.0)
         self._q_laser = q_vol
-        return None, float(np.sum(self.vol * q_vol)), q_vol
+        a = self.mine
+        return None, self.vol[a] * q_vol[a], q_vol
 
     def step(self, dt: float):
         """Advance by dt. On a blow-up the state is put back to the start of the step (the
@@ -328,6 +394,7 @@ class Simulation:
             self.T = self.T + dt * k1
             self.e_abl = self.e_abl + dt * self._e_rate
             self.chi = chi1
+            self.boundary.dirichlet_values(t + dt, self.T)
         else:  # Heun (RK2)
             chi1 = m.advance(self.chi, self.T, dt)
             rho1 = m.density(chi1)
@@ -335,15 +402,18 @@ class Simulation:
             e1 = self._e_rate
             T1 = self.T + dt * k1
             self.boundary.dirichlet_values(t + dt, T1)
+            self._exchange([T1])
             chi2 = m.advance(self.chi, T1, dt)
             k2, P2 = self.rates(T1, rho1, (m.density(chi2) - rho0) / dt, t + dt)
             self.T = self.T + 0.5 * dt * (k1 + k2)
             self.e_abl = self.e_abl + 0.5 * dt * (e1 + self._e_rate)
             self.chi = 0.5 * (chi1 + chi2)
             P = 0.5 * (P1 + P2)
+            self.boundary.dirichlet_values(t + dt, self.T)
+        # ghosts take their owners' values (the ablation fronts' energy, if any, too)
+        self._exchange([self.T, self.e_abl] if self.case.ablation is not None else [self.T])
         self.t = t + dt
         self.step_index += 1
-        self.boundary.dirichlet_values(self.t, self.T)
         self.E_in += dt * P[0]
         self.E_lost += dt * P[1]
         self.E_gas += dt * P[2]
@@ -358,7 +428,7 @@ class Simulation:
             t0 = _clock()
             self.ablate()
             self._tick("ablation (criterion, removal, local rebuild)", t0)
-            if not self.alive.any():
+            if not self.comm.max([self.mine.any()])[0]:
                 raise BlowUp(f"at step {self.step_index} (t = {self.t:.6g} s) every particle has "
                              f"ablated: nothing is left of the body to compute")
 
@@ -410,39 +480,46 @@ class Simulation:
                     h_abl = m.enthalpy(np.full(q.size, spec.temperature), rho[q])
                     need[ok] += 0.5 * vol[q] * rho[q] * (h_abl - m.enthalpy(self.T[q], rho[q]) + L)
             ready = fid[self.e_abl[fid] * vol[fid] >= need]
-            ids = np.union1d(ready, detached).astype(np.int64)
-            if ids.size == 0:
+            ready = ready[self.owned[ready]]  # each rank decides for its own particles
+            gids = self.comm.union(self.gid[np.union1d(ready, detached).astype(np.int64)])
+            if gids.size == 0:
                 break
-            total += ids.size
+            total += gids.size
+            ids = self.part.local_of(gids, self.lattice.shape)
             self._book_removed(ids, vol[ids])
             self.front_clamped[ids] = False
-            detached = self._remove(ids)
+            detached = self._remove(gids)
         return total
 
     def _book_removed(self, ids, volume):
+        """Energy and mass leaving with the (window) particles ``ids`` and the ``volume`` of
+        each that leaves (collective: the own ones of every rank)."""
         m = self.material
+        own = self.owned[ids]
+        ids, volume = ids[own], volume[own]
         rho = self.rho[ids]
         e = rho * m.enthalpy(self.T[ids], rho) + self.e_abl[ids]  # J/m^3
-        self.E_removed += float(np.sum(volume * e))
-        self.M_removed += float(np.sum(volume * rho))
-        self.M_removed_pyro += float(np.sum(volume * (m.virgin.density - rho)))
+        E, M, Mp = self.comm.sum(volume * e, volume * rho, volume * (m.virgin.density - rho))
+        self.E_removed += E
+        self.M_removed += M
+        self.M_removed_pyro += Mp
 
-    def _remove(self, ids: np.ndarray) -> np.ndarray:
-        """Take particles out; expose their lattice neighbours (constraints, normals, the part
-        of their cell left); returns particles left without a solvable Taylor system
-        (detached debris, removed next)."""
+    def _remove(self, gids: np.ndarray) -> np.ndarray:
+        """Take particles out (global ids, the same on every rank); expose their lattice
+        neighbours (constraints, normals, the part of their cell left); returns this rank's
+        particles left without a solvable Taylor system (detached debris, removed next)."""
         b = self.box
-        self.removal_log.append(np.asarray(ids, dtype=np.int64).copy())
+        self.removal_log.append(np.asarray(gids, dtype=np.int64).copy())
+        ids = self.part.local_of(gids, self.lattice.shape)
         self.alive[ids] = False
         self.e_abl[ids] = 0.0
         exposed = ablation.exposed_by(b.shape, self.alive, ids)
         exposed = exposed[~self.boundary.dirichlet[exposed]]
+        new_vol = ablation.surface_volumes(b.shape, self.alive, b.volumes, exposed)
+        shrink = self.vol[exposed] - new_vol
+        lost = shrink > 0  # the part of the cell now outside the body leaves with the removal
+        self._book_removed(exposed[lost], shrink[lost])  # (collective: on every rank)
         if exposed.size:
-            new_vol = ablation.surface_volumes(b.shape, self.alive, b.volumes, exposed)
-            shrink = self.vol[exposed] - new_vol
-            lost = shrink > 0
-            if lost.any():  # the part of the cell now outside the body leaves with the removal
-                self._book_removed(exposed[lost], shrink[lost])
             self.vol[exposed] = new_vol
             normals = ablation.indicator_normals(b.points, self.vol, self.alive, exposed, self.h,
                                                  self.case.geometry.kernel)
@@ -463,7 +540,7 @@ class Simulation:
         else:
             self._build_operators(check=False)
         status = self.op._core.status()
-        live = np.flatnonzero(self.alive)
+        live = np.flatnonzero(self.mine)
         bad = live[(status[live] != 0) | ~(self.op.condition_numbers[live] <= self.op.cond_limit)]
         return bad.astype(np.int64)
 
@@ -473,11 +550,21 @@ class Simulation:
     _STATE_SCALARS = ("t", "step_index", "E_in", "E_lost", "E_gas", "E_laser", "E_removed",
                       "M_removed", "M_removed_pyro", "E0")
 
-    def state(self) -> dict[str, np.ndarray]:
-        """Everything that evolves, as arrays (a checkpoint). The operators, boundary slots
-        and columns are not stored: they are functions of the removal history, which is
+    def state(self) -> dict[str, np.ndarray] | None:
+        """Everything that evolves, as arrays over the whole box (a checkpoint; under MPI
+        gathered on rank 0, None on the others). The operators, boundary slots and columns
+        are not stored: they are functions of the removal history, which is
         (``removal_log``) and is replayed by :meth:`restore`."""
-        out = {k: np.asarray(getattr(self, k)) for k in self._STATE_ARRAYS if getattr(self, k) is not None}
+        own = self.owned
+        mine = {}
+        for k in self._STATE_ARRAYS:
+            v = getattr(self, k)
+            if v is not None:  # particle axis last for the gather (D is (n, ncomp))
+                mine[k] = np.asarray(v).T[..., own] if k == "D" else np.asarray(v)[..., own]
+        full = self.comm.gather_arrays(self.gid[own], mine, self.n_global)
+        if full is None:
+            return None
+        out = {k: (v.T.copy() if k == "D" else v) for k, v in full.items()}
         out.update({k: np.asarray(getattr(self, k)) for k in self._STATE_SCALARS})
         log = self.removal_log
         out["removal_ids"] = np.concatenate(log) if log else np.zeros(0, dtype=np.int64)
@@ -495,31 +582,52 @@ class Simulation:
         for size in st["removal_sizes"]:
             self._remove(ids[start: start + int(size)])
             start += int(size)
+        g = self.gid
         for k in self._STATE_ARRAYS:
             if k in st:
-                setattr(self, k, np.array(st[k]))
+                v = np.asarray(st[k])
+                setattr(self, k, np.array(v[g] if k == "D" else v[..., g]))
         for k in self._STATE_SCALARS:
             v = st[k]
             setattr(self, k, int(v) if k == "step_index" else float(v))
 
-    def output_fields(self, rank: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """(live particle ids, {field: values of the live particles}) for ``fields.vtkhdf``."""
-        a = np.flatnonzero(self.alive)
+    def output_fields(self):
+        """(global ids, positions, {field: values}) of the live particles, in id order, for
+        ``fields.vtkhdf``. Collective under MPI: gathered on rank 0 (None elsewhere)."""
+        a = np.flatnonzero(self.mine)
         rho = self.rho
-        return a, {
+        mine = (self.gid[a], self.box.points[a], {
             "T": self.T[a], "rho": rho[a], "tau": self.material.tau(rho)[a],
             "mdot_g": self._mdot[a], "q_laser": self._q_laser[a],
             "boundary": (self.box.face_mask[a].astype(np.int64)
                          | np.where(self.surface & ~self.box.on_face("z-"), 64, 0)[a]),
-            "rank": (np.zeros(a.size, dtype=np.int64) if rank is None else rank[a]),
-            "id": a,
-        }
+            "rank": np.full(a.size, self.comm.rank, dtype=np.int64),
+            "id": self.gid[a],
+        })
+        parts = self.comm.gather(mine)
+        if parts is None:
+            return None
+        if len(parts) == 1:
+            return parts[0]
+        ids = np.concatenate([p[0] for p in parts])
+        order = np.argsort(ids, kind="stable")
+        pts = np.concatenate([p[1] for p in parts])[order]
+        fields = {k: np.concatenate([p[2][k] for p in parts])[order] for k in parts[0][2]}
+        return ids[order], pts, fields
 
     def _check_finite(self):
+        """Collective: the first (lowest id) particle out of the physical range on any rank."""
         T = self.T
-        bad = self.alive & (~np.isfinite(T) | (T <= 0.0) | (T > 1.0e5))
+        bad = self.mine & (~np.isfinite(T) | (T <= 0.0) | (T > 1.0e5))
+        first = None
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
+            first = (int(self.gid[i]), self.box.points[i].copy(), float(T[i]))
+        if self.comm.size > 1:
+            found = [f for f in self.comm.allgather(first) if f is not None]
+            first = min(found, key=lambda f: f[0]) if found else None
+        if first is not None:
+            i, pos, Ti = first
             lim = self.stability.dt_max if self.stability else float("nan")
             lo, hi = self.material.table_range()
             if self.case.time.dt > lim:
@@ -531,29 +639,46 @@ class Simulation:
                          f"[{lo:g}, {hi:g}] K, where a lower stable dt applies (time.stability_T_max)")
             raise BlowUp(
                 f"numerical blow-up at step {self.step_index} (t = {self.t:.6g} s): particle {i} at "
-                f"{np.array2string(self.box.points[i], precision=6)} m would have T = {float(T[i]):.6g} K "
+                f"{np.array2string(pos, precision=6)} m would have T = {Ti:.6g} K "
                 f"(physical range 0 < T <= 1e5 K). Likely cause: {cause}. The outputs hold the "
                 f"last good state, that of the step before.")
 
     def ablation_depths(self) -> tuple[float, float]:
         """(deepest recession of a column front below the original front, that of the centre
-        column); an emptied column counts its full depth."""
+        column); an emptied column counts its full depth. Collective."""
+        return self._column_diagnostics()[:2]
+
+    def _column_diagnostics(self) -> tuple[float, float, float, float, float]:
+        """(deepest recession, centre-column recession, char front, virgin front, centre gas
+        flux): maxima over the ranks, the centre column's values from its owner."""
         cols = self.columns
         full = float(self.box.lengths[-1])
-        zf = self.box.points[cols.front, -1] - self.z_front0
-        deepest = full if cols.empty_columns else float(zf.max(initial=0.0))
-        here = cols.column_of[cols.front] == self.centre_column
-        centre = float(zf[here][0]) if here.any() else full
-        return deepest, centre
+        f = cols.front[self.owned[cols.front]]
+        zf = self.box.points[f, -1] - self.z_front0
+        empty = self._n_owned_columns - f.size
+        deepest = full if empty else float(zf.max(initial=0.0))
+        if self.comm.size > 1:
+            deepest = float(self.comm.max([deepest])[0])
+        centre_vals = None
+        if self.comm.rank == self.centre_owner:
+            c = self.centre_column
+            here = cols.column_of[cols.front] == c
+            centre = float(self.box.points[cols.front[here][0], -1] - self.z_front0) if here.any() else full
+            tau = self.material.tau(self.rho)
+            mdot = float(self._mdot[cols.front[here][0]]) if here.any() else 0.0
+            centre_vals = (centre, cols.crossing_depth(tau, c, 0.02, self.z_front0, full),
+                           cols.crossing_depth(tau, c, 0.98, self.z_front0, full), mdot)
+        centre_vals = self.comm.bcast(centre_vals, root=self.centre_owner)
+        return (deepest, *centre_vals)
 
     def history(self) -> dict:
         """The current history row as {column: value}."""
         return dict(zip(HISTORY_COLUMNS, self.history_row()))
 
     def history_row(self) -> list:
-        a = self.alive
-        tau = self.material.tau(self.rho)
-        stored = self.stored_energy() - self.E0
+        """The history row (collective under MPI; the same on every rank)."""
+        E, M = self._energy_and_mass()
+        stored = E - self.E0
         if self.boundary.has_dirichlet:
             err = ""  # the heat through a prescribed-temperature face is not prescribed
         else:
@@ -561,16 +686,12 @@ class Simulation:
             scale = max(abs(self.E_in), abs(stored) + abs(self.E_removed),
                         abs(self.E_lost) + abs(self.E_gas), 1e-300)
             err = (stored + self.E_removed - net) / scale
-        deepest, centre = self.ablation_depths()
-        cols = self.columns
-        here = cols.front[cols.column_of[cols.front] == self.centre_column]
-        mdot = float(self._mdot[here[0]]) if here.size else 0.0
-        full = float(self.box.lengths[-1])
-        return [self.t, float(self.T[a].max()), self.mass_loss(),
-                cols.crossing_depth(tau, self.centre_column, 0.02, self.z_front0, full),
-                cols.crossing_depth(tau, self.centre_column, 0.98, self.z_front0, full),
-                mdot, deepest, centre, self.M_removed, self.E_laser, self.E_in, self.E_lost,
-                self.E_gas, self.E_removed, stored, err]
+        deepest, centre, char, virgin, mdot = self._column_diagnostics()
+        row = [self.t, self.T_range()[1], M + self.M_removed_pyro, char, virgin,
+               mdot, deepest, centre, self.M_removed, self.E_laser, self.E_in, self.E_lost,
+               self.E_gas, self.E_removed, stored, err]
+        self.last_history = dict(zip(HISTORY_COLUMNS, row))
+        return row
 
     # -- stability of the explicit scheme (§7-§8) ----------------------------------------------
     def conduction_matrix(self, K: np.ndarray, rho_cp: float, h_lin: np.ndarray | None = None) -> sp.csr_matrix:
@@ -591,7 +712,7 @@ class Simulation:
             if h_lin is None:
                 h_lin = self.boundary.slot_params(np.arange(n))[2]
             for c in range(1, d + 1):
-                sel = cons.counts == c
+                sel = (cons.counts == c) & self.owned[cons.ids]
                 if not sel.any():
                     continue
                 i = cons.ids[sel]
@@ -607,7 +728,7 @@ class Simulation:
         rows = np.repeat(np.arange(n), np.diff(indptr))
         vals = np.einsum("kq,kq->k", w, row_coef[rows])
         A = sp.csr_matrix((vals, idx, indptr), shape=(n, n)) + sp.diags(diag)
-        keep = np.flatnonzero(~self.boundary.dirichlet & self.alive)
+        keep = np.flatnonzero(~self.boundary.dirichlet & self.mine)  # own rows and columns
         return (A[keep][:, keep] / rho_cp).tocsr()
 
     def check_time_step(self, force: bool) -> StabilityReport:
@@ -629,11 +750,20 @@ class Simulation:
         _, _, hc, _, rad = self.boundary.slot_params(np.arange(self.box.size))
         h_lin = hc + np.where(rad, 4 * SIGMA_SB * max(T_hi, T_lo) ** 3, 0.0)
         A = self.conduction_matrix(K, rho_cp, h_lin)
-        pure_neumann = not self.boundary.has_dirichlet and not np.any(h_lin > 0)
+        # MPI: each rank the principal submatrix of its own particles (the couplings to the
+        # ghosts dropped, as if they were held at zero), the extreme eigenvalues over the ranks
+        pure_neumann = (not self.boundary.has_dirichlet and not np.any(h_lin > 0)
+                        and self.comm.size == 1)
         self.stability_matrix = A  # kept for inspection (tests compare with dense eigenvalues)
         spec = extreme_eigenvalues(A, deflate=np.ones(A.shape[0]) if pure_neumann else None,
                                    tol=1e-8, maxiter=20000)
-        if not spec.converged:
+        if self.comm.size > 1:
+            specs = self.comm.allgather(spec)
+            dom = [x.dominant for x in specs if x.dominant is not None]
+            spec = Spectrum(min(x.lambda_min for x in specs), max(x.lambda_max for x in specs),
+                            max(x.iterations for x in specs), all(x.converged for x in specs),
+                            np.concatenate(dom) if dom else None)
+        if not spec.converged and self.comm.rank == 0:
             print("warning: the eigenvalue iteration of the time-step check did not converge; "
                   "the stable dt reported is an estimate", file=sys.stderr)
         report = StabilityReport(spec.stable_dt(case.time.scheme), spec, kappa, T_at,
@@ -649,7 +779,7 @@ class Simulation:
                             f"use time.dt <= {report.dt_max:.4g}")
         if problems and not force:
             raise CaseError(problems, case.name)
-        if problems:
+        if problems and self.comm.rank == 0:
             for p in problems:
                 print(f"warning (--force): {p}", file=sys.stderr)
         return report

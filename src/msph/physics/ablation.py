@@ -67,6 +67,8 @@ def indicator_normals(points, volumes, alive, ids, h: float, kernel: str) -> np.
     R = kernels.support(kernel) * h * (1 - 1e-12)
     pairs = cKDTree(points[ids]).sparse_distance_matrix(cKDTree(points[live]), R, output_type="coo_matrix")
     i, j, r = pairs.row, live[pairs.col], pairs.data
+    order = np.lexsort((j, i))  # sums in neighbour-id order: the same bits in any MPI window
+    i, j, r = i[order], j[order], r[order]
     w, _, _ = kernels.evaluate(kernel, d, r, h)
     m = np.zeros((ids.size, d))
     np.add.at(m, i, (points[j] - points[ids][i]) * (w * volumes[j])[:, None])

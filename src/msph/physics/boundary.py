@@ -176,7 +176,8 @@ class Boundary:
             gamma[sel, :c] = np.linalg.solve(M, rhs[..., None])[..., 0]
         return gamma
 
-    def energy_rates(self, q_in: np.ndarray, q_loss: np.ndarray, ids: np.ndarray) -> tuple[float, float]:
-        """Heat entering and lost through the flux surfaces, W (per m or m^2 in 2-D/1-D)."""
+    def energy_terms(self, q_in: np.ndarray, q_loss: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Heat entering and lost through the flux surfaces per particle ``ids``, W (per m or
+        m^2 in 2-D/1-D): the terms of the boundary powers."""
         a = self.area[ids]
-        return float((q_in * a).sum()), float((q_loss * a).sum())
+        return (q_in * a).sum(axis=1), (q_loss * a).sum(axis=1)

@@ -38,18 +38,27 @@ class Columns:
         self.empty_columns = self.count - self.front.size
         self.back = o[last]
         self._same = ~last[:-1]  # segment k joins o[k], o[k+1] of one column
-        # index (into o) of the last particle of each particle's column
-        last_idx = np.flatnonzero(last)
-        self._end_of = np.repeat(last_idx, np.diff(np.r_[-1, last_idx]))
+        # each live particle's (column, position in it): a padded 2-D layout in which the
+        # sums of one column never mix with another's (the same bits whatever columns a
+        # rank holds)
+        cidx = np.cumsum(first) - 1
+        starts = np.flatnonzero(first)
+        pos = np.arange(o.size) - starts[cidx] if o.size else np.zeros(0, dtype=np.int64)
+        self._cidx, self._pos = cidx, pos
+        self._pad = (int(starts.size), int(pos.max()) + 1 if o.size else 0)
 
     def integral_to_back(self, f: np.ndarray) -> np.ndarray:
-        """F_i = integral of f from z_i to the column's back end (trapezoidal rule)."""
+        """F_i = integral of f from z_i to the column's back end (trapezoidal rule), summed
+        from the back end of each column separately."""
         o = self._o
         v, z = f[o], self.z[o]
-        seg = np.where(self._same, 0.5 * (v[1:] + v[:-1]) * (z[1:] - z[:-1]), 0.0)
-        S = np.r_[np.cumsum(seg[::-1])[::-1], 0.0]  # S_k = sum of seg_l for l >= k
+        same = self._same
+        seg2d = np.zeros(self._pad)
+        seg = 0.5 * (v[1:] + v[:-1]) * (z[1:] - z[:-1])
+        seg2d[self._cidx[:-1][same], self._pos[:-1][same]] = seg[same]  # segment k: o[k] to o[k+1]
+        S = np.cumsum(seg2d[:, ::-1], axis=1)[:, ::-1]  # S[c, p] = sum of segments q >= p
         out = np.zeros_like(f)
-        out[o] = S - S[self._end_of]
+        out[o] = S[self._cidx, self._pos]
         return out
 
     def integral_from_front(self, f: np.ndarray) -> np.ndarray:

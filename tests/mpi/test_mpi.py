@@ -1,0 +1,137 @@
+"""Distributed runs against serial ones, bit for bit (run under mpiexec; see conftest.py)."""
+
+import math
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from msph import _core, driver, parallel
+from msph.solver import Simulation
+from run_cases import ablating_case
+
+WORLD = parallel.world()
+N = WORLD.size
+
+
+@pytest.fixture
+def shared_dir():
+    """A fresh directory, the same on every rank (rank 0 makes it)."""
+    d = WORLD.bcast(tempfile.mkdtemp(prefix="msph-mpi-") if WORLD.rank == 0 else None)
+    yield Path(d)
+    WORLD.comm.Barrier()
+    if WORLD.rank == 0:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def agree(ok: bool, what: str):
+    """Every rank fails if any rank failed."""
+    oks = WORLD.allgather(bool(ok))
+    assert all(oks), f"{what}: failed on rank(s) {[r for r, o in enumerate(oks) if not o]}"
+
+
+def serial_reference(case, out: Path, **kw):
+    """Rank 0 runs the case alone (serial communicator, 1 thread); the others wait."""
+    if WORLD.rank == 0:
+        driver.run(case, out=out, progress="off", comm=parallel.Comm(), threads=1, **kw)
+    WORLD.comm.Barrier()
+
+
+def differences(a: Path, b: Path) -> list[str]:
+    """Bitwise comparison of two run directories: probes, history, every field of every
+    output step (except ``rank``, which says who computed a particle)."""
+    ra, rb = driver.open_run(a), driver.open_run(b)
+    out = []
+    for name in ("probes", "history"):
+        A, B = getattr(ra, name)(), getattr(rb, name)()
+        if list(A) != list(B):
+            out.append(f"{name}: columns differ")
+            continue
+        for k in A:
+            if A[k].shape != B[k].shape or not np.array_equal(A[k], B[k], equal_nan=True):
+                out.append(f"{name}.{k}")
+    fa, fb = ra.fields(), rb.fields()
+    if not np.array_equal(fa.times, fb.times):
+        out.append("fields: output times differ")
+    for s in range(min(len(fa), len(fb))):
+        for k, x in fa.step(s).items():
+            if k == "rank":
+                continue
+            y = fb.step(s)[k]
+            if x.shape != y.shape or not np.array_equal(x, y, equal_nan=True):
+                out.append(f"fields[{s}].{k}")
+    return out
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_ablating_run_is_bitwise_serial(shared_dir, threads):
+    """Pyrolysis, surface laser, ablation with removals near the rank boundaries (the beam
+    centre sits on the cut for 2 and 4 ranks): fields, probes and history identical to a
+    serial run, for this number of ranks and 1 or 2 threads per rank."""
+    case = ablating_case()
+    serial_reference(case, shared_dir / "serial")
+    res = driver.run(case, out=shared_dir / "mpi", progress="off", comm=WORLD, threads=threads)
+    assert res.status == "completed"
+    diff = differences(shared_dir / "serial", shared_dir / "mpi") if WORLD.rank == 0 else []
+    diff = WORLD.bcast(diff)
+    assert not diff, f"{N} ranks x {threads} threads differ from serial in: {diff}"
+    if WORLD.rank == 0:  # it did ablate, and every rank owned some of it
+        meta = res.meta
+        assert meta["ranks"] == N and meta["threads"] == threads
+        assert res.history()["removed_mass_kg"][-1] > 0
+        ranks = set(np.unique(res.fields().step(-1)["rank"]).tolist())
+        assert ranks == set(range(N))
+    _core.set_num_threads(2)
+
+
+def test_restart_under_mpi_is_bitwise(shared_dir):
+    """A serial run stopped half way and continued on N ranks, and an N-rank run stopped
+    half way and continued on N ranks, both equal the uninterrupted serial run."""
+    case = ablating_case()
+    serial_reference(case, shared_dir / "full")
+    # serial start, MPI finish (checkpoints hold the whole box: any rank count continues)
+    if WORLD.rank == 0:
+        with pytest.raises(driver.Interrupted):
+            driver.run(case, out=shared_dir / "a", progress="off", comm=parallel.Comm(),
+                       threads=1, stop_after=90)
+    WORLD.comm.Barrier()
+    driver.run(case, restart=shared_dir / "a", progress="off", comm=WORLD, threads=1)
+    # MPI start, MPI finish
+    with pytest.raises(driver.Interrupted):
+        driver.run(case, out=shared_dir / "b", progress="off", comm=WORLD, threads=1, stop_after=110)
+    driver.run(case, restart=shared_dir / "b", progress="off", comm=WORLD, threads=1)
+    if WORLD.rank == 0:
+        diff = {k: differences(shared_dir / "full", shared_dir / k) for k in "ab"}
+    else:
+        diff = None
+    diff = WORLD.bcast(diff)
+    assert not diff["a"] and not diff["b"], diff
+    _core.set_num_threads(2)
+
+
+def test_halo_exchange_gives_owner_values():
+    """After an exchange every ghost holds its owner's value (fields of 1 and 2 rows)."""
+    case = ablating_case()
+    sim = Simulation(case, comm=WORLD)
+    g = sim.gid.astype(float)
+    a = np.where(sim.owned, g, -1.0)
+    b = np.stack([np.where(sim.owned, 2 * g, -1.0), np.where(sim.owned, 3 * g, -1.0)])
+    WORLD.exchange(sim.part, [a, b])
+    agree(np.array_equal(a, g) and np.array_equal(b, np.stack([2 * g, 3 * g])), "exchange")
+    # the ghosts are all neighbours of the own particles (and their lattice neighbours)
+    agree(sim.part.halo_size == sim.part.ghosts.size, "every ghost is received")
+
+
+def test_exact_sums_do_not_depend_on_the_split():
+    """Comm.sum over ranks equals math.fsum of all terms on one process, however the terms
+    are split (an adversarial set: huge and tiny values that cancel)."""
+    rng = np.random.default_rng(7)
+    terms = np.concatenate([rng.normal(size=5000) * 10.0 ** rng.integers(-20, 20, 5000),
+                            [1e30, -1e30, 1e-30]])
+    exact = math.fsum(terms)
+    for split in (np.array_split(terms, N), np.array_split(rng.permutation(terms), N)):
+        got = WORLD.sum(split[WORLD.rank])[0]
+        agree(got == exact, "exact sum")
+    agree(WORLD.sum(np.zeros(0))[0] == 0.0, "empty sum")

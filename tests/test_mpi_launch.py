@@ -1,0 +1,94 @@
+"""MPI runs started by a launcher: the command line under mpiexec, a rank that fails, and
+the launcher's termination signal. Skipped where the MPI extra (mpi4py, mpiexec) is missing.
+The bitwise comparisons with serial runs are in tests/mpi (run under mpiexec)."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from msph import driver
+from run_cases import set_args
+
+pytest.importorskip("mpi4py")
+MPIEXEC = shutil.which("mpiexec") or shutil.which("mpiexec", path=str(Path(sys.executable).parent))
+pytestmark = pytest.mark.skipif(MPIEXEC is None, reason="no mpiexec (pip install 'msph[mpi]')")
+HERE = Path(__file__).resolve().parent
+
+
+def mpiexec(n, *args, **kw):
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    return [MPIEXEC, "-n", str(n), *args], env
+
+
+def test_rank_error_stops_every_rank(tmp_path):
+    """One rank raises: the job ends (no hang) within the timeout, non-zero, with the
+    error and the rank shown."""
+    cmd, env = mpiexec(2, sys.executable, str(HERE / "mpi" / "fail_rank.py"), str(tmp_path / "run"))
+    t0 = time.monotonic()
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode != 0
+    assert "error on MPI rank 1 of 2: RuntimeError: injected failure on rank 1" in p.stderr
+    assert time.monotonic() - t0 < 120
+
+
+def test_cli_under_mpiexec_equals_serial(tmp_path):
+    """``mpiexec -n 2 msph run`` writes the same files as ``msph run`` (bitwise), says how it
+    ran, and records the decomposition and the halo traffic per rank in run.json."""
+    serial = subprocess.run([sys.executable, "-m", "msph", "run", *set_args(), "--out",
+                             str(tmp_path / "s"), "--no-progress", "--threads", "1"],
+                            capture_output=True, text=True, timeout=300)
+    assert serial.returncode == 0, serial.stderr
+    cmd, env = mpiexec(2, sys.executable, "-m", "msph", "run", *set_args(), "--out",
+                       str(tmp_path / "m"), "--no-progress", "--threads", "1")
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "2 MPI ranks x 1 OpenMP threads" in p.stderr
+    assert p.stdout.count("steps in") == 1  # one summary, from rank 0
+    a, b = driver.open_run(tmp_path / "s"), driver.open_run(tmp_path / "m")
+    for name in ("probes", "history"):
+        for k, v in getattr(a, name)().items():
+            assert np.array_equal(v, getattr(b, name)()[k], equal_nan=True), (name, k)
+    meta = b.meta
+    assert meta["ranks"] == 2 and len(meta["per_rank"]) == 2
+    for r in meta["per_rank"]:
+        assert r["exchange_bytes"] > 0 and r["ghosts"] > 0
+
+
+def test_launcher_termination_checkpoints_and_restarts(tmp_path):
+    """SIGTERM to mpiexec (what a batch system sends at its wall limit): every rank
+    finishes its step, a checkpoint is written, the job exits non-zero saying how to
+    restart; the restart (on 2 ranks) gives the uninterrupted serial result."""
+    out = tmp_path / "run"
+    args = [*set_args("time.end=4.0", "checkpoint.interval=100")]
+    cmd, env = mpiexec(2, sys.executable, "-m", "msph", "run", *args, "--out", str(out),
+                       "--no-progress", "--threads", "1")
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    hist = out / "history.csv"
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 120:  # wait until it is stepping
+        if hist.exists() and len(hist.read_text().splitlines()) > 4:
+            break
+        time.sleep(0.2)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode != 0
+    assert "continue with: msph run --restart" in err, err
+    assert list((out / "checkpoints").glob("*.ckpt")), "no checkpoint written"
+    cmd, env = mpiexec(2, sys.executable, "-m", "msph", "run", "--restart", str(out),
+                       "--no-progress", "--threads", "1")
+    q = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert q.returncode == 0, q.stderr
+    ref = subprocess.run([sys.executable, "-m", "msph", "run", *args, "--out", str(tmp_path / "ref"),
+                          "--no-progress", "--threads", "1"], capture_output=True, text=True, timeout=600)
+    assert ref.returncode == 0, ref.stderr
+    a, b = driver.open_run(tmp_path / "ref"), driver.open_run(out)
+    for name in ("probes", "history"):
+        for k, v in getattr(a, name)().items():
+            assert np.array_equal(v, getattr(b, name)()[k], equal_nan=True), (name, k)
