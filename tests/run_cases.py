@@ -2,8 +2,12 @@
 
 import subprocess
 import sys
+from pathlib import Path
+
+import numpy as np
 
 import msph
+from msph import driver
 
 #: gfrp-laser-small on 12^3 particles with a strong beam: pyrolysis, ablation (several
 #: removal events) and outputs, 200 steps in a couple of seconds.
@@ -25,3 +29,29 @@ def set_args(*extra):
 
 def cli(*args, **kw):
     return subprocess.run([sys.executable, "-m", "msph", *args], capture_output=True, text=True, **kw)
+
+
+def differences(a: Path, b: Path) -> list[str]:
+    """Bitwise comparison of two run directories: probes, history, every field of every
+    output step (except ``rank``, which says who computed a particle)."""
+    ra, rb = driver.open_run(a), driver.open_run(b)
+    out = []
+    for name in ("probes", "history"):
+        A, B = getattr(ra, name)(), getattr(rb, name)()
+        if list(A) != list(B):
+            out.append(f"{name}: columns differ")
+            continue
+        for k in A:
+            if A[k].shape != B[k].shape or not np.array_equal(A[k], B[k], equal_nan=True):
+                out.append(f"{name}.{k}")
+    fa, fb = ra.fields(), rb.fields()
+    if not np.array_equal(fa.times, fb.times):
+        out.append("fields: output times differ")
+    for s in range(min(len(fa), len(fb))):
+        for k, x in fa.step(s).items():
+            if k == "rank":
+                continue
+            y = fb.step(s)[k]
+            if x.shape != y.shape or not np.array_equal(x, y, equal_nan=True):
+                out.append(f"fields[{s}].{k}")
+    return out

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from msph import driver
-from run_cases import set_args
+from run_cases import differences, set_args
 
 pytest.importorskip("mpi4py")
 MPIEXEC = shutil.which("mpiexec") or shutil.which("mpiexec", path=str(Path(sys.executable).parent))
@@ -61,26 +61,35 @@ def test_cli_under_mpiexec_equals_serial(tmp_path):
         assert r["exchange_bytes"] > 0 and r["ghosts"] > 0
 
 
-def test_launcher_termination_checkpoints_and_restarts(tmp_path):
-    """SIGTERM to mpiexec (what a batch system sends at its wall limit): every rank
-    finishes its step, a checkpoint is written, the job exits non-zero saying how to
-    restart; the restart (on 2 ranks) gives the uninterrupted serial result."""
+@pytest.mark.parametrize("how", ["SIGTERM", "SIGKILL"])
+def test_killed_mpi_run_restarts_bitwise(tmp_path, how):
+    """SIGTERM to mpiexec (what a batch system sends at its wall limit): every rank finishes
+    its step, a checkpoint is written, the job exits non-zero saying how to restart. SIGKILL
+    to the whole job (no warning): the newest periodic checkpoint and the outputs written so
+    far survive. Either way the restart on 2 ranks finishes with fields, probes and history
+    identical to an uninterrupted serial run."""
     out = tmp_path / "run"
-    args = [*set_args("time.end=4.0", "checkpoint.interval=100")]
+    args = [*set_args("time.end=1.2", "checkpoint.interval=0.1")]
     cmd, env = mpiexec(2, sys.executable, "-m", "msph", "run", *args, "--out", str(out),
                        "--no-progress", "--threads", "1")
-    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    hist = out / "history.csv"
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    hist, ck = out / "history.csv", out / "checkpoints"
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 120:  # wait until it is stepping
-        if hist.exists() and len(hist.read_text().splitlines()) > 4:
+    while time.monotonic() - t0 < 120:  # wait until it is stepping (and has checkpointed)
+        rows = len(hist.read_text().splitlines()) if hist.exists() else 0
+        if rows > (8 if how == "SIGTERM" else 14) and (how == "SIGTERM" or list(ck.glob("*.ckpt"))):
             break
-        time.sleep(0.2)
-    p.send_signal(signal.SIGTERM)
+        time.sleep(0.05)
+    if how == "SIGTERM":
+        p.send_signal(signal.SIGTERM)
+    else:
+        os.killpg(p.pid, signal.SIGKILL)
     _, err = p.communicate(timeout=120)
     assert p.returncode != 0
-    assert "continue with: msph run --restart" in err, err
-    assert list((out / "checkpoints").glob("*.ckpt")), "no checkpoint written"
+    if how == "SIGTERM":
+        assert "continue with: msph run --restart" in err, err
+    assert list(ck.glob("*.ckpt")), "no checkpoint written"
     cmd, env = mpiexec(2, sys.executable, "-m", "msph", "run", "--restart", str(out),
                        "--no-progress", "--threads", "1")
     q = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
@@ -88,7 +97,29 @@ def test_launcher_termination_checkpoints_and_restarts(tmp_path):
     ref = subprocess.run([sys.executable, "-m", "msph", "run", *args, "--out", str(tmp_path / "ref"),
                           "--no-progress", "--threads", "1"], capture_output=True, text=True, timeout=600)
     assert ref.returncode == 0, ref.stderr
-    a, b = driver.open_run(tmp_path / "ref"), driver.open_run(out)
-    for name in ("probes", "history"):
-        for k, v in getattr(a, name)().items():
-            assert np.array_equal(v, getattr(b, name)()[k], equal_nan=True), (name, k)
+    assert differences(tmp_path / "ref", out) == []
+
+
+def test_bench_scaling_prints_the_table_and_the_model(tmp_path):
+    """``msph bench scaling``: one row per configuration with the measured halo traffic
+    (2 ranks exchange, 1 rank does not), and the plan-based model against the all-gather."""
+    import json
+
+    out = tmp_path / "s.json"
+    r = subprocess.run([sys.executable, "-m", "msph", "bench", "scaling", "gfrp-laser-small",
+                        "--ranks", "1,2", "--threads", "1", "--steps", "4", "--json", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "speed-up" in r.stdout and "efficiency" in r.stdout
+    rows = json.loads(out.read_text())
+    assert [(x["ranks"], x["threads"]) for x in rows] == [(1, 1), (2, 1)]
+    assert rows[0]["halo_bytes_per_rank_step"] == 0 and rows[1]["halo_bytes_per_rank_step"] > 0
+    assert rows[0]["speed_up"] == 1.0
+    m = subprocess.run([sys.executable, "-m", "msph", "bench", "scaling", "gfrp-laser",
+                        "--model", "2,4,128", "--json", str(out)], capture_output=True, text=True, timeout=120)
+    assert m.returncode == 0, m.stderr
+    model = json.loads(out.read_text())
+    assert [x["ranks"] for x in model] == [2, 4, 128]
+    # from the plan: 2 ranks of the 40^3 box exchange 3 ghost layers of 40 x 40 particles
+    assert model[0]["ghosts_mean"] == 3 * 40 * 40
+    assert all(x["halo_bytes_mean"] < 0.2 * x["allgather_bytes_mean"] for x in model)

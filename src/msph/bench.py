@@ -130,3 +130,117 @@ def size(case_name: str = "gfrp-laser", counts=(20, 40, 60, 80), steps: int = 20
         say(f"  {p:>10} {r['setup_s']:>10.2f} {per * 1e3:>10.2f} {r['ns_per_particle_step']:>17.0f} "
             f"{r['operator_bytes_per_particle']:>11.0f}")
     return rows
+
+
+def _mpiexec() -> str | None:
+    import shutil
+    import sys
+
+    return shutil.which("mpiexec") or shutil.which("mpiexec", path=str(Path(sys.executable).parent))
+
+
+def halo_model(case_name: str = "gfrp-laser", ranks=(2, 4, 8, 16, 32, 64, 128), overrides=None,
+               say=print) -> list[dict]:
+    """Communication per rank per step from the decomposition's plan (no run, no MPI): the
+    halo of this code against the paper's all-gather of the same fields of every particle."""
+    from . import geometry, parallel
+    from .kernels import support
+
+    c = casemod.load(case_name, overrides)
+    g = c.geometry
+    lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
+    h = g.h_over_dx * float(np.max(lat.spacing))
+    f = exchanged_fields_per_step(c)
+    rows = []
+    say(f"msph bench scaling --model: {c.name}, {lat.size} particles, {f} field(s) exchanged "
+        f"per step (8 B each per ghost)")
+    say(f"  {'ranks':>5} {'grid':>7} {'own/rank':>9} {'ghosts/rank':>12} {'halo kB/rank':>13} "
+        f"{'all-gather kB/rank':>19} {'halo/all-gather':>16}")
+    for P in ranks:
+        try:
+            d = parallel.Decomposition(lat.shape, lat.spacing, support(g.kernel) * h, P)
+        except parallel.DecompositionError as exc:
+            say(f"  {P:>5}  not possible: {exc}")
+            continue
+        t = d.halo_table(f)
+        halo = np.array([r["halo_bytes"] for r in t], dtype=float)
+        allg = np.array([r["allgather_bytes"] for r in t], dtype=float)
+        row = {"ranks": P, "grid": list(d.grid), "own_mean": float(np.mean([r["own"] for r in t])),
+               "ghosts_mean": float(np.mean([r["ghosts"] for r in t])),
+               "ghosts_max": int(max(r["ghosts"] for r in t)),
+               "halo_bytes_mean": float(halo.mean()), "halo_bytes_max": float(halo.max()),
+               "allgather_bytes_mean": float(allg.mean())}
+        rows.append(row)
+        say(f"  {P:>5} {d.grid[0]:>3}x{d.grid[1]:<3} {row['own_mean']:>9.0f} {row['ghosts_mean']:>12.0f} "
+            f"{halo.mean() / 1e3:>13.1f} {allg.mean() / 1e3:>19.1f} {halo.mean() / allg.mean():>16.3f}")
+    return rows
+
+
+def exchanged_fields_per_step(c) -> int:
+    """Doubles per ghost per step: T after the first Heun stage, T (and the ablation fronts'
+    energy) at the end of the step."""
+    end = 2 if c.ablation is not None else 1
+    return end + (1 if c.time.scheme == "heun" else 0)
+
+
+def scaling(case_name: str = "gfrp-laser", ranks=(1, 2), threads=(1,), steps: int = 50,
+            overrides=None, say=print) -> list[dict]:
+    """The paper's Table 1 on this machine: the case run for ``steps`` steps with every
+    (ranks, threads) configuration (``mpiexec -n R msph run ... --threads T``), time per step,
+    speed-up and parallel efficiency against the first configuration, halo volume per rank
+    per step and the time spent communicating."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    c = casemod.load(case_name, overrides)
+    nsteps = max(1, math.ceil(c.time.end / c.time.dt - 1e-9))
+    steps = min(steps, nsteps)
+    mpiexec = _mpiexec()
+    rows = []
+    say(f"msph bench scaling: {c.name}, {steps} steps per configuration (full run extrapolated "
+        f"to {nsteps} steps), on {os.cpu_count()} cores")
+    head = (f"  {'ranks x threads':>15} {'ms/step':>9} {'full run (s)':>13} {'speed-up':>9} "
+            f"{'efficiency':>10} {'halo kB/rank/step':>18} {'comm ms/step':>13} {'comm %':>7}")
+    lines = []
+    base = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for R in ranks:
+            for T in threads:
+                out = Path(tmp) / f"r{R}t{T}"
+                cmd = [sys.executable, "-m", "msph", "run", case_name, "--out", str(out),
+                       "--no-progress", "--quiet", "--threads", str(T), "--stop-after", str(steps)]
+                for s in overrides or []:
+                    cmd += ["--set", s]
+                if R > 1:
+                    if mpiexec is None:
+                        raise RuntimeError("msph bench scaling: no mpiexec found (pip install 'msph[mpi]')")
+                    cmd = [mpiexec, "-n", str(R), *cmd]
+                env = dict(os.environ, OMP_NUM_THREADS=str(T))
+                p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+                if p.returncode not in (0, 4):  # 4: stopped after --stop-after steps
+                    raise RuntimeError(f"{' '.join(cmd)} failed ({p.returncode}):\n{p.stderr}")
+                meta = json.loads((out / "run.json").read_text())
+                done = int(meta["steps"])
+                ph = meta["phase_s"]
+                loop = float(meta["wall_s"]) - ph.get("checkpoints", 0.0) - ph.get("output", 0.0)
+                per = loop / done
+                pr = meta.get("per_rank") or [{"exchange_bytes": 0, "exchange_s": 0.0, "reduce_s": 0.0}]
+                halo = max(r["exchange_bytes"] for r in pr) / done
+                comm_s = max(r["exchange_s"] + r["reduce_s"] for r in pr) / done
+                if base is None:
+                    base = (per, R * T)
+                speed = base[0] / per
+                eff = speed / (R * T / base[1])
+                row = {"ranks": R, "threads": T, "per_step_s": per, "full_run_s": meta["setup_s"] + per * nsteps,
+                       "speed_up": speed, "efficiency": eff, "halo_bytes_per_rank_step": halo,
+                       "comm_s_per_step": comm_s, "setup_s": meta["setup_s"]}
+                rows.append(row)
+                lines.append(f"  {f'{R} x {T}':>15} {per * 1e3:>9.2f} {row['full_run_s']:>13.1f} {speed:>9.2f} "
+                             f"{100 * eff:>9.1f}% {halo / 1e3:>18.1f} {comm_s * 1e3:>13.2f} "
+                             f"{100 * comm_s / per:>6.1f}%")
+                say(lines[-1] if len(lines) > 1 else head + "\n" + lines[-1])
+    say("  (speed-up and efficiency against the first configuration; comm = halo exchange + "
+        "reductions, slowest rank; the paper: 55 % efficiency on 128 processes)")
+    return rows

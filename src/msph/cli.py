@@ -51,7 +51,8 @@ def _run(args) -> int:
     log = (lambda msg: None) if args.quiet else None
     try:
         res = run(c, out=args.out, force=args.force, overwrite=args.overwrite, log=log,
-                  progress=progress, restart=args.restart, threads=args.threads)
+                  progress=progress, restart=args.restart, threads=args.threads,
+                  stop_after=args.stop_after)
     except BlowUp as exc:
         _say(f"error: {exc}")
         return 3
@@ -136,6 +137,14 @@ def _bench(args) -> int:
     if args.what == "paper":
         out = bench.paper(args.case, steps=args.steps, compare_reference=args.compare_reference,
                           reference_steps=args.reference_steps, overrides=args.set)
+    elif args.what == "scaling":
+        case = args.scaling_case or args.case
+        if args.model:
+            out = bench.halo_model(case, ranks=_ints(args.model, "--model"), overrides=args.set)
+        else:
+            out = bench.scaling(case, ranks=_ints(args.ranks, "--ranks"),
+                                threads=_ints(args.threads, "--threads"), steps=args.steps,
+                                overrides=args.set)
     else:
         counts = [int(x) for x in args.counts.split(",")]
         out = bench.size(args.case, counts=counts, steps=args.steps)
@@ -143,6 +152,19 @@ def _bench(args) -> int:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2)
     return 0
+
+
+def _ints(text: str, name: str) -> list[int]:
+    from .case import CaseError
+
+    try:
+        vals = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        vals = []
+    if not vals or min(vals) < 1:
+        raise CaseError([f"{name}: expected a comma-separated list of positive integers, got {text!r}"],
+                        "msph bench")
+    return vals
 
 
 def _case_description(path) -> str:
@@ -200,6 +222,9 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--threads", type=int, metavar="N",
                    help="OpenMP threads (per MPI rank under mpiexec; default OMP_NUM_THREADS "
                         "or all cores)")
+    s.add_argument("--stop-after", type=int, metavar="STEPS",
+                   help="stop after this many steps with a checkpoint, as on SIGTERM (job-length "
+                        "control; exit code 4; continue with --restart)")
     s.set_defaults(func=_run)
     s = sub.add_parser("check", help="validate a case and report particles, neighbours, "
                                      "conditioning, stable dt, memory and a time estimate")
@@ -213,8 +238,16 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="where to write the PNGs (default: RUN_DIR/plots)")
     s.set_defaults(func=_plot)
     s = sub.add_parser("bench", help="benchmarks: 'paper' (the paper's case, phases, the "
-                                     "paper's algorithm) or 'size' (cost vs particle count)")
-    s.add_argument("what", choices=["paper", "size"])
+                                     "paper's algorithm), 'size' (cost vs particle count) or "
+                                     "'scaling' (MPI ranks x threads: the paper's Table 1)")
+    s.add_argument("what", choices=["paper", "size", "scaling"])
+    s.add_argument("scaling_case", nargs="?", default=None, metavar="CASE",
+                   help="'scaling': the case (default: --case)")
+    s.add_argument("--ranks", default="1,2", help="'scaling': MPI ranks to run (default 1,2)")
+    s.add_argument("--threads", default="1", help="'scaling': OpenMP threads per rank (default 1)")
+    s.add_argument("--model", metavar="RANKS",
+                   help="'scaling': no runs; the halo vs the paper's all-gather per rank for these "
+                        "rank counts, from the decomposition plan (e.g. 2,4,8,16,32,64,128)")
     s.add_argument("--case", default=DEFAULT_CASE, help=f"case (default {DEFAULT_CASE})")
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case value")
     s.add_argument("--steps", type=int, default=50, help="steps to run and time (default 50)")

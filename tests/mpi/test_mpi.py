@@ -3,6 +3,7 @@
 import math
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 
 from msph import _core, driver, parallel
 from msph.solver import Simulation
-from run_cases import ablating_case
+from run_cases import ablating_case, differences
 
 WORLD = parallel.world()
 N = WORLD.size
@@ -21,9 +22,17 @@ def shared_dir():
     """A fresh directory, the same on every rank (rank 0 makes it)."""
     d = WORLD.bcast(tempfile.mkdtemp(prefix="msph-mpi-") if WORLD.rank == 0 else None)
     yield Path(d)
-    WORLD.comm.Barrier()
+    idle_barrier()
     if WORLD.rank == 0:
         shutil.rmtree(d, ignore_errors=True)
+
+
+def idle_barrier():
+    """A barrier that sleeps while it waits (MPICH's blocking barrier spins, taking a core
+    from the rank that is computing on an oversubscribed machine)."""
+    req = WORLD.comm.Ibarrier()
+    while not req.Test():
+        time.sleep(0.002)
 
 
 def agree(ok: bool, what: str):
@@ -36,33 +45,7 @@ def serial_reference(case, out: Path, **kw):
     """Rank 0 runs the case alone (serial communicator, 1 thread); the others wait."""
     if WORLD.rank == 0:
         driver.run(case, out=out, progress="off", comm=parallel.Comm(), threads=1, **kw)
-    WORLD.comm.Barrier()
-
-
-def differences(a: Path, b: Path) -> list[str]:
-    """Bitwise comparison of two run directories: probes, history, every field of every
-    output step (except ``rank``, which says who computed a particle)."""
-    ra, rb = driver.open_run(a), driver.open_run(b)
-    out = []
-    for name in ("probes", "history"):
-        A, B = getattr(ra, name)(), getattr(rb, name)()
-        if list(A) != list(B):
-            out.append(f"{name}: columns differ")
-            continue
-        for k in A:
-            if A[k].shape != B[k].shape or not np.array_equal(A[k], B[k], equal_nan=True):
-                out.append(f"{name}.{k}")
-    fa, fb = ra.fields(), rb.fields()
-    if not np.array_equal(fa.times, fb.times):
-        out.append("fields: output times differ")
-    for s in range(min(len(fa), len(fb))):
-        for k, x in fa.step(s).items():
-            if k == "rank":
-                continue
-            y = fb.step(s)[k]
-            if x.shape != y.shape or not np.array_equal(x, y, equal_nan=True):
-                out.append(f"fields[{s}].{k}")
-    return out
+    idle_barrier()
 
 
 @pytest.mark.parametrize("threads", [1, 2])
@@ -96,7 +79,7 @@ def test_restart_under_mpi_is_bitwise(shared_dir):
         with pytest.raises(driver.Interrupted):
             driver.run(case, out=shared_dir / "a", progress="off", comm=parallel.Comm(),
                        threads=1, stop_after=90)
-    WORLD.comm.Barrier()
+    idle_barrier()
     driver.run(case, restart=shared_dir / "a", progress="off", comm=WORLD, threads=1)
     # MPI start, MPI finish
     with pytest.raises(driver.Interrupted):
