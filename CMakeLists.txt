@@ -21,6 +21,8 @@ nanobind_add_module(_core NB_STATIC
 target_include_directories(_core PRIVATE cpp)
 target_link_libraries(_core PRIVATE OpenMP::OpenMP_CXX)
 # -O3 without -ffast-math: results must be reproducible and IEEE-exact across thread counts.
-target_compile_options(_core PRIVATE -O3 -Wall -Wextra)
+# -ffp-contract=off: no fused multiply-adds behind our back, so that every path through a
+# sum (row by row, swept as a run, any thread or rank) rounds identically
+target_compile_options(_core PRIVATE -O3 -ffp-contract=off -Wall -Wextra)
 target_compile_definitions(_core PRIVATE "MSPH_BUILD_TYPE=\"${CMAKE_BUILD_TYPE}\"")
 install(TARGETS _core LIBRARY DESTINATION msph)

@@ -71,7 +71,7 @@ NB_MODULE(_core, m) {
     d["cxx_standard"] = static_cast<long>(__cplusplus);
     d["openmp"] = static_cast<long>(_OPENMP);
     d["build_type"] = MSPH_BUILD_TYPE;
-    d["flags"] = "-O3, no -ffast-math";
+    d["flags"] = "-O3 -ffp-contract=off, no -ffast-math";
     return d;
   }, "Compiler, C++ standard, OpenMP version (yyyymm), build type and optimisation flags of the core.");
 

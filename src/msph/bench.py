@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from . import case as casemod
-from .driver import Interrupted, run
+from .driver import Interrupted, run, single_threaded_blas
 from .solver import Simulation
 
 #: the paper's numbers (PHYSICS.md §9): serial time, and 128 MPI processes
@@ -96,6 +96,7 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
     return out
 
 
+@single_threaded_blas
 def compare(c, steps: int) -> dict:
     """Same case, ``steps`` steps, cached operators vs rebuilt every stage."""
     res = {}

@@ -220,6 +220,24 @@ def _collective(comm: parallel.Comm, fn, root_only: bool = False):
     return result
 
 
+def single_threaded_blas(fn):
+    """Run ``fn`` with numpy's/scipy's BLAS on one thread. The solver's linear algebra is tiny
+    systems per particle, which BLAS threads do not speed up; their spinning threads take the
+    cores from the core's OpenMP loops (measured on gfrp-laser, 2 cores, 2 OpenMP threads:
+    41 ms/step with one BLAS thread, 59 ms with two)."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kw):
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return fn(*args, **kw)
+
+    return wrapper
+
+
+@single_threaded_blas
 def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=None,
         progress: str = "auto", restart=None, stop_after: int | None = None,
         rebuild: str = "local", comm: parallel.Comm | None = None,

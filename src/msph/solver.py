@@ -327,7 +327,7 @@ class Simulation:
             net = np.where(active, (q_net[pz] - conducted) * self.boundary.area[f], 0.0).sum(axis=1)
             self._e_rate[f] = q[f] - cond[f] + cond_free + net / self.vol[f]
             dTdt[f] = 0.0
-        tick("energy equation", t0)
+        t0 = tick("energy equation", t0)
         e_in, e_loss = self.boundary.energy_terms(q_in, q_loss, ids)
         own = self.owned[ids]
         f = self.columns.front

@@ -171,7 +171,9 @@ class Material:
         R = self.rotation
         M = np.einsum("ai,bi->iab", R, R).reshape(3, 9)  # K_ab = sum_i R_ai R_bi k_i
         K3 = (kp @ M).reshape(-1, 3, 3)
-        axes = {1: [2], 2: [0, 2], 3: [0, 1, 2]}[dim]
+        if dim == 3:
+            return K3
+        axes = {1: [2], 2: [0, 2]}[dim]
         return K3[:, axes][:, :, axes]
 
     def max_diffusivity(self, T_lo: float, T_hi: float, samples: int = 400):
