@@ -270,7 +270,10 @@ class Simulation:
         else:
             K = m.conductivity_tensor(kp, d)
         h_g = m.gas_h(T)
-        eps = m.emissivity(T, rho) if self.boundary.has_radiation() else np.zeros_like(T)
+        eps = np.zeros_like(T)  # needed on the flux surfaces only
+        if self.boundary.has_radiation() and self.cons_ids.size:
+            c = self.cons_ids
+            eps[c] = m.emissivity(T[c], rho[c])
         t0 = tick("properties", t0)
         mdot = energy.gas_mass_flux(self.columns, rho_dot)
         t0 = tick("gas-flux columns", t0)
@@ -300,7 +303,7 @@ class Simulation:
         q = cond.copy()
         if m.reactions:
             dhg_dz = G[nk][:, -1]
-            q += energy.decomposition(h_g, m.hbar(T), rho_dot)
+            q += energy.decomposition(h_g, m.hbar(T, h_g), rho_dot)
             q += energy.transpiration(mdot, dhg_dz)
         if q_vol is not None:
             q += q_vol

@@ -173,7 +173,10 @@ class Boundary:
             nK = np.einsum("mka,mab->mkb", self.dirs[i, :c], K[i])  # n_k . K
             M = np.einsum("mkb,mlb->mkl", nK, CW[i, :c, :d])
             rhs = q[sel, :c] - np.einsum("mkb,mb->mk", nK, D0[i, :d])
-            gamma[sel, :c] = np.linalg.solve(M, rhs[..., None])[..., 0]
+            if c == 1:  # a face: one equation (what LAPACK's 1 x 1 solve computes)
+                gamma[sel, 0] = rhs[:, 0] / M[:, 0, 0]
+            else:
+                gamma[sel, :c] = np.linalg.solve(M, rhs[..., None])[..., 0]
         return gamma
 
     def energy_terms(self, q_in: np.ndarray, q_loss: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

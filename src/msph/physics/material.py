@@ -148,16 +148,18 @@ class Material:
     def emissivity(self, T, rho):
         return self.mix(self.virgin.emissivity(T), self.char.emissivity(T), self.virgin_fraction(rho))
 
-    def hbar(self, T):
+    def hbar(self, T, h_g=None):
         """h-bar of eq. (1): [rho_v h_v - (rho_c h_c + eta rho_g h_g)/(1+eta)] /
-        [rho_v - (rho_c + eta rho_g)/(1+eta)]; eta = 0 gives (rho_v h_v - rho_c h_c)/(rho_v - rho_c)."""
+        [rho_v - (rho_c + eta rho_g)/(1+eta)]; eta = 0 gives (rho_v h_v - rho_c h_c)/(rho_v - rho_c).
+        ``h_g``: gas_h(T) if already computed."""
         rv, rc = self.virgin.density, self.char.density
         hv, hc = self.phase_enthalpy(self.virgin, T), self.phase_enthalpy(self.char, T)
         if self.eta == 0.0:
             return (rv * hv - rc * hc) / (rv - rc)
         rg = P_AMBIENT * self.gas_molar_mass(T) / (R_GAS * np.asarray(T))
         e = self.eta
-        return (rv * hv - (rc * hc + e * rg * self.gas_h(T)) / (1 + e)) / (rv - (rc + e * rg) / (1 + e))
+        hg = self.gas_h(T) if h_g is None else h_g
+        return (rv * hv - (rc * hc + e * rg * hg) / (1 + e)) / (rv - (rc + e * rg) / (1 + e))
 
     def advance(self, chi, T, dt):
         """Exact kinetics update of every reaction over dt at temperature T."""
