@@ -17,7 +17,8 @@ find_package(OpenMP REQUIRED COMPONENTS CXX)
 nanobind_add_module(_core NB_STATIC
   cpp/bindings.cpp
   cpp/neighbours.cpp
-  cpp/msph_operator.cpp)
+  cpp/msph_operator.cpp
+  cpp/physics_terms.cpp)
 target_include_directories(_core PRIVATE cpp)
 target_link_libraries(_core PRIVATE OpenMP::OpenMP_CXX)
 # -O3 without -ffast-math: results must be reproducible and IEEE-exact across thread counts.

@@ -7,12 +7,14 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <stdexcept>
 #include <vector>
 
 #include "kernels.hpp"
 #include "exact_sum.hpp"
 #include "msph_operator.hpp"
 #include "neighbours.hpp"
+#include "physics_terms.hpp"
 
 namespace nb = nanobind;
 using namespace msph;
@@ -65,6 +67,91 @@ NB_MODULE(_core, m) {
       },
       "Non-overlapping partial sums whose exact sum is that of x (Shewchuk; math.fsum of them "
       "rounds the exact sum once).");
+  m.def(
+      "table_values",
+      [](In1<double> Tn, In1<double> v, In1<double> x) {
+        const int m = static_cast<int>(Tn.shape(0));
+        if (m < 2 || v.shape(0) != Tn.shape(0)) throw std::invalid_argument("table: >= 2 nodes, one value each");
+        double* out;
+        auto res = empty<double>(x.shape(0), 0, &out);
+        {
+          nb::gil_scoped_release release;
+          table_values(Tn.data(), v.data(), m, x.data(), static_cast<std::int64_t>(x.shape(0)), out);
+        }
+        return res;
+      },
+      "Piecewise-linear table at x, held at its end values beyond (like numpy.interp).");
+  m.def(
+      "table_primitive",
+      [](In1<double> Tn, In1<double> v, In1<double> cum, In1<double> x) {
+        const int m = static_cast<int>(Tn.shape(0));
+        if (m < 2 || v.shape(0) != Tn.shape(0) || cum.shape(0) != Tn.shape(0))
+          throw std::invalid_argument("table: >= 2 nodes, one value and one cumulative integral each");
+        double* out;
+        auto res = empty<double>(x.shape(0), 0, &out);
+        {
+          nb::gil_scoped_release release;
+          table_primitive(Tn.data(), v.data(), cum.data(), m, x.data(), static_cast<std::int64_t>(x.shape(0)), out);
+        }
+        return res;
+      },
+      "Exact integral from the first node to x of the table (constant beyond its ends).");
+  m.def(
+      "divergence_of_K",
+      [](In2<double> Rd, In2<double> C, In2<double> G, int d) {
+        const std::size_t n = G.shape(0), nb = C.shape(1);
+        if (d < 1 || Rd.shape(0) != static_cast<std::size_t>(d) || Rd.shape(1) != 3 || C.shape(0) != 3 || nb < 1 ||
+            G.shape(1) % d || G.shape(1) / d < nb)
+          throw std::invalid_argument("divergence_of_K: Rd (d, 3), C (3, nb), G (n, m * d) with m >= nb");
+        double* out;
+        auto res = empty<double>(n, d, &out);
+        {
+          nb::gil_scoped_release release;
+          divergence_of_K(static_cast<std::int64_t>(n), d, Rd.data(), C.data(), static_cast<int>(nb), G.data(),
+                          static_cast<int>(G.shape(1) / d), out);
+        }
+        return res;
+      },
+      "(div K)_a = sum_i Rd_ai (Rd_{:,i} . grad k_i), grad k_i = sum_b C_ib grad F_b, R constant.");
+  m.def(
+      "conduction",
+      [](In2<double> K, In2<double> D, In2<double> divK, int d) {
+        const std::size_t n = D.shape(0);
+        if (K.shape(0) != n || K.shape(1) != static_cast<std::size_t>(d * d) || divK.shape(0) != n ||
+            divK.shape(1) < static_cast<std::size_t>(d) || D.shape(1) != static_cast<std::size_t>(d + d * (d + 1) / 2))
+          throw std::invalid_argument("conduction: K (n, d*d), D (n, d + d(d+1)/2), divK (n, >= d)");
+        double* out;
+        auto res = empty<double>(n, 0, &out);
+        {
+          nb::gil_scoped_release release;
+          conduction(static_cast<std::int64_t>(n), d, K.data(), D.data(), divK.data(),
+                     static_cast<std::int64_t>(divK.shape(1)), out);
+        }
+        return res;
+      },
+      "div(K grad T) = K : Hess T + (div K) . grad T per particle.");
+  m.def(
+      "collocate",
+      [](In1<std::int64_t> ids, In1<std::int8_t> counts, In2<double> dirs, In2<double> K, In2<double> CW,
+         In2<double> q, nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu> D, int d) {
+        const std::size_t n = D.shape(0), m = ids.shape(0), nc = D.shape(1);
+        const std::size_t dd = static_cast<std::size_t>(d);
+        if (counts.shape(0) != n || dirs.shape(0) != n || dirs.shape(1) != dd * dd || K.shape(0) != n ||
+            K.shape(1) != dd * dd || CW.shape(0) != n || CW.shape(1) != dd * nc || q.shape(0) != m || q.shape(1) != dd)
+          throw std::invalid_argument("collocate: inconsistent shapes");
+        for (std::size_t r = 0; r < m; ++r)
+          if (ids(r) < 0 || static_cast<std::size_t>(ids(r)) >= n || counts(ids(r)) < 1 || counts(ids(r)) > d)
+            throw std::invalid_argument("collocate: ids must be particles with 1..d constraints");
+        double* g;
+        auto res = empty<double>(m, dd, &g);
+        {
+          nb::gil_scoped_release release;
+          collocate(static_cast<std::int64_t>(m), d, static_cast<int>(nc), ids.data(), counts.data(), dirs.data(),
+                    K.data(), CW.data(), q.data(), D.data(), g);
+        }
+        return res;
+      },
+      "Flux-condition collocation: gamma per constrained particle; D updated in place.");
   m.def("build_info", []() {
     nb::dict d;
     d["compiler"] = __VERSION__;

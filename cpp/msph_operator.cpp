@@ -15,15 +15,6 @@ namespace {
 
 constexpr int kMaxSys = 10;  // 3-D: 1 + 3 + 6 unknowns
 
-// Index pairs (a, b) of the second-derivative unknowns, in the paper's order (eq. 12).
-constexpr std::array<std::array<int, 2>, 6> kPairs3{{{0, 0}, {1, 1}, {2, 2}, {0, 1}, {1, 2}, {0, 2}}};
-constexpr std::array<std::array<int, 2>, 3> kPairs2{{{0, 0}, {1, 1}, {0, 1}}};
-constexpr std::array<std::array<int, 2>, 1> kPairs1{{{0, 0}}};
-
-inline std::array<int, 2> hess_pair(int dim, int p) {
-  return dim == 3 ? kPairs3[p] : dim == 2 ? kPairs2[p] : kPairs1[p];
-}
-
 // In-place Gauss-Jordan inversion with partial pivoting of the m x m row-major matrix a.
 // Returns false on a pivot below tol * max|a| (singular to working precision).
 bool invert(double* a, int m, double* inv) {
@@ -403,8 +394,7 @@ void MsphOperator::classify(const std::int32_t* ids, std::int64_t m) {
   for (std::int64_t k = 0; k < m; ++k) {
     const std::int32_t i = ids[k];
     stencil_of_[i] = -1;
-    if (!alive_[i] || halo_[i] || ncon_[i] != 0 || status_[i] != static_cast<std::int8_t>(Status::Ok))
-      continue;
+    if (!alive_[i] || halo_[i] || status_[i] != static_cast<std::int8_t>(Status::Ok)) continue;
     const std::int64_t start = row_start_[i], len = row_len_[i];
     key.assign(1, len);
     bool lattice = true;
@@ -427,6 +417,15 @@ void MsphOperator::classify(const std::int32_t* ids, std::int64_t m) {
       key.push_back(vbits);
     }
     if (!lattice) continue;
+    // constrained rows (boundary particles): their constraint directions are part of the key
+    const int c = ncon_[i];
+    const double* dirs = &cdir_[i * d * d];
+    key.push_back(c);
+    for (int q = 0; q < c * d; ++q) {
+      std::int64_t bits;
+      std::memcpy(&bits, &dirs[q], sizeof(double));
+      key.push_back(bits);
+    }
     auto it = st_index_.find(key);
     std::int32_t sid;
     if (it == st_index_.end()) {  // a new stencil: the Taylor system at the exact offsets
@@ -444,43 +443,116 @@ void MsphOperator::classify(const std::int32_t* ids, std::int64_t m) {
       st_w_.resize((at + len) * nc);
       std::int8_t st;
       double cnd;
-      const double nodirs[9] = {};
-      solve_weights(len, dx.data(), vols.data(), 0, nodirs, &st_w_[at * nc], scratch_cw.data(), st, cnd);
+      solve_weights(len, dx.data(), vols.data(), c, dirs, &st_w_[at * nc], scratch_cw.data(), st, cnd);
       if (st != static_cast<std::int8_t>(Status::Ok)) {
         st_w_.resize(at * nc);
         continue;
       }
+      st_cw_.insert(st_cw_.end(), scratch_cw.begin(), scratch_cw.end());
       sid = static_cast<std::int32_t>(st_len_.size());
       st_start_.push_back(at);
       st_len_.push_back(static_cast<std::int32_t>(len));
       st_index_.emplace(key, sid);
+      pair_stencil(key, len, c, &st_w_[at * nc]);
     } else {
       sid = it->second;
     }
     stencil_of_[i] = sid;
     std::copy(&st_w_[st_start_[sid] * nc], &st_w_[(st_start_[sid] + len) * nc], &w_[start * nc]);
+    std::copy(&st_cw_[sid * d * nc], &st_cw_[(sid + 1) * d * nc], &cw_[i * d * nc]);
   }
 }
 
+void MsphOperator::pair_stencil(const std::vector<std::int64_t>& key, std::int64_t len, int ncon,
+                                double* w) {
+  const int d = dim_, nc = nstore_;
+  // key = [len, (packed offset, volume bits) per neighbour]; packed = sum_a (r_a + 128) 256^(d-1-a)
+  auto mirror = [d](std::int64_t packed) {
+    std::int64_t out = 0, scale = 1;
+    for (int a = 0; a < d; ++a, packed /= 256, scale *= 256) out += (256 - packed % 256) * scale;
+    return out;  // (-r + 128) = 256 - (r + 128) per axis
+  };
+  std::map<std::pair<std::int64_t, std::int64_t>, std::int32_t> where;
+  for (std::int64_t s = 0; s < len; ++s) where.emplace(std::make_pair(key[1 + 2 * s], key[2 + 2 * s]), static_cast<std::int32_t>(s));
+  std::vector<std::int32_t> pairs;
+  std::int32_t centre = -1;
+  for (std::int64_t s = 0; s < len; ++s) {
+    auto it = where.find(std::make_pair(mirror(key[1 + 2 * s]), key[2 + 2 * s]));
+    // not point-symmetric (or constrained: the parity of its weights does not hold): row by row
+    if (it == where.end() || ncon > 0) {
+      st_npairs_.push_back(-1);
+      st_pair_start_.push_back(static_cast<std::int64_t>(st_pairs_.size()));
+      st_centre_.push_back(-1);
+      return;
+    }
+    const std::int32_t m = it->second;
+    if (m == s) centre = m;
+    else if (s < m) {
+      pairs.push_back(static_cast<std::int32_t>(s));
+      pairs.push_back(m);
+    }
+  }
+  // exact parity: gradient components odd, Hessian components even under o -> -o
+  for (std::size_t p = 0; p < pairs.size(); p += 2) {
+    double* wa = w + pairs[p] * nc;
+    double* wb = w + pairs[p + 1] * nc;
+    for (int q = 0; q < nc; ++q) {
+      const bool odd = q < d;
+      const double v = odd ? 0.5 * (wa[q] - wb[q]) : 0.5 * (wa[q] + wb[q]);
+      wa[q] = v;
+      wb[q] = odd ? -v : v;
+    }
+  }
+  if (centre >= 0)
+    for (int q = 0; q < d; ++q) w[centre * nc + q] = 0.0;
+  st_npairs_.push_back(static_cast<std::int32_t>(pairs.size() / 2));
+  st_pair_start_.push_back(static_cast<std::int64_t>(st_pairs_.size()));
+  st_pairs_.insert(st_pairs_.end(), pairs.begin(), pairs.end());
+  st_centre_.push_back(centre);
+}
+
+struct MsphOperator::StencilView {
+  const std::int32_t* of;  // stencil of each row (-1: own weights), null without stencils
+  const double* w;
+  const std::int64_t* start;
+  const std::int32_t* npairs;
+  const std::int64_t* pair_start;
+  const std::int32_t* pairs;
+  const std::int32_t* centre;
+};
+
+MsphOperator::StencilView MsphOperator::stencil_view() const {
+  return {stencils(), st_w_.data(), st_start_.data(), st_npairs_.data(), st_pair_start_.data(),
+          st_pairs_.data(), st_centre_.data()};
+}
+
 namespace {
+using StencilView = MsphOperator::StencilView;
+
 // The weights a row is applied with: its lattice stencil's (identical numbers, kept in cache)
 // or its own.
 inline const double* row_weights(std::int64_t i, std::int64_t start, int nc, const double* w_all,
-                                 const std::int32_t* sof, const double* st_w,
-                                 const std::int64_t* st_start) {
-  if (sof != nullptr && sof[i] >= 0) return st_w + st_start[sof[i]] * nc;
+                                 const StencilView& sv) {
+  if (sv.of != nullptr && sv.of[i] >= 0) return sv.w + sv.start[sv.of[i]] * nc;
   return w_all + start * nc;
+}
+
+// The row's point-symmetric stencil, or -1.
+inline std::int32_t symmetric_stencil(std::int64_t i, const StencilView& sv) {
+  if (sv.of == nullptr || sv.of[i] < 0 || sv.npairs[sv.of[i]] < 0) return -1;
+  return sv.of[i];
 }
 
 // D_i = sum_j w_ij f_j + sum_k cw_ik gamma_ik  (eq. 11 solved: gradient and Hessian of f at x_i,
 // plus the prescribed directional derivatives of its constraints). NC > 0: compile-time width.
-template <int NC>
-void apply_kernel(std::int64_t n, int nc_rt, int d, const std::uint8_t* alive, const std::uint8_t* halo,
+// A row on a point-symmetric stencil sums its mirror pairs once (see pair_stencil):
+//     D_q += w_q(o) [f(x+o) - f(x-o)]  (gradient, q < d),   w_q(o) [f(x+o) + f(x-o)]  (Hessian).
+template <int NC, int DD>
+void apply_kernel(std::int64_t n, int nc_rt, int d_rt, const std::uint8_t* alive, const std::uint8_t* halo,
                   const std::int64_t* row_start, const std::int32_t* row_len, const std::int32_t* nbr,
                   const double* w_all, const std::int8_t* ncon, const double* cw_all,
-                  const std::int32_t* sof, const double* st_w, const std::int64_t* st_start,
-                  const double* f, const double* gamma, double* out) {
-  const int nc = NC ? NC : nc_rt;
+                  const StencilView sv, const double* f, const double* gamma, double* out) {
+  const int nc = NC ? NC : nc_rt, d = DD ? DD : d_rt;
   const double nan = std::numeric_limits<double>::quiet_NaN();
 #pragma omp parallel for schedule(static)
   for (std::int64_t i = 0; i < n; ++i) {
@@ -491,11 +563,30 @@ void apply_kernel(std::int64_t n, int nc_rt, int d, const std::uint8_t* alive, c
     }
     double acc[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
     const std::int64_t start = row_start[i];
-    const double* wi = row_weights(i, start, nc, w_all, sof, st_w, st_start);
-    for (std::int64_t s = 0; s < row_len[i]; ++s) {
-      const double fj = f[nbr[start + s]];
-      const double* w = wi + s * nc;
-      for (int q = 0; q < nc; ++q) acc[q] += w[q] * fj;
+    const double* wi = row_weights(i, start, nc, w_all, sv);
+    const std::int32_t* nb = nbr + start;
+    const std::int32_t sym = symmetric_stencil(i, sv);
+    if (sym >= 0) {
+      const std::int32_t* pr = sv.pairs + sv.pair_start[sym];
+      for (std::int32_t p = 0; p < sv.npairs[sym]; ++p) {
+        const std::int32_t sa = pr[2 * p], sb = pr[2 * p + 1];
+        const double fa = f[nb[sa]], fb = f[nb[sb]];
+        const double odd = fa - fb, even = fa + fb;
+        const double* w = wi + sa * nc;
+        for (int q = 0; q < d; ++q) acc[q] += w[q] * odd;
+        for (int q = d; q < nc; ++q) acc[q] += w[q] * even;
+      }
+      if (const std::int32_t c = sv.centre[sym]; c >= 0) {
+        const double fc = f[nb[c]];
+        const double* w = wi + c * nc;
+        for (int q = d; q < nc; ++q) acc[q] += w[q] * fc;  // its gradient weights are 0
+      }
+    } else {
+      for (std::int64_t s = 0; s < row_len[i]; ++s) {
+        const double fj = f[nb[s]];
+        const double* w = wi + s * nc;
+        for (int q = 0; q < nc; ++q) acc[q] += w[q] * fj;
+      }
     }
     if (gamma != nullptr)
       for (int k = 0; k < ncon[i]; ++k) {
@@ -509,26 +600,26 @@ void apply_kernel(std::int64_t n, int nc_rt, int d, const std::uint8_t* alive, c
 }  // namespace
 
 void MsphOperator::apply(const double* f, const double* gamma, double* out) const {
+  const StencilView sv = stencil_view();
   auto run = [&](auto kernel) {
     kernel(n_, nstore_, dim_, alive_.data(), halo_.data(), row_start_.data(), row_len_.data(), nbr_.data(),
-           w_.data(), ncon_.data(), cw_.data(), stencils(), st_w_.data(), st_start_.data(), f,
-           gamma, out);
+           w_.data(), ncon_.data(), cw_.data(), sv, f, gamma, out);
   };
-  if (nstore_ == 9) run(apply_kernel<9>);
-  else if (nstore_ == 3) run(apply_kernel<3>);
-  else run(apply_kernel<0>);
+  if (dim_ == 3 && nstore_ == 9) run(apply_kernel<9, 3>);
+  else if (dim_ == 3 && nstore_ == 3) run(apply_kernel<3, 3>);
+  else run(apply_kernel<0, 0>);
 }
 
 namespace {
-// grad f_c(x_i) = sum_j w_ij f_c(x_j) for c < m, a = 0..d-1 (the gradient rows of the weights).
+// grad f_c(x_i) = sum_j w_ij f_c(x_j) for c < m, a = 0..d-1 (the gradient rows of the weights);
+// on a point-symmetric stencil  sum over mirror pairs of w(o) [f_c(x+o) - f_c(x-o)].
 // M, D > 0: compile-time sizes (unrolled inner loops); 0: run-time m, d.
 template <int M, int D>
 void gradients_kernel(std::int64_t n, int m_rt, int d_rt, int nc, const std::uint8_t* alive,
                       const std::uint8_t* halo,
                       const std::int64_t* row_start, const std::int32_t* row_len,
-                      const std::int32_t* nbr, const double* w_all, const std::int32_t* sof,
-                      const double* st_w, const std::int64_t* st_start, const double* F,
-                      double* out) {
+                      const std::int32_t* nbr, const double* w_all, const StencilView sv,
+                      const double* F, double* out) {
   const int m = M ? M : m_rt, d = D ? D : d_rt;
   const double nan = std::numeric_limits<double>::quiet_NaN();
 #pragma omp parallel for schedule(static)
@@ -540,12 +631,27 @@ void gradients_kernel(std::int64_t n, int m_rt, int d_rt, int nc, const std::uin
     }
     double acc[8 * 3] = {};
     const std::int64_t start = row_start[i];
-    const double* wi = row_weights(i, start, nc, w_all, sof, st_w, st_start);
-    for (std::int64_t s = 0; s < row_len[i]; ++s) {
-      const double* fj = F + static_cast<std::int64_t>(nbr[start + s]) * m;
-      const double* w = wi + s * nc;
-      for (int c = 0; c < m; ++c)
-        for (int a = 0; a < d; ++a) acc[c * d + a] += w[a] * fj[c];
+    const double* wi = row_weights(i, start, nc, w_all, sv);
+    const std::int32_t* nb = nbr + start;
+    const std::int32_t sym = symmetric_stencil(i, sv);
+    if (sym >= 0) {  // the centre's gradient weights are 0
+      const std::int32_t* pr = sv.pairs + sv.pair_start[sym];
+      for (std::int32_t p = 0; p < sv.npairs[sym]; ++p) {
+        const double* fa = F + static_cast<std::int64_t>(nb[pr[2 * p]]) * m;
+        const double* fb = F + static_cast<std::int64_t>(nb[pr[2 * p + 1]]) * m;
+        const double* w = wi + pr[2 * p] * nc;
+        for (int c = 0; c < m; ++c) {
+          const double df = fa[c] - fb[c];
+          for (int a = 0; a < d; ++a) acc[c * d + a] += w[a] * df;
+        }
+      }
+    } else {
+      for (std::int64_t s = 0; s < row_len[i]; ++s) {
+        const double* fj = F + static_cast<std::int64_t>(nb[s]) * m;
+        const double* w = wi + s * nc;
+        for (int c = 0; c < m; ++c)
+          for (int a = 0; a < d; ++a) acc[c * d + a] += w[a] * fj[c];
+      }
     }
     for (int q = 0; q < m * d; ++q) o[q] = acc[q];
   }
@@ -555,9 +661,10 @@ void gradients_kernel(std::int64_t n, int m_rt, int d_rt, int nc, const std::uin
 void MsphOperator::apply_gradients(const double* F, int m, double* out) const {
   if (m < 1 || m > 8) throw std::invalid_argument("apply_gradients: 1 to 8 fields");
   const std::uint8_t* al = alive_.data();
+  const StencilView sv = stencil_view();
   auto run = [&](auto kernel) {
     kernel(n_, m, dim_, nstore_, al, halo_.data(), row_start_.data(), row_len_.data(), nbr_.data(), w_.data(),
-           stencils(), st_w_.data(), st_start_.data(), F, out);
+           sv, F, out);
   };
   if (dim_ == 3 && m == 2) run(gradients_kernel<2, 3>);
   else if (dim_ == 3 && m == 4) run(gradients_kernel<4, 3>);
@@ -568,6 +675,7 @@ void MsphOperator::apply_gradients(const double* F, int m, double* out) const {
 void MsphOperator::apply_laplacian(const double* f, const double* gamma, double* out) const {
   if (nstore_ == dim_) throw std::logic_error("gradient-only operator has no Laplacian");
   const int nc = nstore_, d = dim_;
+  const StencilView sv = stencil_view();
   const double nan = std::numeric_limits<double>::quiet_NaN();
 #pragma omp parallel for schedule(static)
   for (std::int64_t i = 0; i < n_; ++i) {
@@ -577,7 +685,7 @@ void MsphOperator::apply_laplacian(const double* f, const double* gamma, double*
     }
     double acc = 0.0;
     const std::int64_t start = row_start_[i];
-    const double* wi = row_weights(i, start, nc, w_.data(), stencils(), st_w_.data(), st_start_.data());
+    const double* wi = row_weights(i, start, nc, w_.data(), sv);
     for (std::int64_t s = 0; s < row_len_[i]; ++s) {
       const double* w = wi + s * nc + d;
       double lw = 0.0;
@@ -601,7 +709,9 @@ std::size_t MsphOperator::storage_bytes() const {
          cw_.size() * sizeof(double) + cdir_.size() * sizeof(double) + ncon_.size() +
          status_.size() + cond_.size() * sizeof(double) + alive_.size() + halo_.size() +
          x_.size() * sizeof(double) + vol_.size() * sizeof(double) +
-         stencil_of_.size() * sizeof(std::int32_t) + st_w_.size() * sizeof(double);
+         stencil_of_.size() * sizeof(std::int32_t) + (st_w_.size() + st_cw_.size()) * sizeof(double) +
+         (st_npairs_.size() + st_pairs_.size() + st_centre_.size()) * sizeof(std::int32_t) +
+         st_pair_start_.size() * sizeof(std::int64_t);
 }
 
 }  // namespace msph

@@ -19,6 +19,7 @@
 // per constraint (c).
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <map>
 #include <vector>
@@ -26,6 +27,15 @@
 #include "kernels.hpp"
 
 namespace msph {
+
+// Index pairs (a, b) of the second-derivative unknowns, in the paper's order (eq. 12).
+inline constexpr std::array<std::array<int, 2>, 6> kPairs3{{{0, 0}, {1, 1}, {2, 2}, {0, 1}, {1, 2}, {0, 2}}};
+inline constexpr std::array<std::array<int, 2>, 3> kPairs2{{{0, 0}, {1, 1}, {0, 1}}};
+inline constexpr std::array<std::array<int, 2>, 1> kPairs1{{{0, 0}}};
+
+inline std::array<int, 2> hess_pair(int dim, int p) {
+  return dim == 3 ? kPairs3[p] : dim == 2 ? kPairs2[p] : kPairs1[p];
+}
 
 enum class Status : std::int8_t {
   Ok = 0,
@@ -62,10 +72,10 @@ class MsphOperator {
   void set_halo(const std::int32_t* ids, std::int64_t m);
   const std::vector<std::uint8_t>& halo() const { return halo_; }
   // Lattice stencils (optional, before build()): on a regular lattice of this spacing most
-  // particles' neighbourhoods are translates of each other. A particle without constraints
-  // whose neighbours all sit at integer lattice offsets gets the weights of its *stencil*: the
-  // Taylor system solved once for the exact offsets (offset * spacing) and the neighbours'
-  // volumes, which identify the stencil. Its stored weights are replaced by the stencil's (they
+  // particles' neighbourhoods are translates of each other. A particle whose neighbours all
+  // sit at integer lattice offsets gets the weights of its *stencil*: the Taylor system solved
+  // once for the exact offsets (offset * spacing), the neighbours' volumes and the particle's
+  // constraint directions (boundary particles), which identify the stencil. Its stored weights are replaced by the stencil's (they
   // differ from its own by round-off only), and apply() reads the stencil's weights -- a few
   // kB that stay in cache -- instead of its row: far less memory traffic. The choice depends
   // only on the particle's own neighbourhood, so it is the same after a local update as after
@@ -107,10 +117,13 @@ class MsphOperator {
   const std::vector<double>& condition() const { return cond_; }
   const std::vector<std::uint8_t>& alive() const { return alive_; }
   std::size_t storage_bytes() const;
+  struct StencilView;  // what the apply kernels read of the stencils
 
  private:
+  StencilView stencil_view() const;
   void assemble(std::int64_t i);
   const std::int32_t* stencils() const { return stencil_of_.empty() ? nullptr : stencil_of_.data(); }
+
   // Weights of a Taylor system: neighbour offsets dx (len x dim), volumes, constraint
   // directions (c rows); writes wrow (len x nstore), cw (dim x nstore), status and cond.
   void solve_weights(std::int64_t len, const double* dx, const double* vols, int c,
@@ -143,7 +156,20 @@ class MsphOperator {
   std::vector<double> st_w_;              // concatenated stencil weights (len x nstore each)
   std::vector<std::int64_t> st_start_;    // start of stencil k in st_w_ (in neighbours)
   std::vector<std::int32_t> st_len_;
+  std::vector<double> st_cw_;  // constraint weights (dim x nstore) per stencil
   std::map<std::vector<std::int64_t>, std::int32_t> st_index_;  // key -> stencil id
+  // Point-symmetric stencils (every offset o has its mirror -o with the same volume; the
+  // interior of a lattice): their weights are made exactly odd (gradient) / even (Hessian)
+  // under o -> -o, w(-o) = -/+ w(o), and apply() sums each mirror pair once:
+  //     w(o) f(x+o) + w(-o) f(x-o) = w(o) [f(x+o) -/+ f(x-o)],
+  // half the multiplications and weight loads of the row.
+  std::vector<std::int32_t> st_npairs_;      // per stencil; -1: not point-symmetric
+  std::vector<std::int64_t> st_pair_start_;  // start of its pairs in st_pairs_
+  std::vector<std::int32_t> st_pairs_;       // (s, mirror of s) row positions, s < mirror
+  std::vector<std::int32_t> st_centre_;      // row position of the zero offset, -1 none
+  // Finds the mirror pairs of a new stencil (offsets packed as in its key), symmetrises its
+  // weights w (len x nstore) and records the pairs; leaves it unpaired if not symmetric.
+  void pair_stencil(const std::vector<std::int64_t>& key, std::int64_t len, int ncon, double* w);
 };
 
 }  // namespace msph

@@ -285,10 +285,11 @@ def test_gradients_of_many_fields_equal_single_gradients_bitwise(dim, m, rng):
 
 @pytest.mark.parametrize("dim", [1, 2, 3])
 def test_lattice_stencils_share_weights_and_change_only_round_off(dim):
-    """With lattice_spacing the unconstrained particles whose neighbourhood sits on the
-    lattice use one stencil per distinct neighbourhood (few: interior + the layers near the
-    faces, whose volumes and supports differ). Against per-particle weights: the same to
-    round-off, quadratics still exact; constrained rows keep their own weights."""
+    """With lattice_spacing every particle whose neighbourhood sits on the lattice -- boundary
+    particles too, their constraint directions part of the key -- uses one stencil per
+    distinct neighbourhood (few: interior + the layers near the faces, whose volumes, supports
+    and constraints differ). Against per-particle weights: the same to round-off (with and
+    without gamma), quadratics still exact."""
     n = {1: 30, 2: 16, 3: 12}[dim]
     b = geometry.box(np.ones(dim), counts=n)
     h = 1.2 * b.spacing[0]
@@ -297,20 +298,58 @@ def test_lattice_stencils_share_weights_and_change_only_round_off(dim):
     st = operators.build(b.points, b.volumes, h, constraints=cons, lattice_spacing=b.spacing)
     assert own.stencil_count == 0 and own.stencil_of.size == 0
     on = st.stencil_of >= 0
-    assert not on[cons.ids].any()
-    interior = np.ones(b.size, bool)
-    interior[cons.ids] = False
-    assert on[interior].all()
-    assert st.stencil_count <= {1: 5, 2: 25, 3: 125}[dim]  # 2 layers per side + interior
+    assert on.all()
+    assert st.stencil_count <= 7**dim  # 3 layers per side (support 2.4 dx) + interior
     f = np.exp(b.points @ np.linspace(0.3, 0.9, dim))
     a, c = own.derivatives(f), st.derivatives(f)
     assert np.abs(a - c).max() <= 1e-10 * np.abs(a).max()
-    np.testing.assert_array_equal(a[~on], c[~on])  # untouched rows: the very same numbers
+    gamma = np.random.default_rng(1).normal(size=(b.size, dim))
+    a, c = own.derivatives(f, gamma), st.derivatives(f, gamma)
+    assert np.abs(a - c).max() <= 1e-10 * np.abs(a).max()
+    np.testing.assert_allclose(st.constraint_weights(), own.constraint_weights(), rtol=0,
+                               atol=1e-10 * np.abs(own.constraint_weights()).max())
     q = (b.points**2).sum(axis=1)
-    np.testing.assert_allclose(st.laplacian(q)[on], 2.0 * dim, rtol=1e-10)  # (no gamma given)
+    inner = np.ones(b.size, bool)
+    inner[cons.ids] = False
+    np.testing.assert_allclose(st.laplacian(q)[inner], 2.0 * dim, rtol=1e-10)  # (no gamma given)
     # the stencil weights are what the row stores: the matrix export agrees with apply
     L = st.laplacian_matrix()
     np.testing.assert_allclose(L @ f, st.laplacian(f), rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("gradient_only", [False, True])
+def test_symmetric_stencils_are_exactly_odd_even_and_summed_in_pairs(gradient_only):
+    """Interior stencils are point-symmetric: their gradient weights are made exactly odd and
+    their Hessian weights exactly even under o -> -o, and apply() sums each mirror pair once.
+    Checked against the stored CSR weights applied as a plain sum (numpy, per row), and the
+    derivatives of a cubic against its exact ones."""
+    b = geometry.box(np.ones(3), counts=10)
+    h = 1.2 * b.spacing[0]
+    op = operators.build(b.points, b.volumes, h, constraints=b.constraints(), lattice_spacing=b.spacing,
+                         gradient_only=gradient_only)
+    indptr, idx, w = op.weights()
+    centre = np.argmin(np.linalg.norm(b.points - 0.5, axis=1))
+    row = slice(indptr[centre], indptr[centre + 1])
+    off = np.rint((b.points[idx[row]] - b.points[centre]) / b.spacing).astype(int)
+    mirror = {tuple(o): k for k, o in enumerate(off)}
+    wr = w[row]
+    d = 3
+    for k, o in enumerate(off):
+        m = mirror[tuple(-o)]
+        np.testing.assert_array_equal(wr[m, :d], -wr[k, :d])  # exactly odd
+        np.testing.assert_array_equal(wr[m, d:], wr[k, d:])   # exactly even
+    f = np.sin(b.points @ [1.1, 0.7, 0.4]) + b.points[:, 0] ** 3
+    D = op.derivatives(f)
+    plain = np.stack([np.add.reduceat(w[:, q] * f[idx], indptr[:-1]) for q in range(w.shape[1])], axis=1)
+    np.testing.assert_allclose(D, plain, rtol=0, atol=1e-12 * np.abs(plain).max())
+    x = b.points
+    g = np.stack([np.cos(x @ [1.1, 0.7, 0.4]) * c for c in (1.1, 0.7, 0.4)], axis=1)
+    g[:, 0] += 3 * x[:, 0] ** 2
+    inner = np.all((x > 3 * b.spacing) & (x < 1 - 3 * b.spacing), axis=1)
+    assert np.abs(D[inner, :d] - g[inner]).max() < 0.05 * np.abs(g).max()  # O(dx^2), dx = 0.1
+    G = op.gradients(np.c_[f, 2 * f])
+    np.testing.assert_allclose(G[0], D[:, :d], rtol=0, atol=1e-12 * np.abs(plain).max())
+    np.testing.assert_allclose(G[1], 2 * D[:, :d], rtol=0, atol=1e-12 * np.abs(plain).max())
 
 
 def test_lattice_stencils_after_removal_equal_a_full_rebuild():

@@ -181,11 +181,14 @@ class Operator:
         """(m, N, d) gradients of the m columns of F (N, m), m <= 8, without constraints: one
         pass over the neighbour lists for all of them; each equals ``gradient(F[:, c])``
         bit for bit."""
+        return self.gradient_rows(F).transpose(1, 0, 2)
+
+    def gradient_rows(self, F) -> np.ndarray:
+        """The same gradients laid out per particle: (N, m, d), C order."""
         F = np.ascontiguousarray(F, dtype=np.float64)
         if F.ndim != 2 or F.shape[0] != self.size or not 1 <= F.shape[1] <= 8:
             raise ValueError(f"F: expected shape ({self.size}, m) with 1 <= m <= 8, got {F.shape}")
-        m = F.shape[1]
-        return self._core.apply_gradients(F).reshape(self.size, m, self.dim).transpose(1, 0, 2)
+        return self._core.apply_gradients(F).reshape(self.size, F.shape[1], self.dim)
 
     @property
     def stencil_count(self) -> int:

@@ -287,22 +287,18 @@ class Simulation:
         fronts = fronts[self._cons_pos[fronts] >= 0]
         D0_fronts = D[fronts].copy()
         if ids.size:
-            gamma = self.boundary.solve_gamma(D, self.CW, K, q_net, ids)
-            D[ids] += np.einsum("mk,mkq->mq", gamma, self.CW[ids])
+            self.boundary.collocate(D, self.CW, K, q_net, ids)  # D[ids] += gamma . CW
         t0 = tick("boundary collocation", t0)
-        grad, hess = D[:, :d], D[:, d:]
-        # the gradients of k (1 or 3 principal values) and of h_g in one pass
-        nk = 1 if m.isotropic else 3
-        G = self.grad_op.gradients(np.column_stack([kp[:, :nk], h_g]))
-        if m.isotropic:
-            div_K = G[0]
-        else:
-            div_K = energy.divergence_of_K(m.rotation, G[:3], self.axes)
+        # the gradients of the conductivities' basis fields and of h_g in one pass
+        Fk, Ck = m.k_gradient_basis(kp, rho)
+        nk = Fk.shape[1]
+        G = self.grad_op.gradient_rows(np.column_stack([Fk, h_g]))  # (N, nk+1, d)
+        div_K = energy.divergence_of_K(m.rotation, Ck, G, self.axes)
         t0 = tick("conduction operator", t0)
-        cond = energy.conduction(K, grad, hess, div_K)
+        cond = energy.conduction(K, D, div_K)
         q = cond.copy()
         if m.reactions:
-            dhg_dz = G[nk][:, -1]
+            dhg_dz = G[:, nk, -1]
             q += energy.decomposition(h_g, m.hbar(T, h_g), rho_dot)
             q += energy.transpiration(mdot, dhg_dz)
         if q_vol is not None:
@@ -324,7 +320,7 @@ class Simulation:
             active = np.arange(d)[None, :] < self.boundary.counts[f][:, None]
             gamma_free = np.where(active, np.einsum("mka,ma->mk", n, gfree), 0.0)
             Df = D0_fronts + np.einsum("mk,mkq->mq", gamma_free, self.CW[f])
-            cond_free = energy.conduction(K[f], Df[:, :d], Df[:, d:], div_K[f])
+            cond_free = energy.conduction(K[f], Df, div_K[f])
             Kg = np.einsum("mab,mb->ma", K[f], gfree)
             conducted = np.einsum("mka,ma->mk", n, Kg)  # (K grad T).n per slot
             net = np.where(active, (q_net[pz] - conducted) * self.boundary.area[f], 0.0).sum(axis=1)

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import _core
+
 from ..case import FaceBC
 from ..operators import Constraints
 from .material import SIGMA_SB
@@ -157,27 +159,20 @@ class Boundary:
         loss = np.where(active, loss, 0.0)
         return qin - loss, qin, loss
 
-    def solve_gamma(self, D0: np.ndarray, CW: np.ndarray, K: np.ndarray, q: np.ndarray,
-                    ids: np.ndarray) -> np.ndarray:
-        """Prescribed normal derivatives gamma (m, d) of the particles ``ids`` from
-        (K grad T).n_k = q_k. D0 (N, ncomp): derivatives with gamma = 0; CW (N, d, ncomp):
-        constraint weights; K (N, d, d); q (m, d) per slot."""
-        d = self.dim
-        counts = self.counts[ids]
-        gamma = np.zeros((ids.size, d))
-        for c in range(1, d + 1):
-            sel = np.flatnonzero(counts == c)
-            if sel.size == 0:
-                continue
-            i = ids[sel]
-            nK = np.einsum("mka,mab->mkb", self.dirs[i, :c], K[i])  # n_k . K
-            M = np.einsum("mkb,mlb->mkl", nK, CW[i, :c, :d])
-            rhs = q[sel, :c] - np.einsum("mkb,mb->mk", nK, D0[i, :d])
-            if c == 1:  # a face: one equation (what LAPACK's 1 x 1 solve computes)
-                gamma[sel, 0] = rhs[:, 0] / M[:, 0, 0]
-            else:
-                gamma[sel, :c] = np.linalg.solve(M, rhs[..., None])[..., 0]
-        return gamma
+    def collocate(self, D: np.ndarray, CW: np.ndarray, K: np.ndarray, q: np.ndarray,
+                  ids: np.ndarray) -> np.ndarray:
+        """Prescribed normal derivatives gamma (m, d) of the particles ``ids`` from the flux
+        conditions (K grad T).n_k = q_k, a c x c system per particle (C++ core,
+        ``_core.collocate``), and D's rows completed in place: D += sum_l gamma_l CW_l.
+        D (N, ncomp): derivatives computed with gamma = 0; CW (N, d, ncomp): constraint
+        weights; K (N, d, d); q (m, d) per slot."""
+        n, d = D.shape[0], self.dim
+        if not (D.flags.c_contiguous and D.dtype == np.float64):
+            raise ValueError("collocate: D must be a C-contiguous float64 array (updated in place)")
+        return _core.collocate(np.ascontiguousarray(ids, dtype=np.int64), self.counts,
+                               self.dirs.reshape(n, d * d), np.ascontiguousarray(K).reshape(n, d * d),
+                               np.ascontiguousarray(CW).reshape(n, -1),
+                               np.ascontiguousarray(q, dtype=np.float64), D, d)
 
     def energy_terms(self, q_in: np.ndarray, q_loss: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Heat entering and lost through the flux surfaces per particle ``ids``, W (per m or

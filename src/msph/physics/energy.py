@@ -7,26 +7,32 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..operators import hessian_pairs
+from .. import _core
 
 
-def conduction(K: np.ndarray, grad: np.ndarray, hess: np.ndarray, div_K: np.ndarray) -> np.ndarray:
-    """div(K grad T) = K : Hess T + (div K) . grad T   (§3.4).
-
-    K (N, d, d); grad (N, d); hess (N, d(d+1)/2) in the order of eq. (12); div_K (N, d)."""
-    d = grad.shape[1]
-    out = np.einsum("na,na->n", div_K, grad)
-    for p, (a, b) in enumerate(hessian_pairs(d)):
-        out += (1.0 if a == b else 2.0) * K[:, a, b] * hess[:, p]
-    return out
+def _rows(a: np.ndarray, n: int) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64).reshape(n, -1)
 
 
-def divergence_of_K(R: np.ndarray, grad_k: np.ndarray, axes: list[int]) -> np.ndarray:
+def conduction(K: np.ndarray, D: np.ndarray, div_K: np.ndarray) -> np.ndarray:
+    """div(K grad T) = K : Hess T + (div K) . grad T   (§3.4), per particle (C++ core).
+
+    K (N, d, d); D (N, d + d(d+1)/2): the gradient then the Hessian in the order of eq. (12);
+    div_K (N, d), or (N, m*d) whose first d columns are div K."""
+    n, d = K.shape[0], K.shape[1]
+    return _core.conduction(_rows(K, n), _rows(D, n), _rows(div_K, n), d)
+
+
+def divergence_of_K(R: np.ndarray, C: np.ndarray, grad_rows: np.ndarray, axes: list[int]) -> np.ndarray:
     """(div K)_a = sum_b dK_ab/dx_b with K = R diag(k_i) R^T, R constant:
-    (div K)_a = sum_i R_ai (R_{:,i} . grad k_i). grad_k (3, N, d): gradients of k_1..k_3."""
-    Rd = R[axes]  # rows of the body's axes
-    proj = np.einsum("bi,inb->in", Rd, grad_k)  # R_{:,i} . grad k_i
-    return np.einsum("ai,in->na", Rd, proj)
+    (div K)_a = sum_i R_ai (R_{:,i} . grad k_i)   (C++ core).
+
+    The gradients of k_1..k_3 are combinations of basis fields, grad k_i = sum_b C_ib grad F_b
+    (:meth:`Material.k_gradient_basis`); grad_rows (N, m, d): per particle the gradients of m
+    fields, the first C.shape[1] the basis."""
+    n, m, d = grad_rows.shape
+    Rd = np.ascontiguousarray(R[axes], dtype=np.float64)  # rows of the body's axes
+    return _core.divergence_of_K(Rd, np.ascontiguousarray(C, dtype=np.float64), _rows(grad_rows, n), d)
 
 
 def decomposition(h_g: np.ndarray, hbar: np.ndarray, rho_dot: np.ndarray) -> np.ndarray:

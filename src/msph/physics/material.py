@@ -145,6 +145,21 @@ class Material:
         return np.stack([self.mix(kv(T), kc(T), xv) for kv, kc in zip(self.virgin.k, self.char.k)],
                         axis=1)
 
+    def k_gradient_basis(self, kp: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fields F (N, nb) and coefficients C (3, nb) with grad k_i = sum_b C_ib grad F_b, for
+        div K (§3.4) with as few gradients as the material allows. Constant principal
+        conductivities in each phase: k_i = k_ci + (k_vi - k_ci) x_v, so one field, the virgin
+        fraction x_v (exact: the MSPH gradient is linear and zero on constants, to round-off).
+        Otherwise the conductivities themselves (one if isotropic). kp: (N, 3) from
+        :meth:`k_principal`."""
+        ks = [*self.virgin.k, *self.char.k]
+        if all(k.is_constant for k in ks):
+            dk = np.array([kv.v - kc.v for kv, kc in zip(self.virgin.k, self.char.k)])
+            return self.virgin_fraction(rho)[:, None], dk[:, None]
+        if self.isotropic:
+            return kp[:, :1], np.ones((3, 1))
+        return kp, np.eye(3)
+
     def emissivity(self, T, rho):
         return self.mix(self.virgin.emissivity(T), self.char.emissivity(T), self.virgin_fraction(rho))
 

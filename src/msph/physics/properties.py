@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import _core
+
 
 class Property:
     """P(T): a constant or a piecewise-linear table."""
@@ -41,22 +43,17 @@ class Property:
     def __call__(self, T):
         if self.T is None:
             return np.full(np.shape(T), self.v)
-        return np.interp(T, self.T, self.v)
+        x = np.asarray(T, dtype=np.float64)
+        return _core.table_values(self.T, self.v, np.ascontiguousarray(x.ravel())).reshape(x.shape)
 
     def _primitive(self, T):
-        T = np.asarray(T, dtype=np.float64)
+        """∫_{T_0}^{T} P, T_0 the first node (the C++ core's table_primitive: cum_k + v_k dt
+        + s_k dt^2/2 inside, linear beyond the ends)."""
+        x = np.asarray(T, dtype=np.float64)
         if self.T is None:
-            return self.v * T
-        Tc = np.clip(T, self.T[0], self.T[-1])
-        k = np.clip(np.searchsorted(self.T, Tc, side="right") - 1, 0, len(self.T) - 2)
-        t0 = self.T[k]
-        v0 = self.v[k]
-        s = (self.v[k + 1] - v0) / (self.T[k + 1] - t0)
-        dt = Tc - t0
-        inside = self._cum[k] + v0 * dt + 0.5 * s * dt * dt
-        below = np.minimum(T - self.T[0], 0.0) * self.v[0]
-        above = np.maximum(T - self.T[-1], 0.0) * self.v[-1]
-        return inside + below + above
+            return self.v * x
+        flat = np.ascontiguousarray(x.ravel())
+        return _core.table_primitive(self.T, self.v, self._cum, flat).reshape(x.shape)
 
     def integral(self, T, T_ref: float):
         """∫_{T_ref}^{T} P(T') dT' (with the constant extension beyond the table)."""

@@ -1,0 +1,145 @@
+#include "physics_terms.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <utility>
+
+#include "msph_operator.hpp"
+
+namespace msph {
+
+namespace {
+// The segment k (0 .. m-2) holding x: T_k <= x < T_{k+1}, clamped to the first/last one.
+inline int segment(const double* Tn, int m, double x) {
+  int k = static_cast<int>(std::upper_bound(Tn, Tn + m, x) - Tn) - 1;
+  return std::clamp(k, 0, m - 2);
+}
+}  // namespace
+
+void table_values(const double* Tn, const double* v, int m, const double* x, std::int64_t n, double* out) {
+#pragma omp parallel for schedule(static)
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double xi = x[i];
+    if (!(xi > Tn[0])) {  // at or below the table (NaN passes through below)
+      out[i] = xi == xi ? v[0] : xi;
+      continue;
+    }
+    if (xi >= Tn[m - 1]) {
+      out[i] = v[m - 1];
+      continue;
+    }
+    const int k = segment(Tn, m, xi);
+    const double s = (v[k + 1] - v[k]) / (Tn[k + 1] - Tn[k]);
+    out[i] = v[k] + s * (xi - Tn[k]);
+  }
+}
+
+void table_primitive(const double* Tn, const double* v, const double* cum, int m, const double* x,
+                     std::int64_t n, double* out) {
+#pragma omp parallel for schedule(static)
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double xi = x[i];
+    const double xc = std::clamp(xi, Tn[0], Tn[m - 1]);
+    const int k = segment(Tn, m, xc);
+    const double s = (v[k + 1] - v[k]) / (Tn[k + 1] - Tn[k]);
+    const double dt = xc - Tn[k];
+    const double inside = cum[k] + v[k] * dt + 0.5 * s * dt * dt;
+    const double below = std::min(xi - Tn[0], 0.0) * v[0];
+    const double above = std::max(xi - Tn[m - 1], 0.0) * v[m - 1];
+    out[i] = xi == xi ? inside + below + above : xi;
+  }
+}
+
+void divergence_of_K(std::int64_t n, int d, const double* Rd, const double* C, int nb, const double* G,
+                     int m, double* out) {
+#pragma omp parallel for schedule(static)
+  for (std::int64_t p = 0; p < n; ++p) {
+    const double* g = G + p * m * d;  // g[b * d + c] = d F_b / d x_c
+    double proj[3];
+    for (int i = 0; i < 3; ++i) {
+      double s = 0.0;
+      for (int c = 0; c < d; ++c) {
+        double gk = 0.0;  // d k_i / d x_c
+        for (int b = 0; b < nb; ++b) gk += C[i * nb + b] * g[b * d + c];
+        s += Rd[c * 3 + i] * gk;
+      }
+      proj[i] = s;
+    }
+    for (int a = 0; a < d; ++a) {
+      double s = 0.0;
+      for (int i = 0; i < 3; ++i) s += Rd[a * 3 + i] * proj[i];
+      out[p * d + a] = s;
+    }
+  }
+}
+
+void conduction(std::int64_t n, int d, const double* K, const double* D, const double* divK,
+                std::int64_t divK_stride, double* out) {
+  const int nh = d * (d + 1) / 2, nd = d + nh;
+#pragma omp parallel for schedule(static)
+  for (std::int64_t p = 0; p < n; ++p) {
+    const double* Dp = D + p * nd;
+    const double* Kp = K + p * d * d;
+    const double* dK = divK + p * divK_stride;
+    double s = 0.0;
+    for (int a = 0; a < d; ++a) s += dK[a] * Dp[a];
+    for (int q = 0; q < nh; ++q) {
+      const auto [a, b] = hess_pair(d, q);
+      s += (a == b ? 1.0 : 2.0) * Kp[a * d + b] * Dp[d + q];
+    }
+    out[p] = s;
+  }
+}
+
+void collocate(std::int64_t m, int d, int nc, const std::int64_t* ids, const std::int8_t* counts,
+               const double* dirs, const double* K, const double* CW, const double* q, double* D,
+               double* gamma) {
+#pragma omp parallel for schedule(static)
+  for (std::int64_t r = 0; r < m; ++r) {
+    const std::int64_t p = ids[r];
+    const int c = counts[p];
+    const double* Kp = K + p * d * d;
+    const double* cw = CW + p * d * nc;
+    double* Dp = D + p * nc;
+    double A[3][4];  // [M | rhs]
+    for (int k = 0; k < c; ++k) {
+      const double* n = dirs + (p * d + k) * d;
+      double nK[3];
+      for (int b = 0; b < d; ++b) {
+        double s = 0.0;
+        for (int a = 0; a < d; ++a) s += n[a] * Kp[a * d + b];
+        nK[b] = s;
+      }
+      double rhs = q[r * d + k];
+      for (int b = 0; b < d; ++b) rhs -= nK[b] * Dp[b];
+      for (int l = 0; l < c; ++l) {
+        double s = 0.0;
+        for (int b = 0; b < d; ++b) s += nK[b] * cw[l * nc + b];
+        A[k][l] = s;
+      }
+      A[k][c] = rhs;
+    }
+    for (int col = 0; col < c; ++col) {  // forward elimination, partial pivoting
+      int piv = col;
+      for (int k = col + 1; k < c; ++k)
+        if (std::abs(A[k][col]) > std::abs(A[piv][col])) piv = k;
+      if (piv != col)
+        for (int l = 0; l <= c; ++l) std::swap(A[col][l], A[piv][l]);
+      for (int k = col + 1; k < c; ++k) {
+        const double f = A[k][col] / A[col][col];
+        for (int l = col; l <= c; ++l) A[k][l] -= f * A[col][l];
+      }
+    }
+    double g[3] = {0.0, 0.0, 0.0};
+    for (int k = c - 1; k >= 0; --k) {  // back substitution
+      double s = A[k][c];
+      for (int l = k + 1; l < c; ++l) s -= A[k][l] * g[l];
+      g[k] = s / A[k][k];
+    }
+    for (int k = 0; k < d; ++k) gamma[r * d + k] = g[k];
+    for (int l = 0; l < c; ++l)
+      for (int qq = 0; qq < nc; ++qq) Dp[qq] += g[l] * cw[l * nc + qq];
+  }
+}
+
+}  // namespace msph

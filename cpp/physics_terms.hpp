@@ -1,0 +1,48 @@
+// Per-particle terms of the energy equation (PHYSICS.md eq. 1, §3.4) and the property tables
+// they read: plain loops over particles, one pass each, no allocation. The Python layer
+// (msph.physics.properties, msph.physics.energy) owns the meaning and the checks; these are
+// the numerics it calls.
+#pragma once
+
+#include <cstdint>
+
+namespace msph {
+
+// Piecewise-linear table (nodes Tn[0..m-1] strictly increasing, values v), held constant
+// beyond its ends:  P(x) = v_k + s_k (x - T_k),  s_k = (v_{k+1} - v_k)/(T_{k+1} - T_k).
+void table_values(const double* Tn, const double* v, int m, const double* x, std::int64_t n, double* out);
+
+// Its primitive  Prim(x) = ∫_{T_0}^{x} P  (exact: the integral of a linear segment is a
+// quadratic), cum_k = Prim(T_k), with the constant extension beyond both ends:
+//     Prim(x) = cum_k + v_k dt + s_k dt^2 / 2,  dt = clamp(x) - T_k,
+//               + min(x - T_0, 0) v_0 + max(x - T_{m-1}, 0) v_{m-1}.
+void table_primitive(const double* Tn, const double* v, const double* cum, int m, const double* x,
+                     std::int64_t n, double* out);
+
+// Divergence of K = R diag(k_1, k_2, k_3) R^T with R constant (§3.4):
+//     (div K)_a = sum_i Rd_ai (sum_c Rd_ci  d k_i / d x_c),
+// Rd (d x 3): the rows of R of the body's axes. The gradients of the k_i come as combinations
+// of nb basis fields, grad k_i = sum_b C_ib grad F_b (C: 3 x nb; the k_i themselves with C = I,
+// or e.g. the virgin fraction when the k_i are constant in each phase); G (n, m, d): gradients
+// of m >= nb fields, the first nb the basis. out (n, d).
+void divergence_of_K(std::int64_t n, int d, const double* Rd, const double* C, int nb, const double* G,
+                     int m, double* out);
+
+// Conduction  div(K grad T) = K : Hess T + (div K) . grad T   (§3.4)
+// K (n, d, d); D (n, d + d(d+1)/2): the gradient then the Hessian in the order of eq. (12)
+// (off-diagonal terms count twice); divK (n, d), row stride divK_stride (>= d).
+void conduction(std::int64_t n, int d, const double* K, const double* D, const double* divK,
+                std::int64_t divK_stride, double* out);
+
+// Boundary collocation (PHYSICS.md §5): particle p = ids[r] carries c = counts[p] <= d flux
+// slots with outward normals n_k (dirs (N, d, d), row k). Its derivatives are
+//     D = D0 + sum_l gamma_l CW_l        (D0: with gamma = 0; CW (N, d, nc): constraint weights)
+// and the flux conditions (K grad T) . n_k = q_k, k < c, give the c x c system
+//     sum_l [n_k . K CW_l(grad)] gamma_l = q_k - n_k . K D0(grad)
+// solved by Gaussian elimination with partial pivoting. Writes gamma (m, d; zero beyond c) and
+// adds the constraint terms to D's rows in place.
+void collocate(std::int64_t m, int d, int nc, const std::int64_t* ids, const std::int8_t* counts,
+               const double* dirs, const double* K, const double* CW, const double* q, double* D,
+               double* gamma);
+
+}  // namespace msph

@@ -1,0 +1,104 @@
+"""The per-particle terms of the energy equation computed by the C++ core (cpp/physics_terms.cpp)
+against independent numpy formulations of the same equations (PHYSICS.md eq. 1, §3.4, §5)."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from msph import geometry, load_case, operators
+from msph.physics import energy, material
+from msph.physics.boundary import Boundary
+
+RNG = np.random.default_rng(11)
+
+
+def _spd(n, d):
+    A = RNG.normal(size=(n, d, d))
+    return np.einsum("nab,ncb->nac", A, A) + d * np.eye(d)
+
+
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_conduction_is_K_double_dot_hessian_plus_divK_dot_grad(d):
+    n = 200
+    K = _spd(n, d)
+    D = RNG.normal(size=(n, d + d * (d + 1) // 2))
+    divK = RNG.normal(size=(n, d))
+    H = np.zeros((n, d, d))  # the full Hessian from eq. (12)'s order
+    for p, (a, b) in enumerate(operators.hessian_pairs(d)):
+        H[:, a, b] = H[:, b, a] = D[:, d + p]
+    ref = np.einsum("nab,nab->n", K, H) + np.einsum("na,na->n", divK, D[:, :d])
+    np.testing.assert_allclose(energy.conduction(K, D, divK), ref, rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("axes", [[0, 1, 2], [0, 2], [2]])
+def test_divergence_of_K_from_basis_gradients(axes):
+    """div K for K = R diag(k) R^T with grad k_i = C grad F: against the divergence of the
+    assembled tensor field, sum_b d K_ab / d x_b = sum_i R_ai R_bi d k_i / d x_b."""
+    n, d = 100, len(axes)
+    R = Rotation.from_euler("xyz", [0.3, -0.7, 1.1]).as_matrix()
+    for nb in (1, 2, 3):
+        C = RNG.normal(size=(3, nb))
+        G = RNG.normal(size=(n, nb + 1, d))  # basis gradients, then an unrelated field
+        gk = np.einsum("ib,nbc->nic", C, G[:, :nb])  # (n, 3, d) gradients of k_i
+        Rd = R[axes]
+        ref = np.einsum("ai,bi,nib->na", Rd, Rd, gk)
+        np.testing.assert_allclose(energy.divergence_of_K(R, C, G, axes), ref, rtol=1e-12, atol=1e-12)
+
+
+def test_k_gradient_basis_reproduces_the_gradients_of_the_conductivities():
+    """Constant phase conductivities (gfrp_epoxy): one basis field, the virgin fraction; the
+    MSPH gradients of k_i equal C grad x_v to round-off (the operator is linear and exact on
+    constants). Tabulated conductivities (TACOT): the k_i themselves, C = I (or one, isotropic)."""
+    b = geometry.box(np.full(3, 0.01), counts=10)
+    op = operators.build(b.points, b.volumes, 1.2 * b.spacing[0], gradient_only=True, lattice_spacing=b.spacing)
+    for name in ("gfrp-laser", "tacot-tc1"):
+        try:
+            m = material.from_spec(load_case(name).material)
+        except Exception as e:  # pragma: no cover - the case list is part of the package
+            raise AssertionError(f"case {name}: {e}")
+        x = b.points
+        T = 400.0 + 8e4 * x[:, 2] + 3e4 * x[:, 0]
+        rho = m.char.density + (m.virgin.density - m.char.density) * (0.5 + 40.0 * x[:, 1])
+        kp = m.k_principal(T, rho)
+        F, C = m.k_gradient_basis(kp, rho)
+        direct = op.gradients(kp)  # (3, N, d)
+        via = np.einsum("ib,bnc->inc", C, op.gradients(F))
+        scale = np.abs(direct).max()
+        assert scale > 0
+        np.testing.assert_allclose(via, direct, rtol=0, atol=1e-11 * scale)
+        if all(k.is_constant for k in (*m.virgin.k, *m.char.k)):
+            assert F.shape[1] == 1
+
+
+@pytest.mark.parametrize("c", [1, 2, 3])
+def test_collocation_solves_the_flux_conditions(c):
+    """gamma from the c x c system, against numpy.linalg.solve, and afterwards the flux
+    conditions hold: (K grad T) . n_k = q_k with grad T from the completed D."""
+    n, d, nc, m = 50, 3, 9, 30
+    bd = Boundary.__new__(Boundary)  # only the slot geometry is needed here
+    bd.dim = d
+    bd.counts = np.zeros(n, dtype=np.int8)
+    bd.dirs = np.zeros((n, d, d))
+    ids = np.sort(RNG.choice(n, m, replace=False)).astype(np.int64)
+    bd.counts[ids] = c
+    for i in ids:
+        Q, _ = np.linalg.qr(RNG.normal(size=(d, d)))
+        bd.dirs[i] = Q.T  # orthonormal outward normals, row k
+    K = _spd(n, d)
+    CW = RNG.normal(size=(n, d, nc))
+    D0 = RNG.normal(size=(n, nc))
+    q = RNG.normal(size=(m, d)) * 1e3
+    D = D0.copy()
+    gamma = bd.collocate(D, CW, K, q, ids)
+    for r, i in enumerate(ids):
+        nK = bd.dirs[i, :c] @ K[i]
+        M = nK @ CW[i, :c, :d].T
+        g = np.linalg.solve(M, q[r, :c] - nK @ D0[i, :d])
+        np.testing.assert_allclose(gamma[r, :c], g, rtol=1e-9, atol=1e-9 * np.abs(g).max())
+        assert (gamma[r, c:] == 0).all()
+        np.testing.assert_allclose(D[i], D0[i] + gamma[r, :c] @ CW[i, :c], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(nK @ D[i, :d], q[r, :c], rtol=1e-9, atol=1e-9 * np.abs(q).max())
+    untouched = np.setdiff1d(np.arange(n), ids)
+    np.testing.assert_array_equal(D[untouched], D0[untouched])
+    with pytest.raises(ValueError, match="constraints"):
+        bd.collocate(D, CW, K, q[:1], np.array([untouched[0]]))
