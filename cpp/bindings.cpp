@@ -131,6 +131,24 @@ NB_MODULE(_core, m) {
       },
       "div(K grad T) = K : Hess T + (div K) . grad T per particle.");
   m.def(
+      "column_integral_to_back",
+      [](In1<std::int64_t> o, In1<std::uint8_t> last, In1<double> z, In1<double> f) {
+        const std::size_t n = f.shape(0), m = o.shape(0);
+        if (last.shape(0) != m || z.shape(0) != n || m > n) throw std::invalid_argument("column_integral_to_back: shapes");
+        for (std::size_t k = 0; k < m; ++k)
+          if (o(k) < 0 || static_cast<std::size_t>(o(k)) >= n) throw std::invalid_argument("column_integral_to_back: ids");
+        if (m && !last(m - 1)) throw std::invalid_argument("column_integral_to_back: the last particle must end a column");
+        double* out;
+        auto res = empty<double>(n, 0, &out);
+        {
+          nb::gil_scoped_release release;
+          column_integral_to_back(static_cast<std::int64_t>(m), o.data(), last.data(), z.data(), f.data(),
+                                  static_cast<std::int64_t>(n), out);
+        }
+        return res;
+      },
+      "Trapezoidal integral of f from each particle to its column's back end.");
+  m.def(
       "collocate",
       [](In1<std::int64_t> ids, In1<std::int8_t> counts, In2<double> dirs, In2<double> K, In2<double> CW,
          In2<double> q, nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu> D, int d) {

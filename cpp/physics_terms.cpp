@@ -50,8 +50,12 @@ void table_primitive(const double* Tn, const double* v, const double* cum, int m
   }
 }
 
-void divergence_of_K(std::int64_t n, int d, const double* Rd, const double* C, int nb, const double* G,
-                     int m, double* out) {
+namespace {
+// DD, NB > 0: compile-time dimension and basis size (unrolled); 0: run-time.
+template <int DD, int NB>
+void divergence_of_K_kernel(std::int64_t n, int d_rt, const double* Rd, const double* C, int nb_rt,
+                            const double* G, int m, double* out) {
+  const int d = DD ? DD : d_rt, nb = NB ? NB : nb_rt;
 #pragma omp parallel for schedule(static)
   for (std::int64_t p = 0; p < n; ++p) {
     const double* g = G + p * m * d;  // g[b * d + c] = d F_b / d x_c
@@ -72,9 +76,20 @@ void divergence_of_K(std::int64_t n, int d, const double* Rd, const double* C, i
     }
   }
 }
+}  // namespace
 
-void conduction(std::int64_t n, int d, const double* K, const double* D, const double* divK,
-                std::int64_t divK_stride, double* out) {
+void divergence_of_K(std::int64_t n, int d, const double* Rd, const double* C, int nb, const double* G,
+                     int m, double* out) {
+  if (d == 3 && nb == 1) divergence_of_K_kernel<3, 1>(n, d, Rd, C, nb, G, m, out);
+  else if (d == 3 && nb == 3) divergence_of_K_kernel<3, 3>(n, d, Rd, C, nb, G, m, out);
+  else divergence_of_K_kernel<0, 0>(n, d, Rd, C, nb, G, m, out);
+}
+
+namespace {
+template <int DD>
+void conduction_kernel(std::int64_t n, int d_rt, const double* K, const double* D, const double* divK,
+                       std::int64_t divK_stride, double* out) {
+  const int d = DD ? DD : d_rt;
   const int nh = d * (d + 1) / 2, nd = d + nh;
 #pragma omp parallel for schedule(static)
   for (std::int64_t p = 0; p < n; ++p) {
@@ -88,6 +103,24 @@ void conduction(std::int64_t n, int d, const double* K, const double* D, const d
       s += (a == b ? 1.0 : 2.0) * Kp[a * d + b] * Dp[d + q];
     }
     out[p] = s;
+  }
+}
+}  // namespace
+
+void conduction(std::int64_t n, int d, const double* K, const double* D, const double* divK,
+                std::int64_t divK_stride, double* out) {
+  if (d == 3) conduction_kernel<3>(n, d, K, D, divK, divK_stride, out);
+  else conduction_kernel<0>(n, d, K, D, divK, divK_stride, out);
+}
+
+void column_integral_to_back(std::int64_t m, const std::int64_t* o, const std::uint8_t* last, const double* z,
+                             const double* f, std::int64_t n, double* out) {
+  std::fill(out, out + n, 0.0);
+  double S = 0.0;
+  for (std::int64_t k = m - 1; k >= 0; --k) {
+    if (last[k]) S = 0.0;
+    else S += 0.5 * (f[o[k + 1]] + f[o[k]]) * (z[o[k + 1]] - z[o[k]]);
+    out[o[k]] = S;
   }
 }
 

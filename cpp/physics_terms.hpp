@@ -34,6 +34,13 @@ void divergence_of_K(std::int64_t n, int d, const double* Rd, const double* C, i
 void conduction(std::int64_t n, int d, const double* K, const double* D, const double* divK,
                 std::int64_t divK_stride, double* out);
 
+// Column integral to the back face (eqs. 2-3 / §4), trapezoidal rule: the live particles in
+// column order o[0..m-1] (by column, z ascending), last[k] != 0 where o[k] ends its column;
+//     F(o[k]) = F(o[k+1]) + (f(o[k]) + f(o[k+1])) (z(o[k+1]) - z(o[k])) / 2,  F(back) = 0,
+// summed from each column's back end. out (n) is zeroed first (removed particles read 0).
+void column_integral_to_back(std::int64_t m, const std::int64_t* o, const std::uint8_t* last, const double* z,
+                             const double* f, std::int64_t n, double* out);
+
 // Boundary collocation (PHYSICS.md §5): particle p = ids[r] carries c = counts[p] <= d flux
 // slots with outward normals n_k (dirs (N, d, d), row k). Its derivatives are
 //     D = D0 + sum_l gamma_l CW_l        (D0: with gamma = 0; CW (N, d, nc): constraint weights)

@@ -310,3 +310,33 @@ def test_columns_on_a_jittered_cloud():
     np.testing.assert_allclose(F, 1.0 - z, atol=1e-12)  # back face at z = 1 stays on its face
     G = cols.integral_from_front(np.ones_like(z))
     np.testing.assert_allclose(G, z, atol=1e-12)
+
+
+def test_column_integral_equals_a_per_column_cumulative_trapezoid_after_removals():
+    """integral_to_back against scipy's cumulative_trapezoid column by column (an independent
+    loop), on a lattice with particles removed from the front of some columns and a whole
+    column gone; removed particles read 0."""
+    from scipy.integrate import cumulative_trapezoid
+
+    from msph.geometry import box
+    from msph.physics.columns import Columns
+
+    b = box([1.0, 1.0, 2.0], counts=(4, 3, 9))
+    cols = Columns(b.points, b.spacing[:-1])
+    rng = np.random.default_rng(5)
+    alive = np.ones(b.size, bool)
+    z = b.points[:, -1]
+    alive[(cols.column_of % 3 == 1) & (z < 0.5)] = False
+    alive[cols.column_of == 5] = False
+    cols.set_alive(alive)
+    f = rng.normal(size=b.size)
+    F = cols.integral_to_back(f)
+    assert (F[~alive] == 0).all()
+    for c in range(cols.count):
+        ids = np.flatnonzero((cols.column_of == c) & alive)
+        if ids.size == 0:
+            continue
+        ids = ids[np.argsort(z[ids])]
+        total = np.trapezoid(f[ids], z[ids])
+        ref = total - cumulative_trapezoid(f[ids], z[ids], initial=0.0)
+        np.testing.assert_allclose(F[ids], ref, rtol=1e-12, atol=1e-12)

@@ -2,12 +2,14 @@
 
 A column is the set of particles with the same lateral lattice position (for a non-lattice
 cloud, the same bin of one spacing in x-y), ordered by z. Integrals along columns are
-vectorised over all columns at once (no loop over columns or particles in Python).
+summed by the C++ core in one pass over all columns (no loop in Python).
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from .. import _core
 
 
 class Columns:
@@ -37,29 +39,14 @@ class Columns:
         self.front = o[first]  # first live particle of each non-empty column
         self.empty_columns = self.count - self.front.size
         self.back = o[last]
-        self._same = ~last[:-1]  # segment k joins o[k], o[k+1] of one column
-        # each live particle's (column, position in it): a padded 2-D layout in which the
-        # sums of one column never mix with another's (the same bits whatever columns a
-        # rank holds)
-        cidx = np.cumsum(first) - 1
-        starts = np.flatnonzero(first)
-        pos = np.arange(o.size) - starts[cidx] if o.size else np.zeros(0, dtype=np.int64)
-        self._cidx, self._pos = cidx, pos
-        self._pad = (int(starts.size), int(pos.max()) + 1 if o.size else 0)
+        self._last = last.astype(np.uint8)  # o[k] ends its column
 
     def integral_to_back(self, f: np.ndarray) -> np.ndarray:
         """F_i = integral of f from z_i to the column's back end (trapezoidal rule), summed
-        from the back end of each column separately."""
-        o = self._o
-        v, z = f[o], self.z[o]
-        same = self._same
-        seg2d = np.zeros(self._pad)
-        seg = 0.5 * (v[1:] + v[:-1]) * (z[1:] - z[:-1])
-        seg2d[self._cidx[:-1][same], self._pos[:-1][same]] = seg[same]  # segment k: o[k] to o[k+1]
-        S = np.cumsum(seg2d[:, ::-1], axis=1)[:, ::-1]  # S[c, p] = sum of segments q >= p
-        out = np.zeros_like(f)
-        out[o] = S[self._cidx, self._pos]
-        return out
+        from the back end of each column separately (C++ ``column_integral_to_back``: the same
+        bits whatever columns a rank holds)."""
+        return _core.column_integral_to_back(self._o, self._last, self.z,
+                                             np.ascontiguousarray(f, dtype=np.float64))
 
     def integral_from_front(self, f: np.ndarray) -> np.ndarray:
         """F_i = integral of f from the column's front (its first live particle) to z_i."""
