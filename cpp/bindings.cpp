@@ -97,6 +97,36 @@ NB_MODULE(_core, m) {
       },
       "Exact integral from the first node to x of the table (constant beyond its ends).");
   m.def(
+      "advance_reaction",
+      [](In1<double> chi, In1<double> T, double dt, double A, double E, double m, double nexp, double T_onset,
+         double R_gas) {
+        const std::size_t n = T.shape(0);
+        if (chi.shape(0) != n) throw std::invalid_argument("advance_reaction: chi and T differ in length");
+        double* out;
+        auto res = empty<double>(n, 0, &out);
+        {
+          nb::gil_scoped_release release;
+          advance_reaction(static_cast<std::int64_t>(n), chi.data(), T.data(), dt, A, E, m, nexp, T_onset, R_gas, out);
+        }
+        return res;
+      },
+      "Exact update of one Arrhenius reaction's advancement over dt at constant T.");
+  m.def(
+      "conductivity_tensor",
+      [](In2<double> Rd, In2<double> kp) {
+        const std::size_t n = kp.shape(0), d = Rd.shape(0);
+        if (d < 1 || d > 3 || Rd.shape(1) != 3 || kp.shape(1) != 3)
+          throw std::invalid_argument("conductivity_tensor: Rd (d, 3), kp (n, 3)");
+        double* out;
+        auto res = empty<double>(n, d * d, &out);
+        {
+          nb::gil_scoped_release release;
+          conductivity_tensor(static_cast<std::int64_t>(n), static_cast<int>(d), Rd.data(), kp.data(), out);
+        }
+        return res;
+      },
+      "K_ab = sum_i Rd_ai Rd_bi k_i per particle, (n, d*d).");
+  m.def(
       "divergence_of_K",
       [](In2<double> Rd, In2<double> C, In2<double> G, int d) {
         const std::size_t n = G.shape(0), nb = C.shape(1);
@@ -271,18 +301,22 @@ NB_MODULE(_core, m) {
           nb::arg("f"), nb::arg("gamma").none())
       .def(
           "apply_gradients",
-          [](const MsphOperator& op, In2<double> F) {
+          [](const MsphOperator& op, In2<double> F, std::optional<In1<std::int64_t>> rows) {
             if (F.shape(0) != static_cast<std::size_t>(op.size())) throw std::invalid_argument("F: one row per particle");
             const int m = static_cast<int>(F.shape(1));
+            const std::int64_t nr = rows ? static_cast<std::int64_t>(rows->shape(0)) : op.size();
+            if (rows)
+              for (std::int64_t r = 0; r < nr; ++r)
+                if ((*rows)(r) < 0 || (*rows)(r) >= op.size()) throw std::invalid_argument("rows: particle ids");
             double* out;
-            auto res = empty<double>(op.size(), static_cast<std::int64_t>(m) * op.dim(), &out);
+            auto res = empty<double>(nr, static_cast<std::int64_t>(m) * op.dim(), &out);
             {
               nb::gil_scoped_release release;
-              op.apply_gradients(F.data(), m, out);
+              op.apply_gradients(F.data(), m, out, rows ? rows->data() : nullptr, nr);
             }
             return res;
           },
-          nb::arg("F"))
+          nb::arg("F"), nb::arg("rows").none() = nb::none())
       .def(
           "apply_laplacian",
           [](const MsphOperator& op, In1<double> f, std::optional<In2<double>> gamma) {

@@ -613,18 +613,20 @@ void MsphOperator::apply(const double* f, const double* gamma, double* out) cons
 namespace {
 // grad f_c(x_i) = sum_j w_ij f_c(x_j) for c < m, a = 0..d-1 (the gradient rows of the weights);
 // on a point-symmetric stencil  sum over mirror pairs of w(o) [f_c(x+o) - f_c(x-o)].
-// M, D > 0: compile-time sizes (unrolled inner loops); 0: run-time m, d.
+// M, D > 0: compile-time sizes (unrolled inner loops); 0: run-time m, d. rows: the particles
+// to compute (output row r for particle rows[r]), null for all n.
 template <int M, int D>
 void gradients_kernel(std::int64_t n, int m_rt, int d_rt, int nc, const std::uint8_t* alive,
                       const std::uint8_t* halo,
                       const std::int64_t* row_start, const std::int32_t* row_len,
                       const std::int32_t* nbr, const double* w_all, const StencilView sv,
-                      const double* F, double* out) {
+                      const double* F, const std::int64_t* rows, double* out) {
   const int m = M ? M : m_rt, d = D ? D : d_rt;
   const double nan = std::numeric_limits<double>::quiet_NaN();
 #pragma omp parallel for schedule(static)
-  for (std::int64_t i = 0; i < n; ++i) {
-    double* o = out + i * m * d;
+  for (std::int64_t r = 0; r < n; ++r) {
+    const std::int64_t i = rows ? rows[r] : r;
+    double* o = out + r * m * d;
     if (!alive[i] || halo[i]) {
       for (int q = 0; q < m * d; ++q) o[q] = alive[i] ? 0.0 : nan;
       continue;
@@ -658,13 +660,14 @@ void gradients_kernel(std::int64_t n, int m_rt, int d_rt, int nc, const std::uin
 }
 }  // namespace
 
-void MsphOperator::apply_gradients(const double* F, int m, double* out) const {
+void MsphOperator::apply_gradients(const double* F, int m, double* out, const std::int64_t* rows,
+                                   std::int64_t nrows) const {
   if (m < 1 || m > 8) throw std::invalid_argument("apply_gradients: 1 to 8 fields");
   const std::uint8_t* al = alive_.data();
   const StencilView sv = stencil_view();
   auto run = [&](auto kernel) {
-    kernel(n_, m, dim_, nstore_, al, halo_.data(), row_start_.data(), row_len_.data(), nbr_.data(), w_.data(),
-           sv, F, out);
+    kernel(rows ? nrows : n_, m, dim_, nstore_, al, halo_.data(), row_start_.data(), row_len_.data(), nbr_.data(),
+           w_.data(), sv, F, rows, out);
   };
   if (dim_ == 3 && m == 2) run(gradients_kernel<2, 3>);
   else if (dim_ == 3 && m == 4) run(gradients_kernel<4, 3>);

@@ -101,7 +101,9 @@ class MsphOperator {
   // The gradients of m fields at once (no constraints): F (n x m, row-major), out (n x m x dim).
   // One pass over the neighbour lists reads each weight once for all m fields; per field the
   // sums are those of apply() in the same order, so the results are bitwise identical.
-  void apply_gradients(const double* F, int m, double* out) const;
+  // rows (optional): only these particles, out (nrows x m x dim).
+  void apply_gradients(const double* F, int m, double* out, const std::int64_t* rows = nullptr,
+                       std::int64_t nrows = 0) const;
   // out (n) = trace of the Hessian (the Laplacian).
   void apply_laplacian(const double* f, const double* gamma, double* out) const;
 

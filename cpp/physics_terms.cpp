@@ -50,6 +50,54 @@ void table_primitive(const double* Tn, const double* v, const double* cum, int m
   }
 }
 
+void advance_reaction(std::int64_t n, const double* chi, const double* T, double dt, double A, double E,
+                      double m, double nexp, double T_onset, double R_gas, double* out) {
+#pragma omp parallel for schedule(static)
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double Ti = T[i];
+    double K = 0.0;
+    if (Ti >= T_onset) {
+      K = A * std::exp(-E / (R_gas * Ti));
+      if (nexp != 0.0) K *= std::pow(Ti, nexp);
+      K *= dt;
+    }
+    const double W = 1.0 - chi[i];
+    double Wn;
+    if (m == 1.0) {
+      Wn = W * std::exp(-K);
+    } else if (m > 1.0) {  // W^(1-m) grows without bound as W -> 0: work with W^(m-1)
+      const double Wm1 = std::pow(W, m - 1.0);
+      Wn = std::pow(Wm1 / (1.0 + (m - 1.0) * K * Wm1), 1.0 / (m - 1.0));
+    } else {
+      Wn = std::pow(std::max(std::pow(W, 1.0 - m) - (1.0 - m) * K, 0.0), 1.0 / (1.0 - m));
+    }
+    // clamp(1 - Wn, chi, 1), NaN (a NaN temperature) passed through as numpy.clip does
+    const double c = 1.0 - Wn;
+    out[i] = c != c ? c : std::min(std::max(c, chi[i]), 1.0);
+  }
+}
+
+namespace {
+template <int DD>
+void conductivity_tensor_kernel(std::int64_t n, int d_rt, const double* Rd, const double* kp, double* out) {
+  const int d = DD ? DD : d_rt;
+  double M[9][3];  // M[a * d + b][i] = Rd_ai Rd_bi
+  for (int a = 0; a < d; ++a)
+    for (int b = 0; b < d; ++b)
+      for (int i = 0; i < 3; ++i) M[a * d + b][i] = Rd[a * 3 + i] * Rd[b * 3 + i];
+#pragma omp parallel for schedule(static)
+  for (std::int64_t p = 0; p < n; ++p) {
+    const double k0 = kp[p * 3], k1 = kp[p * 3 + 1], k2 = kp[p * 3 + 2];
+    for (int q = 0; q < d * d; ++q) out[p * d * d + q] = M[q][0] * k0 + M[q][1] * k1 + M[q][2] * k2;
+  }
+}
+}  // namespace
+
+void conductivity_tensor(std::int64_t n, int d, const double* Rd, const double* kp, double* out) {
+  if (d == 3) conductivity_tensor_kernel<3>(n, d, Rd, kp, out);
+  else conductivity_tensor_kernel<0>(n, d, Rd, kp, out);
+}
+
 namespace {
 // DD, NB > 0: compile-time dimension and basis size (unrolled); 0: run-time.
 template <int DD, int NB>

@@ -19,6 +19,18 @@ void table_values(const double* Tn, const double* v, int m, const double* x, std
 void table_primitive(const double* Tn, const double* v, const double* cum, int m, const double* x,
                      std::int64_t n, double* out);
 
+// Pyrolysis kinetics (§3.1), one Arrhenius reaction advanced exactly over dt at constant T:
+//     d chi/dt = A T^n (1 - chi)^m exp(-E/(R T))  for T >= T_onset (else 0),   K = k(T) dt,
+//     W = 1 - chi:  m = 1: W' = W e^{-K};  m > 1: W'^{m-1} = W^{m-1} / (1 + (m-1) K W^{m-1});
+//                   m < 1: W'^{1-m} = max(W^{1-m} - (1-m) K, 0);   chi' = clamp(1 - W', chi, 1).
+void advance_reaction(std::int64_t n, const double* chi, const double* T, double dt, double A, double E,
+                      double m, double nexp, double T_onset, double R_gas, double* out);
+
+// Conductivity tensor K = R diag(k_1, k_2, k_3) R^T on the body's axes (§3.4):
+//     K_ab = sum_i Rd_ai Rd_bi k_i,   Rd (d x 3) the rows of R of the body's axes, kp (n, 3).
+// out (n, d, d).
+void conductivity_tensor(std::int64_t n, int d, const double* Rd, const double* kp, double* out);
+
 // Divergence of K = R diag(k_1, k_2, k_3) R^T with R constant (§3.4):
 //     (div K)_a = sum_i Rd_ai (sum_c Rd_ci  d k_i / d x_c),
 // Rd (d x 3): the rows of R of the body's axes. The gradients of the k_i come as combinations

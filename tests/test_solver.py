@@ -98,6 +98,21 @@ def test_kinetics_stay_bounded_with_huge_steps():
         assert np.all((out >= chi) & (out <= 1.0))
 
 
+def test_kinetics_temperature_exponent_and_onset():
+    """m = 1 with T^n: W = exp(-A T^n exp(-E/RT) dt) exactly; no reaction below T_onset;
+    the rate constant of the core equals the documented formula."""
+    from msph.physics.material import R_GAS, Reaction
+
+    r = Reaction(drho=1.0, A=2.0e-2, E=4.0e4, m=1.0, n=1.5, T_onset=500.0)
+    T = np.array([450.0, 500.0, 800.0, 1300.0])
+    chi = np.array([0.1, 0.2, 0.0, 0.6])
+    dt = 0.37
+    k = np.where(T >= 500.0, 2.0e-2 * T**1.5 * np.exp(-4.0e4 / (R_GAS * T)), 0.0)
+    np.testing.assert_allclose(r.rate_constant(T), k, rtol=1e-14)
+    np.testing.assert_allclose(1 - r.advance(chi, T, dt), (1 - chi) * np.exp(-k * dt), rtol=1e-13, atol=1e-15)
+    assert r.advance(chi, T, dt)[0] == chi[0]
+
+
 def test_kinetics_under_heating_ramp_match_ode_solver():
     """chi under a linear heating ramp vs a tight-tolerance ODE integration: first order in
     dt (the step uses T at its start)."""

@@ -183,12 +183,15 @@ class Operator:
         bit for bit."""
         return self.gradient_rows(F).transpose(1, 0, 2)
 
-    def gradient_rows(self, F) -> np.ndarray:
-        """The same gradients laid out per particle: (N, m, d), C order."""
+    def gradient_rows(self, F, ids=None) -> np.ndarray:
+        """The same gradients laid out per particle: (N, m, d), C order; with ``ids`` only
+        at those particles, (len(ids), m, d), the same bits."""
         F = np.ascontiguousarray(F, dtype=np.float64)
         if F.ndim != 2 or F.shape[0] != self.size or not 1 <= F.shape[1] <= 8:
             raise ValueError(f"F: expected shape ({self.size}, m) with 1 <= m <= 8, got {F.shape}")
-        return self._core.apply_gradients(F).reshape(self.size, F.shape[1], self.dim)
+        rows = None if ids is None else np.ascontiguousarray(ids, dtype=np.int64)
+        out = self._core.apply_gradients(F, rows)
+        return out.reshape(self.size if rows is None else rows.size, F.shape[1], self.dim)
 
     @property
     def stencil_count(self) -> int:

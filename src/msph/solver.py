@@ -263,8 +263,8 @@ class Simulation:
             tick("operator rebuild (reference)", t0)
         t0 = _clock()
         xv = m.virgin_fraction(rho)
-        cp = m.mix(m.virgin.cp(T), m.char.cp(T), xv)
-        kp = m.k_principal(T, rho)
+        cp = m.mixed(m.virgin.cp, m.char.cp, T, xv)
+        kp = m.k_principal(T, rho, xv)
         if m.isotropic:
             K = kp[:, 0, None, None] * np.eye(d)[None]
         else:
@@ -290,7 +290,7 @@ class Simulation:
             self.boundary.collocate(D, self.CW, K, q_net, ids)  # D[ids] += gamma . CW
         t0 = tick("boundary collocation", t0)
         # the gradients of the conductivities' basis fields and of h_g in one pass
-        Fk, Ck = m.k_gradient_basis(kp, rho)
+        Fk, Ck = m.k_gradient_basis(kp, rho, xv)
         nk = Fk.shape[1]
         G = self.grad_op.gradient_rows(np.column_stack([Fk, h_g]))  # (N, nk+1, d)
         div_K = energy.divergence_of_K(m.rotation, Ck, G, self.axes)
@@ -315,7 +315,7 @@ class Simulation:
             # the flux condition, which no longer holds at a front absorbing latent heat.
             f = fronts
             pz = self._cons_pos[f]
-            gfree = self.grad_op.gradient(T)[f]
+            gfree = self.grad_op.gradient_rows(T[:, None], f)[:, 0]  # at the fronts only
             n = self.boundary.dirs[f]  # (m, d, d) outward normals per slot
             active = np.arange(d)[None, :] < self.boundary.counts[f][:, None]
             gamma_free = np.where(active, np.einsum("mka,ma->mk", n, gfree), 0.0)

@@ -73,6 +73,8 @@ class Boundary:
         self._rad = np.array([bc.type == "flux" and bc.radiation for bc in params])
         self._flux = [Property(bc.flux if bc.type == "flux" else 0.0, "flux") for bc in params]
         self.T_initial = T_initial
+        self._version = 0  # bumped whenever the slots change (expose)
+        self._slot_cache = None
 
     # -- the constraint set --------------------------------------------------------------------
     def constraints(self, alive=None) -> Constraints:
@@ -95,6 +97,7 @@ class Boundary:
         self.dirs[ids, 0] = normals
         self.slot_face[ids, 0] = self.ablated_face
         self.counts[ids] = 1
+        self._version += 1
         for fi, f in enumerate(self.face_list):  # axis order, as at construction
             if f == "z-" or self.faces[f].type == "temperature":
                 continue
@@ -139,22 +142,37 @@ class Boundary:
     def has_radiation(self) -> bool:
         return bool(self._rad.any())
 
+    def _slots(self, ids):
+        """The slot parameters of the particles ``ids`` (cached while the slots and the ids
+        array stay the same): active, hc, T_inf, T_inf^4, the radiating slots (as 0/1), the
+        slots of each face with a non-zero flux, the slot areas."""
+        c = self._slot_cache
+        if c is not None and c[0] is ids and c[1] == self._version:
+            return c[2]
+        active, sfi, hc, Tinf, rad = self.slot_params(ids)
+        fluxed = [(fi, prop, sfi == fi) for fi, prop in enumerate(self._flux)
+                  if not (prop.is_constant and prop.v == 0.0)]
+        out = (active, hc, Tinf, Tinf**4, rad.astype(np.float64), bool(rad.any()), fluxed,
+               np.where(active, self.area[ids], 0.0))
+        self._slot_cache = (ids, self._version, out)
+        return out
+
     def slot_fluxes(self, t: float, T: np.ndarray, emissivity: np.ndarray, ids: np.ndarray,
                     extra_in=None):
         """(q_net, q_in, q_loss) per constraint slot (m, d) of the particles ``ids``, W/m^2;
-        ``extra_in`` (m, d) adds an absorbed flux (the laser in surface mode)."""
-        active, sfi, hc, Tinf, rad = self.slot_params(ids)
+        ``extra_in`` (m, d) adds an absorbed flux (the laser in surface mode):
+            q_in = flux(t) [+ laser],  q_loss = h (T - T_inf) + eps sigma (T^4 - T_inf^4)."""
+        active, hc, Tinf, Tinf4, rad, any_rad, fluxed, _ = self._slots(ids)
         qin = np.zeros(active.shape)
-        for fi, prop in enumerate(self._flux):
-            if prop.is_constant and prop.v == 0.0:
-                continue
-            qin = np.where(sfi == fi, prop(np.float64(t)), qin)
+        for fi, prop, on in fluxed:
+            qin[on] = prop(np.float64(t))
         if extra_in is not None:
             qin = qin + extra_in
         Ti = T[ids][:, None]
         loss = hc * (Ti - Tinf)
-        if rad.any():
-            loss = loss + np.where(rad, emissivity[ids][:, None] * SIGMA_SB * (Ti**4 - Tinf**4), 0.0)
+        if any_rad:
+            T2 = Ti * Ti
+            loss = loss + rad * (emissivity[ids][:, None] * SIGMA_SB) * (T2 * T2 - Tinf4)
         qin = np.where(active, qin, 0.0)
         loss = np.where(active, loss, 0.0)
         return qin - loss, qin, loss
@@ -177,5 +195,5 @@ class Boundary:
     def energy_terms(self, q_in: np.ndarray, q_loss: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Heat entering and lost through the flux surfaces per particle ``ids``, W (per m or
         m^2 in 2-D/1-D): the terms of the boundary powers."""
-        a = self.area[ids]
+        a = self._slots(ids)[-1]
         return (q_in * a).sum(axis=1), (q_loss * a).sum(axis=1)

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import _core
+
 from .properties import Property
 
 R_GAS = 8.314471469  # J/(mol K), value used by PATO
@@ -52,23 +54,21 @@ class Reaction:
     def rate_constant(self, T):
         T = np.asarray(T, dtype=np.float64)
         with np.errstate(over="ignore", divide="ignore"):
-            K = self.A * np.power(T, self.n) * np.exp(-self.E / (R_GAS * T))
+            K = self.A * np.exp(-self.E / (R_GAS * T))
+            if self.n != 0.0:
+                K = K * np.power(T, self.n)
         return np.where(T >= self.T_onset, K, 0.0)
 
     def advance(self, chi, T, dt):
-        """Exact update of chi over dt at constant T (stays in [0, 1] for any dt)."""
-        K = self.rate_constant(T) * dt
-        W = 1.0 - chi
-        if self.m == 1.0:
-            Wn = W * np.exp(-K)
-        elif self.m > 1.0:
-            # W^(1-m) grows without bound as W -> 0: use W^(m-1) = W^(m-1)/(1 + (m-1) K W^(m-1))
-            Wm1 = np.power(W, self.m - 1.0)
-            Wn = np.power(Wm1 / (1.0 + (self.m - 1.0) * K * Wm1), 1.0 / (self.m - 1.0))
-        else:
-            base = np.maximum(np.power(W, 1.0 - self.m) - (1.0 - self.m) * K, 0.0)
-            Wn = np.power(base, 1.0 / (1.0 - self.m))
-        return np.clip(1.0 - Wn, chi, 1.0)
+        """Exact update of chi over dt at constant T (stays in [0, 1] for any dt), by the C++
+        core's advance_reaction: with K = rate_constant(T) dt and W = 1 - chi,
+        m = 1: W' = W exp(-K); m > 1: W'^(m-1) = W^(m-1) / (1 + (m-1) K W^(m-1));
+        m < 1: W'^(1-m) = max(W^(1-m) - (1-m) K, 0); chi' = clip(1 - W', chi, 1)."""
+        chi = np.ascontiguousarray(chi, dtype=np.float64)
+        T = np.ascontiguousarray(T, dtype=np.float64)
+        return _core.advance_reaction(chi.ravel(), np.broadcast_to(T, chi.shape).ravel().copy()
+                                      if T.shape != chi.shape else T.ravel(), float(dt), self.A, self.E,
+                                      self.m, self.n, self.T_onset, R_GAS).reshape(chi.shape)
 
 
 @dataclass
@@ -128,8 +128,12 @@ class Material:
     def mix(self, pv, pc, xv):
         return xv * pv + (1.0 - xv) * pc
 
+    def mixed(self, pv: Property, pc: Property, T, xv):
+        """mix of two phase properties at T; constants enter as scalars (no arrays built)."""
+        return self.mix(pv.v if pv.is_constant else pv(T), pc.v if pc.is_constant else pc(T), xv)
+
     def cp(self, T, rho):
-        return self.mix(self.virgin.cp(T), self.char.cp(T), self.virgin_fraction(rho))
+        return self.mixed(self.virgin.cp, self.char.cp, T, self.virgin_fraction(rho))
 
     def phase_enthalpy(self, phase: Phase, T):
         return phase.h_ref + phase.cp.integral(T, self.T_ref)
@@ -139,23 +143,25 @@ class Material:
         return self.mix(self.phase_enthalpy(self.virgin, T), self.phase_enthalpy(self.char, T),
                         self.virgin_fraction(rho))
 
-    def k_principal(self, T, rho):
-        """(N, 3) principal conductivities."""
-        xv = self.virgin_fraction(rho)
-        return np.stack([self.mix(kv(T), kc(T), xv) for kv, kc in zip(self.virgin.k, self.char.k)],
-                        axis=1)
+    def k_principal(self, T, rho, xv=None):
+        """(N, 3) principal conductivities; ``xv``: virgin_fraction(rho) if already computed."""
+        xv = self.virgin_fraction(rho) if xv is None else xv
+        out = np.empty((np.shape(T)[0], 3))
+        for i, (kv, kc) in enumerate(zip(self.virgin.k, self.char.k)):
+            out[:, i] = self.mixed(kv, kc, T, xv)
+        return out
 
-    def k_gradient_basis(self, kp: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def k_gradient_basis(self, kp: np.ndarray, rho: np.ndarray, xv=None) -> tuple[np.ndarray, np.ndarray]:
         """Fields F (N, nb) and coefficients C (3, nb) with grad k_i = sum_b C_ib grad F_b, for
         div K (§3.4) with as few gradients as the material allows. Constant principal
         conductivities in each phase: k_i = k_ci + (k_vi - k_ci) x_v, so one field, the virgin
         fraction x_v (exact: the MSPH gradient is linear and zero on constants, to round-off).
         Otherwise the conductivities themselves (one if isotropic). kp: (N, 3) from
-        :meth:`k_principal`."""
+        :meth:`k_principal`; ``xv``: virgin_fraction(rho) if already computed."""
         ks = [*self.virgin.k, *self.char.k]
         if all(k.is_constant for k in ks):
             dk = np.array([kv.v - kc.v for kv, kc in zip(self.virgin.k, self.char.k)])
-            return self.virgin_fraction(rho)[:, None], dk[:, None]
+            return (self.virgin_fraction(rho) if xv is None else xv)[:, None], dk[:, None]
         if self.isotropic:
             return kp[:, :1], np.ones((3, 1))
         return kp, np.eye(3)
@@ -184,14 +190,12 @@ class Material:
         return out
 
     def conductivity_tensor(self, kp: np.ndarray, dim: int) -> np.ndarray:
-        """(N, d, d) K = R diag(k1, k2, k3) R^T restricted to the body's axes (§3.4)."""
-        R = self.rotation
-        M = np.einsum("ai,bi->iab", R, R).reshape(3, 9)  # K_ab = sum_i R_ai R_bi k_i
-        K3 = (kp @ M).reshape(-1, 3, 3)
-        if dim == 3:
-            return K3
-        axes = {1: [2], 2: [0, 2]}[dim]
-        return K3[:, axes][:, :, axes]
+        """(N, d, d) K = R diag(k1, k2, k3) R^T restricted to the body's axes (§3.4):
+        K_ab = sum_i R_ai R_bi k_i (C++ core)."""
+        axes = {1: [2], 2: [0, 2], 3: [0, 1, 2]}[dim]
+        Rd = np.ascontiguousarray(self.rotation[axes], dtype=np.float64)
+        kp = np.ascontiguousarray(kp, dtype=np.float64)
+        return _core.conductivity_tensor(Rd, kp).reshape(kp.shape[0], dim, dim)
 
     def max_diffusivity(self, T_lo: float, T_hi: float, samples: int = 400):
         """Largest k_max/(rho cp) of either phase over [T_lo, T_hi] and the state (T, phase)
