@@ -299,6 +299,25 @@ NB_MODULE(_core, m) {
             return res;
           },
           nb::arg("f"), nb::arg("gamma").none())
+      .def("same_rows", &MsphOperator::same_rows, nb::arg("g"))
+      .def(
+          "apply_fused",
+          [](const MsphOperator& op, In1<double> f, const MsphOperator& g, In2<double> F) {
+            if (f.shape(0) != static_cast<std::size_t>(op.size()) || F.shape(0) != static_cast<std::size_t>(op.size()))
+              throw std::invalid_argument("apply_fused: one value per particle");
+            const int m = static_cast<int>(F.shape(1));
+            if (m < 1 || m > 8) throw std::invalid_argument("apply_fused: 1 to 8 fields");
+            if (g.size() != op.size() || g.dim() != op.dim()) throw std::invalid_argument("apply_fused: operators differ");
+            double *D, *G;
+            auto resD = empty<double>(op.size(), op.ncomp(), &D);
+            auto resG = empty<double>(op.size(), static_cast<std::int64_t>(m) * op.dim(), &G);
+            {
+              nb::gil_scoped_release release;
+              op.apply_fused(f.data(), g, F.data(), m, D, G);
+            }
+            return nb::make_tuple(resD, resG);
+          },
+          nb::arg("f"), nb::arg("g"), nb::arg("F"))
       .def(
           "apply_gradients",
           [](const MsphOperator& op, In2<double> F, std::optional<In1<std::int64_t>> rows) {

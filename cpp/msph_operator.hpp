@@ -104,6 +104,11 @@ class MsphOperator {
   // rows (optional): only these particles, out (nrows x m x dim).
   void apply_gradients(const double* F, int m, double* out, const std::int64_t* rows = nullptr,
                        std::int64_t nrows = 0) const;
+  // apply(f) (no gamma) with this operator and apply_gradients(F, m) with g in one pass over the
+  // neighbour rows, the same bits as the two calls. g: a gradient-only operator whose rows are
+  // this operator's (same_rows(g): checked by the caller after every build or update).
+  void apply_fused(const double* f, const MsphOperator& g, const double* F, int m, double* D, double* G) const;
+  bool same_rows(const MsphOperator& g) const;
   // out (n) = trace of the Hessian (the Laplacian).
   void apply_laplacian(const double* f, const double* gamma, double* out) const;
 

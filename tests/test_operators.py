@@ -371,3 +371,30 @@ def test_jittered_cloud_gets_no_stencils():
     b = geometry.box(np.ones(3), counts=8, jitter=0.2, seed=2)
     op = operators.build(b.points, b.volumes, 1.2 * b.spacing[0], lattice_spacing=b.spacing)
     assert op.stencil_count == 0 and (op.stencil_of < 0).all()
+
+
+@pytest.mark.parametrize("m", [1, 2, 3])
+def test_fused_derivatives_and_gradients_equal_the_separate_passes_bit_for_bit(m):
+    """One pass for derivatives(f) and a gradient-only operator's gradients of m fields: the
+    same bits as the two calls (interior pairs, boundary rows, constraint rows), also after a
+    removal; with rows that differ (another h) it falls back to the two calls."""
+    b = geometry.box(np.ones(3), counts=9)
+    h = 1.2 * b.spacing[0]
+    cons = b.constraints()
+    op = operators.build(b.points, b.volumes, h, constraints=cons, lattice_spacing=b.spacing)
+    g = operators.build(b.points, b.volumes, h, gradient_only=True, lattice_spacing=b.spacing)
+    rng = np.random.default_rng(m)
+    f = np.exp(b.points @ [0.4, -0.2, 0.9]) + rng.normal(scale=1e-3, size=b.size)
+    F = rng.normal(size=(b.size, m))
+    for step in range(2):
+        D, G = op.derivatives_and_gradients(f, g, F)
+        np.testing.assert_array_equal(D, op.derivatives(f))
+        np.testing.assert_array_equal(G, g.gradient_rows(F))
+        assert op._same_rows[2]
+        gone = np.flatnonzero(np.linalg.norm(b.points - [0.5, 0.5, 0.0], axis=1) < 0.25)
+        op.remove(gone)
+        g.remove(gone)
+    other = operators.build(b.points, b.volumes, 1.3 * b.spacing[0], gradient_only=True)
+    D, G = op.derivatives_and_gradients(f, other, F)
+    assert not op._same_rows[2]
+    np.testing.assert_array_equal(G, other.gradient_rows(F))

@@ -116,6 +116,8 @@ class Operator:
         self.volumes = volumes
         self.kernel = kernel
         self.cond_limit = cond_limit
+        self._rows_version = 0  # bumped when neighbour rows change (removals)
+        self._same_rows = None  # (other operator, versions, answer)
 
     # -- description ---------------------------------------------------------------------------
     @property
@@ -183,6 +185,22 @@ class Operator:
         bit for bit."""
         return self.gradient_rows(F).transpose(1, 0, 2)
 
+    def derivatives_and_gradients(self, f, grad_op: "Operator", F) -> tuple[np.ndarray, np.ndarray]:
+        """``(derivatives(f), grad_op.gradient_rows(F))`` in one pass over the neighbour rows
+        when ``grad_op`` (gradient-only) has this operator's rows -- the same bits as the two
+        calls; otherwise the two calls."""
+        F = np.ascontiguousarray(F, dtype=np.float64)
+        if F.ndim != 2 or F.shape[0] != self.size or not 1 <= F.shape[1] <= 8:
+            raise ValueError(f"F: expected shape ({self.size}, m) with 1 <= m <= 8, got {F.shape}")
+        key = (grad_op, self._rows_version, grad_op._rows_version)
+        if self._same_rows is None or self._same_rows[0] is not key[0] or self._same_rows[1] != key[1:]:
+            same = grad_op.gradient_only and not self.gradient_only and bool(self._core.same_rows(grad_op._core))
+            self._same_rows = (grad_op, key[1:], same)
+        if not self._same_rows[2]:
+            return self.derivatives(f), grad_op.gradient_rows(F)
+        D, G = self._core.apply_fused(as_field(f, self.size), grad_op._core, F)
+        return D, G.reshape(self.size, F.shape[1], self.dim)
+
     def gradient_rows(self, F, ids=None) -> np.ndarray:
         """The same gradients laid out per particle: (N, m, d), C order; with ``ids`` only
         at those particles, (len(ids), m, d), the same bits."""
@@ -244,6 +262,7 @@ class Operator:
         """Remove particles (ablation). Recomputes the neighbour lists and weights of exactly
         the particles whose neighbour set changed and returns their ids."""
         affected = self._core.remove(as_ids(ids, self.size))
+        self._rows_version += 1
         if check:
             self.check(affected)
         return affected

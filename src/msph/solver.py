@@ -277,7 +277,11 @@ class Simulation:
         t0 = tick("properties", t0)
         mdot = energy.gas_mass_flux(self.columns, rho_dot)
         t0 = tick("gas-flux columns", t0)
-        D = self.op.derivatives(T)
+        # derivatives of T (eq. 11) and the gradients of the conductivities' basis fields and
+        # of h_g (div K, dh_g/dz), in one pass over the neighbours
+        Fk, Ck = m.k_gradient_basis(kp, rho, xv)
+        nk = Fk.shape[1]
+        D, G = self.op.derivatives_and_gradients(T, self.grad_op, np.column_stack([Fk, h_g]))  # G (N, nk+1, d)
         t0 = tick("conduction operator", t0)
         ids = self.cons_ids
         extra, P_laser, q_vol = self._laser(T, rho, t)
@@ -289,10 +293,6 @@ class Simulation:
         if ids.size:
             self.boundary.collocate(D, self.CW, K, q_net, ids)  # D[ids] += gamma . CW
         t0 = tick("boundary collocation", t0)
-        # the gradients of the conductivities' basis fields and of h_g in one pass
-        Fk, Ck = m.k_gradient_basis(kp, rho, xv)
-        nk = Fk.shape[1]
-        G = self.grad_op.gradient_rows(np.column_stack([Fk, h_g]))  # (N, nk+1, d)
         div_K = energy.divergence_of_K(m.rotation, Ck, G, self.axes)
         t0 = tick("conduction operator", t0)
         cond = energy.conduction(K, D, div_K)
@@ -455,9 +455,8 @@ class Simulation:
         detached = np.zeros(0, dtype=np.int64)
         for _ in range(1000):
             rho = self.rho
-            eligible = self.alive & self.surface
-            cand = ablation.candidates(self.T, m.tau(rho), eligible, spec)
-            new = np.flatnonzero(cand & ~self.front_clamped)
+            sid = np.flatnonzero(self.alive & self.surface & ~self.front_clamped)  # candidates
+            new = sid[ablation.candidates(self.T[sid], m.tau(rho[sid]), True, spec)]
             # the enthalpy above T_abl opens the front's energy account
             cp = m.cp(self.T[new], rho[new])
             self.e_abl[new] += rho[new] * cp * (self.T[new] - spec.temperature)
