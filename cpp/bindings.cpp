@@ -97,6 +97,34 @@ NB_MODULE(_core, m) {
       },
       "Exact integral from the first node to x of the table (constant beyond its ends).");
   m.def(
+      "mixture_properties",
+      [](In1<double> T, In1<double> rho, double rho_v, double rho_c, std::vector<In1<double>> nodes,
+         std::vector<In1<double>> values, In2<double> Rd) {
+        const std::size_t n = T.shape(0);
+        const int d = static_cast<int>(Rd.shape(0));
+        if (rho.shape(0) != n || nodes.size() != 9 || values.size() != 9 || d < 1 || d > 3 || Rd.shape(1) != 3)
+          throw std::invalid_argument("mixture_properties: T, rho (n); 9 tables; Rd (d, 3)");
+        std::vector<Table> tabs(9);
+        for (int k = 0; k < 9; ++k) {
+          const std::size_t m = values[k].shape(0);
+          if (m < 1 || (m > 1 && nodes[k].shape(0) != m)) throw std::invalid_argument("mixture_properties: table sizes");
+          tabs[k] = Table{nodes[k].data(), values[k].data(), static_cast<int>(m)};
+        }
+        double *xv, *cp, *kp, *K, *hg;
+        auto rx = empty<double>(n, 0, &xv);
+        auto rc = empty<double>(n, 0, &cp);
+        auto rk = empty<double>(n, 3, &kp);
+        auto rK = empty<double>(n, static_cast<std::size_t>(d * d), &K);
+        auto rh = empty<double>(n, 0, &hg);
+        {
+          nb::gil_scoped_release release;
+          mixture_properties(static_cast<std::int64_t>(n), T.data(), rho.data(), rho_v, rho_c, tabs.data(), d,
+                             Rd.data(), xv, cp, kp, K, hg);
+        }
+        return nb::make_tuple(rx, rc, rk, rK, rh);
+      },
+      "x_v, cp, principal k, K (n, d*d) and h_g of the mixture per particle, one pass.");
+  m.def(
       "advance_reaction",
       [](In1<double> chi, In1<double> T, double dt, double A, double E, double m, double nexp, double T_onset,
          double R_gas) {

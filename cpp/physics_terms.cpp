@@ -16,6 +16,57 @@ inline int segment(const double* Tn, int m, double x) {
 }
 }  // namespace
 
+namespace {
+// P(x) of a Table, the arithmetic of table_values
+inline double table_at(const Table& t, double x) {
+  if (t.m == 1) [[likely]] return t.v[0];
+  if (!(x > t.T[0])) return x == x ? t.v[0] : x;
+  if (x >= t.T[t.m - 1]) return t.v[t.m - 1];
+  const int k = segment(t.T, t.m, x);
+  const double s = (t.v[k + 1] - t.v[k]) / (t.T[k + 1] - t.T[k]);
+  return t.v[k] + s * (x - t.T[k]);
+}
+}  // namespace
+
+namespace {
+template <int DD>
+void mixture_kernel(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
+                    const Table* tables, int d_rt, const double* Rd, double* xv, double* cp, double* kp,
+                    double* K, double* hg) {
+  const int d = DD ? DD : d_rt;
+  const double dv = rho_v - rho_c;
+  const double scale = dv == 0.0 ? 0.0 : rho_v / dv;  // x_v = (rho - rho_c) rho_v / (dv rho)
+  double M[9][3];  // M[a * d + b][i] = Rd_ai Rd_bi
+  for (int a = 0; a < d; ++a)
+    for (int b = 0; b < d; ++b)
+      for (int i = 0; i < 3; ++i) M[a * d + b][i] = Rd[a * 3 + i] * Rd[b * 3 + i];
+  Table tab[9];
+  std::copy(tables, tables + 9, tab);
+#pragma omp parallel for schedule(static)
+  for (std::int64_t p = 0; p < n; ++p) {
+    const double Tp = T[p], r = rho[p];
+    const double x = dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
+    xv[p] = x;
+    const double y = 1.0 - x;
+    cp[p] = x * table_at(tab[0], Tp) + y * table_at(tab[1], Tp);
+    double k[3];
+    for (int i = 0; i < 3; ++i) {
+      k[i] = x * table_at(tab[2 + i], Tp) + y * table_at(tab[5 + i], Tp);
+      kp[p * 3 + i] = k[i];
+    }
+    for (int q = 0; q < d * d; ++q) K[p * d * d + q] = M[q][0] * k[0] + M[q][1] * k[1] + M[q][2] * k[2];
+    hg[p] = table_at(tab[8], Tp);
+  }
+}
+}  // namespace
+
+void mixture_properties(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
+                        const Table* tables, int d, const double* Rd, double* xv, double* cp, double* kp,
+                        double* K, double* hg) {
+  if (d == 3) mixture_kernel<3>(n, T, rho, rho_v, rho_c, tables, d, Rd, xv, cp, kp, K, hg);
+  else mixture_kernel<0>(n, T, rho, rho_v, rho_c, tables, d, Rd, xv, cp, kp, K, hg);
+}
+
 void table_values(const double* Tn, const double* v, int m, const double* x, std::int64_t n, double* out) {
 #pragma omp parallel for schedule(static)
   for (std::int64_t i = 0; i < n; ++i) {

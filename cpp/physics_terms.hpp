@@ -19,6 +19,23 @@ void table_values(const double* Tn, const double* v, int m, const double* x, std
 void table_primitive(const double* Tn, const double* v, const double* cum, int m, const double* x,
                      std::int64_t n, double* out);
 
+// A property table as the stage loops read it: m >= 2 nodes T[0..m-1] with values v (as
+// table_values), or m == 1: the constant v[0].
+struct Table {
+  const double* T;
+  const double* v;
+  int m;
+};
+
+// The mixture properties of one stage (PHYSICS.md §3.2-3.4), per particle, one pass:
+//     x_v = tau rho_v / rho = (rho - rho_c) rho_v / ((rho_v - rho_c) rho)  (rho_v / rho if rho_v = rho_c),
+//     cp = x_v cp_v(T) + (1 - x_v) cp_c(T),  k_i likewise (i = 1..3),
+//     K_ab = sum_i Rd_ai Rd_bi k_i (as conductivity_tensor),  h_g = h_g(T).
+// tables: cp_v, cp_c, k_v1..3, k_c1..3, h_g. Out: xv (n), cp (n), kp (n, 3), K (n, d, d), hg (n).
+void mixture_properties(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
+                        const Table* tables, int d, const double* Rd, double* xv, double* cp, double* kp,
+                        double* K, double* hg);
+
 // Pyrolysis kinetics (§3.1), one Arrhenius reaction advanced exactly over dt at constant T:
 //     d chi/dt = A T^n (1 - chi)^m exp(-E/(R T))  for T >= T_onset (else 0),   K = k(T) dt,
 //     W = 1 - chi:  m = 1: W' = W e^{-K};  m > 1: W'^{m-1} = W^{m-1} / (1 + (m-1) K W^{m-1});

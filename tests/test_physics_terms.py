@@ -102,3 +102,30 @@ def test_collocation_solves_the_flux_conditions(c):
     np.testing.assert_array_equal(D[untouched], D0[untouched])
     with pytest.raises(ValueError, match="constraints"):
         bd.collocate(D, CW, K, q[:1], np.array([untouched[0]]))
+
+
+@pytest.mark.parametrize("name", ["gfrp-laser", "tacot-tc1"])
+@pytest.mark.parametrize("dim", [3, 2])
+def test_stage_properties_equal_the_mixture_rules(name, dim):
+    """The one-pass stage properties against the mixture rules written out in numpy: x_v from
+    tau, cp and k_i mixed by mass fraction from numpy.interp of the tables, K = R diag(k) R^T on
+    the body's axes, h_g; also with a rotated material and temperatures beyond the tables."""
+    m = material.from_spec(load_case(name).material)
+    m.rotation = Rotation.from_euler("zyx", [0.4, 0.2, -0.9]).as_matrix()
+    n = 500
+    T = RNG.uniform(200.0, 4000.0, n)
+    rho = RNG.uniform(m.char.density, m.virgin.density, n)
+
+    def interp(p, x):
+        return np.full(x.shape, p.v) if p.is_constant else np.interp(x, p.T, p.v)
+
+    dv = m.virgin.density - m.char.density
+    xv = ((rho - m.char.density) / dv if dv else np.ones(n)) * m.virgin.density / rho
+    mix = lambda pv, pc: xv * interp(pv, T) + (1 - xv) * interp(pc, T)  # noqa: E731
+    kp = np.stack([mix(a, b) for a, b in zip(m.virgin.k, m.char.k)], axis=1)
+    axes = {3: [0, 1, 2], 2: [0, 2]}[dim]
+    Rd = m.rotation[axes]
+    K = np.einsum("ai,bi,ni->nab", Rd, Rd, kp)
+    got = m.stage_properties(T, rho, dim)
+    for g, ref in zip(got, (xv, mix(m.virgin.cp, m.char.cp), kp, K, interp(m.gas_h, T))):
+        np.testing.assert_allclose(g, ref, rtol=1e-13, atol=1e-13 * np.abs(ref).max())

@@ -262,14 +262,7 @@ class Simulation:
             self._build_operators(check=False)
             tick("operator rebuild (reference)", t0)
         t0 = _clock()
-        xv = m.virgin_fraction(rho)
-        cp = m.mixed(m.virgin.cp, m.char.cp, T, xv)
-        kp = m.k_principal(T, rho, xv)
-        if m.isotropic:
-            K = kp[:, 0, None, None] * np.eye(d)[None]
-        else:
-            K = m.conductivity_tensor(kp, d)
-        h_g = m.gas_h(T)
+        xv, cp, kp, K, h_g = m.stage_properties(T, rho, d)
         eps = np.zeros_like(T)  # needed on the flux surfaces only
         if self.boundary.has_radiation() and self.cons_ids.size:
             c = self.cons_ids

@@ -151,6 +151,24 @@ class Material:
             out[:, i] = self.mixed(kv, kc, T, xv)
         return out
 
+    def stage_properties(self, T, rho, dim: int):
+        """(x_v, cp, k principal (N, 3), K (N, d, d), h_g) in one pass (C++ mixture_properties):
+        the same mixture rules as :meth:`virgin_fraction`, :meth:`cp`, :meth:`k_principal`,
+        :meth:`conductivity_tensor` and ``gas_h``, for the energy equation's stage."""
+        tabs = getattr(self, "_stage_tables", None)
+        if tabs is None:
+            props = [self.virgin.cp, self.char.cp, *self.virgin.k, *self.char.k, self.gas_h]
+            nodes = [np.zeros(1) if p.is_constant else p.T for p in props]
+            values = [np.array([p.v]) if p.is_constant else p.v for p in props]
+            tabs = self._stage_tables = (nodes, values)
+        axes = {1: [2], 2: [0, 2], 3: [0, 1, 2]}[dim]
+        Rd = np.ascontiguousarray(self.rotation[axes], dtype=np.float64)
+        xv, cp, kp, K, hg = _core.mixture_properties(np.ascontiguousarray(T, dtype=np.float64),
+                                                     np.ascontiguousarray(rho, dtype=np.float64),
+                                                     float(self.virgin.density), float(self.char.density),
+                                                     tabs[0], tabs[1], Rd)
+        return xv, cp, kp, K.reshape(-1, dim, dim), hg
+
     def k_gradient_basis(self, kp: np.ndarray, rho: np.ndarray, xv=None) -> tuple[np.ndarray, np.ndarray]:
         """Fields F (N, nb) and coefficients C (3, nb) with grad k_i = sum_b C_ib grad F_b, for
         div K (§3.4) with as few gradients as the material allows. Constant principal
