@@ -97,6 +97,47 @@ NB_MODULE(_core, m) {
       },
       "Exact integral from the first node to x of the table (constant beyond its ends).");
   m.def(
+      "energy_rate",
+      [](In1<double> cond, In1<double> T, In1<double> rho, In1<double> cp, In1<double> hg, In1<double> rho_dot,
+         In1<double> mdot, In2<double> dhg, std::int64_t dhg_col, std::optional<In1<double>> q_laser,
+         In1<std::uint8_t> hold, std::vector<In1<double>> tables, std::optional<In1<double>> scalars) {
+        const std::size_t n = cond.shape(0);
+        for (std::size_t len : {T.shape(0), rho.shape(0), cp.shape(0), hg.shape(0), rho_dot.shape(0), mdot.shape(0),
+                                dhg.shape(0), hold.shape(0)})
+          if (len != n) throw std::invalid_argument("energy_rate: one value per particle");
+        if (dhg_col < 0 || static_cast<std::size_t>(dhg_col) >= dhg.shape(1)) throw std::invalid_argument("energy_rate: dhg_col");
+        if (q_laser && q_laser->shape(0) != n) throw std::invalid_argument("energy_rate: q_laser");
+        Decomposition dec{};
+        const bool reactions = scalars.has_value();
+        if (reactions) {
+          if (tables.size() != 8 || scalars->shape(0) != 8) throw std::invalid_argument("energy_rate: 8 table arrays, 8 scalars");
+          auto tab = [&](int k, bool with_cum) {
+            const int m = static_cast<int>(tables[k + 1].shape(0));
+            if (m < 1 || (m > 1 && (tables[k].shape(0) != static_cast<std::size_t>(m) ||
+                                    (with_cum && tables[k + 2].shape(0) != static_cast<std::size_t>(m)))))
+              throw std::invalid_argument("energy_rate: table sizes");
+            return Table{tables[k].data(), tables[k + 1].data(), m, with_cum ? tables[k + 2].data() : nullptr};
+          };
+          dec.cp_v = tab(0, true);
+          dec.cp_c = tab(3, true);
+          dec.M_gas = tab(6, false);
+          const double* sc = scalars->data();
+          dec.h_ref_v = sc[0], dec.h_ref_c = sc[1], dec.T_ref = sc[2], dec.rho_v = sc[3], dec.rho_c = sc[4];
+          dec.eta = sc[5], dec.p_amb = sc[6], dec.R_gas = sc[7];
+        }
+        double *q, *dT;
+        auto rq = empty<double>(n, 0, &q);
+        auto rd = empty<double>(n, 0, &dT);
+        {
+          nb::gil_scoped_release release;
+          energy_rate(static_cast<std::int64_t>(n), cond.data(), T.data(), rho.data(), cp.data(), hg.data(),
+                      rho_dot.data(), mdot.data(), dhg.data() + dhg_col, static_cast<std::int64_t>(dhg.shape(1)),
+                      q_laser ? q_laser->data() : nullptr, hold.data(), reactions ? &dec : nullptr, q, dT);
+        }
+        return nb::make_tuple(rq, rd);
+      },
+      "q and dT/dt of the energy equation per particle (eq. 1), from its conduction term.");
+  m.def(
       "mixture_properties",
       [](In1<double> T, In1<double> rho, double rho_v, double rho_c, std::vector<In1<double>> nodes,
          std::vector<In1<double>> values, In2<double> Rd) {

@@ -60,6 +60,53 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
 }
 }  // namespace
 
+namespace {
+// ∫_{T_0}^{x} of a Table with cum (the arithmetic of table_primitive); a constant: v x
+inline double primitive_at(const Table& t, double x) {
+  if (t.m == 1) return t.v[0] * x;
+  const double xc = std::clamp(x, t.T[0], t.T[t.m - 1]);
+  const int k = segment(t.T, t.m, xc);
+  const double s = (t.v[k + 1] - t.v[k]) / (t.T[k + 1] - t.T[k]);
+  const double dt = xc - t.T[k];
+  const double inside = t.cum[k] + t.v[k] * dt + 0.5 * s * dt * dt;
+  return inside + std::min(x - t.T[0], 0.0) * t.v[0] + std::max(x - t.T[t.m - 1], 0.0) * t.v[t.m - 1];
+}
+}  // namespace
+
+void energy_rate(std::int64_t n, const double* cond, const double* T, const double* rho, const double* cp,
+                 const double* hg, const double* rho_dot, const double* mdot, const double* dhg_dz,
+                 std::int64_t dhg_stride, const double* q_laser, const std::uint8_t* hold,
+                 const Decomposition* dec, double* q, double* dTdt) {
+  double pv_ref = 0.0, pc_ref = 0.0;
+  if (dec) {
+    pv_ref = primitive_at(dec->cp_v, dec->T_ref);
+    pc_ref = primitive_at(dec->cp_c, dec->T_ref);
+  }
+#pragma omp parallel for schedule(static)
+  for (std::int64_t p = 0; p < n; ++p) {
+    double qp = cond[p];
+    if (dec) {
+      const Decomposition& m = *dec;
+      const double Tp = T[p];
+      const double hv = m.h_ref_v + (primitive_at(m.cp_v, Tp) - pv_ref);
+      const double hc = m.h_ref_c + (primitive_at(m.cp_c, Tp) - pc_ref);
+      double hbar;
+      if (m.eta == 0.0) {
+        hbar = (m.rho_v * hv - m.rho_c * hc) / (m.rho_v - m.rho_c);
+      } else {
+        const double rg = m.p_amb * table_at(m.M_gas, Tp) / (m.R_gas * Tp);
+        const double e = m.eta;
+        hbar = (m.rho_v * hv - (m.rho_c * hc + e * rg * hg[p]) / (1 + e)) / (m.rho_v - (m.rho_c + e * rg) / (1 + e));
+      }
+      qp += (hg[p] - hbar) * rho_dot[p];
+      qp += mdot[p] * dhg_dz[p * dhg_stride];
+    }
+    if (q_laser) qp += q_laser[p];
+    q[p] = qp;
+    dTdt[p] = hold[p] ? 0.0 : qp / (rho[p] * cp[p]);
+  }
+}
+
 void mixture_properties(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
                         const Table* tables, int d, const double* Rd, double* xv, double* cp, double* kp,
                         double* K, double* hg) {

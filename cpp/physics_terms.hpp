@@ -25,7 +25,27 @@ struct Table {
   const double* T;
   const double* v;
   int m;
+  const double* cum = nullptr;  // primitive at the nodes (table_primitive), where needed
 };
+
+// The phases' enthalpies and the gas for h-bar of eq. (1).
+struct Decomposition {
+  Table cp_v, cp_c;     // with cum (for h = h_ref + ∫_{T_ref}^{T} cp)
+  Table M_gas;          // gas molar mass, kg/mol (read only if eta != 0)
+  double h_ref_v, h_ref_c, T_ref, rho_v, rho_c, eta, p_amb, R_gas;
+};
+
+// The energy equation (1) per particle, given its conduction term (conduction()):
+//     q = div(K grad T) + (h_g - hbar) drho/dt + mdot_g dh_g/dz + q_laser,
+//     hbar = [rho_v h_v - (rho_c h_c + eta rho_g h_g)/(1+eta)] / [rho_v - (rho_c + eta rho_g)/(1+eta)],
+//     rho_g = p M_g(T) / (R T),   h_phase = h_ref + ∫_{T_ref}^{T} cp_phase,
+//     dT/dt = q / (rho cp)  (0 where hold[p]: prescribed-temperature or removed particles).
+// dec null: no reactions (the decomposition and transpiration terms vanish); dhg_dz read with
+// stride dhg_stride; q_laser may be null. Writes q and dTdt.
+void energy_rate(std::int64_t n, const double* cond, const double* T, const double* rho, const double* cp,
+                 const double* hg, const double* rho_dot, const double* mdot, const double* dhg_dz,
+                 std::int64_t dhg_stride, const double* q_laser, const std::uint8_t* hold,
+                 const Decomposition* dec, double* q, double* dTdt);
 
 // The mixture properties of one stage (PHYSICS.md §3.2-3.4), per particle, one pass:
 //     x_v = tau rho_v / rho = (rho - rho_c) rho_v / ((rho_v - rho_c) rho)  (rho_v / rho if rho_v = rho_c),

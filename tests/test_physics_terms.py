@@ -129,3 +129,33 @@ def test_stage_properties_equal_the_mixture_rules(name, dim):
     got = m.stage_properties(T, rho, dim)
     for g, ref in zip(got, (xv, mix(m.virgin.cp, m.char.cp), kp, K, interp(m.gas_h, T))):
         np.testing.assert_allclose(g, ref, rtol=1e-13, atol=1e-13 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("eta", [0.0, 0.7])
+@pytest.mark.parametrize("laser", [False, True])
+def test_energy_rate_equals_the_terms_of_eq_1(eta, laser):
+    """q = cond + (h_g - hbar) drho/dt + mdot dh_g/dz (+ q_laser), dT/dt = q/(rho cp), held
+    particles 0: against Material.hbar (numpy) and the terms written out; eta > 0 uses the gas
+    density from the molar mass table."""
+    m = material.from_spec(load_case("tacot-tc1").material)
+    m.eta = eta
+    if m.gas_molar_mass is None:
+        from msph.physics.properties import Property
+        m.gas_molar_mass = Property([[300.0, 0.02], [2000.0, 0.015]])
+    n = 400
+    T = RNG.uniform(250.0, 3500.0, n)
+    rho = RNG.uniform(m.char.density, m.virgin.density, n)
+    cp = m.cp(T, rho)
+    hg = m.gas_h(T)
+    cond, rdot, mdot = RNG.normal(size=(3, n)) * [[1e6], [-5.0], [0.1]]
+    G = RNG.normal(size=(n, 2, 3)) * 1e5
+    q_vol = RNG.uniform(0, 1e7, n) if laser else None
+    hold = RNG.random(n) < 0.1
+    q, dTdt = energy.rate(m, cond, T, rho, cp, hg, rdot, mdot, G, 5, q_vol, hold)
+    ref = cond + (hg - m.hbar(T, hg)) * rdot + mdot * G[:, 1, 2] + (q_vol if laser else 0.0)
+    np.testing.assert_allclose(q, ref, rtol=1e-11, atol=1e-9 * np.abs(ref).max())
+    np.testing.assert_allclose(dTdt, np.where(hold, 0.0, ref / (rho * cp)), rtol=1e-11,
+                               atol=1e-9 * np.abs(ref / (rho * cp)).max())
+    m.reactions = []  # no reactions: conduction (+ laser) only
+    q, _ = energy.rate(m, cond, T, rho, cp, hg, rdot, mdot, G, 5, q_vol, hold)
+    np.testing.assert_array_equal(q, cond + (q_vol if laser else 0.0))

@@ -289,15 +289,8 @@ class Simulation:
         div_K = energy.divergence_of_K(m.rotation, Ck, G, self.axes)
         t0 = tick("conduction operator", t0)
         cond = energy.conduction(K, D, div_K)
-        q = cond.copy()
-        if m.reactions:
-            dhg_dz = G[:, nk, -1]
-            q += energy.decomposition(h_g, m.hbar(T, h_g), rho_dot)
-            q += energy.transpiration(mdot, dhg_dz)
-        if q_vol is not None:
-            q += q_vol
-        dTdt = q / (rho * cp)
-        dTdt[self.boundary.dirichlet | ~alive] = 0.0
+        q, dTdt = energy.rate(m, cond, T, rho, cp, h_g, rho_dot, mdot, G, nk * d + d - 1, q_vol,
+                              self.boundary.dirichlet | ~alive)
         self._e_rate = np.zeros_like(T)
         if fronts.size:  # energy account of the ablation fronts (see ablate)
             # A front is held at T_abl; its cell (half a cell at a flat surface) receives the

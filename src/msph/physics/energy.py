@@ -1,4 +1,4 @@
-"""The terms of the energy equation (PHYSICS.md eq. 1), each a small vectorised function:
+"""The terms of the energy equation (PHYSICS.md eq. 1), computed per particle by the C++ core:
 
     rho cp dT/dt = div(K grad T) + (h_g - hbar) drho/dt + mdot_g dh_g/dz + q_laser     (1)
 """
@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _core
+from .material import P_AMBIENT, R_GAS
 
 
 def _rows(a: np.ndarray, n: int) -> np.ndarray:
@@ -35,16 +36,28 @@ def divergence_of_K(R: np.ndarray, C: np.ndarray, grad_rows: np.ndarray, axes: l
     return _core.divergence_of_K(Rd, np.ascontiguousarray(C, dtype=np.float64), _rows(grad_rows, n), d)
 
 
-def decomposition(h_g: np.ndarray, hbar: np.ndarray, rho_dot: np.ndarray) -> np.ndarray:
-    """(h_g - hbar) drho/dt   (eq. 1): heat absorbed (< 0) when the gas leaves with more
-    enthalpy than the solid it came from."""
-    return (h_g - hbar) * rho_dot
-
-
-def transpiration(mdot_g: np.ndarray, dhg_dz: np.ndarray) -> np.ndarray:
-    """mdot_g dh_g/dz   (eq. 1): mdot_g >= 0 flows toward the front (-z), so this cools
-    where the gas heats up on its way out (dh_g/dz < 0)."""
-    return mdot_g * dhg_dz
+def rate(material, cond, T, rho, cp, h_g, rho_dot, mdot, G, dhg_col: int, q_vol, hold):
+    """q and dT/dt of eq. (1) per particle (C++ ``energy_rate``):
+        q = div(K grad T) + (h_g - hbar) drho/dt + mdot_g dh_g/dz + q_laser,  dT/dt = q/(rho cp),
+    dT/dt = 0 where ``hold`` (prescribed temperature, removed). hbar as :meth:`Material.hbar`;
+    the decomposition and transpiration terms only with reactions. G (N, k): dh_g/dz in
+    column ``dhg_col``."""
+    n = T.shape[0]
+    m = material
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    tables, scalars = [], None
+    if m.reactions:
+        def tab(p, cum=True):
+            if p is None or p.is_constant:
+                out = [np.zeros(1), np.array([0.0 if p is None else p.v])]
+                return out + [np.zeros(1)] if cum else out
+            return [p.T, p.v, p._cum] if cum else [p.T, p.v]
+        tables = tab(m.virgin.cp) + tab(m.char.cp) + tab(m.gas_molar_mass, cum=False)
+        scalars = np.array([m.virgin.h_ref, m.char.h_ref, m.T_ref, m.virgin.density, m.char.density,
+                            m.eta, P_AMBIENT, R_GAS])
+    return _core.energy_rate(f64(cond), f64(T), f64(rho), f64(cp), f64(h_g), f64(rho_dot), f64(mdot),
+                             f64(G).reshape(n, -1), int(dhg_col), None if q_vol is None else f64(q_vol),
+                             np.ascontiguousarray(hold, dtype=np.uint8), tables, scalars)
 
 
 def gas_mass_flux(columns, rho_dot: np.ndarray) -> np.ndarray:
