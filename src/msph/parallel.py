@@ -298,6 +298,8 @@ class Comm:
         ids = np.asarray(ids, dtype=np.int64)
         if self.size == 1:
             return np.unique(ids)
+        if self.max([float(ids.size)])[0] == 0:  # nothing anywhere (the usual case): one reduction
+            return ids[:0]
         return np.unique(np.concatenate(self.allgather(ids)))
 
     def gather_arrays(self, gids: np.ndarray, arrays: dict, n: int, root: int = 0) -> dict | None:

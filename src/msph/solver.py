@@ -449,20 +449,25 @@ class Simulation:
             self.T[new] = spec.temperature
             self.front_clamped[new] = True
             # a front that lost its energy (the laser went off) is solid again
-            back = np.flatnonzero(self.front_clamped & self.alive & (self.e_abl < 0))
+            fronts = np.flatnonzero(self.front_clamped & self.alive)
+            back = fronts[self.e_abl[fronts] < 0]
             if back.size:
                 cpb = m.cp(self.T[back], rho[back])
                 self.T[back] += self.e_abl[back] / (rho[back] * cpb)
                 self.e_abl[back] = 0.0
                 self.front_clamped[back] = False
-            fid = np.flatnonzero(self.front_clamped & self.alive)
+            fid = fronts[self.front_clamped[fronts]]
             need = vol[fid] * rho[fid] * L
-            for _a, _s, p, valid in ablation.lattice_neighbours(shape, fid):
-                ok = valid & self.alive[p] & ~self.boundary.dirichlet[p] & ~self.front_clamped[p]
+            if fid.size:  # the outer half cells of the neighbours each front exposes, all at once
+                nbs = list(ablation.lattice_neighbours(shape, fid))
+                p = np.concatenate([x[2] for x in nbs])
+                of = np.tile(np.arange(fid.size), len(nbs))  # direction-major: the same order of sums
+                ok = np.concatenate([x[3] for x in nbs])
+                ok &= self.alive[p] & ~self.boundary.dirichlet[p] & ~self.front_clamped[p]
                 q = p[ok]
                 if q.size:
                     h_abl = m.enthalpy(np.full(q.size, spec.temperature), rho[q])
-                    need[ok] += 0.5 * vol[q] * rho[q] * (h_abl - m.enthalpy(self.T[q], rho[q]) + L)
+                    np.add.at(need, of[ok], 0.5 * vol[q] * rho[q] * (h_abl - m.enthalpy(self.T[q], rho[q]) + L))
             ready = fid[self.e_abl[fid] * vol[fid] >= need]
             ready = ready[self.owned[ready]]  # each rank decides for its own particles
             gids = self.comm.union(self.gid[np.union1d(ready, detached).astype(np.int64)])
@@ -607,9 +612,10 @@ class Simulation:
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             first = (int(self.gid[i]), self.box.points[i].copy(), float(T[i]))
-        if self.comm.size > 1:
-            found = [f for f in self.comm.allgather(first) if f is not None]
-            first = min(found, key=lambda f: f[0]) if found else None
+        if self.comm.size > 1:  # one cheap reduction; the details travel only after a blow-up
+            if self.comm.max([-1.0 if first is None else 1.0])[0] > 0:
+                found = [f for f in self.comm.allgather(first) if f is not None]
+                first = min(found, key=lambda f: f[0])
         if first is not None:
             i, pos, Ti = first
             lim = self.stability.dt_max if self.stability else float("nan")
