@@ -11,6 +11,11 @@ namespace msph {
 namespace {
 // The segment k (0 .. m-2) holding x: T_k <= x < T_{k+1}, clamped to the first/last one.
 inline int segment(const double* Tn, int m, double x) {
+  if (m <= 16) {  // short tables (the usual): a linear scan
+    int k = 0;
+    while (k < m - 2 && x >= Tn[k + 1]) ++k;
+    return k;
+  }
   int k = static_cast<int>(std::upper_bound(Tn, Tn + m, x) - Tn) - 1;
   return std::clamp(k, 0, m - 2);
 }

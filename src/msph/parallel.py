@@ -374,6 +374,31 @@ class MPIComm(Comm):
     def allgather(self, obj) -> list:
         return self.comm.allgather(obj)
 
+    #: partials per array in :meth:`sum`'s fixed-size buffer: a finite double sum has at most
+    #: ~40 non-overlapping partials (2098 bits of exponent range / 53), so this never overflows
+    #: in practice; an overflow on any rank sends everyone through the general gather
+    SUM_WIDTH = 64
+
+    def sum(self, *arrays) -> list[float]:
+        """As :meth:`Comm.sum`, the partials travelling in one fixed-size Allgather."""
+        t0 = time.perf_counter()
+        W = self.SUM_WIDTH
+        parts = [_partials(a) for a in arrays]
+        buf = np.zeros((len(arrays), W + 1))
+        for q, p in enumerate(parts):
+            buf[q, 0] = p.size
+            buf[q, 1: 1 + min(p.size, W)] = p[:W]
+        out_buf = np.empty((self.size,) + buf.shape)
+        self.comm.Allgather(buf, out_buf)
+        if (out_buf[:, :, 0] > W).any():
+            gathered = self.comm.allgather(parts)
+        else:
+            gathered = [[out_buf[r, q, 1: 1 + int(out_buf[r, q, 0])] for q in range(len(arrays))]
+                        for r in range(self.size)]
+        out = [_round_exact([g[q] for g in gathered]) for q in range(len(arrays))]
+        self.stats["reduce_s"] += time.perf_counter() - t0
+        return out
+
     def bcast(self, obj, root: int = 0):
         return self.comm.bcast(obj, root=root)
 

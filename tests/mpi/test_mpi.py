@@ -118,3 +118,14 @@ def test_exact_sums_do_not_depend_on_the_split():
         got = WORLD.sum(split[WORLD.rank])[0]
         agree(got == exact, "exact sum")
     agree(WORLD.sum(np.zeros(0))[0] == 0.0, "empty sum")
+    # several arrays at once; the general gather when the fixed buffer is too small
+    a, b = WORLD.sum(np.array_split(terms, N)[WORLD.rank], np.full(3, float(WORLD.rank)))
+    agree(a == exact and b == 3.0 * sum(range(N)), "two sums")
+    width = type(WORLD).SUM_WIDTH
+    try:
+        type(WORLD).SUM_WIDTH = 1
+        agree(WORLD.sum(np.array_split(terms, N)[WORLD.rank])[0] == exact, "sum via the general gather")
+    finally:
+        type(WORLD).SUM_WIDTH = width
+    inf = WORLD.sum(np.array([np.inf if WORLD.rank == 0 else 1.0]))[0]
+    agree(inf == np.inf, "an infinite term")

@@ -115,7 +115,16 @@ class Boundary:
 
     def beam_slot(self, ids: np.ndarray):
         """For each particle, the slot whose normal faces the beam (most negative z
-        component) and that cosine -n_z (0 if none faces it)."""
+        component) and that cosine -n_z (0 if none faces it). Cached while the slots and the
+        ids array stay the same."""
+        c = getattr(self, "_beam_cache", None)
+        if c is not None and c[0] is ids and c[1] == self._version:
+            return c[2]
+        out = self._beam_slot(ids)
+        self._beam_cache = (ids, self._version, out)
+        return out
+
+    def _beam_slot(self, ids: np.ndarray):
         nz = self.dirs[ids, :, -1]
         nz = np.where(np.arange(self.dim)[None, :] < self.counts[ids, None], nz, np.inf)
         slot = np.argmin(nz, axis=1)
