@@ -47,3 +47,7 @@ def test_bench_paper_cli_smoke(tmp_path):
     assert d["particles"] == 8000 and d["steps_run"] == 3
     assert d["reference"]["max_abs_dT_K"] == 0.0
     assert d["reference_ratio"] > 1.0
+    assert "GB/s" in r.stdout and "bound" in r.stdout
+    k = d["conduction_kernel"]
+    assert k["particles"] == 8000 and k["pass_s"] > 0 and d["copy_bandwidth_GB_s"] > 0
+    assert k["bytes_per_pass"] > 8000 * k["neighbours_per_particle"] * 4  # the indices at least

@@ -83,6 +83,15 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
         say(f"    {k:<46} {v / steps * 1e3:8.2f} ms  {100 * v / total:5.1f} %")
     other = loop - total
     say(f"    {'(python orchestration, not in a phase)':<46} {other / steps * 1e3:8.2f} ms")
+    kern = conduction_kernel(c)
+    bw = copy_bandwidth()
+    out["conduction_kernel"] = kern
+    out["copy_bandwidth_GB_s"] = bw
+    say(f"  conduction operator alone (derivatives of T + gradients of 2 fields, one pass): "
+        f"{kern['pass_s'] * 1e3:.2f} ms, {kern['neighbours_per_particle']:.1f} neighbours/particle,")
+    say(f"    at least {kern['bytes_per_pass'] / 1e6:.1f} MB moved: {kern['achieved_GB_s']:.1f} GB/s against "
+        f"{bw:.1f} GB/s memory copy bandwidth (numpy, one core): "
+        + ("compute-bound" if kern["achieved_GB_s"] < 0.5 * bw else "memory-bound"))
     if compare_reference:
         ref = compare(c, reference_steps)
         out["reference"] = ref
@@ -94,6 +103,52 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
         say(f"    largest |T_reference - T_cached| after {reference_steps} steps: {ref['max_abs_dT_K']:.3g} K")
         out["reference_ratio"] = ratio
     return out
+
+
+def copy_bandwidth(mb: int = 128, repeat: int = 5) -> float:
+    """This machine's memory bandwidth as one core sees it, GB/s: the best of ``repeat``
+    copies of ``mb`` MB with numpy (read + write counted; a STREAM-'copy'-like figure)."""
+    n = mb * 1024 * 1024 // 8
+    a, b = np.ones(n), np.empty(n)
+    np.copyto(b, a)
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        np.copyto(b, a)
+        best = min(best, time.perf_counter() - t0)
+    return 2 * a.nbytes / best / 1e9
+
+
+def conduction_kernel(c, repeat: int = 10) -> dict:
+    """The conduction operator's pass on the case's lattice (the derivatives of T with the
+    boundary rows' constraints, and the gradients of two fields with the gradient-only operator,
+    as one stage of the energy equation needs them), timed alone: seconds per pass and the
+    bytes it must move at least (neighbour indices, row offsets, the fields read once, the
+    results written once), hence the achieved rate against :func:`copy_bandwidth`."""
+    from . import geometry, operators
+
+    g = c.geometry
+    lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
+    b = geometry.box_part(lat)
+    h = g.h_over_dx * float(np.max(lat.spacing))
+    op = operators.build(b.points, b.volumes, h, g.kernel, constraints=b.constraints(),
+                         lattice_spacing=b.spacing)
+    gr = operators.build(b.points, b.volumes, h, g.kernel, gradient_only=True, lattice_spacing=b.spacing)
+    f = np.linspace(300.0, 400.0, b.size)
+    F = np.column_stack([f, 2 * f])
+    op.derivatives_and_gradients(f, gr, F)
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        op.derivatives_and_gradients(f, gr, F)
+        best = min(best, time.perf_counter() - t0)
+    n, nnz = b.size, int(op.neighbour_counts.sum())
+    d = b.points.shape[1]
+    nout = op._core.ncomp + F.shape[1] * d
+    compulsory = nnz * 4 + n * (8 + 4 + 4 + 4) + n * 8 * (1 + F.shape[1]) + n * 8 * nout
+    return {"particles": n, "neighbours_per_particle": nnz / n, "pass_s": best,
+            "bytes_per_pass": compulsory, "achieved_GB_s": compulsory / best / 1e9,
+            "stencils": op.stencil_count + gr.stencil_count}
 
 
 @single_threaded_blas
