@@ -19,10 +19,8 @@ inline int segment(const double* Tn, int m, double x) {
   int k = static_cast<int>(std::upper_bound(Tn, Tn + m, x) - Tn) - 1;
   return std::clamp(k, 0, m - 2);
 }
-}  // namespace
 
-namespace {
-// P(x) of a Table, the arithmetic of table_values
+// P(x) of a Table (table_values): held at the end values beyond the nodes, NaN passed through.
 inline double table_at(const Table& t, double x) {
   if (t.m == 1) [[likely]] return t.v[0];
   if (!(x > t.T[0])) return x == x ? t.v[0] : x;
@@ -31,6 +29,31 @@ inline double table_at(const Table& t, double x) {
   const double s = (t.v[k + 1] - t.v[k]) / (t.T[k + 1] - t.T[k]);
   return t.v[k] + s * (x - t.T[k]);
 }
+
+// ∫_{T_0}^{x} of a Table with cum (table_primitive); a constant: v x. NaN propagates.
+inline double primitive_at(const Table& t, double x) {
+  if (t.m == 1) return t.v[0] * x;
+  const double xc = std::clamp(x, t.T[0], t.T[t.m - 1]);
+  const int k = segment(t.T, t.m, xc);
+  const double s = (t.v[k + 1] - t.v[k]) / (t.T[k + 1] - t.T[k]);
+  const double dt = xc - t.T[k];
+  const double inside = t.cum[k] + t.v[k] * dt + 0.5 * s * dt * dt;
+  return inside + std::min(x - t.T[0], 0.0) * t.v[0] + std::max(x - t.T[t.m - 1], 0.0) * t.v[t.m - 1];
+}
+
+// K = R diag(k) R^T on the body's axes: M[a * d + b][i] = Rd_ai Rd_bi once, then per particle
+//     K_ab = sum_i M[a * d + b][i] k_i.
+struct TensorMap {
+  double M[9][3];
+  TensorMap(int d, const double* Rd) {
+    for (int a = 0; a < d; ++a)
+      for (int b = 0; b < d; ++b)
+        for (int i = 0; i < 3; ++i) M[a * d + b][i] = Rd[a * 3 + i] * Rd[b * 3 + i];
+  }
+  inline void apply(int d, const double* k, double* K) const {
+    for (int q = 0; q < d * d; ++q) K[q] = M[q][0] * k[0] + M[q][1] * k[1] + M[q][2] * k[2];
+  }
+};
 }  // namespace
 
 namespace {
@@ -41,10 +64,7 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
   const int d = DD ? DD : d_rt;
   const double dv = rho_v - rho_c;
   const double scale = dv == 0.0 ? 0.0 : rho_v / dv;  // x_v = (rho - rho_c) rho_v / (dv rho)
-  double M[9][3];  // M[a * d + b][i] = Rd_ai Rd_bi
-  for (int a = 0; a < d; ++a)
-    for (int b = 0; b < d; ++b)
-      for (int i = 0; i < 3; ++i) M[a * d + b][i] = Rd[a * 3 + i] * Rd[b * 3 + i];
+  const TensorMap tm(d, Rd);
   Table tab[9];
   std::copy(tables, tables + 9, tab);
 #pragma omp parallel for schedule(static)
@@ -59,22 +79,9 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
       k[i] = x * table_at(tab[2 + i], Tp) + y * table_at(tab[5 + i], Tp);
       kp[p * 3 + i] = k[i];
     }
-    for (int q = 0; q < d * d; ++q) K[p * d * d + q] = M[q][0] * k[0] + M[q][1] * k[1] + M[q][2] * k[2];
+    tm.apply(d, k, K + p * d * d);
     hg[p] = table_at(tab[8], Tp);
   }
-}
-}  // namespace
-
-namespace {
-// ∫_{T_0}^{x} of a Table with cum (the arithmetic of table_primitive); a constant: v x
-inline double primitive_at(const Table& t, double x) {
-  if (t.m == 1) return t.v[0] * x;
-  const double xc = std::clamp(x, t.T[0], t.T[t.m - 1]);
-  const int k = segment(t.T, t.m, xc);
-  const double s = (t.v[k + 1] - t.v[k]) / (t.T[k + 1] - t.T[k]);
-  const double dt = xc - t.T[k];
-  const double inside = t.cum[k] + t.v[k] * dt + 0.5 * s * dt * dt;
-  return inside + std::min(x - t.T[0], 0.0) * t.v[0] + std::max(x - t.T[t.m - 1], 0.0) * t.v[t.m - 1];
 }
 }  // namespace
 
@@ -120,37 +127,16 @@ void mixture_properties(std::int64_t n, const double* T, const double* rho, doub
 }
 
 void table_values(const double* Tn, const double* v, int m, const double* x, std::int64_t n, double* out) {
+  const Table t{Tn, v, m};
 #pragma omp parallel for schedule(static)
-  for (std::int64_t i = 0; i < n; ++i) {
-    const double xi = x[i];
-    if (!(xi > Tn[0])) {  // at or below the table (NaN passes through below)
-      out[i] = xi == xi ? v[0] : xi;
-      continue;
-    }
-    if (xi >= Tn[m - 1]) {
-      out[i] = v[m - 1];
-      continue;
-    }
-    const int k = segment(Tn, m, xi);
-    const double s = (v[k + 1] - v[k]) / (Tn[k + 1] - Tn[k]);
-    out[i] = v[k] + s * (xi - Tn[k]);
-  }
+  for (std::int64_t i = 0; i < n; ++i) out[i] = table_at(t, x[i]);
 }
 
 void table_primitive(const double* Tn, const double* v, const double* cum, int m, const double* x,
                      std::int64_t n, double* out) {
+  const Table t{Tn, v, m, cum};
 #pragma omp parallel for schedule(static)
-  for (std::int64_t i = 0; i < n; ++i) {
-    const double xi = x[i];
-    const double xc = std::clamp(xi, Tn[0], Tn[m - 1]);
-    const int k = segment(Tn, m, xc);
-    const double s = (v[k + 1] - v[k]) / (Tn[k + 1] - Tn[k]);
-    const double dt = xc - Tn[k];
-    const double inside = cum[k] + v[k] * dt + 0.5 * s * dt * dt;
-    const double below = std::min(xi - Tn[0], 0.0) * v[0];
-    const double above = std::max(xi - Tn[m - 1], 0.0) * v[m - 1];
-    out[i] = xi == xi ? inside + below + above : xi;
-  }
+  for (std::int64_t i = 0; i < n; ++i) out[i] = primitive_at(t, x[i]);
 }
 
 void advance_reaction(std::int64_t n, const double* chi, const double* T, double dt, double A, double E,
@@ -184,15 +170,9 @@ namespace {
 template <int DD>
 void conductivity_tensor_kernel(std::int64_t n, int d_rt, const double* Rd, const double* kp, double* out) {
   const int d = DD ? DD : d_rt;
-  double M[9][3];  // M[a * d + b][i] = Rd_ai Rd_bi
-  for (int a = 0; a < d; ++a)
-    for (int b = 0; b < d; ++b)
-      for (int i = 0; i < 3; ++i) M[a * d + b][i] = Rd[a * 3 + i] * Rd[b * 3 + i];
+  const TensorMap tm(d, Rd);
 #pragma omp parallel for schedule(static)
-  for (std::int64_t p = 0; p < n; ++p) {
-    const double k0 = kp[p * 3], k1 = kp[p * 3 + 1], k2 = kp[p * 3 + 2];
-    for (int q = 0; q < d * d; ++q) out[p * d * d + q] = M[q][0] * k0 + M[q][1] * k1 + M[q][2] * k2;
-  }
+  for (std::int64_t p = 0; p < n; ++p) tm.apply(d, kp + p * 3, out + p * d * d);
 }
 }  // namespace
 

@@ -126,6 +126,7 @@ def test_stage_properties_equal_the_mixture_rules(name, dim):
     axes = {3: [0, 1, 2], 2: [0, 2]}[dim]
     Rd = m.rotation[axes]
     K = np.einsum("ai,bi,ni->nab", Rd, Rd, kp)
+    np.testing.assert_allclose(m.conductivity_tensor(kp, dim), K, rtol=1e-13, atol=1e-13 * np.abs(K).max())
     got = m.stage_properties(T, rho, dim)
     for g, ref in zip(got, (xv, mix(m.virgin.cp, m.char.cp), kp, K, interp(m.gas_h, T))):
         np.testing.assert_allclose(g, ref, rtol=1e-13, atol=1e-13 * np.abs(ref).max())

@@ -185,17 +185,22 @@ class Operator:
         bit for bit."""
         return self.gradient_rows(F).transpose(1, 0, 2)
 
+    def _fields(self, F) -> np.ndarray:
+        F = np.ascontiguousarray(F, dtype=np.float64)
+        if F.ndim != 2 or F.shape[0] != self.size or not 1 <= F.shape[1] <= 8:
+            raise ValueError(f"F: expected shape ({self.size}, m) with 1 <= m <= 8, got {F.shape}")
+        return F
+
     def derivatives_and_gradients(self, f, grad_op: "Operator", F) -> tuple[np.ndarray, np.ndarray]:
         """``(derivatives(f), grad_op.gradient_rows(F))`` in one pass over the neighbour rows
         when ``grad_op`` (gradient-only) has this operator's rows -- the same bits as the two
         calls; otherwise the two calls."""
-        F = np.ascontiguousarray(F, dtype=np.float64)
-        if F.ndim != 2 or F.shape[0] != self.size or not 1 <= F.shape[1] <= 8:
-            raise ValueError(f"F: expected shape ({self.size}, m) with 1 <= m <= 8, got {F.shape}")
-        key = (grad_op, self._rows_version, grad_op._rows_version)
-        if self._same_rows is None or self._same_rows[0] is not key[0] or self._same_rows[1] != key[1:]:
+        F = self._fields(F)
+        versions = (self._rows_version, grad_op._rows_version)  # rows change only on removals
+        c = self._same_rows
+        if c is None or c[0] is not grad_op or c[1] != versions:
             same = grad_op.gradient_only and not self.gradient_only and bool(self._core.same_rows(grad_op._core))
-            self._same_rows = (grad_op, key[1:], same)
+            self._same_rows = (grad_op, versions, same)
         if not self._same_rows[2]:
             return self.derivatives(f), grad_op.gradient_rows(F)
         D, G = self._core.apply_fused(as_field(f, self.size), grad_op._core, F)
@@ -204,9 +209,7 @@ class Operator:
     def gradient_rows(self, F, ids=None) -> np.ndarray:
         """The same gradients laid out per particle: (N, m, d), C order; with ``ids`` only
         at those particles, (len(ids), m, d), the same bits."""
-        F = np.ascontiguousarray(F, dtype=np.float64)
-        if F.ndim != 2 or F.shape[0] != self.size or not 1 <= F.shape[1] <= 8:
-            raise ValueError(f"F: expected shape ({self.size}, m) with 1 <= m <= 8, got {F.shape}")
+        F = self._fields(F)
         rows = None if ids is None else np.ascontiguousarray(ids, dtype=np.int64)
         out = self._core.apply_gradients(F, rows)
         return out.reshape(self.size if rows is None else rows.size, F.shape[1], self.dim)

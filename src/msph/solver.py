@@ -26,7 +26,7 @@ from .kernels import support
 from .physics import ablation, energy, laser
 from .physics.boundary import Boundary
 from .physics.columns import Columns
-from .physics.material import SIGMA_SB, from_spec
+from .physics.material import BODY_AXES, SIGMA_SB, from_spec
 from .stability import Spectrum, extreme_eigenvalues
 
 HISTORY_COLUMNS = [
@@ -100,7 +100,7 @@ class Simulation:
         self.vol = b.volumes.copy()  # surfaces exposed by ablation keep part of their cell
         self._build_operators()
         self.columns = Columns(b.points, b.spacing[:-1])
-        self.axes = {1: [2], 2: [0, 2], 3: [0, 1, 2]}[self.dim]
+        self.axes = BODY_AXES[self.dim]
         # lateral area represented by each particle (for column fluxes): V / (its z weight)
         on_z = (b.face_mask & (b.face_bit("z-") | b.face_bit("z+"))) != 0
         self.lateral_area = b.volumes / np.where(on_z, 0.5, 1.0) / b.spacing[-1]
@@ -442,7 +442,7 @@ class Simulation:
         for _ in range(1000):
             rho = self.rho
             sid = np.flatnonzero(self.alive & self.surface & ~self.front_clamped)  # candidates
-            new = sid[ablation.candidates(self.T[sid], m.tau(rho[sid]), True, spec)]
+            new = sid[ablation.candidates(self.T[sid], m.tau(rho[sid]), spec)]
             # the enthalpy above T_abl opens the front's energy account
             cp = m.cp(self.T[new], rho[new])
             self.e_abl[new] += rho[new] * cp * (self.T[new] - spec.temperature)

@@ -24,9 +24,9 @@ from scipy.spatial import cKDTree
 from .. import kernels
 
 
-def candidates(T, tau, eligible, spec):
-    """Particles meeting the temperature (and char) condition."""
-    ok = eligible & (T >= spec.temperature)
+def candidates(T, tau, spec):
+    """Which of the particles (their T and tau) meet the temperature (and char) condition."""
+    ok = T >= spec.temperature
     if spec.tau_max is not None:
         ok &= tau <= spec.tau_max
     return ok

@@ -24,7 +24,6 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _core
-
 from ..case import FaceBC
 from ..operators import Constraints
 from .material import SIGMA_SB
@@ -74,7 +73,7 @@ class Boundary:
         self._flux = [Property(bc.flux if bc.type == "flux" else 0.0, "flux") for bc in params]
         self.T_initial = T_initial
         self._version = 0  # bumped whenever the slots change (expose)
-        self._slot_cache = None
+        self._cache = {}  # what / (ids array, version, value): see _cached
 
     # -- the constraint set --------------------------------------------------------------------
     def constraints(self, alive=None) -> Constraints:
@@ -117,12 +116,7 @@ class Boundary:
         """For each particle, the slot whose normal faces the beam (most negative z
         component) and that cosine -n_z (0 if none faces it). Cached while the slots and the
         ids array stay the same."""
-        c = getattr(self, "_beam_cache", None)
-        if c is not None and c[0] is ids and c[1] == self._version:
-            return c[2]
-        out = self._beam_slot(ids)
-        self._beam_cache = (ids, self._version, out)
-        return out
+        return self._cached("beam", ids, self._beam_slot)
 
     def _beam_slot(self, ids: np.ndarray):
         nz = self.dirs[ids, :, -1]
@@ -151,20 +145,25 @@ class Boundary:
     def has_radiation(self) -> bool:
         return bool(self._rad.any())
 
+    def _cached(self, what: str, ids: np.ndarray, compute):
+        """compute(ids), kept while the slots (expose bumps the version) and the very ids array
+        stay the same: the solver passes the same arrays every stage between ablation events."""
+        c = self._cache.get(what)
+        if c is None or c[0] is not ids or c[1] != self._version:
+            c = self._cache[what] = (ids, self._version, compute(ids))
+        return c[2]
+
     def _slots(self, ids):
-        """The slot parameters of the particles ``ids`` (cached while the slots and the ids
-        array stay the same): active, hc, T_inf, T_inf^4, the radiating slots (as 0/1), the
-        slots of each face with a non-zero flux, the slot areas."""
-        c = self._slot_cache
-        if c is not None and c[0] is ids and c[1] == self._version:
-            return c[2]
-        active, sfi, hc, Tinf, rad = self.slot_params(ids)
-        fluxed = [(fi, prop, sfi == fi) for fi, prop in enumerate(self._flux)
-                  if not (prop.is_constant and prop.v == 0.0)]
-        out = (active, hc, Tinf, Tinf**4, rad.astype(np.float64), bool(rad.any()), fluxed,
-               np.where(active, self.area[ids], 0.0))
-        self._slot_cache = (ids, self._version, out)
-        return out
+        """The slot parameters of the particles ``ids`` (cached): active, hc, T_inf, T_inf^4,
+        the radiating slots (as 0/1), whether any radiates, the slots of each face with a
+        non-zero flux, the slot areas."""
+        def compute(ids):
+            active, sfi, hc, Tinf, rad = self.slot_params(ids)
+            fluxed = [(prop, sfi == fi) for fi, prop in enumerate(self._flux)
+                      if not (prop.is_constant and prop.v == 0.0)]
+            return (active, hc, Tinf, Tinf**4, rad.astype(np.float64), bool(rad.any()), fluxed,
+                    np.where(active, self.area[ids], 0.0))
+        return self._cached("slots", ids, compute)
 
     def slot_fluxes(self, t: float, T: np.ndarray, emissivity: np.ndarray, ids: np.ndarray,
                     extra_in=None):
@@ -173,7 +172,7 @@ class Boundary:
             q_in = flux(t) [+ laser],  q_loss = h (T - T_inf) + eps sigma (T^4 - T_inf^4)."""
         active, hc, Tinf, Tinf4, rad, any_rad, fluxed, _ = self._slots(ids)
         qin = np.zeros(active.shape)
-        for fi, prop, on in fluxed:
+        for prop, on in fluxed:
             qin[on] = prop(np.float64(t))
         if extra_in is not None:
             qin = qin + extra_in

@@ -47,12 +47,8 @@ def rate(material, cond, T, rho, cp, h_g, rho_dot, mdot, G, dhg_col: int, q_vol,
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     tables, scalars = [], None
     if m.reactions:
-        def tab(p, cum=True):
-            if p is None or p.is_constant:
-                out = [np.zeros(1), np.array([0.0 if p is None else p.v])]
-                return out + [np.zeros(1)] if cum else out
-            return [p.T, p.v, p._cum] if cum else [p.T, p.v]
-        tables = tab(m.virgin.cp) + tab(m.char.cp) + tab(m.gas_molar_mass, cum=False)
+        M_gas = m.gas_molar_mass.core_table() if m.gas_molar_mass is not None else (np.zeros(1), np.zeros(1))
+        tables = [*m.virgin.cp.core_table(), *m.char.cp.core_table(), *M_gas[:2]]
         scalars = np.array([m.virgin.h_ref, m.char.h_ref, m.T_ref, m.virgin.density, m.char.density,
                             m.eta, P_AMBIENT, R_GAS])
     return _core.energy_rate(f64(cond), f64(T), f64(rho), f64(cp), f64(h_g), f64(rho_dot), f64(mdot),

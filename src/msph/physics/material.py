@@ -21,9 +21,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _core
-
 from .properties import Property
 
+#: the axes of a 1-, 2- or 3-D body within the material frame's x, y, z
+BODY_AXES = {1: [2], 2: [0, 2], 3: [0, 1, 2]}
 R_GAS = 8.314471469  # J/(mol K), value used by PATO
 SIGMA_SB = 5.6697e-8  # W/(m^2 K^4), value used by PATO
 P_AMBIENT = 101325.0  # Pa
@@ -65,10 +66,9 @@ class Reaction:
         m = 1: W' = W exp(-K); m > 1: W'^(m-1) = W^(m-1) / (1 + (m-1) K W^(m-1));
         m < 1: W'^(1-m) = max(W^(1-m) - (1-m) K, 0); chi' = clip(1 - W', chi, 1)."""
         chi = np.ascontiguousarray(chi, dtype=np.float64)
-        T = np.ascontiguousarray(T, dtype=np.float64)
-        return _core.advance_reaction(chi.ravel(), np.broadcast_to(T, chi.shape).ravel().copy()
-                                      if T.shape != chi.shape else T.ravel(), float(dt), self.A, self.E,
-                                      self.m, self.n, self.T_onset, R_GAS).reshape(chi.shape)
+        T = np.ascontiguousarray(np.broadcast_to(np.asarray(T, dtype=np.float64), chi.shape))
+        return _core.advance_reaction(chi.ravel(), T.ravel(), float(dt), self.A, self.E, self.m, self.n,
+                                      self.T_onset, R_GAS).reshape(chi.shape)
 
 
 @dataclass
@@ -143,9 +143,9 @@ class Material:
         return self.mix(self.phase_enthalpy(self.virgin, T), self.phase_enthalpy(self.char, T),
                         self.virgin_fraction(rho))
 
-    def k_principal(self, T, rho, xv=None):
-        """(N, 3) principal conductivities; ``xv``: virgin_fraction(rho) if already computed."""
-        xv = self.virgin_fraction(rho) if xv is None else xv
+    def k_principal(self, T, rho):
+        """(N, 3) principal conductivities."""
+        xv = self.virgin_fraction(rho)
         out = np.empty((np.shape(T)[0], 3))
         for i, (kv, kc) in enumerate(zip(self.virgin.k, self.char.k)):
             out[:, i] = self.mixed(kv, kc, T, xv)
@@ -155,18 +155,13 @@ class Material:
         """(x_v, cp, k principal (N, 3), K (N, d, d), h_g) in one pass (C++ mixture_properties):
         the same mixture rules as :meth:`virgin_fraction`, :meth:`cp`, :meth:`k_principal`,
         :meth:`conductivity_tensor` and ``gas_h``, for the energy equation's stage."""
-        tabs = getattr(self, "_stage_tables", None)
-        if tabs is None:
-            props = [self.virgin.cp, self.char.cp, *self.virgin.k, *self.char.k, self.gas_h]
-            nodes = [np.zeros(1) if p.is_constant else p.T for p in props]
-            values = [np.array([p.v]) if p.is_constant else p.v for p in props]
-            tabs = self._stage_tables = (nodes, values)
-        axes = {1: [2], 2: [0, 2], 3: [0, 1, 2]}[dim]
-        Rd = np.ascontiguousarray(self.rotation[axes], dtype=np.float64)
+        tabs = [p.core_table() for p in (self.virgin.cp, self.char.cp, *self.virgin.k, *self.char.k,
+                                         self.gas_h)]
         xv, cp, kp, K, hg = _core.mixture_properties(np.ascontiguousarray(T, dtype=np.float64),
                                                      np.ascontiguousarray(rho, dtype=np.float64),
                                                      float(self.virgin.density), float(self.char.density),
-                                                     tabs[0], tabs[1], Rd)
+                                                     [t[0] for t in tabs], [t[1] for t in tabs],
+                                                     self.body_rotation(dim))
         return xv, cp, kp, K.reshape(-1, dim, dim), hg
 
     def k_gradient_basis(self, kp: np.ndarray, rho: np.ndarray, xv=None) -> tuple[np.ndarray, np.ndarray]:
@@ -207,13 +202,15 @@ class Material:
             out[i] = r.advance(chi[i], T, dt)
         return out
 
+    def body_rotation(self, dim: int) -> np.ndarray:
+        """(d, 3) the rows of the rotation R for the body's axes (1-D: z; 2-D: x, z)."""
+        return np.ascontiguousarray(self.rotation[BODY_AXES[dim]], dtype=np.float64)
+
     def conductivity_tensor(self, kp: np.ndarray, dim: int) -> np.ndarray:
         """(N, d, d) K = R diag(k1, k2, k3) R^T restricted to the body's axes (§3.4):
         K_ab = sum_i R_ai R_bi k_i (C++ core)."""
-        axes = {1: [2], 2: [0, 2], 3: [0, 1, 2]}[dim]
-        Rd = np.ascontiguousarray(self.rotation[axes], dtype=np.float64)
         kp = np.ascontiguousarray(kp, dtype=np.float64)
-        return _core.conductivity_tensor(Rd, kp).reshape(kp.shape[0], dim, dim)
+        return _core.conductivity_tensor(self.body_rotation(dim), kp).reshape(kp.shape[0], dim, dim)
 
     def max_diffusivity(self, T_lo: float, T_hi: float, samples: int = 400):
         """Largest k_max/(rho cp) of either phase over [T_lo, T_hi] and the state (T, phase)

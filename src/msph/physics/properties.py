@@ -32,6 +32,13 @@ class Property:
         # cumulative integral at the nodes (trapezoids are exact for a linear segment)
         self._cum = np.concatenate([[0.0], np.cumsum(0.5 * (self.v[1:] + self.v[:-1]) * np.diff(self.T))])
 
+    def core_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(nodes, values, cumulative integral at the nodes) as the C++ core's stage loops read
+        a property (cpp/physics_terms.hpp ``Table``): a constant is one value."""
+        if self.T is None:
+            return np.zeros(1), np.array([self.v]), np.zeros(1)
+        return self.T, self.v, self._cum
+
     @property
     def is_constant(self) -> bool:
         return self.T is None
