@@ -347,6 +347,10 @@ NB_MODULE(_core, m) {
              }
              return to_numpy(affected);
            })
+      .def("neighbourhood",
+           [](const MsphOperator& op, In1<std::int32_t> ids) {
+             return to_numpy(op.neighbourhood(ids.data(), ids.shape(0)));
+           })
       .def("remove",
            [](MsphOperator& op, In1<std::int32_t> ids) {
              std::vector<std::int32_t> affected;

@@ -179,22 +179,32 @@ void MsphOperator::reassemble(const std::int32_t* ids, std::int64_t m) {
   classify(ids, m);
 }
 
+std::vector<std::int32_t> MsphOperator::neighbourhood(const std::int32_t* ids, std::int64_t m) const {
+  if (row_start_.empty()) throw std::logic_error("build() first");
+  std::vector<std::int32_t> out;
+  for (std::int64_t k = 0; k < m; ++k) {
+    const std::int32_t i = ids[k];
+    if (i < 0 || i >= n_) throw std::out_of_range("particle id out of range");
+    // symmetric relation: the particles that see i are i's own neighbours
+    for (std::int64_t s = row_start_[i]; s < row_start_[i] + row_len_[i]; ++s)
+      if (alive_[nbr_[s]]) out.push_back(nbr_[s]);
+  }
+  std::sort(out.begin(), out.end());
+  out.erase(std::unique(out.begin(), out.end()), out.end());
+  return out;
+}
+
 std::vector<std::int32_t> MsphOperator::set_volumes(const std::int32_t* ids, const double* volumes,
                                                    std::int64_t m) {
   if (row_start_.empty()) throw std::logic_error("build() first");
-  std::vector<std::int32_t> affected;
   for (std::int64_t k = 0; k < m; ++k) {
     const std::int32_t i = ids[k];
     if (i < 0 || i >= n_) throw std::out_of_range("particle id out of range");
     if (!(volumes[k] > 0.0) || !std::isfinite(volumes[k]))
       throw std::invalid_argument("volumes must be positive and finite");
     vol_[i] = volumes[k];
-    // symmetric relation: the particles that see i are i's own neighbours
-    for (std::int64_t s = row_start_[i]; s < row_start_[i] + row_len_[i]; ++s)
-      if (alive_[nbr_[s]]) affected.push_back(nbr_[s]);
   }
-  std::sort(affected.begin(), affected.end());
-  affected.erase(std::unique(affected.begin(), affected.end()), affected.end());
+  const std::vector<std::int32_t> affected = neighbourhood(ids, m);
   reassemble(affected.data(), static_cast<std::int64_t>(affected.size()));
   return affected;
 }
@@ -211,16 +221,12 @@ std::vector<std::int32_t> MsphOperator::remove(const std::int32_t* ids, std::int
       alive_[ids[k]] = 0;
       removed.push_back(ids[k]);
     }
-  std::vector<std::int32_t> affected;
+  const std::vector<std::int32_t> affected = neighbourhood(removed.data(), static_cast<std::int64_t>(removed.size()));
   for (std::int32_t r : removed) {
-    for (std::int64_t s = row_start_[r]; s < row_start_[r] + row_len_[r]; ++s)
-      if (alive_[nbr_[s]]) affected.push_back(nbr_[s]);
     row_len_[r] = 0;
     status_[r] = static_cast<std::int8_t>(Status::Removed);
     cond_[r] = 0.0;
   }
-  std::sort(affected.begin(), affected.end());
-  affected.erase(std::unique(affected.begin(), affected.end()), affected.end());
   const auto na = static_cast<std::int64_t>(affected.size());
 #pragma omp parallel for schedule(dynamic, 64)
   for (std::int64_t k = 0; k < na; ++k) {

@@ -94,6 +94,10 @@ class MsphOperator {
   // Removes particles; recomputes the neighbour lists and weights of exactly the particles
   // whose neighbour set changed; returns those ids (sorted).
   std::vector<std::int32_t> remove(const std::int32_t* ids, std::int64_t m);
+  // The live particles that have one of ids (live or removed) as a neighbour, sorted: the
+  // union of their neighbour lists (the relation is symmetric; ids themselves included).
+  // Removed particles have no list: ask before removing them.
+  std::vector<std::int32_t> neighbourhood(const std::int32_t* ids, std::int64_t m) const;
 
   // out (n x ncomp()) = D for the field f (n). gamma (n x dim, may be null = all zero) holds the
   // constraint values of each particle in the order of its directions. Removed rows are NaN.

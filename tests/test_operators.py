@@ -398,3 +398,40 @@ def test_fused_derivatives_and_gradients_equal_the_separate_passes_bit_for_bit(m
     D, G = op.derivatives_and_gradients(f, other, F)
     assert not op._same_rows[2]
     np.testing.assert_array_equal(G, other.gradient_rows(F))
+
+
+def test_neighbourhood_is_every_row_that_lists_the_particles():
+    """neighbourhood(ids): the live rows whose neighbour list holds one of ids, found through
+    the symmetric relation -- checked against a scan of every row; removed rows drop out."""
+    b = geometry.box(np.ones(3), counts=8)
+    op = operators.build(b.points, b.volumes, 1.2 * b.spacing[0], constraints=b.constraints(),
+                         lattice_spacing=b.spacing)
+    ids = np.array([0, 77, 300, 511])
+
+    def scan():
+        return np.array([i for i in range(b.size) if op.alive[i] and np.isin(op.neighbours(i), ids).any()])
+
+    np.testing.assert_array_equal(op.neighbourhood(ids), scan())
+    op.remove(np.array([1, 78]))
+    np.testing.assert_array_equal(op.neighbourhood(ids), scan())
+    assert 1 not in op.neighbourhood(ids) and 0 in op.neighbourhood(ids)
+
+
+def test_gradients_on_listed_rows_are_the_full_ones_bit_for_bit():
+    """derivatives_and_gradients(..., rows): the same bits as the full pass at the rows, 0 at
+    the others; the derivatives of f untouched."""
+    b = geometry.box(np.ones(3), counts=9)
+    h = 1.2 * b.spacing[0]
+    op = operators.build(b.points, b.volumes, h, constraints=b.constraints(), lattice_spacing=b.spacing)
+    g = operators.build(b.points, b.volumes, h, gradient_only=True, lattice_spacing=b.spacing)
+    rng = np.random.default_rng(3)
+    f = rng.normal(size=b.size)
+    F = rng.normal(size=(b.size, 2))
+    D, G = op.derivatives_and_gradients(f, g, F)
+    rows = np.sort(rng.choice(b.size, 100, replace=False))
+    D2, G2 = op.derivatives_and_gradients(f, g, F, rows)
+    np.testing.assert_array_equal(D2, D)
+    np.testing.assert_array_equal(G2[rows], G[rows])
+    others = np.setdiff1d(np.arange(b.size), rows)
+    assert not G2[others].any()
+    assert not op.derivatives_and_gradients(f, g, F, np.zeros(0, dtype=int))[1].any()

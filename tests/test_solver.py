@@ -311,3 +311,35 @@ def test_dt_just_above_limit_is_refused_and_really_unstable():
     raw["time"]["dt"] = 0.97 * dt_max
     sim = simulate(raw, steps=400)
     assert np.all((sim.T > 299) & (sim.T < 400))
+
+
+def test_conductivity_gradients_only_where_they_can_differ_from_zero():
+    """The gradients of the conductivity basis (x_v) and of h_g are computed only at rows
+    near decomposed particles or with a gas flow (Simulation._gradient_rows). Checked against
+    the full pass: away from those rows the full gradients are 0 to round-off; at them they
+    are not (the test is not empty); and the run agrees with one computing them everywhere to
+    round-off, while the rows are a small part of the body."""
+    case = casemod.load("gfrp-laser-small")
+    runs = []
+    for everywhere in (False, True):
+        sim = Simulation(case)
+        if everywhere:
+            sim._gradient_rows = lambda rho, mdot: None
+        for _ in range(400):  # 0.8 s: the heated spot decomposes, gas flows
+            sim.step(case.time.dt)
+        runs.append(sim)
+    sim, ref = runs
+    rows = sim._gradient_rows(sim.rho, sim._mdot)
+    live = np.flatnonzero(sim.alive)
+    assert 0 < rows.size < 0.2 * live.size
+    assert np.isin(np.flatnonzero(sim._mdot != 0), rows).all()
+    m = sim.material
+    xv = m.virgin_fraction(sim.rho)
+    h_g = m.stage_properties(sim.T, sim.rho, 3)[4]
+    _, G = sim.op.derivatives_and_gradients(sim.T, sim.grad_op, np.column_stack([xv, h_g]))
+    dx = sim.box.spacing[0]
+    off = np.setdiff1d(live, rows)
+    assert np.abs(G[off, 0]).max() <= 1e-10 / dx  # grad x_v: 0 where the density is uniform
+    assert np.abs(G[rows, 0]).max() > 0.1 / dx  # ... and not where it decomposes
+    assert np.abs(sim.T - ref.T)[live].max() <= 1e-9
+    np.testing.assert_allclose(sim.rho, ref.rho, rtol=0, atol=1e-9)

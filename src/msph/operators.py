@@ -191,11 +191,19 @@ class Operator:
             raise ValueError(f"F: expected shape ({self.size}, m) with 1 <= m <= 8, got {F.shape}")
         return F
 
-    def derivatives_and_gradients(self, f, grad_op: "Operator", F) -> tuple[np.ndarray, np.ndarray]:
+    def derivatives_and_gradients(self, f, grad_op: "Operator", F, rows=None) -> tuple[np.ndarray, np.ndarray]:
         """``(derivatives(f), grad_op.gradient_rows(F))`` in one pass over the neighbour rows
         when ``grad_op`` (gradient-only) has this operator's rows -- the same bits as the two
-        calls; otherwise the two calls."""
+        calls; otherwise the two calls. ``rows``: the gradients only at these particles (the
+        same bits there), 0 at the others -- for a caller that knows where they can differ
+        from 0 or where it uses them."""
         F = self._fields(F)
+        if rows is not None:
+            rows = np.ascontiguousarray(rows, dtype=np.int64)
+            G = np.zeros((self.size, F.shape[1], self.dim))
+            if rows.size:
+                G[rows] = grad_op.gradient_rows(F, rows)
+            return self.derivatives(f), G
         versions = (self._rows_version, grad_op._rows_version)  # rows change only on removals
         c = self._same_rows
         if c is None or c[0] is not grad_op or c[1] != versions:
@@ -205,6 +213,12 @@ class Operator:
             return self.derivatives(f), grad_op.gradient_rows(F)
         D, G = self._core.apply_fused(as_field(f, self.size), grad_op._core, F)
         return D, G.reshape(self.size, F.shape[1], self.dim)
+
+    def neighbourhood(self, ids) -> np.ndarray:
+        """Sorted ids of the live particles that have one of ``ids`` as a neighbour (the
+        neighbour relation is symmetric: the union of their neighbour lists, live ``ids``
+        included) -- the rows a change of those particles' values can reach."""
+        return self._core.neighbourhood(as_ids(ids, self.size))
 
     def gradient_rows(self, F, ids=None) -> np.ndarray:
         """The same gradients laid out per particle: (N, m, d), C order; with ``ids`` only

@@ -136,6 +136,9 @@ class Simulation:
         self.M_removed = self.M_removed_pyro = 0.0
         self.D = None
         self._mdot = np.zeros(n)
+        # rows where grad x_v may differ from 0 (see _gradient_rows)
+        self._decomposed = np.zeros(n, dtype=bool)
+        self._xv_rows = np.zeros(n, dtype=bool)
         self._q_laser = np.zeros(n)  # absorbed laser power density, W/m^3 (output only)
         self.removal_log: list[np.ndarray] = []  # every _remove batch, in order (restart replay)
         self.stability = self.check_time_step(force)
@@ -274,7 +277,8 @@ class Simulation:
         # of h_g (div K, dh_g/dz), in one pass over the neighbours
         Fk, Ck = m.k_gradient_basis(kp, rho, xv)
         nk = Fk.shape[1]
-        D, G = self.op.derivatives_and_gradients(T, self.grad_op, np.column_stack([Fk, h_g]))  # G (N, nk+1, d)
+        D, G = self.op.derivatives_and_gradients(T, self.grad_op, np.column_stack([Fk, h_g]),
+                                                 self._gradient_rows(rho, mdot))  # G (N, nk+1, d)
         t0 = tick("conduction operator", t0)
         ids = self.cons_ids
         extra, P_laser, q_vol = self._laser(T, rho, t)
@@ -324,6 +328,24 @@ class Simulation:
         self._mdot = mdot
         # the laser's surface share is inside P_in (it enters through the flux condition)
         return dTdt, np.array([P_in + (P_laser if q_vol is not None else 0.0), P_loss, P_gas, P_laser])
+
+    def _gradient_rows(self, rho, mdot):
+        """The rows where this stage uses the gradients G of the conductivity basis and of
+        h_g, or None for all. grad h_g enters eq. (1) only as mdot dh_g/dz: rows with
+        mdot != 0. With constant phase conductivities the basis is the virgin fraction x_v,
+        a function of the density, whose MSPH gradient is 0 (to round-off) on a row whose
+        neighbours all have the same density: only the neighbourhoods of particles that have
+        started to decompose (rho != rho_v) need it -- the heated zone, a small part of a
+        laser case. Decomposition is irreversible, so that set only grows; it is kept up to
+        date from the particles that join it. G is 0 elsewhere (exactly the MSPH value on
+        point-symmetric rows, within round-off of it on the others)."""
+        if not self.material.k_basis_is_virgin_fraction:
+            return None  # k varies with T: grad k everywhere
+        new = np.flatnonzero((rho != self.material.virgin.density) & self.alive & ~self._decomposed)
+        if new.size:
+            self._decomposed[new] = True
+            self._xv_rows[self.op.neighbourhood(new)] = True
+        return np.flatnonzero(self._xv_rows | (mdot != 0.0))
 
     def _laser(self, T, rho, t):
         """Surface mode: absorbed flux per constraint slot of the column fronts; volume mode:

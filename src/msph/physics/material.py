@@ -164,6 +164,12 @@ class Material:
                                                      self.body_rotation(dim))
         return xv, cp, kp, K.reshape(-1, dim, dim), hg
 
+    @property
+    def k_basis_is_virgin_fraction(self) -> bool:
+        """True when :meth:`k_gradient_basis` is the virgin fraction alone (the principal
+        conductivities of both phases constant)."""
+        return all(k.is_constant for k in (*self.virgin.k, *self.char.k))
+
     def k_gradient_basis(self, kp: np.ndarray, rho: np.ndarray, xv=None) -> tuple[np.ndarray, np.ndarray]:
         """Fields F (N, nb) and coefficients C (3, nb) with grad k_i = sum_b C_ib grad F_b, for
         div K (§3.4) with as few gradients as the material allows. Constant principal
@@ -171,8 +177,7 @@ class Material:
         fraction x_v (exact: the MSPH gradient is linear and zero on constants, to round-off).
         Otherwise the conductivities themselves (one if isotropic). kp: (N, 3) from
         :meth:`k_principal`; ``xv``: virgin_fraction(rho) if already computed."""
-        ks = [*self.virgin.k, *self.char.k]
-        if all(k.is_constant for k in ks):
+        if self.k_basis_is_virgin_fraction:
             dk = np.array([kv.v - kc.v for kv, kc in zip(self.virgin.k, self.char.k)])
             return (self.virgin_fraction(rho) if xv is None else xv)[:, None], dk[:, None]
         if self.isotropic:
