@@ -140,31 +140,29 @@ NB_MODULE(_core, m) {
   m.def(
       "mixture_properties",
       [](In1<double> T, In1<double> rho, double rho_v, double rho_c, std::vector<In1<double>> nodes,
-         std::vector<In1<double>> values, In2<double> Rd) {
+         std::vector<In1<double>> values) {
         const std::size_t n = T.shape(0);
-        const int d = static_cast<int>(Rd.shape(0));
-        if (rho.shape(0) != n || nodes.size() != 9 || values.size() != 9 || d < 1 || d > 3 || Rd.shape(1) != 3)
-          throw std::invalid_argument("mixture_properties: T, rho (n); 9 tables; Rd (d, 3)");
+        if (rho.shape(0) != n || nodes.size() != 9 || values.size() != 9)
+          throw std::invalid_argument("mixture_properties: T, rho (n); 9 tables");
         std::vector<Table> tabs(9);
         for (int k = 0; k < 9; ++k) {
           const std::size_t m = values[k].shape(0);
           if (m < 1 || (m > 1 && nodes[k].shape(0) != m)) throw std::invalid_argument("mixture_properties: table sizes");
           tabs[k] = Table{nodes[k].data(), values[k].data(), static_cast<int>(m)};
         }
-        double *xv, *cp, *kp, *K, *hg;
+        double *xv, *cp, *kp, *hg;
         auto rx = empty<double>(n, 0, &xv);
         auto rc = empty<double>(n, 0, &cp);
         auto rk = empty<double>(n, 3, &kp);
-        auto rK = empty<double>(n, static_cast<std::size_t>(d * d), &K);
         auto rh = empty<double>(n, 0, &hg);
         {
           nb::gil_scoped_release release;
-          mixture_properties(static_cast<std::int64_t>(n), T.data(), rho.data(), rho_v, rho_c, tabs.data(), d,
-                             Rd.data(), xv, cp, kp, K, hg);
+          mixture_properties(static_cast<std::int64_t>(n), T.data(), rho.data(), rho_v, rho_c, tabs.data(), xv,
+                             cp, kp, hg);
         }
-        return nb::make_tuple(rx, rc, rk, rK, rh);
+        return nb::make_tuple(rx, rc, rk, rh);
       },
-      "x_v, cp, principal k, K (n, d*d) and h_g of the mixture per particle, one pass.");
+      "x_v, cp, principal k and h_g of the mixture per particle, one pass.");
   m.def(
       "advance_reaction",
       [](In1<double> chi, In1<double> T, double dt, double A, double E, double m, double nexp, double T_onset,
@@ -214,21 +212,22 @@ NB_MODULE(_core, m) {
       "(div K)_a = sum_i Rd_ai (Rd_{:,i} . grad k_i), grad k_i = sum_b C_ib grad F_b, R constant.");
   m.def(
       "conduction",
-      [](In2<double> K, In2<double> D, In2<double> divK, int d) {
+      [](In2<double> Rd, In2<double> kp, In2<double> D, In2<double> divK) {
         const std::size_t n = D.shape(0);
-        if (K.shape(0) != n || K.shape(1) != static_cast<std::size_t>(d * d) || divK.shape(0) != n ||
+        const int d = static_cast<int>(Rd.shape(0));
+        if (d < 1 || d > 3 || Rd.shape(1) != 3 || kp.shape(0) != n || kp.shape(1) != 3 || divK.shape(0) != n ||
             divK.shape(1) < static_cast<std::size_t>(d) || D.shape(1) != static_cast<std::size_t>(d + d * (d + 1) / 2))
-          throw std::invalid_argument("conduction: K (n, d*d), D (n, d + d(d+1)/2), divK (n, >= d)");
+          throw std::invalid_argument("conduction: Rd (d, 3), kp (n, 3), D (n, d + d(d+1)/2), divK (n, >= d)");
         double* out;
         auto res = empty<double>(n, 0, &out);
         {
           nb::gil_scoped_release release;
-          conduction(static_cast<std::int64_t>(n), d, K.data(), D.data(), divK.data(),
+          conduction(static_cast<std::int64_t>(n), d, Rd.data(), kp.data(), D.data(), divK.data(),
                      static_cast<std::int64_t>(divK.shape(1)), out);
         }
         return res;
       },
-      "div(K grad T) = K : Hess T + (div K) . grad T per particle.");
+      "div(K grad T) = K : Hess T + (div K) . grad T per particle, K = Rd diag(kp) Rd^T.");
   m.def(
       "column_integral_to_back",
       [](In1<std::int64_t> o, In1<std::uint8_t> last, In1<double> z, In1<double> f) {
@@ -249,12 +248,14 @@ NB_MODULE(_core, m) {
       "Trapezoidal integral of f from each particle to its column's back end.");
   m.def(
       "collocate",
-      [](In1<std::int64_t> ids, In1<std::int8_t> counts, In2<double> dirs, In2<double> K, In2<double> CW,
-         In2<double> q, nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu> D, int d) {
+      [](In1<std::int64_t> ids, In1<std::int8_t> counts, In2<double> dirs, In2<double> Rd, In2<double> kp,
+         In2<double> CW, In2<double> q, nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu> D) {
         const std::size_t n = D.shape(0), m = ids.shape(0), nc = D.shape(1);
+        const int d = static_cast<int>(Rd.shape(0));
         const std::size_t dd = static_cast<std::size_t>(d);
-        if (counts.shape(0) != n || dirs.shape(0) != n || dirs.shape(1) != dd * dd || K.shape(0) != n ||
-            K.shape(1) != dd * dd || CW.shape(0) != n || CW.shape(1) != dd * nc || q.shape(0) != m || q.shape(1) != dd)
+        if (d < 1 || d > 3 || Rd.shape(1) != 3 || counts.shape(0) != n || dirs.shape(0) != n ||
+            dirs.shape(1) != dd * dd || kp.shape(0) != n || kp.shape(1) != 3 || CW.shape(0) != n ||
+            CW.shape(1) != dd * nc || q.shape(0) != m || q.shape(1) != dd)
           throw std::invalid_argument("collocate: inconsistent shapes");
         for (std::size_t r = 0; r < m; ++r)
           if (ids(r) < 0 || static_cast<std::size_t>(ids(r)) >= n || counts(ids(r)) < 1 || counts(ids(r)) > d)
@@ -264,7 +265,7 @@ NB_MODULE(_core, m) {
         {
           nb::gil_scoped_release release;
           collocate(static_cast<std::int64_t>(m), d, static_cast<int>(nc), ids.data(), counts.data(), dirs.data(),
-                    K.data(), CW.data(), q.data(), D.data(), g);
+                    Rd.data(), kp.data(), CW.data(), q.data(), D.data(), g);
         }
         return res;
       },

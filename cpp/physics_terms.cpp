@@ -57,29 +57,29 @@ struct TensorMap {
 }  // namespace
 
 namespace {
-template <int DD>
 void mixture_kernel(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
-                    const Table* tables, int d_rt, const double* Rd, double* xv, double* cp, double* kp,
-                    double* K, double* hg) {
-  const int d = DD ? DD : d_rt;
+                    const Table* tables, double* xv, double* cp, double* kp, double* hg) {
   const double dv = rho_v - rho_c;
   const double scale = dv == 0.0 ? 0.0 : rho_v / dv;  // x_v = (rho - rho_c) rho_v / (dv rho)
-  const TensorMap tm(d, Rd);
   Table tab[9];
   std::copy(tables, tables + 9, tab);
 #pragma omp parallel for schedule(static)
   for (std::int64_t p = 0; p < n; ++p) {
     const double Tp = T[p], r = rho[p];
-    const double x = dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
+    // virgin material (the usual): exactly x_v = 1 and no char terms
+    const bool virgin = r == rho_v;
+    const double x = virgin ? 1.0 : dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
     xv[p] = x;
     const double y = 1.0 - x;
-    cp[p] = x * table_at(tab[0], Tp) + y * table_at(tab[1], Tp);
     double k[3];
-    for (int i = 0; i < 3; ++i) {
-      k[i] = x * table_at(tab[2 + i], Tp) + y * table_at(tab[5 + i], Tp);
-      kp[p * 3 + i] = k[i];
+    if (virgin) {
+      cp[p] = table_at(tab[0], Tp);
+      for (int i = 0; i < 3; ++i) k[i] = table_at(tab[2 + i], Tp);
+    } else {
+      cp[p] = x * table_at(tab[0], Tp) + y * table_at(tab[1], Tp);
+      for (int i = 0; i < 3; ++i) k[i] = x * table_at(tab[2 + i], Tp) + y * table_at(tab[5 + i], Tp);
     }
-    tm.apply(d, k, K + p * d * d);
+    for (int i = 0; i < 3; ++i) kp[p * 3 + i] = k[i];
     hg[p] = table_at(tab[8], Tp);
   }
 }
@@ -97,7 +97,8 @@ void energy_rate(std::int64_t n, const double* cond, const double* T, const doub
 #pragma omp parallel for schedule(static)
   for (std::int64_t p = 0; p < n; ++p) {
     double qp = cond[p];
-    if (dec) {
+    // the decomposition terms where they are not 0: most particles neither react nor carry gas
+    if (dec && rho_dot[p] != 0.0) {
       const Decomposition& m = *dec;
       const double Tp = T[p];
       const double hv = m.h_ref_v + (primitive_at(m.cp_v, Tp) - pv_ref);
@@ -111,8 +112,8 @@ void energy_rate(std::int64_t n, const double* cond, const double* T, const doub
         hbar = (m.rho_v * hv - (m.rho_c * hc + e * rg * hg[p]) / (1 + e)) / (m.rho_v - (m.rho_c + e * rg) / (1 + e));
       }
       qp += (hg[p] - hbar) * rho_dot[p];
-      qp += mdot[p] * dhg_dz[p * dhg_stride];
     }
+    if (dec && mdot[p] != 0.0) qp += mdot[p] * dhg_dz[p * dhg_stride];
     if (q_laser) qp += q_laser[p];
     q[p] = qp;
     dTdt[p] = hold[p] ? 0.0 : qp / (rho[p] * cp[p]);
@@ -120,10 +121,8 @@ void energy_rate(std::int64_t n, const double* cond, const double* T, const doub
 }
 
 void mixture_properties(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
-                        const Table* tables, int d, const double* Rd, double* xv, double* cp, double* kp,
-                        double* K, double* hg) {
-  if (d == 3) mixture_kernel<3>(n, T, rho, rho_v, rho_c, tables, d, Rd, xv, cp, kp, K, hg);
-  else mixture_kernel<0>(n, T, rho, rho_v, rho_c, tables, d, Rd, xv, cp, kp, K, hg);
+                        const Table* tables, double* xv, double* cp, double* kp, double* hg) {
+  mixture_kernel(n, T, rho, rho_v, rho_c, tables, xv, cp, kp, hg);
 }
 
 void table_values(const double* Tn, const double* v, int m, const double* x, std::int64_t n, double* out) {
@@ -218,15 +217,17 @@ void divergence_of_K(std::int64_t n, int d, const double* Rd, const double* C, i
 
 namespace {
 template <int DD>
-void conduction_kernel(std::int64_t n, int d_rt, const double* K, const double* D, const double* divK,
-                       std::int64_t divK_stride, double* out) {
+void conduction_kernel(std::int64_t n, int d_rt, const double* Rd, const double* kp, const double* D,
+                       const double* divK, std::int64_t divK_stride, double* out) {
   const int d = DD ? DD : d_rt;
   const int nh = d * (d + 1) / 2, nd = d + nh;
+  const TensorMap tm(d, Rd);
 #pragma omp parallel for schedule(static)
   for (std::int64_t p = 0; p < n; ++p) {
     const double* Dp = D + p * nd;
-    const double* Kp = K + p * d * d;
     const double* dK = divK + p * divK_stride;
+    double Kp[9];
+    tm.apply(d, kp + p * 3, Kp);
     double s = 0.0;
     for (int a = 0; a < d; ++a) s += dK[a] * Dp[a];
     for (int q = 0; q < nh; ++q) {
@@ -238,10 +239,10 @@ void conduction_kernel(std::int64_t n, int d_rt, const double* K, const double* 
 }
 }  // namespace
 
-void conduction(std::int64_t n, int d, const double* K, const double* D, const double* divK,
+void conduction(std::int64_t n, int d, const double* Rd, const double* kp, const double* D, const double* divK,
                 std::int64_t divK_stride, double* out) {
-  if (d == 3) conduction_kernel<3>(n, d, K, D, divK, divK_stride, out);
-  else conduction_kernel<0>(n, d, K, D, divK, divK_stride, out);
+  if (d == 3) conduction_kernel<3>(n, d, Rd, kp, D, divK, divK_stride, out);
+  else conduction_kernel<0>(n, d, Rd, kp, D, divK, divK_stride, out);
 }
 
 void column_integral_to_back(std::int64_t m, const std::int64_t* o, const std::uint8_t* last, const double* z,
@@ -256,13 +257,15 @@ void column_integral_to_back(std::int64_t m, const std::int64_t* o, const std::u
 }
 
 void collocate(std::int64_t m, int d, int nc, const std::int64_t* ids, const std::int8_t* counts,
-               const double* dirs, const double* K, const double* CW, const double* q, double* D,
-               double* gamma) {
+               const double* dirs, const double* Rd, const double* kp, const double* CW, const double* q,
+               double* D, double* gamma) {
+  const TensorMap tm(d, Rd);
 #pragma omp parallel for schedule(static)
   for (std::int64_t r = 0; r < m; ++r) {
     const std::int64_t p = ids[r];
     const int c = counts[p];
-    const double* Kp = K + p * d * d;
+    double Kp[9];
+    tm.apply(d, kp + p * 3, Kp);
     const double* cw = CW + p * d * nc;
     double* Dp = D + p * nc;
     double A[3][4];  // [M | rhs]

@@ -41,7 +41,8 @@ struct Decomposition {
 //     rho_g = p M_g(T) / (R T),   h_phase = h_ref + ∫_{T_ref}^{T} cp_phase,
 //     dT/dt = q / (rho cp)  (0 where hold[p]: prescribed-temperature or removed particles).
 // dec null: no reactions (the decomposition and transpiration terms vanish); dhg_dz read with
-// stride dhg_stride; q_laser may be null. Writes q and dTdt.
+// stride dhg_stride, and only where mdot != 0 (as hbar only where drho/dt != 0: the terms are 0
+// elsewhere); q_laser may be null. Writes q and dTdt.
 void energy_rate(std::int64_t n, const double* cond, const double* T, const double* rho, const double* cp,
                  const double* hg, const double* rho_dot, const double* mdot, const double* dhg_dz,
                  std::int64_t dhg_stride, const double* q_laser, const std::uint8_t* hold,
@@ -49,12 +50,12 @@ void energy_rate(std::int64_t n, const double* cond, const double* T, const doub
 
 // The mixture properties of one stage (PHYSICS.md §3.2-3.4), per particle, one pass:
 //     x_v = tau rho_v / rho = (rho - rho_c) rho_v / ((rho_v - rho_c) rho)  (rho_v / rho if rho_v = rho_c),
-//     cp = x_v cp_v(T) + (1 - x_v) cp_c(T),  k_i likewise (i = 1..3),
-//     K_ab = sum_i Rd_ai Rd_bi k_i (as conductivity_tensor),  h_g = h_g(T).
-// tables: cp_v, cp_c, k_v1..3, k_c1..3, h_g. Out: xv (n), cp (n), kp (n, 3), K (n, d, d), hg (n).
+//     cp = x_v cp_v(T) + (1 - x_v) cp_c(T),  k_i likewise (i = 1..3),  h_g = h_g(T).
+// Virgin particles (rho = rho_v): x_v = 1 exactly and the virgin tables alone. The tensor K
+// is not stored: the loops that need it form it from the k_i (conduction, collocate).
+// tables: cp_v, cp_c, k_v1..3, k_c1..3, h_g. Out: xv (n), cp (n), kp (n, 3), hg (n).
 void mixture_properties(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
-                        const Table* tables, int d, const double* Rd, double* xv, double* cp, double* kp,
-                        double* K, double* hg);
+                        const Table* tables, double* xv, double* cp, double* kp, double* hg);
 
 // Pyrolysis kinetics (§3.1), one Arrhenius reaction advanced exactly over dt at constant T:
 //     d chi/dt = A T^n (1 - chi)^m exp(-E/(R T))  for T >= T_onset (else 0),   K = k(T) dt,
@@ -78,9 +79,10 @@ void divergence_of_K(std::int64_t n, int d, const double* Rd, const double* C, i
                      int m, double* out);
 
 // Conduction  div(K grad T) = K : Hess T + (div K) . grad T   (§3.4)
-// K (n, d, d); D (n, d + d(d+1)/2): the gradient then the Hessian in the order of eq. (12)
-// (off-diagonal terms count twice); divK (n, d), row stride divK_stride (>= d).
-void conduction(std::int64_t n, int d, const double* K, const double* D, const double* divK,
+// K = R diag(k) R^T per particle (as conductivity_tensor, formed here: Rd (d x 3), kp (n, 3));
+// D (n, d + d(d+1)/2): the gradient then the Hessian in the order of eq. (12) (off-diagonal
+// terms count twice); divK (n, d), row stride divK_stride (>= d).
+void conduction(std::int64_t n, int d, const double* Rd, const double* kp, const double* D, const double* divK,
                 std::int64_t divK_stride, double* out);
 
 // Column integral to the back face (eqs. 2-3 / §4), trapezoidal rule: the live particles in
@@ -95,10 +97,11 @@ void column_integral_to_back(std::int64_t m, const std::int64_t* o, const std::u
 //     D = D0 + sum_l gamma_l CW_l        (D0: with gamma = 0; CW (N, d, nc): constraint weights)
 // and the flux conditions (K grad T) . n_k = q_k, k < c, give the c x c system
 //     sum_l [n_k . K CW_l(grad)] gamma_l = q_k - n_k . K D0(grad)
-// solved by Gaussian elimination with partial pivoting. Writes gamma (m, d; zero beyond c) and
-// adds the constraint terms to D's rows in place.
+// solved by Gaussian elimination with partial pivoting; K = R diag(k) R^T from Rd (d x 3) and
+// kp (N, 3) as in conduction(). Writes gamma (m, d; zero beyond c) and adds the constraint
+// terms to D's rows in place.
 void collocate(std::int64_t m, int d, int nc, const std::int64_t* ids, const std::int8_t* counts,
-               const double* dirs, const double* K, const double* CW, const double* q, double* D,
-               double* gamma);
+               const double* dirs, const double* Rd, const double* kp, const double* CW, const double* q,
+               double* D, double* gamma);
 
 }  // namespace msph

@@ -12,22 +12,26 @@ from msph.physics.boundary import Boundary
 RNG = np.random.default_rng(11)
 
 
-def _spd(n, d):
-    A = RNG.normal(size=(n, d, d))
-    return np.einsum("nab,ncb->nac", A, A) + d * np.eye(d)
+def _conductivities(n, d):
+    """R (d, 3): rows of a rotation for the body's axes, k (n, 3) > 0, and K = R diag(k) R^T
+    (n, d, d) written out."""
+    R = Rotation.from_euler("zyx", RNG.uniform(-np.pi, np.pi, 3)).as_matrix()[[0, 1, 2][:d] if d == 3 else
+                                                                               [0, 2] if d == 2 else [2]]
+    k = RNG.uniform(0.1, 5.0, (n, 3))
+    return R, k, np.einsum("ai,bi,ni->nab", R, R, k)
 
 
 @pytest.mark.parametrize("d", [1, 2, 3])
 def test_conduction_is_K_double_dot_hessian_plus_divK_dot_grad(d):
     n = 200
-    K = _spd(n, d)
+    R, kp, K = _conductivities(n, d)
     D = RNG.normal(size=(n, d + d * (d + 1) // 2))
     divK = RNG.normal(size=(n, d))
     H = np.zeros((n, d, d))  # the full Hessian from eq. (12)'s order
     for p, (a, b) in enumerate(operators.hessian_pairs(d)):
         H[:, a, b] = H[:, b, a] = D[:, d + p]
     ref = np.einsum("nab,nab->n", K, H) + np.einsum("na,na->n", divK, D[:, :d])
-    np.testing.assert_allclose(energy.conduction(K, D, divK), ref, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(energy.conduction(R, kp, D, divK), ref, rtol=1e-13, atol=1e-13 * np.abs(ref).max())
 
 
 @pytest.mark.parametrize("axes", [[0, 1, 2], [0, 2], [2]])
@@ -84,12 +88,12 @@ def test_collocation_solves_the_flux_conditions(c):
     for i in ids:
         Q, _ = np.linalg.qr(RNG.normal(size=(d, d)))
         bd.dirs[i] = Q.T  # orthonormal outward normals, row k
-    K = _spd(n, d)
+    R, kp, K = _conductivities(n, d)
     CW = RNG.normal(size=(n, d, nc))
     D0 = RNG.normal(size=(n, nc))
     q = RNG.normal(size=(m, d)) * 1e3
     D = D0.copy()
-    gamma = bd.collocate(D, CW, K, q, ids)
+    gamma = bd.collocate(D, CW, R, kp, q, ids)
     for r, i in enumerate(ids):
         nK = bd.dirs[i, :c] @ K[i]
         M = nK @ CW[i, :c, :d].T
@@ -101,7 +105,7 @@ def test_collocation_solves_the_flux_conditions(c):
     untouched = np.setdiff1d(np.arange(n), ids)
     np.testing.assert_array_equal(D[untouched], D0[untouched])
     with pytest.raises(ValueError, match="constraints"):
-        bd.collocate(D, CW, K, q[:1], np.array([untouched[0]]))
+        bd.collocate(D, CW, R, kp, q[:1], np.array([untouched[0]]))
 
 
 @pytest.mark.parametrize("name", ["gfrp-laser", "tacot-tc1"])
@@ -109,12 +113,15 @@ def test_collocation_solves_the_flux_conditions(c):
 def test_stage_properties_equal_the_mixture_rules(name, dim):
     """The one-pass stage properties against the mixture rules written out in numpy: x_v from
     tau, cp and k_i mixed by mass fraction from numpy.interp of the tables, K = R diag(k) R^T on
-    the body's axes, h_g; also with a rotated material and temperatures beyond the tables."""
+    the body's axes (conductivity_tensor), h_g; also with a rotated material and temperatures
+    beyond the tables. Virgin particles: x_v = 1 exactly, the virgin tables alone."""
     m = material.from_spec(load_case(name).material)
     m.rotation = Rotation.from_euler("zyx", [0.4, 0.2, -0.9]).as_matrix()
     n = 500
     T = RNG.uniform(200.0, 4000.0, n)
     rho = RNG.uniform(m.char.density, m.virgin.density, n)
+    virgin = RNG.random(n) < 0.3
+    rho[virgin] = m.virgin.density
 
     def interp(p, x):
         return np.full(x.shape, p.v) if p.is_constant else np.interp(x, p.T, p.v)
@@ -127,9 +134,11 @@ def test_stage_properties_equal_the_mixture_rules(name, dim):
     Rd = m.rotation[axes]
     K = np.einsum("ai,bi,ni->nab", Rd, Rd, kp)
     np.testing.assert_allclose(m.conductivity_tensor(kp, dim), K, rtol=1e-13, atol=1e-13 * np.abs(K).max())
-    got = m.stage_properties(T, rho, dim)
-    for g, ref in zip(got, (xv, mix(m.virgin.cp, m.char.cp), kp, K, interp(m.gas_h, T))):
+    got = m.stage_properties(T, rho)
+    for g, ref in zip(got, (xv, mix(m.virgin.cp, m.char.cp), kp, interp(m.gas_h, T))):
         np.testing.assert_allclose(g, ref, rtol=1e-13, atol=1e-13 * np.abs(ref).max())
+    np.testing.assert_array_equal(got[0][virgin], 1.0)
+    np.testing.assert_array_equal(got[1][virgin], interp(m.virgin.cp, T[virgin]))
 
 
 @pytest.mark.parametrize("eta", [0.0, 0.7])
@@ -149,6 +158,8 @@ def test_energy_rate_equals_the_terms_of_eq_1(eta, laser):
     cp = m.cp(T, rho)
     hg = m.gas_h(T)
     cond, rdot, mdot = RNG.normal(size=(3, n)) * [[1e6], [-5.0], [0.1]]
+    rdot[RNG.random(n) < 0.3] = 0.0  # not reacting, no gas: terms skipped, still 0
+    mdot[RNG.random(n) < 0.3] = 0.0
     G = RNG.normal(size=(n, 2, 3)) * 1e5
     q_vol = RNG.uniform(0, 1e7, n) if laser else None
     hold = RNG.random(n) < 0.1

@@ -335,7 +335,7 @@ def test_conductivity_gradients_only_where_they_can_differ_from_zero():
     assert np.isin(np.flatnonzero(sim._mdot != 0), rows).all()
     m = sim.material
     xv = m.virgin_fraction(sim.rho)
-    h_g = m.stage_properties(sim.T, sim.rho, 3)[4]
+    h_g = m.stage_properties(sim.T, sim.rho)[3]
     _, G = sim.op.derivatives_and_gradients(sim.T, sim.grad_op, np.column_stack([xv, h_g]))
     dx = sim.box.spacing[0]
     off = np.setdiff1d(live, rows)

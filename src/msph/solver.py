@@ -265,7 +265,8 @@ class Simulation:
             self._build_operators(check=False)
             tick("operator rebuild (reference)", t0)
         t0 = _clock()
-        xv, cp, kp, K, h_g = m.stage_properties(T, rho, d)
+        xv, cp, kp, h_g = m.stage_properties(T, rho)
+        R = m.body_rotation(d)
         eps = np.zeros_like(T)  # needed on the flux surfaces only
         if self.boundary.has_radiation() and self.cons_ids.size:
             c = self.cons_ids
@@ -288,11 +289,11 @@ class Simulation:
         fronts = fronts[self._cons_pos[fronts] >= 0]
         D0_fronts = D[fronts].copy()
         if ids.size:
-            self.boundary.collocate(D, self.CW, K, q_net, ids)  # D[ids] += gamma . CW
+            self.boundary.collocate(D, self.CW, R, kp, q_net, ids)  # D[ids] += gamma . CW
         t0 = tick("boundary collocation", t0)
         div_K = energy.divergence_of_K(m.rotation, Ck, G, self.axes)
         t0 = tick("conduction operator", t0)
-        cond = energy.conduction(K, D, div_K)
+        cond = energy.conduction(R, kp, D, div_K)
         q, dTdt = energy.rate(m, cond, T, rho, cp, h_g, rho_dot, mdot, G, nk * d + d - 1, q_vol,
                               self.boundary.dirichlet | ~alive)
         self._e_rate = np.zeros_like(T)
@@ -310,8 +311,8 @@ class Simulation:
             active = np.arange(d)[None, :] < self.boundary.counts[f][:, None]
             gamma_free = np.where(active, np.einsum("mka,ma->mk", n, gfree), 0.0)
             Df = D0_fronts + np.einsum("mk,mkq->mq", gamma_free, self.CW[f])
-            cond_free = energy.conduction(K[f], Df, div_K[f])
-            Kg = np.einsum("mab,mb->ma", K[f], gfree)
+            cond_free = energy.conduction(R, kp[f], Df, div_K[f])
+            Kg = np.einsum("mab,mb->ma", m.conductivity_tensor(kp[f], d), gfree)
             conducted = np.einsum("mka,ma->mk", n, Kg)  # (K grad T).n per slot
             net = np.where(active, (q_net[pz] - conducted) * self.boundary.area[f], 0.0).sum(axis=1)
             self._e_rate[f] = q[f] - cond[f] + cond_free + net / self.vol[f]

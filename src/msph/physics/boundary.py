@@ -185,20 +185,21 @@ class Boundary:
         loss = np.where(active, loss, 0.0)
         return qin - loss, qin, loss
 
-    def collocate(self, D: np.ndarray, CW: np.ndarray, K: np.ndarray, q: np.ndarray,
+    def collocate(self, D: np.ndarray, CW: np.ndarray, R: np.ndarray, kp: np.ndarray, q: np.ndarray,
                   ids: np.ndarray) -> np.ndarray:
         """Prescribed normal derivatives gamma (m, d) of the particles ``ids`` from the flux
         conditions (K grad T).n_k = q_k, a c x c system per particle (C++ core,
         ``_core.collocate``), and D's rows completed in place: D += sum_l gamma_l CW_l.
         D (N, ncomp): derivatives computed with gamma = 0; CW (N, d, ncomp): constraint
-        weights; K (N, d, d); q (m, d) per slot."""
+        weights; K = R diag(k_i) R^T from R (d, 3) and the principal conductivities kp (N, 3);
+        q (m, d) per slot."""
         n, d = D.shape[0], self.dim
         if not (D.flags.c_contiguous and D.dtype == np.float64):
             raise ValueError("collocate: D must be a C-contiguous float64 array (updated in place)")
         return _core.collocate(np.ascontiguousarray(ids, dtype=np.int64), self.counts,
-                               self.dirs.reshape(n, d * d), np.ascontiguousarray(K).reshape(n, d * d),
-                               np.ascontiguousarray(CW).reshape(n, -1),
-                               np.ascontiguousarray(q, dtype=np.float64), D, d)
+                               self.dirs.reshape(n, d * d), np.ascontiguousarray(R, dtype=np.float64),
+                               np.ascontiguousarray(kp, dtype=np.float64), np.ascontiguousarray(CW).reshape(n, -1),
+                               np.ascontiguousarray(q, dtype=np.float64), D)
 
     def energy_terms(self, q_in: np.ndarray, q_loss: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Heat entering and lost through the flux surfaces per particle ``ids``, W (per m or

@@ -15,13 +15,15 @@ def _rows(a: np.ndarray, n: int) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).reshape(n, -1)
 
 
-def conduction(K: np.ndarray, D: np.ndarray, div_K: np.ndarray) -> np.ndarray:
-    """div(K grad T) = K : Hess T + (div K) . grad T   (§3.4), per particle (C++ core).
+def conduction(R: np.ndarray, kp: np.ndarray, D: np.ndarray, div_K: np.ndarray) -> np.ndarray:
+    """div(K grad T) = K : Hess T + (div K) . grad T   (§3.4), per particle (C++ core), with
+    K = R diag(k_i) R^T formed in the loop (not stored).
 
-    K (N, d, d); D (N, d + d(d+1)/2): the gradient then the Hessian in the order of eq. (12);
-    div_K (N, d), or (N, m*d) whose first d columns are div K."""
-    n, d = K.shape[0], K.shape[1]
-    return _core.conduction(_rows(K, n), _rows(D, n), _rows(div_K, n), d)
+    R (d, 3): the rows of the rotation for the body's axes (:meth:`Material.body_rotation`);
+    kp (N, 3): the principal conductivities; D (N, d + d(d+1)/2): the gradient then the
+    Hessian in the order of eq. (12); div_K (N, d), or (N, m*d) whose first d columns are div K."""
+    n = D.shape[0]
+    return _core.conduction(np.ascontiguousarray(R, dtype=np.float64), _rows(kp, n), _rows(D, n), _rows(div_K, n))
 
 
 def divergence_of_K(R: np.ndarray, C: np.ndarray, grad_rows: np.ndarray, axes: list[int]) -> np.ndarray:

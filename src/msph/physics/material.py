@@ -151,18 +151,17 @@ class Material:
             out[:, i] = self.mixed(kv, kc, T, xv)
         return out
 
-    def stage_properties(self, T, rho, dim: int):
-        """(x_v, cp, k principal (N, 3), K (N, d, d), h_g) in one pass (C++ mixture_properties):
-        the same mixture rules as :meth:`virgin_fraction`, :meth:`cp`, :meth:`k_principal`,
-        :meth:`conductivity_tensor` and ``gas_h``, for the energy equation's stage."""
+    def stage_properties(self, T, rho):
+        """(x_v, cp, k principal (N, 3), h_g) in one pass (C++ mixture_properties): the same
+        mixture rules as :meth:`virgin_fraction`, :meth:`cp`, :meth:`k_principal` and
+        ``gas_h``, for the energy equation's stage. The tensor K (:meth:`conductivity_tensor`)
+        is formed from k by the loops that need it."""
         tabs = [p.core_table() for p in (self.virgin.cp, self.char.cp, *self.virgin.k, *self.char.k,
                                          self.gas_h)]
-        xv, cp, kp, K, hg = _core.mixture_properties(np.ascontiguousarray(T, dtype=np.float64),
-                                                     np.ascontiguousarray(rho, dtype=np.float64),
-                                                     float(self.virgin.density), float(self.char.density),
-                                                     [t[0] for t in tabs], [t[1] for t in tabs],
-                                                     self.body_rotation(dim))
-        return xv, cp, kp, K.reshape(-1, dim, dim), hg
+        return _core.mixture_properties(np.ascontiguousarray(T, dtype=np.float64),
+                                        np.ascontiguousarray(rho, dtype=np.float64),
+                                        float(self.virgin.density), float(self.char.density),
+                                        [t[0] for t in tabs], [t[1] for t in tabs])
 
     @property
     def k_basis_is_virgin_fraction(self) -> bool:
