@@ -171,3 +171,43 @@ def test_energy_rate_equals_the_terms_of_eq_1(eta, laser):
     m.reactions = []  # no reactions: conduction (+ laser) only
     q, _ = energy.rate(m, cond, T, rho, cp, hg, rdot, mdot, G, 5, q_vol, hold)
     np.testing.assert_array_equal(q, cond + (q_vol if laser else 0.0))
+
+
+def test_slot_fluxes_on_exchanging_rows_equal_the_flux_conditions_everywhere():
+    """q_net per slot against the face conditions written out for every constrained particle:
+    flux + radiation on the front, convection on the back, adiabatic sides (0 without being
+    computed), and an absorbed flux reaching an adiabatic row too; the power terms of
+    energy_terms sum to the same totals as over every slot."""
+    from solver_cases import base_case
+    from msph import case as casemod
+    from msph.solver import Simulation
+    raw = base_case(dim=3, lengths=[0.004, 0.004, 0.004], spacing=5e-4, T0=350.0,
+                    front={"type": "flux", "flux": [[0.0, 1e4], [1.0, 3e4]], "radiation": True},
+                    back={"type": "flux", "h_conv": 25.0, "T_inf": 290.0})
+    sim = Simulation(casemod.validate(raw))
+    bd, ids = sim.boundary, sim.cons_ids
+    T = RNG.uniform(300.0, 900.0, sim.box.size)
+    eps = RNG.uniform(0.5, 0.9, sim.box.size)
+    extra = np.zeros((ids.size, 3))
+    hit = RNG.choice(ids.size, 20, replace=False)
+    extra[hit, 0] = RNG.uniform(1e3, 1e5, hit.size)
+    for ex in (None, extra):
+        q_net, exchange = bd.slot_fluxes(0.5, T, eps, ids, ex)
+        ref_in = np.zeros((ids.size, 3))
+        ref_loss = np.zeros((ids.size, 3))
+        for r, i in enumerate(ids):
+            for k in range(bd.counts[i]):
+                face = bd.face_list[bd.slot_face[i, k]]
+                if face == "z-":
+                    ref_in[r, k] = 2e4
+                    ref_loss[r, k] = eps[i] * 5.6697e-8 * (T[i] ** 4 - 350.0**4)  # PATO's sigma
+                elif face == "z+":
+                    ref_loss[r, k] = 25.0 * (T[i] - 290.0)
+                if ex is not None:
+                    ref_in[r, k] += ex[r, k]
+        np.testing.assert_allclose(q_net, ref_in - ref_loss, rtol=1e-12, atol=1e-9)
+        rows, e_in, e_loss = bd.energy_terms(exchange, ids)
+        assert rows.size < ids.size  # the adiabatic sides are left out
+        a = bd.area[ids]
+        np.testing.assert_allclose(e_in.sum(), (ref_in * a).sum(), rtol=1e-12)
+        np.testing.assert_allclose(e_loss.sum(), (ref_loss * a).sum(), rtol=1e-12)

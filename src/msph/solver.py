@@ -284,7 +284,7 @@ class Simulation:
         ids = self.cons_ids
         extra, P_laser, q_vol = self._laser(T, rho, t)
         t0 = tick("laser columns", t0)
-        q_net, q_in, q_loss = self.boundary.slot_fluxes(t, T, eps, ids, extra)
+        q_net, exchange = self.boundary.slot_fluxes(t, T, eps, ids, extra)
         fronts = np.flatnonzero(self.front_clamped & alive)
         fronts = fronts[self._cons_pos[fronts] >= 0]
         D0_fronts = D[fronts].copy()
@@ -318,8 +318,8 @@ class Simulation:
             self._e_rate[f] = q[f] - cond[f] + cond_free + net / self.vol[f]
             dTdt[f] = 0.0
         t0 = tick("energy equation", t0)
-        e_in, e_loss = self.boundary.energy_terms(q_in, q_loss, ids)
-        own = self.owned[ids]
+        rows, e_in, e_loss = self.boundary.energy_terms(exchange, ids)
+        own = self.owned[ids[rows]]
         f = self.columns.front
         f = f[self.owned[f]]
         P_in, P_loss, P_gas, P_laser = self.comm.sum(

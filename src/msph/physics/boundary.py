@@ -154,36 +154,56 @@ class Boundary:
         return c[2]
 
     def _slots(self, ids):
-        """The slot parameters of the particles ``ids`` (cached): active, hc, T_inf, T_inf^4,
-        the radiating slots (as 0/1), whether any radiates, the slots of each face with a
-        non-zero flux, the slot areas."""
+        """The slot parameters (:meth:`_slot_rows`, cached) of the rows (positions in ``ids``)
+        that can exchange heat: a slot with a non-zero flux, a heat transfer coefficient or
+        radiation. The others (adiabatic walls) have q = 0."""
         def compute(ids):
-            active, sfi, hc, Tinf, rad = self.slot_params(ids)
-            fluxed = [(prop, sfi == fi) for fi, prop in enumerate(self._flux)
-                      if not (prop.is_constant and prop.v == 0.0)]
-            return (active, hc, Tinf, Tinf**4, rad.astype(np.float64), bool(rad.any()), fluxed,
-                    np.where(active, self.area[ids], 0.0))
+            active, sfi, hc, _, rad = self.slot_params(ids)
+            return self._slot_rows(ids, np.flatnonzero((active & ((hc != 0.0) | rad | self._fluxed[sfi])).any(axis=1)))
         return self._cached("slots", ids, compute)
+
+    @property
+    def _fluxed(self) -> np.ndarray:
+        """Per face: whether its prescribed flux is not identically 0."""
+        return np.array([not (p.is_constant and p.v == 0.0) for p in self._flux], dtype=bool)
+
+    def _slot_rows(self, ids, rows):
+        """(rows, active, hc, T_inf, T_inf^4, the radiating slots (as 0/1), whether any
+        radiates, the slots of each face with a non-zero flux) at those rows of ``ids``."""
+        active, sfi, hc, Tinf, rad = self.slot_params(ids[rows])
+        fluxed = [(prop, sfi == fi) for fi, prop in enumerate(self._flux) if self._fluxed[fi]]
+        return rows, active, hc, Tinf, Tinf**4, rad.astype(np.float64), bool(rad.any()), fluxed
 
     def slot_fluxes(self, t: float, T: np.ndarray, emissivity: np.ndarray, ids: np.ndarray,
                     extra_in=None):
-        """(q_net, q_in, q_loss) per constraint slot (m, d) of the particles ``ids``, W/m^2;
-        ``extra_in`` (m, d) adds an absorbed flux (the laser in surface mode):
+        """(q_net, exchange) per constraint slot of the particles ``ids``, W/m^2: q_net (m, d),
+        and exchange = (rows, q_in, q_loss) at the rows (positions in ``ids``) that exchange
+        heat, the only ones where q_net can differ from 0 (adiabatic walls are 0 without
+        computing them). ``extra_in`` (m, d) adds an absorbed flux (the laser in surface mode):
             q_in = flux(t) [+ laser],  q_loss = h (T - T_inf) + eps sigma (T^4 - T_inf^4)."""
-        active, hc, Tinf, Tinf4, rad, any_rad, fluxed, _ = self._slots(ids)
+        rows, active, hc, Tinf, Tinf4, rad, any_rad, fluxed = self._slots(ids)
+        extra = None
+        if extra_in is not None:
+            lit = np.flatnonzero(extra_in.any(axis=1))
+            if not np.isin(lit, rows).all():  # an absorbed flux on an otherwise adiabatic row
+                rows, active, hc, Tinf, Tinf4, rad, any_rad, fluxed = self._slot_rows(ids, np.union1d(rows, lit))
+            extra = extra_in[rows]
         qin = np.zeros(active.shape)
         for prop, on in fluxed:
             qin[on] = prop(np.float64(t))
-        if extra_in is not None:
-            qin = qin + extra_in
-        Ti = T[ids][:, None]
+        if extra is not None:
+            qin = qin + extra
+        sel = ids[rows]
+        Ti = T[sel][:, None]
         loss = hc * (Ti - Tinf)
         if any_rad:
             T2 = Ti * Ti
-            loss = loss + rad * (emissivity[ids][:, None] * SIGMA_SB) * (T2 * T2 - Tinf4)
+            loss = loss + rad * (emissivity[sel][:, None] * SIGMA_SB) * (T2 * T2 - Tinf4)
         qin = np.where(active, qin, 0.0)
         loss = np.where(active, loss, 0.0)
-        return qin - loss, qin, loss
+        q_net = np.zeros((ids.size, self.dim))
+        q_net[rows] = qin - loss
+        return q_net, (rows, qin, loss)
 
     def collocate(self, D: np.ndarray, CW: np.ndarray, R: np.ndarray, kp: np.ndarray, q: np.ndarray,
                   ids: np.ndarray) -> np.ndarray:
@@ -201,8 +221,10 @@ class Boundary:
                                np.ascontiguousarray(kp, dtype=np.float64), np.ascontiguousarray(CW).reshape(n, -1),
                                np.ascontiguousarray(q, dtype=np.float64), D)
 
-    def energy_terms(self, q_in: np.ndarray, q_loss: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Heat entering and lost through the flux surfaces per particle ``ids``, W (per m or
-        m^2 in 2-D/1-D): the terms of the boundary powers."""
-        a = self._slots(ids)[-1]
-        return (q_in * a).sum(axis=1), (q_loss * a).sum(axis=1)
+    def energy_terms(self, exchange, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rows, heat entering, heat lost) through the flux surfaces at the exchanging rows of
+        ``ids`` (``exchange`` from :meth:`slot_fluxes`), W (per m or m^2 in 2-D/1-D): the
+        non-zero terms of the boundary powers."""
+        rows, q_in, q_loss = exchange
+        a = np.where(self.slot_face[ids[rows]] >= 0, self.area[ids[rows]], 0.0)
+        return rows, (q_in * a).sum(axis=1), (q_loss * a).sum(axis=1)
