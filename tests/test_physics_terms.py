@@ -206,8 +206,45 @@ def test_slot_fluxes_on_exchanging_rows_equal_the_flux_conditions_everywhere():
                 if ex is not None:
                     ref_in[r, k] += ex[r, k]
         np.testing.assert_allclose(q_net, ref_in - ref_loss, rtol=1e-12, atol=1e-9)
-        rows, e_in, e_loss = bd.energy_terms(exchange, ids)
+        rows, e_in, e_loss = bd.energy_terms(exchange)
         assert rows.size < ids.size  # the adiabatic sides are left out
         a = bd.area[ids]
         np.testing.assert_allclose(e_in.sum(), (ref_in * a).sum(), rtol=1e-12)
         np.testing.assert_allclose(e_loss.sum(), (ref_loss * a).sum(), rtol=1e-12)
+
+
+@pytest.mark.parametrize("angle", [0.0, 30.0])
+def test_collocation_skips_only_rows_whose_gamma_is_zero(angle):
+    """collocation_rows leaves out the adiabatic rows whose slot normals are principal axes of
+    K (gamma = 0 exactly there): the completed D equals the one collocated on every row to
+    round-off. With plies rotated about z the lateral normals are oblique and stay in."""
+    from solver_cases import base_case
+    from msph import case as casemod
+    from msph.solver import Simulation
+    mat = {"ply_angle_deg": angle,
+           "virgin": {"density": 1000.0, "cp": 1000.0, "k_principal": [3.0, 1.0, 0.5]},
+           "char": {"density": 1000.0, "cp": 1000.0, "k_principal": [3.0, 1.0, 0.5]}}
+    raw = base_case(dim=3, lengths=[0.004] * 3, spacing=5e-4, material=mat,
+                    front={"type": "flux", "flux": 1e5, "radiation": True})
+    sim = Simulation(casemod.validate(raw))
+    bd, ids, m = sim.boundary, sim.cons_ids, sim.material
+    x = sim.box.points
+    T = 300 + 2e4 * x[:, 2] ** 2 + 1e3 * np.sin(900 * x[:, 0]) + 5e3 * x[:, 1]
+    kp = m.stage_properties(T, sim.rho)[2]
+    R = m.body_rotation(3)
+    q_net, exchange = bd.slot_fluxes(0.0, T, np.full(T.size, 0.8), ids)
+    D0 = sim.op.derivatives(T)
+    full, part = D0.copy(), D0.copy()
+    bd.collocate(full, sim.CW, R, kp, q_net, ids)
+    c = bd.collocation_rows(ids, R, exchange[0])
+    bd.collocate(part, sim.CW, R, kp, q_net[c], ids[c])
+    assert c.size < ids.size  # rows are skipped
+    for q in range(full.shape[1]):
+        np.testing.assert_allclose(part[:, q], full[:, q], rtol=0, atol=1e-12 * np.abs(full[:, q]).max())
+    lateral = np.isin(ids, np.flatnonzero(sim.box.on_face("x-") | sim.box.on_face("y+")))
+    front = np.isin(np.arange(ids.size), exchange[0])
+    assert front.any() and np.isin(np.flatnonzero(front), c).all()
+    if angle == 0.0:
+        np.testing.assert_array_equal(c, exchange[0])  # every normal is a principal axis
+    else:
+        assert np.isin(np.flatnonzero(lateral), c).all()

@@ -288,8 +288,9 @@ class Simulation:
         fronts = np.flatnonzero(self.front_clamped & alive)
         fronts = fronts[self._cons_pos[fronts] >= 0]
         D0_fronts = D[fronts].copy()
-        if ids.size:
-            self.boundary.collocate(D, self.CW, R, kp, q_net, ids)  # D[ids] += gamma . CW
+        if ids.size:  # D[ids] += gamma . CW where gamma can differ from 0
+            c = self.boundary.collocation_rows(ids, R, exchange[0])
+            self.boundary.collocate(D, self.CW, R, kp, q_net[c], ids[c])
         t0 = tick("boundary collocation", t0)
         div_K = energy.divergence_of_K(m.rotation, Ck, G, self.axes)
         t0 = tick("conduction operator", t0)
@@ -318,7 +319,7 @@ class Simulation:
             self._e_rate[f] = q[f] - cond[f] + cond_free + net / self.vol[f]
             dTdt[f] = 0.0
         t0 = tick("energy equation", t0)
-        rows, e_in, e_loss = self.boundary.energy_terms(exchange, ids)
+        rows, e_in, e_loss = self.boundary.energy_terms(exchange)
         own = self.owned[ids[rows]]
         f = self.columns.front
         f = f[self.owned[f]]

@@ -169,25 +169,28 @@ class Boundary:
 
     def _slot_rows(self, ids, rows):
         """(rows, active, hc, T_inf, T_inf^4, the radiating slots (as 0/1), whether any
-        radiates, the slots of each face with a non-zero flux) at those rows of ``ids``."""
+        radiates, the slots of each face with a non-zero flux, the slot areas) at those rows
+        of ``ids``."""
         active, sfi, hc, Tinf, rad = self.slot_params(ids[rows])
         fluxed = [(prop, sfi == fi) for fi, prop in enumerate(self._flux) if self._fluxed[fi]]
-        return rows, active, hc, Tinf, Tinf**4, rad.astype(np.float64), bool(rad.any()), fluxed
+        return (rows, active, hc, Tinf, Tinf**4, rad.astype(np.float64), bool(rad.any()), fluxed,
+                np.where(active, self.area[ids[rows]], 0.0))
 
     def slot_fluxes(self, t: float, T: np.ndarray, emissivity: np.ndarray, ids: np.ndarray,
                     extra_in=None):
         """(q_net, exchange) per constraint slot of the particles ``ids``, W/m^2: q_net (m, d),
-        and exchange = (rows, q_in, q_loss) at the rows (positions in ``ids``) that exchange
+        and exchange = (rows, q_in, q_loss, slot areas) at the rows (positions in ``ids``) that exchange
         heat, the only ones where q_net can differ from 0 (adiabatic walls are 0 without
         computing them). ``extra_in`` (m, d) adds an absorbed flux (the laser in surface mode):
             q_in = flux(t) [+ laser],  q_loss = h (T - T_inf) + eps sigma (T^4 - T_inf^4)."""
-        rows, active, hc, Tinf, Tinf4, rad, any_rad, fluxed = self._slots(ids)
+        rows, active, hc, Tinf, Tinf4, rad, any_rad, fluxed, area = self._slots(ids)
         extra = None
         if extra_in is not None:
-            lit = np.flatnonzero(extra_in.any(axis=1))
-            if not np.isin(lit, rows).all():  # an absorbed flux on an otherwise adiabatic row
-                rows, active, hc, Tinf, Tinf4, rad, any_rad, fluxed = self._slot_rows(ids, np.union1d(rows, lit))
             extra = extra_in[rows]
+            if np.count_nonzero(extra) != np.count_nonzero(extra_in):  # absorbed on an adiabatic row
+                lit = np.flatnonzero(extra_in) // extra_in.shape[1]
+                rows, active, hc, Tinf, Tinf4, rad, any_rad, fluxed, area = self._slot_rows(ids, np.union1d(rows, lit))
+                extra = extra_in[rows]
         qin = np.zeros(active.shape)
         for prop, on in fluxed:
             qin[on] = prop(np.float64(t))
@@ -203,7 +206,21 @@ class Boundary:
         loss = np.where(active, loss, 0.0)
         q_net = np.zeros((ids.size, self.dim))
         q_net[rows] = qin - loss
-        return q_net, (rows, qin, loss)
+        return q_net, (rows, qin, loss, area)
+
+    def collocation_rows(self, ids: np.ndarray, R: np.ndarray, exchanging: np.ndarray) -> np.ndarray:
+        """The rows (positions in ``ids``) whose gamma can differ from 0: the ``exchanging``
+        ones (q != 0, from :meth:`slot_fluxes`) and those with a slot normal n that is not a
+        principal axis of K = R diag(k) R^T (R^T n not a coordinate axis). On the others every
+        slot has K n = k_i n, and since the constraint makes n_k . grad T = gamma_k, the
+        condition (K grad T) . n_k = q_k = 0 gives gamma_k = 0 exactly: nothing to solve."""
+        def compute(ids):
+            n = np.einsum("ai,mka->mki", R, self.dirs[ids])  # R^T n per slot
+            used = np.arange(self.dim)[None, :] < self.counts[ids, None]
+            oblique = (used & (np.count_nonzero(n, axis=2) != 1)).any(axis=1)
+            return np.flatnonzero(oblique)
+        key = "oblique" + np.ascontiguousarray(R).tobytes().hex()
+        return np.union1d(exchanging, self._cached(key, ids, compute))
 
     def collocate(self, D: np.ndarray, CW: np.ndarray, R: np.ndarray, kp: np.ndarray, q: np.ndarray,
                   ids: np.ndarray) -> np.ndarray:
@@ -221,10 +238,9 @@ class Boundary:
                                np.ascontiguousarray(kp, dtype=np.float64), np.ascontiguousarray(CW).reshape(n, -1),
                                np.ascontiguousarray(q, dtype=np.float64), D)
 
-    def energy_terms(self, exchange, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(rows, heat entering, heat lost) through the flux surfaces at the exchanging rows of
-        ``ids`` (``exchange`` from :meth:`slot_fluxes`), W (per m or m^2 in 2-D/1-D): the
+    def energy_terms(self, exchange) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rows, heat entering, heat lost) through the flux surfaces at the exchanging rows
+        (positions in ids; ``exchange`` from :meth:`slot_fluxes`), W (per m or m^2 in 2-D/1-D): the
         non-zero terms of the boundary powers."""
-        rows, q_in, q_loss = exchange
-        a = np.where(self.slot_face[ids[rows]] >= 0, self.area[ids[rows]], 0.0)
+        rows, q_in, q_loss, a = exchange
         return rows, (q_in * a).sum(axis=1), (q_loss * a).sum(axis=1)
