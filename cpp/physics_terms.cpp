@@ -143,12 +143,11 @@ void advance_reaction(std::int64_t n, const double* chi, const double* T, double
 #pragma omp parallel for schedule(static)
   for (std::int64_t i = 0; i < n; ++i) {
     const double Ti = T[i];
-    double K = 0.0;
-    if (Ti >= T_onset) {
-      K = A * std::exp(-E / (R_gas * Ti));
-      if (nexp != 0.0) K *= std::pow(Ti, nexp);
-      K *= dt;
+    if (!(Ti >= T_onset)) {  // below the onset (most of the body): nothing reacts, chi unchanged
+      out[i] = chi[i];
+      continue;
     }
+    const double K = A * std::exp(-E / (R_gas * Ti)) * (nexp != 0.0 ? std::pow(Ti, nexp) : 1.0) * dt;
     const double W = 1.0 - chi[i];
     double Wn;
     if (m == 1.0) {

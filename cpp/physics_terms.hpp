@@ -60,7 +60,8 @@ void mixture_properties(std::int64_t n, const double* T, const double* rho, doub
 // Pyrolysis kinetics (§3.1), one Arrhenius reaction advanced exactly over dt at constant T:
 //     d chi/dt = A T^n (1 - chi)^m exp(-E/(R T))  for T >= T_onset (else 0),   K = k(T) dt,
 //     W = 1 - chi:  m = 1: W' = W e^{-K};  m > 1: W'^{m-1} = W^{m-1} / (1 + (m-1) K W^{m-1});
-//                   m < 1: W'^{1-m} = max(W^{1-m} - (1-m) K, 0);   chi' = clamp(1 - W', chi, 1).
+//                   m < 1: W'^{1-m} = max(W^{1-m} - (1-m) K, 0);   chi' = clamp(1 - W', chi, 1)
+//                   (below T_onset: chi' = chi, exactly).
 void advance_reaction(std::int64_t n, const double* chi, const double* T, double dt, double A, double E,
                       double m, double nexp, double T_onset, double R_gas, double* out);
 

@@ -140,6 +140,7 @@ class Simulation:
         self._decomposed = np.zeros(n, dtype=bool)
         self._xv_rows = np.zeros(n, dtype=bool)
         self._q_laser = np.zeros(n)  # absorbed laser power density, W/m^3 (output only)
+        self._beam_at = None  # (fronts, beam profile S at their lateral positions)
         self.removal_log: list[np.ndarray] = []  # every _remove batch, in order (restart replay)
         self.stability = self.check_time_step(force)
         self.E0 = self.stored_energy()
@@ -181,8 +182,24 @@ class Simulation:
 
     # -- properties and diagnostics ------------------------------------------------------------
     @property
-    def rho(self):
-        return self.material.density(self.chi)
+    def chi(self) -> np.ndarray:
+        """(n_reactions, N) advancement of each reaction (read-only: the state is rebound,
+        never changed in place, so that :attr:`rho` can be kept)."""
+        return self._chi
+
+    @chi.setter
+    def chi(self, value) -> None:
+        self._chi = np.asarray(value, dtype=np.float64)
+        self._chi.flags.writeable = False
+        self._rho = None
+
+    @property
+    def rho(self) -> np.ndarray:
+        """Bulk density of the solid from chi (computed once per state; read-only)."""
+        if self._rho is None:
+            self._rho = self.material.density(self._chi)
+            self._rho.flags.writeable = False
+        return self._rho
 
     @property
     def mine(self) -> np.ndarray:
@@ -358,7 +375,10 @@ class Simulation:
             return None, none, None
         pts = self.box.points
         f = self.columns.front
-        I0_front = self.laser.intensity(pts[f], t)
+        if self._beam_at is None or self._beam_at[0] is not f:  # the fronts moved (ablation)
+            self._beam_at = (f, self.laser.spatial(pts[f]))  # columns keep their lateral position
+        tf = self.laser.temporal(t)
+        I0_front = np.zeros(f.size) if tf == 0.0 else tf * self._beam_at[1]  # = laser.intensity
         if not I0_front.any():
             self._q_laser.fill(0.0)
             return None, none, None
@@ -372,7 +392,7 @@ class Simulation:
             extra[pos[ok], slot[ok]] = q[ok]
             power = q[ok] * self.boundary.area[f[ok], slot[ok]]
             self._q_laser.fill(0.0)  # in place: no allocation per stage
-            np.add.at(self._q_laser, f[ok], power / self.vol[f[ok]])
+            self._q_laser[f[ok]] = power / self.vol[f[ok]]  # one front per column: ids unique
             return extra, power[self.owned[f[ok]]], None
         absorbed = np.zeros(pts.shape[0])
         absorbed[f] = a_front * I0_front
@@ -398,11 +418,13 @@ class Simulation:
         t0 = _clock()
         if self.case.time.scheme == "euler":
             chi1 = m.advance(self.chi, self.T, dt)
-            rdot = (m.density(chi1) - rho0) / dt
-            k1, P = self.rates(self.T, rho0, rdot, t)
+            rho1 = m.density(chi1)
+            k1, P = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
             self.T = self.T + dt * k1
             self.e_abl = self.e_abl + dt * self._e_rate
             self.chi = chi1
+            self._rho = rho1  # = density(chi1), already computed
+            rho1.flags.writeable = False
             self.boundary.dirichlet_values(t + dt, self.T)
         else:  # Heun (RK2)
             chi1 = m.advance(self.chi, self.T, dt)
