@@ -249,13 +249,14 @@ NB_MODULE(_core, m) {
   m.def(
       "collocate",
       [](In1<std::int64_t> ids, In1<std::int8_t> counts, In2<double> dirs, In2<double> Rd, In2<double> kp,
-         In2<double> CW, In2<double> q, nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu> D) {
+         In2<double> CW, In2<double> q, nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu> D,
+         std::optional<In1<std::uint8_t>> cross) {
         const std::size_t n = D.shape(0), m = ids.shape(0), nc = D.shape(1);
         const int d = static_cast<int>(Rd.shape(0));
         const std::size_t dd = static_cast<std::size_t>(d);
         if (d < 1 || d > 3 || Rd.shape(1) != 3 || counts.shape(0) != n || dirs.shape(0) != n ||
             dirs.shape(1) != dd * dd || kp.shape(0) != n || kp.shape(1) != 3 || CW.shape(0) != n ||
-            CW.shape(1) != dd * nc || q.shape(0) != m || q.shape(1) != dd)
+            CW.shape(1) != dd * nc || q.shape(0) != m || q.shape(1) != dd || (cross && cross->shape(0) != n))
           throw std::invalid_argument("collocate: inconsistent shapes");
         for (std::size_t r = 0; r < m; ++r)
           if (ids(r) < 0 || static_cast<std::size_t>(ids(r)) >= n || counts(ids(r)) < 1 || counts(ids(r)) > d)
@@ -265,10 +266,12 @@ NB_MODULE(_core, m) {
         {
           nb::gil_scoped_release release;
           collocate(static_cast<std::int64_t>(m), d, static_cast<int>(nc), ids.data(), counts.data(), dirs.data(),
-                    Rd.data(), kp.data(), CW.data(), q.data(), D.data(), g);
+                    Rd.data(), kp.data(), CW.data(), q.data(), cross ? cross->data() : nullptr, D.data(), g);
         }
         return res;
       },
+      nb::arg("ids"), nb::arg("counts"), nb::arg("dirs"), nb::arg("Rd"), nb::arg("kp"), nb::arg("CW"),
+      nb::arg("q"), nb::arg("D"), nb::arg("cross").none() = nb::none(),
       "Flux-condition collocation: gamma per constrained particle; D updated in place.");
   m.def("build_info", []() {
     nb::dict d;
@@ -363,16 +366,19 @@ NB_MODULE(_core, m) {
            })
       .def(
           "apply",
-          [](const MsphOperator& op, In1<double> f, std::optional<In2<double>> gamma) {
+          [](const MsphOperator& op, In1<double> f, std::optional<In2<double>> gamma,
+             std::optional<In1<std::uint8_t>> cross) {
+            if (cross && cross->shape(0) != static_cast<std::size_t>(op.size()))
+              throw std::invalid_argument("apply: cross needs one flag per particle");
             double* out;
             auto res = empty<double>(op.size(), op.ncomp(), &out);
             {
               nb::gil_scoped_release release;
-              op.apply(f.data(), gamma ? gamma->data() : nullptr, out);
+              op.apply(f.data(), gamma ? gamma->data() : nullptr, out, cross ? cross->data() : nullptr);
             }
             return res;
           },
-          nb::arg("f"), nb::arg("gamma").none())
+          nb::arg("f"), nb::arg("gamma").none(), nb::arg("cross").none() = nb::none())
       .def("same_rows", &MsphOperator::same_rows, nb::arg("g"))
       .def(
           "apply_fused",

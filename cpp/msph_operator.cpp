@@ -555,10 +555,14 @@ inline std::int32_t symmetric_stencil(std::int64_t i, const StencilView& sv) {
 // A row on a point-symmetric stencil sums its mirror pairs once (see pair_stencil):
 //     D_q += w_q(o) [f(x+o) - f(x-o)]  (gradient, q < d),   w_q(o) [f(x+o) + f(x-o)]  (Hessian).
 // The row sums without constraints, added to acc (the per-row bodies of the kernels below):
-template <int NC, int DD>
+// NQ (> 0 at compile time, else nq_rt): only the first NQ components (the gradient and the
+// diagonal of the Hessian with NQ = 2d: the mixed terms come last, eq. 12).
+template <int NC, int DD, int NQ = NC>
 inline void derivative_row(std::int64_t len, const std::int32_t* nb, const double* wi, std::int32_t sym,
-                           const StencilView& sv, const double* f, int nc_rt, int d_rt, double* acc) {
+                           const StencilView& sv, const double* f, int nc_rt, int d_rt, double* acc,
+                           int nq_rt = 0) {
   const int nc = NC ? NC : nc_rt, d = DD ? DD : d_rt;
+  const int nq = NQ ? NQ : (nq_rt ? nq_rt : nc);
   if (sym >= 0) {
     const std::int32_t* pr = sv.pairs + sv.pair_start[sym];
     for (std::int32_t p = 0; p < sv.npairs[sym]; ++p) {
@@ -567,18 +571,18 @@ inline void derivative_row(std::int64_t len, const std::int32_t* nb, const doubl
       const double odd = fa - fb, even = fa + fb;
       const double* w = wi + sa * nc;
       for (int q = 0; q < d; ++q) acc[q] += w[q] * odd;
-      for (int q = d; q < nc; ++q) acc[q] += w[q] * even;
+      for (int q = d; q < nq; ++q) acc[q] += w[q] * even;
     }
     if (const std::int32_t c = sv.centre[sym]; c >= 0) {
       const double fc = f[nb[c]];
       const double* w = wi + c * nc;
-      for (int q = d; q < nc; ++q) acc[q] += w[q] * fc;  // its gradient weights are 0
+      for (int q = d; q < nq; ++q) acc[q] += w[q] * fc;  // its gradient weights are 0
     }
   } else {
     for (std::int64_t s = 0; s < len; ++s) {
       const double fj = f[nb[s]];
       const double* w = wi + s * nc;
-      for (int q = 0; q < nc; ++q) acc[q] += w[q] * fj;
+      for (int q = 0; q < nq; ++q) acc[q] += w[q] * fj;
     }
   }
 }
@@ -611,11 +615,14 @@ inline void gradient_row(std::int64_t len, const std::int32_t* nb, const double*
   }
 }
 
+// cross (null: every row): the rows where the mixed second derivatives are computed; the
+// others get the gradient and the diagonal of the Hessian, and 0 for the mixed terms.
 template <int NC, int DD>
 void apply_kernel(std::int64_t n, int nc_rt, int d_rt, const std::uint8_t* alive, const std::uint8_t* halo,
                   const std::int64_t* row_start, const std::int32_t* row_len, const std::int32_t* nbr,
                   const double* w_all, const std::int8_t* ncon, const double* cw_all,
-                  const StencilView sv, const double* f, const double* gamma, double* out) {
+                  const StencilView sv, const double* f, const double* gamma, const std::uint8_t* cross,
+                  double* out) {
   const int nc = NC ? NC : nc_rt, d = DD ? DD : d_rt;
   const double nan = std::numeric_limits<double>::quiet_NaN();
 #pragma omp parallel for schedule(static)
@@ -627,24 +634,29 @@ void apply_kernel(std::int64_t n, int nc_rt, int d_rt, const std::uint8_t* alive
     }
     double acc[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
     const std::int64_t start = row_start[i];
-    derivative_row<NC, DD>(row_len[i], nbr + start, row_weights(i, start, nc, w_all, sv), symmetric_stencil(i, sv),
-                           sv, f, nc, d, acc);
+    const double* wi = row_weights(i, start, nc, w_all, sv);
+    const std::int32_t sym = symmetric_stencil(i, sv);
+    const bool all = cross == nullptr || cross[i] || d < 2 || nc != d + d * (d + 1) / 2;
+    if (all) derivative_row<NC, DD>(row_len[i], nbr + start, wi, sym, sv, f, nc, d, acc);
+    else if constexpr (NC == 9 && DD == 3) derivative_row<9, 3, 6>(row_len[i], nbr + start, wi, sym, sv, f, nc, d, acc);
+    else derivative_row<NC, DD, 0>(row_len[i], nbr + start, wi, sym, sv, f, nc, d, acc, 2 * d);
+    const int nq = all ? nc : 2 * d;
     if (gamma != nullptr)
       for (int k = 0; k < ncon[i]; ++k) {
         const double gk = gamma[i * d + k];
         const double* cw = cw_all + (i * d + k) * nc;
-        for (int q = 0; q < nc; ++q) acc[q] += cw[q] * gk;
+        for (int q = 0; q < nq; ++q) acc[q] += cw[q] * gk;
       }
     for (int q = 0; q < nc; ++q) o[q] = acc[q];
   }
 }
 }  // namespace
 
-void MsphOperator::apply(const double* f, const double* gamma, double* out) const {
+void MsphOperator::apply(const double* f, const double* gamma, double* out, const std::uint8_t* cross) const {
   const StencilView sv = stencil_view();
   auto run = [&](auto kernel) {
     kernel(n_, nstore_, dim_, alive_.data(), halo_.data(), row_start_.data(), row_len_.data(), nbr_.data(),
-           w_.data(), ncon_.data(), cw_.data(), sv, f, gamma, out);
+           w_.data(), ncon_.data(), cw_.data(), sv, f, gamma, cross, out);
   };
   if (dim_ == 3 && nstore_ == 9) run(apply_kernel<9, 3>);
   else if (dim_ == 3 && nstore_ == 3) run(apply_kernel<3, 3>);

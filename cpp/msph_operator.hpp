@@ -101,7 +101,10 @@ class MsphOperator {
 
   // out (n x ncomp()) = D for the field f (n). gamma (n x dim, may be null = all zero) holds the
   // constraint values of each particle in the order of its directions. Removed rows are NaN.
-  void apply(const double* f, const double* gamma, double* out) const;
+  // cross (n, may be null = all): the rows whose mixed second derivatives (xy, yz, xz: the
+  // last components) are computed; elsewhere they are 0 -- for a conductivity without cross
+  // terms, which does not use them (2-D and 3-D full operators; a third less arithmetic).
+  void apply(const double* f, const double* gamma, double* out, const std::uint8_t* cross = nullptr) const;
   // The gradients of m fields at once (no constraints): F (n x m, row-major), out (n x m x dim).
   // One pass over the neighbour lists reads each weight once for all m fields; per field the
   // sums are those of apply() in the same order, so the results are bitwise identical.

@@ -257,7 +257,7 @@ void column_integral_to_back(std::int64_t m, const std::int64_t* o, const std::u
 
 void collocate(std::int64_t m, int d, int nc, const std::int64_t* ids, const std::int8_t* counts,
                const double* dirs, const double* Rd, const double* kp, const double* CW, const double* q,
-               double* D, double* gamma) {
+               const std::uint8_t* cross, double* D, double* gamma) {
   const TensorMap tm(d, Rd);
 #pragma omp parallel for schedule(static)
   for (std::int64_t r = 0; r < m; ++r) {
@@ -303,8 +303,9 @@ void collocate(std::int64_t m, int d, int nc, const std::int64_t* ids, const std
       g[k] = s / A[k][k];
     }
     for (int k = 0; k < d; ++k) gamma[r * d + k] = g[k];
+    const int nq = cross == nullptr || cross[p] || d < 2 ? nc : 2 * d;  // as D's mixed terms
     for (int l = 0; l < c; ++l)
-      for (int qq = 0; qq < nc; ++qq) Dp[qq] += g[l] * cw[l * nc + qq];
+      for (int qq = 0; qq < nq; ++qq) Dp[qq] += g[l] * cw[l * nc + qq];
   }
 }
 

@@ -100,9 +100,10 @@ void column_integral_to_back(std::int64_t m, const std::int64_t* o, const std::u
 //     sum_l [n_k . K CW_l(grad)] gamma_l = q_k - n_k . K D0(grad)
 // solved by Gaussian elimination with partial pivoting; K = R diag(k) R^T from Rd (d x 3) and
 // kp (N, 3) as in conduction(). Writes gamma (m, d; zero beyond c) and adds the constraint
-// terms to D's rows in place.
+// terms to D's rows in place -- not to the mixed second derivatives of rows p with
+// cross[p] = 0 (cross may be null: every row), which D leaves 0 (MsphOperator::apply).
 void collocate(std::int64_t m, int d, int nc, const std::int64_t* ids, const std::int8_t* counts,
                const double* dirs, const double* Rd, const double* kp, const double* CW, const double* q,
-               double* D, double* gamma);
+               const std::uint8_t* cross, double* D, double* gamma);
 
 }  // namespace msph

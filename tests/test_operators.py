@@ -435,3 +435,26 @@ def test_gradients_on_listed_rows_are_the_full_ones_bit_for_bit():
     others = np.setdiff1d(np.arange(b.size), rows)
     assert not G2[others].any()
     assert not op.derivatives_and_gradients(f, g, F, np.zeros(0, dtype=int))[1].any()
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_derivatives_without_cross_terms_are_the_full_ones_bit_for_bit(dim):
+    """derivatives(f, gamma, cross): on the listed rows every component, elsewhere the gradient
+    and the Hessian's diagonal, bit for bit as without ``cross``, and 0 for the mixed terms
+    (1-D has none: all rows complete); also after a removal."""
+    b = geometry.box(np.ones(dim), counts=[9, 8, 7][:dim])
+    op = operators.build(b.points, b.volumes, 1.2 * float(b.spacing.max()), constraints=b.constraints(),
+                         lattice_spacing=b.spacing)
+    rng = np.random.default_rng(dim)
+    f = np.exp(b.points @ rng.normal(size=dim)) + rng.normal(scale=1e-3, size=b.size)
+    gamma = rng.normal(size=(b.size, dim))
+    cross = rng.random(b.size) < 0.2
+    for _ in range(2):
+        full = op.derivatives(f, gamma)
+        part = op.derivatives(f, gamma, cross=cross)
+        live = op.alive
+        np.testing.assert_array_equal(part[cross], full[cross])
+        np.testing.assert_array_equal(part[~cross, : 2 * dim], full[~cross, : 2 * dim])
+        if dim > 1:
+            assert not part[live & ~cross, 2 * dim:].any()
+        op.remove(np.flatnonzero(np.linalg.norm(b.points - 0.5, axis=1) < 0.2))

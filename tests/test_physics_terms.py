@@ -104,6 +104,15 @@ def test_collocation_solves_the_flux_conditions(c):
         np.testing.assert_allclose(nK @ D[i, :d], q[r, :c], rtol=1e-9, atol=1e-9 * np.abs(q).max())
     untouched = np.setdiff1d(np.arange(n), ids)
     np.testing.assert_array_equal(D[untouched], D0[untouched])
+    # cross: the mixed second derivatives completed only on those rows (D0 leaves them 0 elsewhere)
+    cross = RNG.random(n) < 0.5
+    D0c = D0.copy()
+    D0c[~cross, 2 * d:] = 0.0
+    Dc = D0c.copy()
+    bd.collocate(Dc, CW, R, kp, q, ids, cross)
+    np.testing.assert_array_equal(Dc[cross], D[cross])
+    np.testing.assert_array_equal(Dc[~cross, : 2 * d], D[~cross, : 2 * d])
+    assert not Dc[~cross, 2 * d:].any()
     with pytest.raises(ValueError, match="constraints"):
         bd.collocate(D, CW, R, kp, q[:1], np.array([untouched[0]]))
 
@@ -248,3 +257,14 @@ def test_collocation_skips_only_rows_whose_gamma_is_zero(angle):
         np.testing.assert_array_equal(c, exchange[0])  # every normal is a principal axis
     else:
         assert np.isin(np.flatnonzero(lateral), c).all()
+
+
+def test_cross_terms_of_K_only_with_rotated_principal_axes():
+    """K = R diag(k) R^T has off-diagonal terms on the body's axes unless its rows there have
+    disjoint supports: plies rotated about z mix x and y (3-D) but not x and z (2-D)."""
+    m = material.from_spec(load_case("gfrp-laser").material)
+    assert not m.k_has_cross_terms(3) and not m.k_has_cross_terms(2)
+    m.rotation = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    assert m.k_has_cross_terms(3) and not m.k_has_cross_terms(2)
+    K = m.conductivity_tensor(np.array([[3.0, 1.0, 0.5]]), 3)[0]
+    assert K[0, 1] != 0 and K[0, 2] == 0 and K[1, 2] == 0

@@ -343,3 +343,25 @@ def test_conductivity_gradients_only_where_they_can_differ_from_zero():
     assert np.abs(G[rows, 0]).max() > 0.1 / dx  # ... and not where it decomposes
     assert np.abs(sim.T - ref.T)[live].max() <= 1e-9
     np.testing.assert_allclose(sim.rho, ref.rho, rtol=0, atol=1e-9)
+
+
+def test_mixed_second_derivatives_only_where_used_change_nothing():
+    """Without cross terms in K (gfrp_epoxy, plies unrotated) the mixed second derivatives
+    of T are computed only at the probes: the run, its probes and the stored derivatives
+    there are bit for bit those of a run computing them everywhere."""
+    case = casemod.load("gfrp-laser-small")
+    runs = []
+    for everywhere in (False, True):
+        sim = Simulation(case)
+        if everywhere:
+            sim._cross = None
+        for _ in range(150):
+            sim.step(case.time.dt)
+        runs.append(sim)
+    sim, ref = runs
+    assert sim._cross is not None and sim._cross.sum() == np.unique(sim.probe_ids).size
+    np.testing.assert_array_equal(sim.T, ref.T)
+    np.testing.assert_array_equal(sim.probe_values(), ref.probe_values())
+    p = sim.probe_ids
+    np.testing.assert_array_equal(sim.D[p], ref.D[p])
+    assert not sim.D[~sim._cross, 6:].any() and ref.D[:, 6:].any()

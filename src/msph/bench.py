@@ -87,7 +87,7 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
     bw = copy_bandwidth()
     out["conduction_kernel"] = kern
     out["copy_bandwidth_GB_s"] = bw
-    say(f"  conduction operator alone (derivatives of T + gradients of 2 fields, one pass): "
+    say(f"  conduction operator alone (gradient and Hessian of T at every row, one pass): "
         f"{kern['pass_s'] * 1e3:.2f} ms, {kern['neighbours_per_particle']:.1f} neighbours/particle,")
     say(f"    at least {kern['bytes_per_pass'] / 1e6:.1f} MB moved: {kern['achieved_GB_s']:.1f} GB/s against "
         f"{bw:.1f} GB/s memory copy bandwidth (numpy, one core): "
@@ -120,11 +120,13 @@ def copy_bandwidth(mb: int = 128, repeat: int = 5) -> float:
 
 
 def conduction_kernel(c, repeat: int = 10) -> dict:
-    """The conduction operator's pass on the case's lattice (the derivatives of T with the
-    boundary rows' constraints, and the gradients of two fields with the gradient-only operator,
-    as one stage of the energy equation needs them), timed alone: seconds per pass and the
-    bytes it must move at least (neighbour indices, row offsets, the fields read once, the
-    results written once), hence the achieved rate against :func:`copy_bandwidth`."""
+    """The conduction operator's pass on the case's lattice -- the derivatives of T (gradient
+    and Hessian) at every row, with the boundary rows' constraint weights, as every stage of
+    the energy equation needs them (the gradients of the conductivity basis and of h_g only at
+    the few rows that use them, Simulation._gradient_rows, are left out) -- timed alone:
+    seconds per pass and the bytes it must move at least (neighbour indices, row offsets, the
+    field read once, the results written once), hence the achieved rate against
+    :func:`copy_bandwidth`."""
     from . import geometry, operators
 
     g = c.geometry
@@ -133,22 +135,18 @@ def conduction_kernel(c, repeat: int = 10) -> dict:
     h = g.h_over_dx * float(np.max(lat.spacing))
     op = operators.build(b.points, b.volumes, h, g.kernel, constraints=b.constraints(),
                          lattice_spacing=b.spacing)
-    gr = operators.build(b.points, b.volumes, h, g.kernel, gradient_only=True, lattice_spacing=b.spacing)
     f = np.linspace(300.0, 400.0, b.size)
-    F = np.column_stack([f, 2 * f])
-    op.derivatives_and_gradients(f, gr, F)
+    op.derivatives(f)
     best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
-        op.derivatives_and_gradients(f, gr, F)
+        op.derivatives(f)
         best = min(best, time.perf_counter() - t0)
     n, nnz = b.size, int(op.neighbour_counts.sum())
-    d = b.points.shape[1]
-    nout = op._core.ncomp + F.shape[1] * d
-    compulsory = nnz * 4 + n * (8 + 4 + 4 + 4) + n * 8 * (1 + F.shape[1]) + n * 8 * nout
+    compulsory = nnz * 4 + n * (8 + 4 + 4 + 4) + n * 8 + n * 8 * op._core.ncomp
     return {"particles": n, "neighbours_per_particle": nnz / n, "pass_s": best,
             "bytes_per_pass": compulsory, "achieved_GB_s": compulsory / best / 1e9,
-            "stencils": op.stencil_count + gr.stencil_count}
+            "stencils": op.stencil_count}
 
 
 @single_threaded_blas

@@ -171,9 +171,14 @@ class Operator:
             raise ValueError(f"gamma: expected shape ({self.size}, {self.dim}), got {g.shape}")
         return g
 
-    def derivatives(self, f, gamma=None) -> np.ndarray:
-        """(N, d + d(d+1)/2): the gradient then the Hessian of f; NaN rows for removed ids."""
-        return self._core.apply(as_field(f, self.size), self._gamma(gamma))
+    def derivatives(self, f, gamma=None, cross=None) -> np.ndarray:
+        """(N, d + d(d+1)/2): the gradient then the Hessian of f; NaN rows for removed ids.
+        ``cross`` (N booleans, optional): the rows where the mixed second derivatives (the last
+        d(d-1)/2 columns) are wanted; the others get 0 there, for a third less arithmetic (a
+        conductivity without cross terms does not use them)."""
+        if cross is not None:
+            cross = np.ascontiguousarray(cross, dtype=np.uint8)
+        return self._core.apply(as_field(f, self.size), self._gamma(gamma), cross)
 
     def gradient(self, f, gamma=None) -> np.ndarray:
         """(N, d) gradient of f."""
@@ -191,19 +196,22 @@ class Operator:
             raise ValueError(f"F: expected shape ({self.size}, m) with 1 <= m <= 8, got {F.shape}")
         return F
 
-    def derivatives_and_gradients(self, f, grad_op: "Operator", F, rows=None) -> tuple[np.ndarray, np.ndarray]:
+    def derivatives_and_gradients(self, f, grad_op: "Operator", F, rows=None,
+                                  cross=None) -> tuple[np.ndarray, np.ndarray]:
         """``(derivatives(f), grad_op.gradient_rows(F))`` in one pass over the neighbour rows
         when ``grad_op`` (gradient-only) has this operator's rows -- the same bits as the two
         calls; otherwise the two calls. ``rows``: the gradients only at these particles (the
         same bits there), 0 at the others -- for a caller that knows where they can differ
-        from 0 or where it uses them."""
+        from 0 or where it uses them. ``cross``: as in :meth:`derivatives`."""
         F = self._fields(F)
-        if rows is not None:
+        if rows is not None or cross is not None:
+            if rows is None:
+                return self.derivatives(f, cross=cross), grad_op.gradient_rows(F)
             rows = np.ascontiguousarray(rows, dtype=np.int64)
             G = np.zeros((self.size, F.shape[1], self.dim))
             if rows.size:
                 G[rows] = grad_op.gradient_rows(F, rows)
-            return self.derivatives(f), G
+            return self.derivatives(f, cross=cross), G
         versions = (self._rows_version, grad_op._rows_version)  # rows change only on removals
         c = self._same_rows
         if c is None or c[0] is not grad_op or c[1] != versions:

@@ -145,6 +145,12 @@ class Simulation:
         self.stability = self.check_time_step(force)
         self.E0 = self.stored_energy()
         self._probe_setup()
+        # the mixed second derivatives of T enter div(K grad T) only through K's off-diagonal
+        # terms: without them, only the probes' Taylor expansion needs them (Operator.derivatives)
+        self._cross = None
+        if self.dim > 1 and not self.material.k_has_cross_terms(self.dim):
+            self._cross = np.zeros(n, dtype=bool)
+            self._cross[self.probe_ids[self.probe_ids >= 0]] = True
 
     def _exchange(self, arrays) -> None:
         """Halo exchange (MPI): the ghosts of ``arrays`` take their owners' values."""
@@ -296,7 +302,7 @@ class Simulation:
         Fk, Ck = m.k_gradient_basis(kp, rho, xv)
         nk = Fk.shape[1]
         D, G = self.op.derivatives_and_gradients(T, self.grad_op, np.column_stack([Fk, h_g]),
-                                                 self._gradient_rows(rho, mdot))  # G (N, nk+1, d)
+                                                 self._gradient_rows(rho, mdot), self._cross)  # G (N, nk+1, d)
         t0 = tick("conduction operator", t0)
         ids = self.cons_ids
         extra, P_laser, q_vol = self._laser(T, rho, t)
@@ -307,7 +313,7 @@ class Simulation:
         D0_fronts = D[fronts].copy()
         if ids.size:  # D[ids] += gamma . CW where gamma can differ from 0
             c = self.boundary.collocation_rows(ids, R, exchange[0])
-            self.boundary.collocate(D, self.CW, R, kp, q_net[c], ids[c])
+            self.boundary.collocate(D, self.CW, R, kp, q_net[c], ids[c], self._cross)
         t0 = tick("boundary collocation", t0)
         div_K = energy.divergence_of_K(m.rotation, Ck, G, self.axes)
         t0 = tick("conduction operator", t0)

@@ -223,20 +223,22 @@ class Boundary:
         return np.union1d(exchanging, self._cached(key, ids, compute))
 
     def collocate(self, D: np.ndarray, CW: np.ndarray, R: np.ndarray, kp: np.ndarray, q: np.ndarray,
-                  ids: np.ndarray) -> np.ndarray:
+                  ids: np.ndarray, cross=None) -> np.ndarray:
         """Prescribed normal derivatives gamma (m, d) of the particles ``ids`` from the flux
         conditions (K grad T).n_k = q_k, a c x c system per particle (C++ core,
         ``_core.collocate``), and D's rows completed in place: D += sum_l gamma_l CW_l.
         D (N, ncomp): derivatives computed with gamma = 0; CW (N, d, ncomp): constraint
         weights; K = R diag(k_i) R^T from R (d, 3) and the principal conductivities kp (N, 3);
-        q (m, d) per slot."""
+        q (m, d) per slot. ``cross`` (N booleans, optional): D's mixed second derivatives are
+        completed only on those rows (elsewhere D leaves them 0: Operator.derivatives)."""
         n, d = D.shape[0], self.dim
         if not (D.flags.c_contiguous and D.dtype == np.float64):
             raise ValueError("collocate: D must be a C-contiguous float64 array (updated in place)")
         return _core.collocate(np.ascontiguousarray(ids, dtype=np.int64), self.counts,
                                self.dirs.reshape(n, d * d), np.ascontiguousarray(R, dtype=np.float64),
                                np.ascontiguousarray(kp, dtype=np.float64), np.ascontiguousarray(CW).reshape(n, -1),
-                               np.ascontiguousarray(q, dtype=np.float64), D)
+                               np.ascontiguousarray(q, dtype=np.float64), D,
+                               None if cross is None else np.ascontiguousarray(cross, dtype=np.uint8))
 
     def energy_terms(self, exchange) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rows, heat entering, heat lost) through the flux surfaces at the exchanging rows

@@ -163,6 +163,13 @@ class Material:
                                         float(self.virgin.density), float(self.char.density),
                                         [t[0] for t in tabs], [t[1] for t in tabs])
 
+    def k_has_cross_terms(self, dim: int) -> bool:
+        """Whether K = R diag(k) R^T on the body's axes can have off-diagonal terms: not when
+        the rows of R for those axes have disjoint supports (the principal axes of the
+        material along the body's axes, e.g. plies without rotation), for any k."""
+        Rd = self.body_rotation(dim)
+        return any(bool(np.any(Rd[a] * Rd[b] != 0.0)) for a in range(dim) for b in range(a + 1, dim))
+
     @property
     def k_basis_is_virgin_fraction(self) -> bool:
         """True when :meth:`k_gradient_basis` is the virgin fraction alone (the principal
