@@ -25,6 +25,7 @@ import numpy as np
 
 from . import case as casemod
 from .driver import Interrupted, run, single_threaded_blas
+from .physics.material import from_spec
 from .solver import Simulation
 
 #: the paper's numbers (PHYSICS.md §9): serial time, and 128 MPI processes
@@ -87,7 +88,7 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
     bw = copy_bandwidth()
     out["conduction_kernel"] = kern
     out["copy_bandwidth_GB_s"] = bw
-    say(f"  conduction operator alone (gradient and Hessian of T at every row, one pass): "
+    say(f"  conduction operator alone (derivatives of T at every row, one pass, as a stage): "
         f"{kern['pass_s'] * 1e3:.2f} ms, {kern['neighbours_per_particle']:.1f} neighbours/particle,")
     say(f"    at least {kern['bytes_per_pass'] / 1e6:.1f} MB moved: {kern['achieved_GB_s']:.1f} GB/s against "
         f"{bw:.1f} GB/s memory copy bandwidth (numpy, one core): "
@@ -121,9 +122,10 @@ def copy_bandwidth(mb: int = 128, repeat: int = 5) -> float:
 
 def conduction_kernel(c, repeat: int = 10) -> dict:
     """The conduction operator's pass on the case's lattice -- the derivatives of T (gradient
-    and Hessian) at every row, with the boundary rows' constraint weights, as every stage of
-    the energy equation needs them (the gradients of the conductivity basis and of h_g only at
-    the few rows that use them, Simulation._gradient_rows, are left out) -- timed alone:
+    and Hessian; without the mixed terms if K has no cross terms) at every row, with the
+    boundary rows' constraint weights, as every stage of the energy equation needs them (the
+    gradients of the conductivity basis and of h_g only at the few rows that use them,
+    Simulation._gradient_rows, are left out) -- timed alone:
     seconds per pass and the bytes it must move at least (neighbour indices, row offsets, the
     field read once, the results written once), hence the achieved rate against
     :func:`copy_bandwidth`."""
@@ -136,14 +138,16 @@ def conduction_kernel(c, repeat: int = 10) -> dict:
     op = operators.build(b.points, b.volumes, h, g.kernel, constraints=b.constraints(),
                          lattice_spacing=b.spacing)
     f = np.linspace(300.0, 400.0, b.size)
-    op.derivatives(f)
+    # without cross terms in K the mixed second derivatives are skipped (but at the probes)
+    cross = None if from_spec(c.material).k_has_cross_terms(g.dim) or g.dim < 2 else np.zeros(b.size, dtype=bool)
+    op.derivatives(f, cross=cross)
     best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
-        op.derivatives(f)
+        op.derivatives(f, cross=cross)
         best = min(best, time.perf_counter() - t0)
     n, nnz = b.size, int(op.neighbour_counts.sum())
-    compulsory = nnz * 4 + n * (8 + 4 + 4 + 4) + n * 8 + n * 8 * op._core.ncomp
+    compulsory = nnz * 4 + n * (8 + 4 + 4 + 4) + n * 8 + n * 8 * op._core.ncomp + (0 if cross is None else n)
     return {"particles": n, "neighbours_per_particle": nnz / n, "pass_s": best,
             "bytes_per_pass": compulsory, "achieved_GB_s": compulsory / best / 1e9,
             "stencils": op.stencil_count}
