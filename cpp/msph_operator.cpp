@@ -221,7 +221,8 @@ std::vector<std::int32_t> MsphOperator::remove(const std::int32_t* ids, std::int
       alive_[ids[k]] = 0;
       removed.push_back(ids[k]);
     }
-  const std::vector<std::int32_t> affected = neighbourhood(removed.data(), static_cast<std::int64_t>(removed.size()));
+  const std::vector<std::int32_t> affected =
+      neighbourhood(removed.data(), static_cast<std::int64_t>(removed.size()));
   for (std::int32_t r : removed) {
     row_len_[r] = 0;
     status_[r] = static_cast<std::int8_t>(Status::Removed);
@@ -637,9 +638,10 @@ void apply_kernel(std::int64_t n, int nc_rt, int d_rt, const std::uint8_t* alive
     const double* wi = row_weights(i, start, nc, w_all, sv);
     const std::int32_t sym = symmetric_stencil(i, sv);
     const bool all = cross == nullptr || cross[i] || d < 2 || nc != d + d * (d + 1) / 2;
-    if (all) derivative_row<NC, DD>(row_len[i], nbr + start, wi, sym, sv, f, nc, d, acc);
-    else if constexpr (NC == 9 && DD == 3) derivative_row<9, 3, 6>(row_len[i], nbr + start, wi, sym, sv, f, nc, d, acc);
-    else derivative_row<NC, DD, 0>(row_len[i], nbr + start, wi, sym, sv, f, nc, d, acc, 2 * d);
+    const std::int32_t len = row_len[i];
+    if (all) derivative_row<NC, DD>(len, nbr + start, wi, sym, sv, f, nc, d, acc);
+    else if constexpr (NC == 9 && DD == 3) derivative_row<9, 3, 6>(len, nbr + start, wi, sym, sv, f, nc, d, acc);
+    else derivative_row<NC, DD, 0>(len, nbr + start, wi, sym, sv, f, nc, d, acc, 2 * d);
     const int nq = all ? nc : 2 * d;
     if (gamma != nullptr)
       for (int k = 0; k < ncon[i]; ++k) {

@@ -139,7 +139,8 @@ def conduction_kernel(c, repeat: int = 10) -> dict:
                          lattice_spacing=b.spacing)
     f = np.linspace(300.0, 400.0, b.size)
     # without cross terms in K the mixed second derivatives are skipped (but at the probes)
-    cross = None if from_spec(c.material).k_has_cross_terms(g.dim) or g.dim < 2 else np.zeros(b.size, dtype=bool)
+    no_cross = g.dim > 1 and not from_spec(c.material).k_has_cross_terms(g.dim)
+    cross = np.zeros(b.size, dtype=bool) if no_cross else None
     op.derivatives(f, cross=cross)
     best = np.inf
     for _ in range(repeat):

@@ -174,8 +174,9 @@ class Operator:
     def derivatives(self, f, gamma=None, cross=None) -> np.ndarray:
         """(N, d + d(d+1)/2): the gradient then the Hessian of f; NaN rows for removed ids.
         ``cross`` (N booleans, optional): the rows where the mixed second derivatives (the last
-        d(d-1)/2 columns) are wanted; the others get 0 there, for a third less arithmetic (a
-        conductivity without cross terms does not use them)."""
+        d(d-1)/2 columns) are wanted; the others get 0 there -- for a conductivity without
+        cross terms, which does not use them (in 3-D 3 of 9 components, about a fifth of the
+        pass)."""
         if cross is not None:
             cross = np.ascontiguousarray(cross, dtype=np.uint8)
         return self._core.apply(as_field(f, self.size), self._gamma(gamma), cross)

@@ -297,8 +297,8 @@ class Simulation:
         t0 = tick("properties", t0)
         mdot = energy.gas_mass_flux(self.columns, rho_dot)
         t0 = tick("gas-flux columns", t0)
-        # derivatives of T (eq. 11) and the gradients of the conductivities' basis fields and
-        # of h_g (div K, dh_g/dz), in one pass over the neighbours
+        # derivatives of T (eq. 11; the mixed second ones only where used) and the gradients
+        # of the conductivities' basis fields and of h_g (div K, dh_g/dz) at the rows that use them
         Fk, Ck = m.k_gradient_basis(kp, rho, xv)
         nk = Fk.shape[1]
         D, G = self.op.derivatives_and_gradients(T, self.grad_op, np.column_stack([Fk, h_g]),

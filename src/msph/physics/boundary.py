@@ -159,7 +159,8 @@ class Boundary:
         radiation. The others (adiabatic walls) have q = 0."""
         def compute(ids):
             active, sfi, hc, _, rad = self.slot_params(ids)
-            return self._slot_rows(ids, np.flatnonzero((active & ((hc != 0.0) | rad | self._fluxed[sfi])).any(axis=1)))
+            exchanging = active & ((hc != 0.0) | rad | self._fluxed[sfi])
+            return self._slot_rows(ids, np.flatnonzero(exchanging.any(axis=1)))
         return self._cached("slots", ids, compute)
 
     @property
@@ -179,9 +180,9 @@ class Boundary:
     def slot_fluxes(self, t: float, T: np.ndarray, emissivity: np.ndarray, ids: np.ndarray,
                     extra_in=None):
         """(q_net, exchange) per constraint slot of the particles ``ids``, W/m^2: q_net (m, d),
-        and exchange = (rows, q_in, q_loss, slot areas) at the rows (positions in ``ids``) that exchange
-        heat, the only ones where q_net can differ from 0 (adiabatic walls are 0 without
-        computing them). ``extra_in`` (m, d) adds an absorbed flux (the laser in surface mode):
+        and exchange = (rows, q_in, q_loss, slot areas) at the rows (positions in ``ids``)
+        that exchange heat, the only ones where q_net can differ from 0 (adiabatic walls are 0
+        without computing them). ``extra_in`` (m, d) adds an absorbed flux (the laser in surface mode):
             q_in = flux(t) [+ laser],  q_loss = h (T - T_inf) + eps sigma (T^4 - T_inf^4)."""
         rows, active, hc, Tinf, Tinf4, rad, any_rad, fluxed, area = self._slots(ids)
         extra = None
@@ -189,7 +190,8 @@ class Boundary:
             extra = extra_in[rows]
             if np.count_nonzero(extra) != np.count_nonzero(extra_in):  # absorbed on an adiabatic row
                 lit = np.flatnonzero(extra_in) // extra_in.shape[1]
-                rows, active, hc, Tinf, Tinf4, rad, any_rad, fluxed, area = self._slot_rows(ids, np.union1d(rows, lit))
+                rows, active, hc, Tinf, Tinf4, rad, any_rad, fluxed, area = self._slot_rows(
+                    ids, np.union1d(rows, lit))
                 extra = extra_in[rows]
         qin = np.zeros(active.shape)
         for prop, on in fluxed:
