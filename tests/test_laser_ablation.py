@@ -265,6 +265,10 @@ def test_beam_profiles_and_temporal_shapes():
     assert u.intensity(pts, 3.0).tolist() == [5e5, 5e5]
     cw = beam(on=1.0, off=2.0)
     assert [cw.temporal(t) for t in (0.5, 1.0, 1.5, 2.0)] == [0.0, 1.0, 1.0, 0.0]
+    # intensity_at: the same values, the cached profile renewed with a new ids array
+    ids_a, ids_b = np.array([0, 1]), np.array([1])
+    for ids, t in ((ids_a, 1.5), (ids_a, 0.5), (ids_b, 1.5), (ids_a, 1.2)):
+        np.testing.assert_array_equal(cw.intensity_at(ids, pts, t), cw.intensity(pts[ids], t))
     pulsed = beam(temporal="pulsed", repetition_rate=10.0, pulse_length=0.02)
     assert [pulsed.temporal(t) for t in (0.0, 0.019, 0.021, 0.1, 0.115, 0.13)] == [1, 1, 0, 1, 1, 0]
     tab = beam(temporal="table", table=[[0.0, 0.0], [1.0, 1.0], [2.0, 0.0]])

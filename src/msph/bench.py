@@ -26,7 +26,7 @@ import numpy as np
 from . import case as casemod
 from .driver import Interrupted, run, single_threaded_blas
 from .physics.material import from_spec
-from .solver import Simulation
+from .solver import Simulation, cross_rows
 
 #: the paper's numbers (PHYSICS.md §9): serial time, and 128 MPI processes
 PAPER_SERIAL_S = 117_159.0
@@ -138,9 +138,7 @@ def conduction_kernel(c, repeat: int = 10) -> dict:
     op = operators.build(b.points, b.volumes, h, g.kernel, constraints=b.constraints(),
                          lattice_spacing=b.spacing)
     f = np.linspace(300.0, 400.0, b.size)
-    # without cross terms in K the mixed second derivatives are skipped (but at the probes)
-    no_cross = g.dim > 1 and not from_spec(c.material).k_has_cross_terms(g.dim)
-    cross = np.zeros(b.size, dtype=bool) if no_cross else None
+    cross = cross_rows(from_spec(c.material), g.dim, b.size, [])  # as the solver (no probes)
     op.derivatives(f, cross=cross)
     best = np.inf
     for _ in range(repeat):

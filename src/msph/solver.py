@@ -37,6 +37,17 @@ HISTORY_COLUMNS = [
 ]
 
 
+def cross_rows(material, dim: int, n: int, probes) -> np.ndarray | None:
+    """The rows whose mixed second derivatives of T a stage computes (Operator.derivatives'
+    ``cross``), None for all. They enter div(K grad T) only through K's off-diagonal terms:
+    without those (2-D and 3-D), only the probes' Taylor expansion needs them."""
+    if dim == 1 or material.k_has_cross_terms(dim):
+        return None
+    cross = np.zeros(n, dtype=bool)
+    cross[probes] = True
+    return cross
+
+
 class BlowUp(RuntimeError):
     """The solution left the physical range (NaN/Inf, T <= 0 or absurdly high)."""
 
@@ -140,17 +151,11 @@ class Simulation:
         self._decomposed = np.zeros(n, dtype=bool)
         self._xv_rows = np.zeros(n, dtype=bool)
         self._q_laser = np.zeros(n)  # absorbed laser power density, W/m^3 (output only)
-        self._beam_at = None  # (fronts, beam profile S at their lateral positions)
         self.removal_log: list[np.ndarray] = []  # every _remove batch, in order (restart replay)
         self.stability = self.check_time_step(force)
         self.E0 = self.stored_energy()
         self._probe_setup()
-        # the mixed second derivatives of T enter div(K grad T) only through K's off-diagonal
-        # terms: without them, only the probes' Taylor expansion needs them (Operator.derivatives)
-        self._cross = None
-        if self.dim > 1 and not self.material.k_has_cross_terms(self.dim):
-            self._cross = np.zeros(n, dtype=bool)
-            self._cross[self.probe_ids[self.probe_ids >= 0]] = True
+        self._cross = cross_rows(self.material, self.dim, n, self.probe_ids[self.probe_ids >= 0])
 
     def _exchange(self, arrays) -> None:
         """Halo exchange (MPI): the ghosts of ``arrays`` take their owners' values."""
@@ -195,9 +200,15 @@ class Simulation:
 
     @chi.setter
     def chi(self, value) -> None:
-        self._chi = np.asarray(value, dtype=np.float64)
+        self._rebind_chi(value)
+
+    def _rebind_chi(self, chi, rho=None) -> None:
+        """The new state chi (made read-only), with its density if already computed."""
+        self._chi = np.asarray(chi, dtype=np.float64)
         self._chi.flags.writeable = False
-        self._rho = None
+        self._rho = rho
+        if rho is not None:
+            rho.flags.writeable = False
 
     @property
     def rho(self) -> np.ndarray:
@@ -381,10 +392,7 @@ class Simulation:
             return None, none, None
         pts = self.box.points
         f = self.columns.front
-        if self._beam_at is None or self._beam_at[0] is not f:  # the fronts moved (ablation)
-            self._beam_at = (f, self.laser.spatial(pts[f]))  # columns keep their lateral position
-        tf = self.laser.temporal(t)
-        I0_front = np.zeros(f.size) if tf == 0.0 else tf * self._beam_at[1]  # = laser.intensity
+        I0_front = self.laser.intensity_at(f, pts, t)
         if not I0_front.any():
             self._q_laser.fill(0.0)
             return None, none, None
@@ -428,9 +436,7 @@ class Simulation:
             k1, P = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
             self.T = self.T + dt * k1
             self.e_abl = self.e_abl + dt * self._e_rate
-            self.chi = chi1
-            self._rho = rho1  # = density(chi1), already computed
-            rho1.flags.writeable = False
+            self._rebind_chi(chi1, rho1)  # rho1 = density(chi1), already computed
             self.boundary.dirichlet_values(t + dt, self.T)
         else:  # Heun (RK2)
             chi1 = m.advance(self.chi, self.T, dt)

@@ -145,7 +145,7 @@ class Boundary:
     def has_radiation(self) -> bool:
         return bool(self._rad.any())
 
-    def _cached(self, what: str, ids: np.ndarray, compute):
+    def _cached(self, what, ids: np.ndarray, compute):
         """compute(ids), kept while the slots (expose bumps the version) and the very ids array
         stay the same: the solver passes the same arrays every stage between ablation events."""
         c = self._cache.get(what)
@@ -173,7 +173,8 @@ class Boundary:
         radiates, the slots of each face with a non-zero flux, the slot areas) at those rows
         of ``ids``."""
         active, sfi, hc, Tinf, rad = self.slot_params(ids[rows])
-        fluxed = [(prop, sfi == fi) for fi, prop in enumerate(self._flux) if self._fluxed[fi]]
+        nonzero = self._fluxed
+        fluxed = [(prop, sfi == fi) for fi, prop in enumerate(self._flux) if nonzero[fi]]
         return (rows, active, hc, Tinf, Tinf**4, rad.astype(np.float64), bool(rad.any()), fluxed,
                 np.where(active, self.area[ids[rows]], 0.0))
 
@@ -221,7 +222,7 @@ class Boundary:
             used = np.arange(self.dim)[None, :] < self.counts[ids, None]
             oblique = (used & (np.count_nonzero(n, axis=2) != 1)).any(axis=1)
             return np.flatnonzero(oblique)
-        key = "oblique" + np.ascontiguousarray(R).tobytes().hex()
+        key = ("oblique", np.asarray(R, dtype=np.float64).tobytes())
         return np.union1d(exchanging, self._cached(key, ids, compute))
 
     def collocate(self, D: np.ndarray, CW: np.ndarray, R: np.ndarray, kp: np.ndarray, q: np.ndarray,

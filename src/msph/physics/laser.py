@@ -38,6 +38,7 @@ class Laser:
             self.peak = spec.power / (np.pi * spec.radius**2)
         self.mode = spec.absorption
         self._table = Property(spec.table, "laser.table") if spec.temporal == "table" else None
+        self._at = None  # (ids, spatial profile there): see intensity_at
 
     def temporal(self, t: float) -> float:
         s = self.spec
@@ -64,6 +65,15 @@ class Laser:
         """I0(x, y, t), W/m^2."""
         f = self.temporal(t)
         return np.zeros(points.shape[0]) if f == 0.0 else f * self.spatial(points)
+
+    def intensity_at(self, ids: np.ndarray, points: np.ndarray, t: float) -> np.ndarray:
+        """:meth:`intensity` at points[ids] (the column fronts), the spatial profile kept while
+        the very ids array stays the same: a front moves only in depth, so its lateral
+        position, hence S, changes only when the solver's front list is rebuilt (ablation)."""
+        if self._at is None or self._at[0] is not ids:
+            self._at = (ids, self.spatial(points[ids]))
+        f = self.temporal(t)
+        return np.zeros(ids.size) if f == 0.0 else f * self._at[1]
 
 
 def beer_lambert(columns, mu: np.ndarray, absorbed_front: np.ndarray) -> np.ndarray:
