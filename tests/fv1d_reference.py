@@ -440,6 +440,7 @@ class FV1D:
         self.last_ds = 0.0
         self.last_m0 = 0.0
         self.stats = dict(steps=0, newton=0, jacobians=0, switches=0, merges=0, substeps=0)
+        self._colour_cache = {}
 
     # ------------------------------------------------------------ cell-local quantities
     def rho(self, chi):
@@ -608,13 +609,14 @@ class FV1D:
         lo = up = nb + 1
         w = lo + up + 1
         key = (n, mode, ctx["dt"] * ctx["a"])
-        jj = np.arange(nX)
-        grp = jj % w
-        cache = dict(nX=nX, w=w, lo=lo, up=up, jj=jj, grp=grp)
-        is_T = (jj >= 1) & ((jj - 1) % nb == 0)
-        mask = np.zeros((w, n), bool)
-        mask[grp[is_T], (jj[is_T] - 1) // nb] = True
-        cache["mask"] = mask
+        cache = self._colour_cache.get(n)
+        if cache is None:                         # column colouring of the banded Jacobian
+            jj = np.arange(nX)
+            grp = jj % w
+            is_T = (jj >= 1) & ((jj - 1) % nb == 0)
+            mask = np.zeros((w, n), bool)
+            mask[grp[is_T], (jj[is_T] - 1) // nb] = True
+            cache = self._colour_cache[n] = dict(nX=nX, w=w, lo=lo, up=up, jj=jj, grp=grp, mask=mask)
         scale = np.empty(nX)
         scale[1::nb] = 1e-5 * np.maximum(1.0, np.abs(X[1::nb]) / 100.0)
         scale[2::nb] = 1e-7
@@ -649,6 +651,8 @@ class FV1D:
                 TRACE.append((self.stats["steps"], it, float(err), fresh, int(np.argmax(np.abs(dX) / tolv))))
             if not np.isfinite(err):
                 return None
+            # converged when every update is below its tolerance (the remaining error is then
+            # ~ the chord rate times that, and energy_error ~1e-11)
             if err < 1.0:
                 self.last_iters = it + 1
                 pr, chi, K = self._local_ctx(X, ctx)

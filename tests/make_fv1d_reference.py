@@ -1,6 +1,6 @@
 """Reference data for the lead from the independent 1-D solver (tests/fv1d_reference.py).
 
-    python3 tests/make_fv1d_reference.py            # full study, ~15 min on 2 cores
+    python3 tests/make_fv1d_reference.py            # full study, ~12 min on one core
     python3 tests/make_fv1d_reference.py --quick    # coarser levels only, ~2 min
 
 Two gfrp_epoxy cases (10 mm slab, T0 = 298 K, incident I0, absorptance from the preset,
@@ -33,13 +33,14 @@ CASES = {
         run=dict(L=0.01, T0=298.0, I0=0.7e6, radiation=True, T_inf=298.0, absorption="surface",
                  ablation={"temperature": 1400.0, "latent_heat": 1.0e6}, depths=[5e-4, 1e-3, 2e-3],
                  t_end=12.0, out_every=1.0),
-        fine_depth=3e-3, dt=4e-3, report_times=[1, 2, 4, 6, 8, 10, 12]),
+        fine_depth=3e-3, dt=4e-3, report_times=[1, 2, 4, 6, 8, 10, 12],
+        levels=[2.5e-5, 1.25e-5] if QUICK else [1.25e-5, 6.25e-6, 3.125e-6]),
     "B_no_ablation_1s": dict(
         run=dict(L=0.01, T0=298.0, I0=1.5915e6, radiation=True, T_inf=298.0, absorption="surface",
                  ablation=None, depths=[1e-3], t_end=1.0, out_every=0.1),
-        fine_depth=2e-3, dt=1e-3, report_times=[round(0.1 * i, 1) for i in range(11)]),
+        fine_depth=2e-3, dt=1e-3, report_times=[round(0.1 * i, 1) for i in range(11)],
+        levels=[2.5e-5, 1.25e-5] if QUICK else [6.25e-6, 3.125e-6, 1.5625e-6]),
 }
-LEVELS = [2.5e-5, 1.25e-5] if QUICK else [1.25e-5, 6.25e-6, 3.125e-6]
 
 
 def one(case, dx, dt, gas_face="central"):
@@ -101,6 +102,7 @@ def main():
     for case, c in CASES.items():
         print(f"\n== {case}", flush=True)
         times = c["report_times"]
+        LEVELS = c["levels"]
         per_level, walls = {}, {}
         for dx in LEVELS:
             r, walls[dx] = one(case, dx, c["dt"])

@@ -75,6 +75,27 @@ def test_time_order_euler_and_trbdf2():
     assert np.all(out["trbdf2"] > 1.8)
 
 
+@pytest.mark.slow
+def test_time_order_gfrp_nonlinear():
+    """TR-BDF2 stays second order with everything nonlinear on: gfrp_epoxy under 1.5915 MW/m^2
+    (tables, radiation, pyrolysis and transpiration), ablation at 1400 K from ~0.35 s on, 1.2 s,
+    dx = 50 um.  Successive differences for dt = 16, 8, 4 ms (max over outputs every 0.08 s of
+    T_s and T at 0.5 mm): measured 0.59, 0.14 K (ratio 4.2).  (A probe within a cell or two of
+    the receding front shows an extra ~0.1-0.3 K at this dx: the front cell is merged into the
+    next one at a time that moves with dt, a spatial effect that shrinks with dx.)"""
+    mat = fv.load_preset("gfrp_epoxy")
+    res = []
+    for dt in (0.016, 0.008, 0.004):
+        r = fv.run(mat, L=0.01, dx=fv.graded_widths(0.01, 5e-5, 2e-3, 1.05), dt=dt, t_end=1.2, T0=298.0,
+                   I0=1.5915e6, radiation=True, ablation={"temperature": 1400.0, "latent_heat": 1.0e6},
+                   depths=[5e-4], out_every=0.08, gas_face="central")
+        res.append(np.concatenate([r.T_surface, r.T_at_depth[:, 0]]))
+    d = [np.nanmax(np.abs(a - b)) for a, b in zip(res[:-1], res[1:])]
+    print("gfrp TR-BDF2 successive differences (K):", d, "ratio", d[0] / d[1])
+    assert d[1] < 0.35 * d[0]
+    assert d[1] < 0.2
+
+
 def test_volume_absorption_beer_lambert():
     """Beer-Lambert source I_a mu exp(-mu z) on an insulated half-space, surface (PHYSICS.md 10):
     dT_s = 2 I_a/k sqrt(kappa t/pi) - I_a/(mu k) + I_a/(mu k) exp(mu^2 kappa t) erfc(mu sqrt(kappa t)).
@@ -168,6 +189,7 @@ def test_isothermal_kinetics_through_the_solver():
 
 
 # ------------------------------------------------------------------ 4. quasi-steady ablation
+@pytest.mark.slow
 @pytest.mark.parametrize("latent", [1.0e6, 0.0])
 def test_quasi_steady_ablation_speed(latent):
     """Constant properties, no pyrolysis, no radiation, long slab: the recession rate tends to
@@ -230,6 +252,24 @@ def test_energy_ledger_closes_gfrp(absorption):
     assert np.all(r.T_surface <= 1400.0 + 1e-9)
 
 
+def test_energy_ledger_closes_tacot_flux():
+    """TACOT (three m = 3 reactions, tabulated cp, k and gas enthalpy, formation enthalpies of
+    -8.57e5 J/kg in the virgin phase and ~-7e6 J/kg in the gas, so h_g - h-bar changes sign):
+    a prescribed 300 kW/m^2 surface flux with re-radiation, 10 mm, 5 s.  The ledger closes to
+    the Newton tolerance (|energy_error| < 1e-9), the mass ledger to round-off, and the
+    advancements stay in [0, 1] (density between char and virgin)."""
+    mat = fv.load_preset("tacot")
+    r = fv.run(mat, L=0.01, dx=fv.graded_widths(0.01, 5e-5, 4e-3, 1.05), dt=0.02, t_end=5.0, T0=298.0,
+               flux=3.0e5, radiation=True, out_every=0.5, depths=[1e-3, 4e-3], gas_face="central")
+    print("tacot: Ts", r.T_surface[-1], "T(1, 4 mm)", r.T_at_depth[-1], "mass loss", r.pyrolysis_mass_loss[-1],
+          "max |energy_error|", np.abs(r.energy_error).max())
+    assert r.T_surface[-1] > 1100.0 and r.pyrolysis_mass_loss[-1] > 0.03
+    assert np.abs(r.energy_error).max() < 1e-9
+    assert np.abs(r.mass_error).max() < 1e-12
+    tau = r.profile["tau"]
+    assert np.all((tau >= -1e-12) & (tau <= 1 + 1e-12))
+
+
 def test_refuses_eta():
     mat = fv.load_preset("gfrp_epoxy")
     mat["eta"] = 0.5
@@ -263,6 +303,7 @@ def _differences(a, b):
                 mp=np.abs(a.pyrolysis_mass_loss - b.pyrolysis_mass_loss).max())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gas_face", ["central", "upwind"])
 def test_self_convergence_gfrp_laser_ablation(gas_face):
     """The lead's case shortened to 3.2 s (ablation starts near 2.3 s): gfrp_epoxy, 10 mm,
