@@ -101,7 +101,8 @@ Resolved ambiguities
   initial mass = current mass + pyrolysis_mass_loss + removed_mass exactly.
 * A prescribed ``flux`` (W/m^2, number or callable of t) is an inward surface flux added to the
   absorbed laser; ``energy_in`` = absorbed laser + flux.  ``energy_lost`` = re-radiation +
-  convection.  Time-dependent inputs are evaluated at the stage times.
+  convection.  Time-dependent inputs are evaluated at the stage times (the right limit at the
+  start of a step, the left limit at its end: a pulse edge on a step boundary is exact).
 * At t = 0 the recorded T_surface is T0; the first step starts from the quasi-steady surface
   balance (T_s jumps when a laser is on at t = 0; the surface has no heat capacity).
 """
@@ -576,7 +577,8 @@ class FV1D:
             ctx["sol"] = dict(Ts=float(Ts[0]), v=float(v[0]), ds=float(ds[0]), E=E[0].copy(), P=P[0].copy(),
                               rho0=float(rho[0, 0]), rhoh_abl=float(rhoh_abl[0]), m0=float(m[0, 0]),
                               gas=float(Gt[0, 0]),
-                              inst=dict(Fnet=Fnet[0].copy(), hgf=np.array(hgf[0], copy=True), v=float(v[0]),
+                              inst=dict(I0=ctx["I0"], flux=ctx["flux"],
+                                        Fnet=Fnet[0].copy(), hgf=np.array(hgf[0], copy=True), v=float(v[0]),
                                         q_in=float(q_in[0]), q_loss=float(np.atleast_1d(q_loss)[0]), lat=float(lat),
                                         absorbed=float(av[0] * ctx["I0"] - (Jb[0, -1] if self.volume else 0.0)),
                                         transmitted=float(Jb[0, -1]) if self.volume else 0.0))
@@ -725,7 +727,8 @@ class FV1D:
         hgf = self._gas_faces(Tsa, pr["hg"][None, :], ell)[0]
         self.Ts, self.v, self.mode = Ts, v, mode
         return dict(Fnet=Fnet[0], hgf=np.array(hgf, copy=True), K=K, v=v, q_in=float(np.atleast_1d(q_in)[0]),
-                    q_loss=float(np.atleast_1d(q_loss)[0]), lat=lat, absorbed=absorbed, transmitted=trans)
+                    q_loss=float(np.atleast_1d(q_loss)[0]), lat=lat, absorbed=absorbed, transmitted=trans,
+                    I0=I0, flux=flux)
 
     # ------------------------------------------------------------ one time step
     def step(self, t_new, dt, depth=0):
@@ -733,8 +736,16 @@ class FV1D:
         f, mat = self.f, self.mat
         n = self.N - f
         need0 = any(wk != 0.0 for (_, wts, _) in self.stages for wk in wts[:1])
+        # time-dependent inputs: the start point takes the right limit, the end point the left
+        # limit, so a pulse that switches on or off at a step boundary is integrated exactly
+        # (the surface balance is solved again at t^n+ when the input jumps there)
+        eps_t = 1e-9 * dt
+        if need0 and self.inst is not None:
+            I0n = float(self.I0(t_old + eps_t)) if self.laser_on else 0.0
+            if I0n != self.inst["I0"] or float(self.flux(t_old + eps_t)) != self.inst["flux"]:
+                self.inst = None
         if need0 and self.inst is None:
-            self.inst = self._instant(t_old)
+            self.inst = self._instant(t_old + eps_t)
         insts = [self.inst]
         ell0_old = self.zf[f + 1] - self.s
         ell_old = self.dz[f:].copy()
@@ -747,8 +758,8 @@ class FV1D:
         failed = False
         for j, (cj, wts, a) in enumerate(self.stages):
             ctx = dict(base)
-            ctx.update(a=a, c=cj, I0=float(self.I0(t_old + cj * dt)) if self.laser_on else 0.0,
-                       flux=float(self.flux(t_old + cj * dt)))
+            ts = t_new - eps_t if cj == 1.0 else t_old + cj * dt      # end point: left limit
+            ctx.update(a=a, c=cj, I0=float(self.I0(ts)) if self.laser_on else 0.0, flux=float(self.flux(ts)))
             Fexp = np.zeros(n)
             hexp = np.zeros(n)
             Kexp = np.zeros((mat.nr, n))

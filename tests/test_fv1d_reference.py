@@ -75,6 +75,30 @@ def test_time_order_euler_and_trbdf2():
     assert np.all(out["trbdf2"] > 1.8)
 
 
+def test_pulse_superposition():
+    """A callable I0(t): a 1 s pulse of 1e5 W/m^2 (absorptance 1) on the half-space of the test
+    above, 2 s; exact: f(z, t) - f(z, t - 1) with f the constant-flux solution.  The start of a
+    step takes the right limit of I0 and its end the left limit, so the absorbed energy is
+    exactly q0 * 1 s, and the error is the spatial one (measured max over the outputs 0.229 K at
+    dx = 0.1 mm, 0.057 K at 0.05 mm: second order; dt = 10 ms or 5 ms makes no difference)."""
+    q0, kap = 1e5, 1e-6
+    depths = np.array([0.0, 5e-4])
+
+    def f(z, t):
+        tt = np.maximum(t, 1e-300)
+        return np.where(t > 0, 2 * q0 * np.sqrt(kap * tt) * ierfc(z / (2 * np.sqrt(kap * tt))), 0.0)
+
+    errs = []
+    for dx in (1e-4, 5e-5):
+        r = fv.run(const_material(), L=0.02, dx=dx, dt=0.01, t_end=2.0, T0=300.0,
+                   I0=lambda t: q0 if t <= 1.0 else 0.0, radiation=False, depths=depths, out_every=0.1)
+        exact = 300.0 + f(depths[None, :], r.time[:, None]) - f(depths[None, :], r.time[:, None] - 1.0)
+        errs.append(np.abs(r.T_at_depth - exact).max())
+        assert abs(r.absorbed_laser[-1] - q0) < 1e-9 * q0
+    print("pulse: max errors (K)", errs)
+    assert errs[1] < 0.08 and errs[1] < 0.3 * errs[0]
+
+
 @pytest.mark.slow
 def test_time_order_gfrp_nonlinear():
     """TR-BDF2 stays second order with everything nonlinear on: gfrp_epoxy under 1.5915 MW/m^2
@@ -186,6 +210,26 @@ def test_isothermal_kinetics_through_the_solver():
     np.testing.assert_allclose(r.pyrolysis_mass_loss, exact, rtol=1e-10, atol=1e-14)
     assert np.abs(r.T_at_depth - T0).max() < 1e-8
     assert np.abs(r.mass_error).max() < 1e-13
+
+
+@pytest.mark.parametrize("gas_face", ["upwind", "central"])
+def test_heat_of_decomposition_closed_form(gas_face):
+    """The h-bar term of eq. (1) with the mixing rule, in closed form: an adiabatic body with one
+    cp for virgin, char and gas has h_g - h-bar = Q (a constant: h_ref,g - (rho_v h_ref,v -
+    rho_c h_ref,c)/(rho_v - rho_c)), so rho cp dT/dt = Q drho/dt gives, whatever the kinetics,
+        T = T0 + (Q/cp) ln(rho / rho_v).
+    Q = +3e5 J/kg (endothermic), rho 1000 -> 700, T0 = 800 K, 20 s (T falls by ~82 K; the
+    reaction slows as it cools).  TR-BDF2: measured max error 2.4e-3 K at dt = 0.5 s, 5.9e-4 K at
+    0.25 s (second order); a sign error in h-bar would be ~160 K off."""
+    rx = [dict(drho=300.0, A=10.0, E=3.0e4, m=1.0, n=0.0, T_onset=300.0)]
+    mat = const_material(rho=1000.0, rho_c=700.0, reactions=rx, gas={"cp": 1000.0, "h_ref": 3.0e5}, absorptance=0.5)
+    r = fv.run(mat, L=1e-3, dx=1e-4, dt=0.25, t_end=20.0, T0=800.0, radiation=False, depths=[0.0, 5e-4, 1e-3],
+               out_every=1.0, gas_face=gas_face)
+    rho = 1000.0 - r.pyrolysis_mass_loss / 1e-3
+    exact = 800.0 + 300.0 * np.log(rho / 1000.0)
+    assert exact[-1] < 725.0                               # the test is not vacuous
+    assert np.abs(r.T_at_depth - exact[:, None]).max() < 2e-3
+    assert np.abs(r.energy_error).max() < 1e-9
 
 
 # ------------------------------------------------------------------ 4. quasi-steady ablation
