@@ -16,6 +16,8 @@ find_package(OpenMP REQUIRED COMPONENTS CXX)
 
 nanobind_add_module(_core NB_STATIC
   cpp/bindings.cpp
+  cpp/bindings_conduction.cpp
+  cpp/conduction.cpp
   cpp/neighbours.cpp
   cpp/msph_operator.cpp
   cpp/physics_terms.cpp)

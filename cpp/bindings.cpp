@@ -15,37 +15,18 @@
 #include "msph_operator.hpp"
 #include "neighbours.hpp"
 #include "physics_terms.hpp"
+#include "bindings_util.hpp"
 
 namespace nb = nanobind;
 using namespace msph;
 
-template <class T>
-using In1 = nb::ndarray<const T, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-template <class T>
-using In2 = nb::ndarray<const T, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
-template <class T>
-using Out = nb::ndarray<nb::numpy, T>;
+using namespace msph_bind;
 
-template <class T>
-Out<T> to_numpy(const T* src, std::size_t count, std::initializer_list<std::size_t> shape) {
-  T* data = new T[std::max<std::size_t>(count, 1)];
-  std::copy(src, src + count, data);
-  nb::capsule owner(data, [](void* p) noexcept { delete[] static_cast<T*>(p); });
-  return Out<T>(data, shape, owner);
-}
-template <class T>
-Out<T> to_numpy(const std::vector<T>& v) {
-  return to_numpy(v.data(), v.size(), {v.size()});
-}
-template <class T>
-Out<T> empty(std::size_t rows, std::size_t cols, T** data) {
-  *data = new T[std::max<std::size_t>(rows * std::max<std::size_t>(cols, 1), 1)];
-  nb::capsule owner(*data, [](void* p) noexcept { delete[] static_cast<T*>(p); });
-  return cols == 0 ? Out<T>(*data, {rows}, owner) : Out<T>(*data, {rows, cols}, owner);
-}
+void bind_conduction(nb::module_& m);  // bindings_conduction.cpp
 
 NB_MODULE(_core, m) {
-  m.doc() = "msph C++ compute core (kernels, neighbour search, MSPH operators)";
+  m.doc() = "msph C++ compute core (kernels, neighbour search, MSPH operators, conduction)";
+  bind_conduction(m);
 
   nb::enum_<Kernel>(m, "Kernel")
       .value("cubic_spline", Kernel::CubicSpline)
@@ -96,47 +77,6 @@ NB_MODULE(_core, m) {
         return res;
       },
       "Exact integral from the first node to x of the table (constant beyond its ends).");
-  m.def(
-      "energy_rate",
-      [](In1<double> cond, In1<double> T, In1<double> rho, In1<double> cp, In1<double> hg, In1<double> rho_dot,
-         In1<double> mdot, In2<double> dhg, std::int64_t dhg_col, std::optional<In1<double>> q_laser,
-         In1<std::uint8_t> hold, std::vector<In1<double>> tables, std::optional<In1<double>> scalars) {
-        const std::size_t n = cond.shape(0);
-        for (std::size_t len : {T.shape(0), rho.shape(0), cp.shape(0), hg.shape(0), rho_dot.shape(0), mdot.shape(0),
-                                dhg.shape(0), hold.shape(0)})
-          if (len != n) throw std::invalid_argument("energy_rate: one value per particle");
-        if (dhg_col < 0 || static_cast<std::size_t>(dhg_col) >= dhg.shape(1)) throw std::invalid_argument("energy_rate: dhg_col");
-        if (q_laser && q_laser->shape(0) != n) throw std::invalid_argument("energy_rate: q_laser");
-        Decomposition dec{};
-        const bool reactions = scalars.has_value();
-        if (reactions) {
-          if (tables.size() != 8 || scalars->shape(0) != 8) throw std::invalid_argument("energy_rate: 8 table arrays, 8 scalars");
-          auto tab = [&](int k, bool with_cum) {
-            const int m = static_cast<int>(tables[k + 1].shape(0));
-            if (m < 1 || (m > 1 && (tables[k].shape(0) != static_cast<std::size_t>(m) ||
-                                    (with_cum && tables[k + 2].shape(0) != static_cast<std::size_t>(m)))))
-              throw std::invalid_argument("energy_rate: table sizes");
-            return Table{tables[k].data(), tables[k + 1].data(), m, with_cum ? tables[k + 2].data() : nullptr};
-          };
-          dec.cp_v = tab(0, true);
-          dec.cp_c = tab(3, true);
-          dec.M_gas = tab(6, false);
-          const double* sc = scalars->data();
-          dec.h_ref_v = sc[0], dec.h_ref_c = sc[1], dec.T_ref = sc[2], dec.rho_v = sc[3], dec.rho_c = sc[4];
-          dec.eta = sc[5], dec.p_amb = sc[6], dec.R_gas = sc[7];
-        }
-        double *q, *dT;
-        auto rq = empty<double>(n, 0, &q);
-        auto rd = empty<double>(n, 0, &dT);
-        {
-          nb::gil_scoped_release release;
-          energy_rate(static_cast<std::int64_t>(n), cond.data(), T.data(), rho.data(), cp.data(), hg.data(),
-                      rho_dot.data(), mdot.data(), dhg.data() + dhg_col, static_cast<std::int64_t>(dhg.shape(1)),
-                      q_laser ? q_laser->data() : nullptr, hold.data(), reactions ? &dec : nullptr, q, dT);
-        }
-        return nb::make_tuple(rq, rd);
-      },
-      "q and dT/dt of the energy equation per particle (eq. 1), from its conduction term.");
   m.def(
       "mixture_properties",
       [](In1<double> T, In1<double> rho, double rho_v, double rho_c, std::vector<In1<double>> nodes,
@@ -193,86 +133,107 @@ NB_MODULE(_core, m) {
         return res;
       },
       "K_ab = sum_i Rd_ai Rd_bi k_i per particle, (n, d*d).");
+  // the enthalpy model of a material: 6 arrays (cp_v nodes, values, cum; cp_c likewise) and
+  // 5 scalars (h_ref_v, h_ref_c, T_ref, rho_v, rho_c)
+  auto enthalpy_model = [](const std::vector<In1<double>>& tables, In1<double> sc) {
+    if (tables.size() != 6 || sc.shape(0) != 5) throw std::invalid_argument("enthalpy model: 6 table arrays, 5 scalars");
+    auto tab = [&](int k) {
+      const int mm = static_cast<int>(tables[k + 1].shape(0));
+      if (mm < 1 || (mm > 1 && (tables[k].shape(0) != static_cast<std::size_t>(mm) ||
+                                tables[k + 2].shape(0) != static_cast<std::size_t>(mm))))
+        throw std::invalid_argument("enthalpy model: table sizes");
+      return Table{tables[k].data(), tables[k + 1].data(), mm, tables[k + 2].data()};
+    };
+    Decomposition dec{};
+    dec.cp_v = tab(0);
+    dec.cp_c = tab(3);
+    dec.h_ref_v = sc(0), dec.h_ref_c = sc(1), dec.T_ref = sc(2), dec.rho_v = sc(3), dec.rho_c = sc(4);
+    return dec;
+  };
   m.def(
-      "divergence_of_K",
-      [](In2<double> Rd, In2<double> C, In2<double> G, int d) {
-        const std::size_t n = G.shape(0), nb = C.shape(1);
-        if (d < 1 || Rd.shape(0) != static_cast<std::size_t>(d) || Rd.shape(1) != 3 || C.shape(0) != 3 || nb < 1 ||
-            G.shape(1) % d || G.shape(1) / d < nb)
-          throw std::invalid_argument("divergence_of_K: Rd (d, 3), C (3, nb), G (n, m * d) with m >= nb");
-        double* out;
-        auto res = empty<double>(n, d, &out);
+      "energy_density",
+      [enthalpy_model](In1<double> T, In1<double> rho, std::vector<In1<double>> tables, In1<double> sc) {
+        const std::size_t n = T.shape(0);
+        if (rho.shape(0) != n) throw std::invalid_argument("energy_density: T, rho (n)");
+        const Decomposition dec = enthalpy_model(tables, sc);
+        double* E;
+        auto res = empty<double>(n, 0, &E);
         {
           nb::gil_scoped_release release;
-          divergence_of_K(static_cast<std::int64_t>(n), d, Rd.data(), C.data(), static_cast<int>(nb), G.data(),
-                          static_cast<int>(G.shape(1) / d), out);
+          energy_density(static_cast<std::int64_t>(n), T.data(), rho.data(), dec, E);
         }
         return res;
       },
-      "(div K)_a = sum_i Rd_ai (Rd_{:,i} . grad k_i), grad k_i = sum_b C_ib grad F_b, R constant.");
+      "rho h(T, rho) per particle (J/m^3).");
   m.def(
-      "conduction",
-      [](In2<double> Rd, In2<double> kp, In2<double> D, In2<double> divK) {
-        const std::size_t n = D.shape(0);
-        const int d = static_cast<int>(Rd.shape(0));
-        if (d < 1 || d > 3 || Rd.shape(1) != 3 || kp.shape(0) != n || kp.shape(1) != 3 || divK.shape(0) != n ||
-            divK.shape(1) < static_cast<std::size_t>(d) || D.shape(1) != static_cast<std::size_t>(d + d * (d + 1) / 2))
-          throw std::invalid_argument("conduction: Rd (d, 3), kp (n, 3), D (n, d + d(d+1)/2), divK (n, >= d)");
-        double* out;
-        auto res = empty<double>(n, 0, &out);
+      "temperature_from_energy",
+      [enthalpy_model](In1<double> E, In1<double> rho, std::optional<In1<std::uint8_t>> skip,
+                       std::vector<In1<double>> tables, In1<double> sc,
+                       nb::ndarray<double, nb::ndim<1>, nb::c_contig, nb::device::cpu> T) {
+        const std::size_t n = E.shape(0);
+        if (rho.shape(0) != n || T.shape(0) != n || (skip && skip->shape(0) != n))
+          throw std::invalid_argument("temperature_from_energy: E, rho, T (n)");
+        const Decomposition dec = enthalpy_model(tables, sc);
+        int it;
         {
           nb::gil_scoped_release release;
-          conduction(static_cast<std::int64_t>(n), d, Rd.data(), kp.data(), D.data(), divK.data(),
-                     static_cast<std::int64_t>(divK.shape(1)), out);
+          it = temperature_from_energy(static_cast<std::int64_t>(n), E.data(), rho.data(),
+                                       skip ? skip->data() : nullptr, dec, T.data());
         }
-        return res;
+        return it;
       },
-      "div(K grad T) = K : Hess T + (div K) . grad T per particle, K = Rd diag(kp) Rd^T.");
+      nb::arg("E"), nb::arg("rho"), nb::arg("skip").none(), nb::arg("tables"), nb::arg("scalars"), nb::arg("T"),
+      "T from E = rho h(T, rho) by safeguarded Newton, T updated in place (the initial guess).");
   m.def(
-      "column_integral_to_back",
-      [](In1<std::int64_t> o, In1<std::uint8_t> last, In1<double> z, In1<double> f) {
-        const std::size_t n = f.shape(0), m = o.shape(0);
-        if (last.shape(0) != m || z.shape(0) != n || m > n) throw std::invalid_argument("column_integral_to_back: shapes");
-        for (std::size_t k = 0; k < m; ++k)
-          if (o(k) < 0 || static_cast<std::size_t>(o(k)) >= n) throw std::invalid_argument("column_integral_to_back: ids");
-        if (m && !last(m - 1)) throw std::invalid_argument("column_integral_to_back: the last particle must end a column");
-        double* out;
-        auto res = empty<double>(n, 0, &out);
+      "gas_flux",
+      [](In1<std::int64_t> o, In1<std::uint8_t> last, In1<double> rho_dot, In1<double> V, In1<double> A,
+         In1<double> hg, std::int64_t ncols, bool central) {
+        const std::size_t n = rho_dot.shape(0), mm = o.shape(0);
+        if (last.shape(0) != mm || V.shape(0) != n || A.shape(0) != n || hg.shape(0) != n || mm > n)
+          throw std::invalid_argument("gas_flux: shapes");
+        for (std::size_t k = 0; k < mm; ++k)
+          if (o(k) < 0 || static_cast<std::size_t>(o(k)) >= n) throw std::invalid_argument("gas_flux: ids");
+        std::int64_t cols = 0;
+        for (std::size_t k = 0; k < mm; ++k) cols += last(k) != 0;
+        if (cols != ncols || (mm && !last(mm - 1))) throw std::invalid_argument("gas_flux: column ends");
+        double *Qg, *md, *out;
+        auto rq = empty<double>(n, 0, &Qg);
+        auto rm = empty<double>(n, 0, &md);
+        auto ro = empty<double>(static_cast<std::size_t>(ncols), 0, &out);
+        std::fill(Qg, Qg + n, 0.0);
+        std::fill(md, md + n, 0.0);
         {
           nb::gil_scoped_release release;
-          column_integral_to_back(static_cast<std::int64_t>(m), o.data(), last.data(), z.data(), f.data(),
-                                  static_cast<std::int64_t>(n), out);
+          gas_flux(static_cast<std::int64_t>(mm), o.data(), last.data(), rho_dot.data(), V.data(), A.data(), hg.data(),
+                   central, Qg, md, out);
         }
-        return res;
+        return nb::make_tuple(rq, rm, ro);
       },
-      "Trapezoidal integral of f from each particle to its column's back end.");
+      "Gas enthalpy exchanged per particle, mass flux, enthalpy leaving each column's front (W).");
   m.def(
-      "collocate",
-      [](In1<std::int64_t> ids, In1<std::int8_t> counts, In2<double> dirs, In2<double> Rd, In2<double> kp,
-         In2<double> CW, In2<double> q, nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu> D,
-         std::optional<In1<std::uint8_t>> cross) {
-        const std::size_t n = D.shape(0), m = ids.shape(0), nc = D.shape(1);
-        const int d = static_cast<int>(Rd.shape(0));
-        const std::size_t dd = static_cast<std::size_t>(d);
-        if (d < 1 || d > 3 || Rd.shape(1) != 3 || counts.shape(0) != n || dirs.shape(0) != n ||
-            dirs.shape(1) != dd * dd || kp.shape(0) != n || kp.shape(1) != 3 || CW.shape(0) != n ||
-            CW.shape(1) != dd * nc || q.shape(0) != m || q.shape(1) != dd || (cross && cross->shape(0) != n))
-          throw std::invalid_argument("collocate: inconsistent shapes");
-        for (std::size_t r = 0; r < m; ++r)
-          if (ids(r) < 0 || static_cast<std::size_t>(ids(r)) >= n || counts(ids(r)) < 1 || counts(ids(r)) > d)
-            throw std::invalid_argument("collocate: ids must be particles with 1..d constraints");
-        double* g;
-        auto res = empty<double>(m, dd, &g);
+      "beer_lambert",
+      [](In1<std::int64_t> o, In1<std::uint8_t> last, In1<double> mu, In1<double> V, In1<double> A,
+         In1<double> I_front) {
+        const std::size_t n = mu.shape(0), mm = o.shape(0);
+        if (last.shape(0) != mm || V.shape(0) != n || A.shape(0) != n || mm > n)
+          throw std::invalid_argument("beer_lambert: shapes");
+        for (std::size_t k = 0; k < mm; ++k)
+          if (o(k) < 0 || static_cast<std::size_t>(o(k)) >= n) throw std::invalid_argument("beer_lambert: ids");
+        std::size_t cols = 0;
+        for (std::size_t k = 0; k < mm; ++k) cols += last(k) != 0;
+        if (cols != I_front.shape(0) || (mm && !last(mm - 1))) throw std::invalid_argument("beer_lambert: columns");
+        double *q, *passed;
+        auto rq = empty<double>(n, 0, &q);
+        auto rp = empty<double>(cols, 0, &passed);
+        std::fill(q, q + n, 0.0);
         {
           nb::gil_scoped_release release;
-          collocate(static_cast<std::int64_t>(m), d, static_cast<int>(nc), ids.data(), counts.data(), dirs.data(),
-                    Rd.data(), kp.data(), CW.data(), q.data(), cross ? cross->data() : nullptr, D.data(), g);
+          beer_lambert(static_cast<std::int64_t>(mm), o.data(), last.data(), mu.data(), V.data(), A.data(),
+                       I_front.data(), q, passed);
         }
-        return res;
+        return nb::make_tuple(rq, rp);
       },
-      nb::arg("ids"), nb::arg("counts"), nb::arg("dirs"), nb::arg("Rd"), nb::arg("kp"), nb::arg("CW"),
-      nb::arg("q"), nb::arg("D"), nb::arg("cross").none() = nb::none(),
-      "Flux-condition collocation: gamma per constrained particle; D updated in place.");
+      "Beer-Lambert absorption per cell down each column: q (W/m^3) and the intensity left at the back.");
   m.def("build_info", []() {
     nb::dict d;
     d["compiler"] = __VERSION__;

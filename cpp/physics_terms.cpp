@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <utility>
 
 #include "msph_operator.hpp"
@@ -63,7 +64,7 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
   const double scale = dv == 0.0 ? 0.0 : rho_v / dv;  // x_v = (rho - rho_c) rho_v / (dv rho)
   Table tab[9];
   std::copy(tables, tables + 9, tab);
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if(n > kParallelMin)
   for (std::int64_t p = 0; p < n; ++p) {
     const double Tp = T[p], r = rho[p];
     // virgin material (the usual): exactly x_v = 1 and no char terms
@@ -85,41 +86,6 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
 }
 }  // namespace
 
-void energy_rate(std::int64_t n, const double* cond, const double* T, const double* rho, const double* cp,
-                 const double* hg, const double* rho_dot, const double* mdot, const double* dhg_dz,
-                 std::int64_t dhg_stride, const double* q_laser, const std::uint8_t* hold,
-                 const Decomposition* dec, double* q, double* dTdt) {
-  double pv_ref = 0.0, pc_ref = 0.0;
-  if (dec) {
-    pv_ref = primitive_at(dec->cp_v, dec->T_ref);
-    pc_ref = primitive_at(dec->cp_c, dec->T_ref);
-  }
-#pragma omp parallel for schedule(static)
-  for (std::int64_t p = 0; p < n; ++p) {
-    double qp = cond[p];
-    // the decomposition terms where they are not 0: most particles neither react nor carry gas
-    if (dec && rho_dot[p] != 0.0) {
-      const Decomposition& m = *dec;
-      const double Tp = T[p];
-      const double hv = m.h_ref_v + (primitive_at(m.cp_v, Tp) - pv_ref);
-      const double hc = m.h_ref_c + (primitive_at(m.cp_c, Tp) - pc_ref);
-      double hbar;
-      if (m.eta == 0.0) {
-        hbar = (m.rho_v * hv - m.rho_c * hc) / (m.rho_v - m.rho_c);
-      } else {
-        const double rg = m.p_amb * table_at(m.M_gas, Tp) / (m.R_gas * Tp);
-        const double e = m.eta;
-        hbar = (m.rho_v * hv - (m.rho_c * hc + e * rg * hg[p]) / (1 + e)) / (m.rho_v - (m.rho_c + e * rg) / (1 + e));
-      }
-      qp += (hg[p] - hbar) * rho_dot[p];
-    }
-    if (dec && mdot[p] != 0.0) qp += mdot[p] * dhg_dz[p * dhg_stride];
-    if (q_laser) qp += q_laser[p];
-    q[p] = qp;
-    dTdt[p] = hold[p] ? 0.0 : qp / (rho[p] * cp[p]);
-  }
-}
-
 void mixture_properties(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
                         const Table* tables, double* xv, double* cp, double* kp, double* hg) {
   mixture_kernel(n, T, rho, rho_v, rho_c, tables, xv, cp, kp, hg);
@@ -127,20 +93,20 @@ void mixture_properties(std::int64_t n, const double* T, const double* rho, doub
 
 void table_values(const double* Tn, const double* v, int m, const double* x, std::int64_t n, double* out) {
   const Table t{Tn, v, m};
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if(n > kParallelMin)
   for (std::int64_t i = 0; i < n; ++i) out[i] = table_at(t, x[i]);
 }
 
 void table_primitive(const double* Tn, const double* v, const double* cum, int m, const double* x,
                      std::int64_t n, double* out) {
   const Table t{Tn, v, m, cum};
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if(n > kParallelMin)
   for (std::int64_t i = 0; i < n; ++i) out[i] = primitive_at(t, x[i]);
 }
 
 void advance_reaction(std::int64_t n, const double* chi, const double* T, double dt, double A, double E,
                       double m, double nexp, double T_onset, double R_gas, double* out) {
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if(n > kParallelMin)
   for (std::int64_t i = 0; i < n; ++i) {
     const double Ti = T[i];
     if (!(Ti >= T_onset)) {  // below the onset (most of the body): nothing reacts, chi unchanged
@@ -169,7 +135,7 @@ template <int DD>
 void conductivity_tensor_kernel(std::int64_t n, int d_rt, const double* Rd, const double* kp, double* out) {
   const int d = DD ? DD : d_rt;
   const TensorMap tm(d, Rd);
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if(n > kParallelMin)
   for (std::int64_t p = 0; p < n; ++p) tm.apply(d, kp + p * 3, out + p * d * d);
 }
 }  // namespace
@@ -179,133 +145,114 @@ void conductivity_tensor(std::int64_t n, int d, const double* Rd, const double* 
   else conductivity_tensor_kernel<0>(n, d, Rd, kp, out);
 }
 
+
 namespace {
-// DD, NB > 0: compile-time dimension and basis size (unrolled); 0: run-time.
-template <int DD, int NB>
-void divergence_of_K_kernel(std::int64_t n, int d_rt, const double* Rd, const double* C, int nb_rt,
-                            const double* G, int m, double* out) {
-  const int d = DD ? DD : d_rt, nb = NB ? NB : nb_rt;
-#pragma omp parallel for schedule(static)
-  for (std::int64_t p = 0; p < n; ++p) {
-    const double* g = G + p * m * d;  // g[b * d + c] = d F_b / d x_c
-    double proj[3];
-    for (int i = 0; i < 3; ++i) {
-      double s = 0.0;
-      for (int c = 0; c < d; ++c) {
-        double gk = 0.0;  // d k_i / d x_c
-        for (int b = 0; b < nb; ++b) gk += C[i * nb + b] * g[b * d + c];
-        s += Rd[c * 3 + i] * gk;
-      }
-      proj[i] = s;
+struct Mixture {  // h and cp of the mixture at one particle (virgin fraction x)
+  const Decomposition& m;
+  double x, pv_ref, pc_ref;
+  void eval(double T, double& h, double& cp) const {
+    const double hv = m.h_ref_v + (primitive_at(m.cp_v, T) - pv_ref);
+    const double cv = table_at(m.cp_v, T);
+    if (x == 1.0) {
+      h = hv;
+      cp = cv;
+      return;
     }
-    for (int a = 0; a < d; ++a) {
-      double s = 0.0;
-      for (int i = 0; i < 3; ++i) s += Rd[a * 3 + i] * proj[i];
-      out[p * d + a] = s;
-    }
+    const double hc = m.h_ref_c + (primitive_at(m.cp_c, T) - pc_ref);
+    h = x * hv + (1.0 - x) * hc;
+    cp = x * cv + (1.0 - x) * table_at(m.cp_c, T);
   }
+};
+inline double virgin_fraction(const Decomposition& m, double r) {
+  const double dv = m.rho_v - m.rho_c;
+  if (r == m.rho_v) return 1.0;
+  return dv == 0.0 ? m.rho_v / r : (r - m.rho_c) * (m.rho_v / dv) / r;
 }
 }  // namespace
 
-void divergence_of_K(std::int64_t n, int d, const double* Rd, const double* C, int nb, const double* G,
-                     int m, double* out) {
-  if (d == 3 && nb == 1) divergence_of_K_kernel<3, 1>(n, d, Rd, C, nb, G, m, out);
-  else if (d == 3 && nb == 3) divergence_of_K_kernel<3, 3>(n, d, Rd, C, nb, G, m, out);
-  else divergence_of_K_kernel<0, 0>(n, d, Rd, C, nb, G, m, out);
+int temperature_from_energy(std::int64_t n, const double* E, const double* rho, const std::uint8_t* skip,
+                            const Decomposition& dec, double* T) {
+  const double pv_ref = primitive_at(dec.cp_v, dec.T_ref), pc_ref = primitive_at(dec.cp_c, dec.T_ref);
+  int worst = 0;
+#pragma omp parallel for schedule(static) reduction(max : worst) if(n > kParallelMin)
+  for (std::int64_t p = 0; p < n; ++p) {
+    if (skip && skip[p]) continue;
+    const Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref};
+    const double e = E[p] / rho[p];
+    double t = T[p], lo = 0.0, hi = std::numeric_limits<double>::infinity();
+    int it = 0;
+    for (; it < 100; ++it) {
+      double h, cp;
+      mix.eval(t, h, cp);
+      const double r = h - e;
+      if (r == 0.0) break;
+      if (r > 0.0) hi = std::min(hi, t);
+      else lo = std::max(lo, t);
+      double tn = t - r / cp;
+      if (!(cp > 0.0) || !(tn >= lo && tn <= hi) || !(tn > 0.0))  // outside the bracket: bisect
+        tn = std::isfinite(hi) ? 0.5 * (lo + hi) : 2.0 * std::max(t, 1.0);
+      const bool done = std::abs(tn - t) <= 1e-13 * std::abs(t);
+      t = tn;
+      if (done) break;
+    }
+    if (!std::isfinite(e)) t = e;  // a NaN/inf energy: passed on (the blow-up check sees it)
+    T[p] = t;
+    worst = std::max(worst, it + 1);
+  }
+  return worst;
 }
 
-namespace {
-template <int DD>
-void conduction_kernel(std::int64_t n, int d_rt, const double* Rd, const double* kp, const double* D,
-                       const double* divK, std::int64_t divK_stride, double* out) {
-  const int d = DD ? DD : d_rt;
-  const int nh = d * (d + 1) / 2, nd = d + nh;
-  const TensorMap tm(d, Rd);
-#pragma omp parallel for schedule(static)
+void energy_density(std::int64_t n, const double* T, const double* rho, const Decomposition& dec, double* E) {
+  const double pv_ref = primitive_at(dec.cp_v, dec.T_ref), pc_ref = primitive_at(dec.cp_c, dec.T_ref);
+#pragma omp parallel for schedule(static) if(n > kParallelMin)
   for (std::int64_t p = 0; p < n; ++p) {
-    const double* Dp = D + p * nd;
-    const double* dK = divK + p * divK_stride;
-    double Kp[9];
-    tm.apply(d, kp + p * 3, Kp);
-    double s = 0.0;
-    for (int a = 0; a < d; ++a) s += dK[a] * Dp[a];
-    for (int q = 0; q < nh; ++q) {
-      const auto [a, b] = hess_pair(d, q);
-      s += (a == b ? 1.0 : 2.0) * Kp[a * d + b] * Dp[d + q];
-    }
-    out[p] = s;
+    const Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref};
+    double h, cp;
+    mix.eval(T[p], h, cp);
+    E[p] = rho[p] * h;
   }
 }
-}  // namespace
 
-void conduction(std::int64_t n, int d, const double* Rd, const double* kp, const double* D, const double* divK,
-                std::int64_t divK_stride, double* out) {
-  if (d == 3) conduction_kernel<3>(n, d, Rd, kp, D, divK, divK_stride, out);
-  else conduction_kernel<0>(n, d, Rd, kp, D, divK, divK_stride, out);
-}
-
-void column_integral_to_back(std::int64_t m, const std::int64_t* o, const std::uint8_t* last, const double* z,
-                             const double* f, std::int64_t n, double* out) {
-  std::fill(out, out + n, 0.0);
-  double S = 0.0;
+void gas_flux(std::int64_t m, const std::int64_t* o, const std::uint8_t* last, const double* rho_dot,
+              const double* V, const double* A, const double* hg, bool central, double* Qg, double* mdot,
+              double* out) {
+  std::int64_t col = 0;
+  for (std::int64_t k = 0; k < m; ++k)
+    if (last[k]) ++col;  // columns in order
+  double F = 0.0;  // through the face below the current particle
   for (std::int64_t k = m - 1; k >= 0; --k) {
-    if (last[k]) S = 0.0;
-    else S += 0.5 * (f[o[k + 1]] + f[o[k]]) * (z[o[k + 1]] - z[o[k]]);
-    out[o[k]] = S;
+    const std::int64_t p = o[k];
+    if (last[k]) {  // the back end of a new column (walking from the back)
+      F = 0.0;
+      --col;
+    }
+    const bool front = k == 0 || last[k - 1];
+    // the enthalpy the gas carries through the face below p and the one above it
+    const double h_below = last[k] ? 0.0 : central ? 0.5 * (hg[p] + hg[o[k + 1]]) : hg[o[k + 1]];
+    const double h_above = front || !central ? hg[p] : 0.5 * (hg[o[k - 1]] + hg[p]);
+    const double below = F * h_below;
+    F -= rho_dot[p] * V[p];
+    Qg[p] = below - F * h_above;
+    mdot[p] = F / A[p];
+    if (front) out[col] = F * h_above;
   }
 }
 
-void collocate(std::int64_t m, int d, int nc, const std::int64_t* ids, const std::int8_t* counts,
-               const double* dirs, const double* Rd, const double* kp, const double* CW, const double* q,
-               const std::uint8_t* cross, double* D, double* gamma) {
-  const TensorMap tm(d, Rd);
-#pragma omp parallel for schedule(static)
-  for (std::int64_t r = 0; r < m; ++r) {
-    const std::int64_t p = ids[r];
-    const int c = counts[p];
-    double Kp[9];
-    tm.apply(d, kp + p * 3, Kp);
-    const double* cw = CW + p * d * nc;
-    double* Dp = D + p * nc;
-    double A[3][4];  // [M | rhs]
-    for (int k = 0; k < c; ++k) {
-      const double* n = dirs + (p * d + k) * d;
-      double nK[3];
-      for (int b = 0; b < d; ++b) {
-        double s = 0.0;
-        for (int a = 0; a < d; ++a) s += n[a] * Kp[a * d + b];
-        nK[b] = s;
-      }
-      double rhs = q[r * d + k];
-      for (int b = 0; b < d; ++b) rhs -= nK[b] * Dp[b];
-      for (int l = 0; l < c; ++l) {
-        double s = 0.0;
-        for (int b = 0; b < d; ++b) s += nK[b] * cw[l * nc + b];
-        A[k][l] = s;
-      }
-      A[k][c] = rhs;
+void beer_lambert(std::int64_t m, const std::int64_t* o, const std::uint8_t* last, const double* mu,
+                  const double* V, const double* A, const double* I_front, double* q, double* passed) {
+  std::int64_t col = 0;
+  double I = m ? I_front[0] : 0.0;
+  for (std::int64_t k = 0; k < m; ++k) {
+    const std::int64_t p = o[k];
+    const double tr = std::exp(-mu[p] * V[p] / A[p]);
+    const double P = A[p] * I * (1.0 - tr);
+    q[p] = P / V[p];
+    I *= tr;
+    if (last[k]) {
+      passed[col] = I;
+      ++col;
+      if (k + 1 < m) I = I_front[col];
     }
-    for (int col = 0; col < c; ++col) {  // forward elimination, partial pivoting
-      int piv = col;
-      for (int k = col + 1; k < c; ++k)
-        if (std::abs(A[k][col]) > std::abs(A[piv][col])) piv = k;
-      if (piv != col)
-        for (int l = 0; l <= c; ++l) std::swap(A[col][l], A[piv][l]);
-      for (int k = col + 1; k < c; ++k) {
-        const double f = A[k][col] / A[col][col];
-        for (int l = col; l <= c; ++l) A[k][l] -= f * A[col][l];
-      }
-    }
-    double g[3] = {0.0, 0.0, 0.0};
-    for (int k = c - 1; k >= 0; --k) {  // back substitution
-      double s = A[k][c];
-      for (int l = k + 1; l < c; ++l) s -= A[k][l] * g[l];
-      g[k] = s / A[k][k];
-    }
-    for (int k = 0; k < d; ++k) gamma[r * d + k] = g[k];
-    const int nq = cross == nullptr || cross[p] || d < 2 ? nc : 2 * d;  // as D's mixed terms
-    for (int l = 0; l < c; ++l)
-      for (int qq = 0; qq < nq; ++qq) Dp[qq] += g[l] * cw[l * nc + qq];
   }
 }
 

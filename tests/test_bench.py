@@ -9,10 +9,11 @@ from msph.solver import Simulation
 
 
 def test_reference_mode_equals_cached_operators_through_ablation():
-    """Neighbour search and every MSPH system rebuilt at every stage (the paper's scheme)
-    against operators built once and updated locally after each removal: the same
-    temperatures, densities and removed particles, bit for bit (assembly is deterministic
-    and a local update equals a rebuild), over steps with several removal events."""
+    """The MSPH stencil and every conduction row rebuilt at every stage (the paper's scheme of
+    rebuilding everything every step) against an operator built once and updated locally
+    after each removal: the same temperatures, densities and removed particles, bit for bit
+    (assembly is deterministic and a local update equals a rebuild), over steps with several
+    removal events."""
     c = ablating_case()
     sims = {}
     with warnings.catch_warnings():
@@ -27,7 +28,7 @@ def test_reference_mode_equals_cached_operators_through_ablation():
     np.testing.assert_array_equal(a.alive, b.alive)
     np.testing.assert_array_equal(a.T, b.T)
     np.testing.assert_array_equal(a.rho, b.rho)
-    assert a.timers["conduction operator"] > 0
+    assert a.timers["conduction"] > 0
     assert "operator rebuild (reference)" in b.timers and "operator rebuild (reference)" not in a.timers
 
 
@@ -40,7 +41,7 @@ def test_bench_paper_cli_smoke(tmp_path):
             "--reference-steps", "1", "--json", str(out))
     assert r.returncode == 0, r.stderr
     for text in ("per step", "ns per particle-step", "extrapolated", "conduction operator",
-                 "boundary collocation", "laser columns", "gas-flux columns", "properties",
+                 "boundary heat", "laser columns", "gas-flux columns", "properties",
                  "B/particle", "ratio"):
         assert text in r.stdout, text
     d = json.loads(out.read_text())

@@ -73,12 +73,13 @@ def test_beer_lambert_surface_temperature():
         raw["laser"] = {"profile": "uniform", "peak_intensity": I, "absorption": "volume"}
         sim = run_sim(raw)
         errs.append(abs(sim.T[0] - 300 - exact))
-        # everything that entered is in the body (no losses): ledger closes to discretisation
+        # what the beam lost in each cell is absorbed there (cell-wise Beer-Lambert): the ledger
+        # closes to round-off
         imbalance.append(abs(sim.history()["energy_error"]))
     print(f"\nBeer-Lambert: surface rise {exact:.2f} K, errors {np.round(errs, 4).tolist()} K")
     assert errs[1] < errs[0] / 3
     assert errs[1] < 4e-3 * exact  # 20 particles per absorption length: 0.3 %
-    assert imbalance[1] < imbalance[0] and imbalance[1] < 2e-3
+    assert max(imbalance) < 1e-12
 
 
 def ablation_column(dx, latent, end=8.0, q=1e6, extra=None):
@@ -127,32 +128,44 @@ def test_quasi_steady_ablation_speed(latent):
     assert errs[1] < 0.04
 
 
-def test_energy_accounting_with_laser_falls_with_resolution():
-    """absorbed laser energy = stored + lost (+ removed), to the discretisation error, which
-    falls with resolution (MSPH is not discretely conservative; nothing corrects it). Without
-    ablation it is second order; with ablation about first order (each removal hands the
-    surface to a new particle), so the 1e-3 level is reached at a finer spacing: 12.5 um,
-    56 particles across the 0.7 mm thermal layer ahead of the front."""
-    plain, abl = [], []
-    for dx in (1e-4, 5e-5, 2.5e-5):
+def test_energy_ledger_closes_with_laser_and_ablation():
+    """absorbed laser = stored + lost + removed, to round-off at every output time and every
+    resolution (flux form, PHYSICS.md §7.1; the ablation hand-over books what leaves with a
+    front): laser with losses, and laser with ablation (about 0.9 mm removed); the removed
+    mass is the density times the recession."""
+    for dx in (1e-4, 5e-5):
         raw = ablation_column(dx, 0.0, end=1.0, q=5e5)
         raw["boundary"]["front"] = {"type": "flux", "radiation": True, "h_conv": 10.0}
         del raw["ablation"]
-        h = run_sim(raw).history()
+        sim, worst = run_watch(raw)
+        h = sim.history()
         assert h["energy_lost_J"] > 0
-        assert h["absorbed_laser_J"] == pytest.approx(5e5 * 1.0, rel=1e-9)
-        plain.append(abs(h["energy_error"]))
-    for dx in (1e-4, 5e-5, 2.5e-5, 1.25e-5):
+        assert h["absorbed_laser_J"] == pytest.approx(5e5 * 1.0, rel=1e-12)
+        assert worst <= 1e-12
+    for dx in (1e-4, 5e-5, 2.5e-5):
         raw = ablation_column(dx, 2e5, end=1.0)
         raw["geometry"]["lengths"] = [0.008]
         raw["boundary"]["front"] = {"type": "flux", "radiation": True, "h_conv": 10.0}
-        h = run_sim(raw).history()
+        sim, worst = run_watch(raw)
+        h = sim.history()
         assert h["removed_mass_kg"] > 0.8  # kg/m^2: about 0.9 mm ablated
-        abl.append(abs(h["energy_error"]))
-    print(f"\nenergy imbalance, laser only (101, 201, 401 particles): {plain}; "
-          f"with ablation (81, 161, 321, 641 particles): {abl}")
-    assert plain[0] > plain[1] > plain[2] and plain[2] <= 1e-3
-    assert abl[0] > abl[1] > abl[2] > abl[3] and abl[3] <= 1e-3
+        assert h["removed_mass_kg"] == pytest.approx(1000.0 * h["ablation_depth_centre_m"], rel=0.02)
+        print(f"\nablation column dx {dx}: worst |energy_error| {worst:.2e}")
+        assert worst <= 1e-12
+
+
+def run_watch(raw):
+    """run_sim, returning the largest |energy_error| over 50 history rows too."""
+    case = casemod.validate(raw)
+    sim = Simulation(case)
+    n = int(round(case.time.end / case.time.dt))
+    worst = 0.0
+    for k in range(n):
+        sim.step(case.time.dt)
+        sim.t = (k + 1) * case.time.dt
+        if (k + 1) % max(1, n // 50) == 0:
+            worst = max(worst, abs(sim.history()["energy_error"]))
+    return sim, worst
 
 
 def crater_case():
@@ -174,8 +187,9 @@ def test_local_rebuild_equals_full_rebuild():
     b = run_sim(crater_case(), rebuild="full")
     assert (~a.alive).sum() >= 5  # a crater formed
     np.testing.assert_array_equal(a.alive, b.alive)
-    np.testing.assert_allclose(a.T[a.alive], b.T[b.alive], rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(a.T[a.alive], b.T[b.alive])  # the same operator, bit for bit
     assert a.ablation_depths()[1] > 0
+    assert a.cond.averaged.any()  # a crater: rows whose pair weights are averaged
 
 
 def test_ablated_probe_reads_empty(tmp_path):
@@ -277,31 +291,9 @@ def test_beam_profiles_and_temporal_shapes():
         beam(temporal="pulsed", repetition_rate=100.0, pulse_length=0.5)
 
 
-def test_indicator_normals_point_out_of_the_body():
-    """n = -m/|m|, m = sum_j (x_j - x_i) W_ij V_j: on a flat face the face normal, at a
-    crater wall a normal pointing into the crater."""
-    from msph.geometry import box
-    from msph.physics.ablation import indicator_normals
-
-    b = box([1.0, 1.0, 1.0], counts=9)
-    h = 1.2 * b.spacing[0]
-    alive = np.ones(b.size, dtype=bool)
-    inner = np.all(np.abs(b.points[:, :2] - 0.5) < 0.2, axis=1)  # beyond the support from the sides
-    front = np.flatnonzero(b.on_face("z-") & inner)
-    n = indicator_normals(b.points, b.volumes, alive, front, h, "cubic_spline")
-    np.testing.assert_allclose(n, np.tile([0, 0, -1.0], (front.size, 1)), atol=1e-12)
-    # remove the particles with x > 0.5 in the top two layers: the wall at x = 0.5 faces +x
-    gone = (b.points[:, 0] > 0.5 + 1e-9) & (b.points[:, 2] < 0.25 + 1e-9)
-    alive[gone] = False
-    wall = np.flatnonzero(np.isclose(b.points[:, 0], 0.5) & np.isclose(b.points[:, 2], 0.125)
-                          & np.isclose(b.points[:, 1], 0.5))
-    n = indicator_normals(b.points, b.volumes, alive, wall, h, "cubic_spline")
-    assert np.all(n[:, 0] > 0.7) and np.all(np.abs(n[:, 1]) < 1e-9)
-
-
 def test_columns_on_a_jittered_cloud():
-    """Columns bin a non-lattice cloud by the lateral spacing; the column integral of
-    f = z is z_b^2/2 - z^2/2 (exact for the trapezoidal rule up to the jitter's z shifts)."""
+    """Columns bin a non-lattice cloud by the lateral spacing, ordered by z; fronts follow
+    removals."""
     from msph.geometry import box
     from msph.physics.columns import Columns
 
@@ -310,37 +302,14 @@ def test_columns_on_a_jittered_cloud():
     assert cols.count == 121
     assert np.all(np.bincount(cols.column_of) == 11)
     z = b.points[:, -1]
-    F = cols.integral_to_back(np.ones_like(z))
-    np.testing.assert_allclose(F, 1.0 - z, atol=1e-12)  # back face at z = 1 stays on its face
-    G = cols.integral_from_front(np.ones_like(z))
-    np.testing.assert_allclose(G, z, atol=1e-12)
-
-
-def test_column_integral_equals_a_per_column_cumulative_trapezoid_after_removals():
-    """integral_to_back against scipy's cumulative_trapezoid column by column (an independent
-    loop), on a lattice with particles removed from the front of some columns and a whole
-    column gone; removed particles read 0."""
-    from scipy.integrate import cumulative_trapezoid
-
-    from msph.geometry import box
-    from msph.physics.columns import Columns
-
-    b = box([1.0, 1.0, 2.0], counts=(4, 3, 9))
-    cols = Columns(b.points, b.spacing[:-1])
-    rng = np.random.default_rng(5)
+    assert np.all(z[cols.front] == 0.0)  # the front face stays on its face
     alive = np.ones(b.size, bool)
-    z = b.points[:, -1]
-    alive[(cols.column_of % 3 == 1) & (z < 0.5)] = False
-    alive[cols.column_of == 5] = False
+    gone = cols.front[:5].copy()
+    alive[gone] = False
     cols.set_alive(alive)
-    f = rng.normal(size=b.size)
-    F = cols.integral_to_back(f)
-    assert (F[~alive] == 0).all()
-    for c in range(cols.count):
-        ids = np.flatnonzero((cols.column_of == c) & alive)
-        if ids.size == 0:
-            continue
-        ids = ids[np.argsort(z[ids])]
-        total = np.trapezoid(f[ids], z[ids])
-        ref = total - cumulative_trapezoid(f[ids], z[ids], initial=0.0)
-        np.testing.assert_allclose(F[ids], ref, rtol=1e-12, atol=1e-12)
+    assert cols.front.size == 121 and np.all(alive[cols.front])
+    # the new fronts of those columns are their second particles in z
+    for g in gone:
+        ids = np.flatnonzero(cols.column_of == cols.column_of[g])
+        second = ids[np.argsort(z[ids])][1]
+        assert second in cols.front

@@ -166,9 +166,10 @@ def test_blow_up_stops_with_last_good_state(tmp_path):
     """dt far above the stable limit (forced): exit 3, the step, particle, position and cause
     named; outputs hold only finite values; a checkpoint of the last good state exists."""
     d = tmp_path / "run"
-    # the stable limit is 1.68 s here: 4 s grows the fastest mode by |1 - 1.19 * 4| = 3.7 per step
-    r = cli("run", *set_args("time.dt=4", "time.end=400", "laser.power=5", "output.interval=4",
-                             "output.fields_interval=4"),
+    # the stable limit is 0.92 s here (fastest decay rate 2.2 1/s, of which 1.0 1/s is
+    # conduction): 10 s grows the fastest conduction mode by |1 - 10| = 9 per step
+    r = cli("run", *set_args("time.dt=10", "time.end=1000", "laser.power=5", "output.interval=10",
+                             "output.fields_interval=10"),
             "--out", str(d), "--force", "--no-progress")
     assert r.returncode == 3, r.stderr
     msg = r.stderr

@@ -133,26 +133,63 @@ def test_kinetics_under_heating_ramp_match_ode_solver():
     assert errs[-1] < 0.02 * ref
 
 
-def energy_balance_run(dx, scheme="heun"):
-    kappa = 0.5 / (1200 * 1200)
-    raw = base_case(lengths=[0.01], spacing=dx, dt=0.2 * dx * dx / kappa, end=20.0,
-                    material=pyrolysing_material(), T0=300.0,
-                    front={"type": "flux", "flux": 3.0e5, "h_conv": 20.0, "radiation": True})
-    raw["time"]["scheme"] = scheme
-    sim = simulate(raw)
-    return sim, sim.history()
+LEDGER_CASES = {
+    # name: (dim, front, extra case keys)
+    "1-D flux, convection, radiation, pyrolysis": (1, {"type": "flux", "flux": 3.0e5, "h_conv": 20.0,
+                                                      "radiation": True}, {}),
+    "2-D laser (surface), radiation, pyrolysis": (2, {"type": "flux", "radiation": True},
+                                                  {"laser": {"profile": "gaussian", "radius": 1.5e-3,
+                                                             "peak_intensity": 2.0e6}}),
+    "3-D laser (volume), convection, pyrolysis": (3, {"type": "flux", "h_conv": 50.0},
+                                                  {"laser": {"profile": "gaussian", "radius": 1.5e-3,
+                                                             "power": 8.0, "absorption": "volume"}}),
+    "3-D rotated plies, surface laser, radiation": (3, {"type": "flux", "radiation": True},
+                                                    {"laser": {"profile": "top_hat", "radius": 1.5e-3,
+                                                               "power": 8.0}, "rotated": True}),
+    "1-D prescribed temperature": (1, {"type": "temperature", "temperature": [[0, 300], [0.5, 900], [9, 900]]}, {}),
+}
 
 
-def test_energy_balance_with_pyrolysis_falls_with_resolution():
-    errors = []
-    for dx in (2e-4, 1e-4, 5e-5):
-        sim, row = energy_balance_run(dx)
-        assert sim.mass_loss() > 0.2 * 300 * 0.01 * 0.05  # pyrolysis happened
-        assert row["energy_lost_J"] > 0 and row["energy_gas_J"] != 0  # both are booked
-        errors.append(abs(row["energy_error"]))
-    print(f"\nenergy balance relative errors (51, 101, 201 particles): {errors}")
-    assert errors[0] > errors[1] > errors[2]
-    assert errors[2] <= 1e-3
+@pytest.mark.parametrize("scheme", ["euler", "heun"])
+@pytest.mark.parametrize("name", list(LEDGER_CASES))
+def test_energy_ledger_closes_at_every_output(name, scheme):
+    """Conservative conduction (PHYSICS.md §7.1): with pyrolysis, gas transpiration,
+    radiation, convection, surface and volume laser absorption, rotated plies and
+    prescribed temperatures, the energy ledger closes to round-off at every output time --
+    every heat flow is booked where it crosses the surface and the state is the energy
+    density itself -- at any resolution (two spacings)."""
+    dim, front, extra = LEDGER_CASES[name]
+    extra = dict(extra)
+    rotated = extra.pop("rotated", False)
+    for dx in ((2e-4, 1e-4) if dim == 1 else (5e-4,)):
+        mat = pyrolysing_material(A=1.2e7, E=8e4)
+        for ph in ("virgin", "char"):
+            mat[ph]["absorptance"] = 0.8
+            mat[ph]["extinction"] = 4.0e3
+            if rotated:
+                mat[ph]["k_principal"] = [1.5, 0.5, 0.3]
+                del mat[ph]["k"]
+        if rotated:
+            mat["ply_angle_deg"] = 30.0
+        L = [4e-3] * (dim - 1) + [4e-3]
+        raw = base_case(dim=dim, lengths=L, spacing=dx, dt=0.1 * dx * dx / (0.5 / (1200 * 1200)), end=2.0,
+                        material=mat, front=front, **extra)
+        raw["time"]["scheme"] = scheme
+        case = casemod.validate(raw)
+        sim = Simulation(case)
+        n = int(round(case.time.end / case.time.dt))
+        worst = 0.0
+        for k in range(n):
+            sim.step(case.time.dt)
+            if (k + 1) % max(1, n // 20) == 0:
+                h = sim.history()
+                worst = max(worst, abs(h["energy_error"]))
+        h = sim.history()
+        assert sim.mass_loss() > 0  # pyrolysis happened
+        assert h["energy_in_J"] > 0 and (h["energy_lost_J"] != 0 or "temperature" in name)
+        print(f"\n{name} ({scheme}, dx {dx}): worst |energy_error| {worst:.2e}, "
+              f"in {h['energy_in_J']:.4g} J, gas {h['energy_gas_J']:.4g} J")
+        assert worst <= 1e-11
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -266,34 +303,37 @@ def wall_case(dim, walls, anisotropic=False, dt=1e-3):
                      material=mat, **WALLS[walls])
 
 
+def linearised_step_matrix(sim):
+    """d(dE/dt)/dT / (rho cp) of the solver's stage for constant properties, by finite
+    differences of Simulation.rates (dense; small cases)."""
+    n = sim.box.size
+    keep = np.flatnonzero(~sim.boundary.dirichlet & sim.alive)
+    T0 = sim.T.copy()
+    z = np.zeros(n)
+    base = sim.rates(T0, sim.rho, z, 0.5).dEdt
+    cp = sim.material.cp(T0, sim.rho)
+    J = np.zeros((keep.size, keep.size))
+    eps = 1e-3
+    for c, i in enumerate(keep):
+        T = T0.copy()
+        T[i] += eps
+        J[:, c] = (sim.rates(T, sim.rho, z, 0.5).dEdt - base)[keep] / eps
+    return J / (sim.rho[keep] * cp[keep])[:, None]
+
+
 @pytest.mark.parametrize("dim, walls, anisotropic",
                          [(d, w, False) for d in (2, 3) for w in WALLS] +
                          [(3, w, True) for w in WALLS])  # ply rotation about z acts in x-y: 3-D
-def test_assembled_operator_has_no_growing_mode_and_sets_dt(dim, walls, anisotropic):
+def test_no_growing_mode_and_the_time_step_bound_holds(dim, walls, anisotropic):
+    """The solver's linearised stage (conduction, faces, losses) has no eigenvalue with a
+    positive real part, and the time-step check's bound covers its fastest one."""
     sim = Simulation(casemod.validate(wall_case(dim, walls, anisotropic)))
-    A = sim.stability_matrix.toarray()
-    ev = np.linalg.eigvals(A)
-    lam_min = ev.real.min()
-    assert ev.real.max() <= 1e-9 * abs(lam_min), ev.real.max()
-    # forward Euler: |1 + dt lambda| <= 1 for every eigenvalue
-    neg = ev[ev.real < -1e-12 * abs(lam_min)]
-    assert sim.stability.dt_max == pytest.approx(np.min(-2 * neg.real / np.abs(neg) ** 2), rel=1e-6)
-
-
-@pytest.mark.parametrize("walls", ["convection", "mixed"])
-def test_stability_matrix_is_the_solver_operator(walls):
-    """For constant properties and linear losses the solver's dT/dt is affine in T with
-    exactly the matrix used for the time-step limit."""
-    sim = Simulation(casemod.validate(wall_case(3, walls, anisotropic=True)))
-    r = np.random.default_rng(1)
-    keep = ~sim.boundary.dirichlet
-    T1, T2 = 300 + r.uniform(0, 50, sim.box.size), 300 + r.uniform(0, 50, sim.box.size)
-    T1[~keep] = T2[~keep] = 400.0
-    z = np.zeros(sim.box.size)
-    d1, _ = sim.rates(T1, sim.rho, z, 0.5)
-    d2, _ = sim.rates(T2, sim.rho, z, 0.5)
-    np.testing.assert_allclose((d1 - d2)[keep], sim.stability_matrix @ (T1 - T2)[keep],
-                               rtol=1e-9, atol=1e-9 * np.abs(d1).max())
+    ev = np.linalg.eigvals(linearised_step_matrix(sim))
+    fastest = np.abs(ev).max()
+    assert ev.real.max() <= 1e-7 * fastest, ev.real.max()
+    assert fastest <= sim.stability.rate * (1 + 1e-9)
+    print(f"\n{dim}-D {walls}{' anisotropic' if anisotropic else ''}: fastest rate {fastest:.4g} 1/s, "
+          f"bound {sim.stability.rate:.4g} 1/s")
 
 
 def test_dt_just_above_limit_is_refused_and_really_unstable():
@@ -303,65 +343,12 @@ def test_dt_just_above_limit_is_refused_and_really_unstable():
     raw["time"]["end"] = 400 * dt_max
     with pytest.raises(casemod.CaseError, match=r"time.dt: .* is unstable.*use time.dt <="):
         Simulation(casemod.validate(raw))
-    # forced: it does blow up, and the blow-up is caught with a clear message
-    raw["time"]["dt"] = 1.3 * dt_max
-    with pytest.raises(BlowUp, match=r"numerical blow-up at step \d+ .* particle \d+ at"):
+    # forced far beyond it: it does blow up, and the blow-up is caught with a clear message
+    # naming the cause (the bound is rigorous, so a forced step must be well above it to fail)
+    raw["time"]["dt"] = 8 * dt_max
+    with pytest.raises(BlowUp, match=r"numerical blow-up at step \d+ .* particle \d+ at .*is above the stable limit"):
         simulate(raw, steps=400, force=True)
     # just below the limit it stays bounded
     raw["time"]["dt"] = 0.97 * dt_max
     sim = simulate(raw, steps=400)
     assert np.all((sim.T > 299) & (sim.T < 400))
-
-
-def test_conductivity_gradients_only_where_they_can_differ_from_zero():
-    """The gradients of the conductivity basis (x_v) and of h_g are computed only at rows
-    near decomposed particles or with a gas flow (Simulation._gradient_rows). Checked against
-    the full pass: away from those rows the full gradients are 0 to round-off; at them they
-    are not (the test is not empty); and the run agrees with one computing them everywhere to
-    round-off, while the rows are a small part of the body."""
-    case = casemod.load("gfrp-laser-small")
-    runs = []
-    for everywhere in (False, True):
-        sim = Simulation(case)
-        if everywhere:
-            sim._gradient_rows = lambda rho, mdot: None
-        for _ in range(400):  # 0.8 s: the heated spot decomposes, gas flows
-            sim.step(case.time.dt)
-        runs.append(sim)
-    sim, ref = runs
-    rows = sim._gradient_rows(sim.rho, sim._mdot)
-    live = np.flatnonzero(sim.alive)
-    assert 0 < rows.size < 0.2 * live.size
-    assert np.isin(np.flatnonzero(sim._mdot != 0), rows).all()
-    m = sim.material
-    xv = m.virgin_fraction(sim.rho)
-    h_g = m.stage_properties(sim.T, sim.rho)[3]
-    _, G = sim.op.derivatives_and_gradients(sim.T, sim.grad_op, np.column_stack([xv, h_g]))
-    dx = sim.box.spacing[0]
-    off = np.setdiff1d(live, rows)
-    assert np.abs(G[off, 0]).max() <= 1e-10 / dx  # grad x_v: 0 where the density is uniform
-    assert np.abs(G[rows, 0]).max() > 0.1 / dx  # ... and not where it decomposes
-    assert np.abs(sim.T - ref.T)[live].max() <= 1e-9
-    np.testing.assert_allclose(sim.rho, ref.rho, rtol=0, atol=1e-9)
-
-
-def test_mixed_second_derivatives_only_where_used_change_nothing():
-    """Without cross terms in K (gfrp_epoxy, plies unrotated) the mixed second derivatives
-    of T are computed only at the probes: the run, its probes and the stored derivatives
-    there are bit for bit those of a run computing them everywhere."""
-    case = casemod.load("gfrp-laser-small")
-    runs = []
-    for everywhere in (False, True):
-        sim = Simulation(case)
-        if everywhere:
-            sim._cross = None
-        for _ in range(150):
-            sim.step(case.time.dt)
-        runs.append(sim)
-    sim, ref = runs
-    assert sim._cross is not None and sim._cross.sum() == np.unique(sim.probe_ids).size
-    np.testing.assert_array_equal(sim.T, ref.T)
-    np.testing.assert_array_equal(sim.probe_values(), ref.probe_values())
-    p = sim.probe_ids
-    np.testing.assert_array_equal(sim.D[p], ref.D[p])
-    assert not sim.D[~sim._cross, 6:].any() and ref.D[:, 6:].any()

@@ -52,7 +52,8 @@ def test_tc1_fronts_gas_flux_and_metadata(tc1_run):
     assert h["virgin_front_m"][-1] == pytest.approx(15.042e-3, abs=2e-5)
     assert h["gas_flux_front"][-1] == pytest.approx(5.386e-3, rel=2e-3)
     assert np.all(np.diff(h["char_front_m"]) >= -1e-12)  # fronts only advance
-    assert np.isnan(h["energy_error"]).all()  # prescribed-temperature face: no balance
+    # the prescribed-temperature face's heat is booked from the exchanges (flux form): closes
+    assert np.nanmax(np.abs(h["energy_error"])) < 1e-12 and h["energy_in_J"][-1] > 0
     meta = json.loads((tc1_run / "run.json").read_text())
     assert meta["status"] == "completed" and meta["steps"] == 30000 and meta["particles"] == 501
     for key in ("msph_version", "case", "ranks", "threads", "wall_s", "setup_s", "phase_s"):

@@ -25,8 +25,7 @@ import numpy as np
 
 from . import case as casemod
 from .driver import Interrupted, run, single_threaded_blas
-from .physics.material import from_spec
-from .solver import Simulation, cross_rows
+from .solver import Simulation
 
 #: the paper's numbers (PHYSICS.md §9): serial time, and 128 MPI processes
 PAPER_SERIAL_S = 117_159.0
@@ -88,7 +87,7 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
     bw = copy_bandwidth()
     out["conduction_kernel"] = kern
     out["copy_bandwidth_GB_s"] = bw
-    say(f"  conduction operator alone (derivatives of T at every row, one pass, as a stage): "
+    say(f"  conduction operator alone (support minima and exchanges of every row, as a stage): "
         f"{kern['pass_s'] * 1e3:.2f} ms, {kern['neighbours_per_particle']:.1f} neighbours/particle,")
     say(f"    at least {kern['bytes_per_pass'] / 1e6:.1f} MB moved: {kern['achieved_GB_s']:.1f} GB/s against "
         f"{bw:.1f} GB/s memory copy bandwidth (numpy, one core): "
@@ -121,35 +120,28 @@ def copy_bandwidth(mb: int = 128, repeat: int = 5) -> float:
 
 
 def conduction_kernel(c, repeat: int = 10) -> dict:
-    """The conduction operator's pass on the case's lattice -- the derivatives of T (gradient
-    and Hessian; without the mixed terms if K has no cross terms) at every row, with the
-    boundary rows' constraint weights, as every stage of the energy equation needs them (the
-    gradients of the conductivity basis and of h_g only at the few rows that use them,
-    Simulation._gradient_rows, are left out) -- timed alone:
-    seconds per pass and the bytes it must move at least (neighbour indices, row offsets, the
-    field read once, the results written once), hence the achieved rate against
+    """The conduction operator's pass on the case's lattice at its initial state -- the
+    support minima of k and the exchanges of every row (msph.conduction), as every stage
+    needs them -- timed alone: seconds per pass and the bytes it must move at least (the
+    row classes, T and k read once, Q written once), hence the achieved rate against
     :func:`copy_bandwidth`."""
-    from . import geometry, operators
-
-    g = c.geometry
-    lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
-    b = geometry.box_part(lat)
-    h = g.h_over_dx * float(np.max(lat.spacing))
-    op = operators.build(b.points, b.volumes, h, g.kernel, constraints=b.constraints(),
-                         lattice_spacing=b.spacing)
-    f = np.linspace(300.0, 400.0, b.size)
-    cross = cross_rows(from_spec(c.material), g.dim, b.size, [])  # as the solver (no probes)
-    op.derivatives(f, cross=cross)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = Simulation(c, force=True)
+    T = sim.T.copy()
+    kp = sim.material.stage_properties(T, sim.rho)[2]
+    Tf = sim.boundary.face_temperatures(0.0)
+    sim.cond.apply(T, kp, sim.cond.row_minima(kp), Tf)
     best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
-        op.derivatives(f, cross=cross)
+        sim.cond.apply(T, kp, sim.cond.row_minima(kp), Tf)
         best = min(best, time.perf_counter() - t0)
-    n, nnz = b.size, int(op.neighbour_counts.sum())
-    compulsory = nnz * 4 + n * (8 + 4 + 4 + 4) + n * 8 + n * 8 * op._core.ncomp + (0 if cross is None else n)
-    return {"particles": n, "neighbours_per_particle": nnz / n, "pass_s": best,
+    n = sim.box.size
+    compulsory = n * (4 + 8 + 3 * 8 + 2 * 8 + 1)
+    return {"particles": n, "neighbours_per_particle": len(sim.stencil.offsets) + 1, "pass_s": best,
             "bytes_per_pass": compulsory, "achieved_GB_s": compulsory / best / 1e9,
-            "stencils": op.stencil_count}
+            "stencils": sim.cond.class_count}
 
 
 @single_threaded_blas

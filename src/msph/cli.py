@@ -87,8 +87,6 @@ def _check(args) -> int:
     t0 = time.perf_counter()
     sim = Simulation(c, force=args.force)
     setup = time.perf_counter() - t0
-    nb = sim.op.neighbour_counts[sim.alive]
-    cond = sim.op.condition_numbers[sim.alive]
     steps = max(1, math.ceil(c.time.end / c.time.dt - 1e-9))
     probe = min(3, steps)
     t1 = time.perf_counter()
@@ -99,12 +97,12 @@ def _check(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 3
     per_step = (time.perf_counter() - t1) / probe
-    mem = sim.op.storage_bytes + sim.grad_op.storage_bytes
+    mem = sim.cond.storage_bytes
     print(f"case {c.name}: valid")
     print(f"  particles       {sim.box.size} ({sim.dim}-D, spacing {np.round(sim.box.spacing * 1e3, 6).tolist()} mm, "
           f"{c.geometry.kernel}, h/dx = {c.geometry.h_over_dx})")
-    print(f"  neighbours      min {nb.min()}, mean {nb.mean():.1f}, max {nb.max()} per particle (itself included)")
-    print(f"  Taylor systems  worst condition number {cond.max():.3g} (limit {sim.op.cond_limit:.3g})")
+    print(f"  conduction      MSPH stencil of {len(sim.stencil.offsets) + 1} points, flux form; "
+          f"{sim.cond.class_count} distinct rows (faces, edges, corners folded)")
     print(f"  time step       dt = {c.time.dt:g} s, {sim.stability.describe()}")
     print(f"  steps           {steps} ({c.time.scheme})")
     print(f"  memory          {mem / 1e6:.1f} MB of operators ({mem / sim.box.size:.0f} B/particle)")

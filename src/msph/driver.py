@@ -376,7 +376,6 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     try:
         with _Signals() as sig:
             if ck_state is None:
-                sim.rates(sim.T, sim.rho, np.zeros(sim.box.size), 0.0)  # derivatives for row 0
                 emit_rows()
                 if writer is not None or fields_at is not None:
                     emit_fields()
@@ -457,7 +456,8 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
                                     **comm.stats})
         meta.update(status=status, steps=sim.step_index, wall_s=_time.perf_counter() - t0,
                     setup_s=t_setup, end_time_s=sim.t, phase_s=timers,
-                    operator_bytes=sim.op.storage_bytes + sim.grad_op.storage_bytes)
+                    operator_bytes=sim.cond.storage_bytes,
+                    worst_energy_error=sim.worst_error[0], worst_energy_error_time_s=sim.worst_error[1])
         if ranks is not None:
             meta["per_rank"] = ranks
         if root:

@@ -1,33 +1,40 @@
-"""The thermal-pyrolysis solver: orchestration of PHYSICS.md §2-§5 and §8 on a particle box.
+"""The thermal-pyrolysis solver: PHYSICS.md §2-§8 on a particle lattice, in conservative form.
 
-Per step (forward Euler; Heun averages two such stages):
+The state of every particle is its energy density E = rho h (J/m^3), its temperature T
+(recovered from E), the advancements chi of the reactions and, at ablation fronts, the
+energy account e_abl. Per step (forward Euler; Heun averages two such stages):
+
   1. kinetics: chi^{n+1} exact over dt at T^n (§3.1), drho/dt = (rho^{n+1} - rho^n)/dt
-  2. gas mass flux mdot_g from drho/dt along the columns (eqs. 2-3)
-  3. properties at (T^n, rho^n) (§3.2)
-  4. boundary: flux conditions -> prescribed normal derivatives gamma (§5)
-  5. MSPH derivatives of T (with gamma) -> conduction; energy equation (1) -> dT/dt
-  6. T^{n+1} = T^n + dt dT/dt; Dirichlet particles take T_b(t^{n+1})
-The C++ core does the neighbour sums; everything here is vectorised numpy over particles.
+  2. properties at (T^n, rho^n) (§3.2): principal conductivities, h_g, emissivity
+  3. rates of E (:meth:`Simulation.rates`), each a flux between two places of the body or
+     across its surface (§7.1): conduction exchanges (msph.conduction), the heat of the flux
+     faces and the laser (msph.physics.boundary, laser), the gas enthalpy along the columns
+  4. E^{n+1} = E^n + dt dE/dt; T^{n+1} from E^{n+1} = rho^{n+1} h(T^{n+1}, rho^{n+1});
+     prescribed-temperature particles take T_b(t^{n+1}); ablation fronts stay at T_abl and
+     bank the rest
+  5. ablation (§6): fronts that meet the criterion are held, fronts that have paid leave.
+
+Every heat flow is booked where it crosses the body's surface, so the energy ledger
+(:meth:`Simulation.history_row`) closes to round-off: it checks the bookkeeping, not the
+accuracy, which the verification tests measure against analytic and independent solutions.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
+import math
 import sys
+from dataclasses import dataclass
 from time import perf_counter as _clock
 
 import numpy as np
-import scipy.sparse as sp
 
-from . import geometry, operators, parallel
+from . import conduction, geometry, parallel
 from .case import Case, CaseError
 from .kernels import support
 from .physics import ablation, energy, laser
 from .physics.boundary import Boundary
 from .physics.columns import Columns
 from .physics.material import BODY_AXES, SIGMA_SB, from_spec
-from .stability import Spectrum, extreme_eigenvalues
 
 HISTORY_COLUMNS = [
     "time", "T_max", "mass_loss_kg", "char_front_m", "virgin_front_m", "gas_flux_front",
@@ -37,45 +44,53 @@ HISTORY_COLUMNS = [
 ]
 
 
-def cross_rows(material, dim: int, n: int, probes) -> np.ndarray | None:
-    """The rows whose mixed second derivatives of T a stage computes (Operator.derivatives'
-    ``cross``), None for all. They enter div(K grad T) only through K's off-diagonal terms:
-    without those (2-D and 3-D), only the probes' Taylor expansion needs them."""
-    if dim == 1 or material.k_has_cross_terms(dim):
-        return None
-    cross = np.zeros(n, dtype=bool)
-    cross[probes] = True
-    return cross
-
-
 class BlowUp(RuntimeError):
     """The solution left the physical range (NaN/Inf, T <= 0 or absurdly high)."""
 
 
 @dataclass
 class StabilityReport:
-    dt_max: float  # largest stable explicit step, s
-    spectrum: Spectrum
-    kappa_max: float  # m^2/s, worst-case diffusivity assumed
-    T_at: float
-    phase: str
+    dt_max: float  # largest stable explicit step for uniform properties (the refusal limit), s
+    dt_any: float  # largest step the rigorous bound allows for any conductivity field, s
+    rate: float  # fastest decay rate for uniform properties at the worst state, 1/s
+    rate_bound: float  # rigorous bound on it for any conductivity field up to k_max, 1/s
+    k_max: tuple[float, float, float]  # principal conductivities assumed, W/(m K)
+    rho_cp_min: float  # J/(m^3 K)
+    T_hot: float  # hottest temperature assumed (properties, linearised surface losses), K
+    h_lin: float  # largest linearised surface loss coefficient, W/(m^2 K)
+    scheme: str
 
     def describe(self) -> str:
-        return (f"stable dt <= {self.dt_max:.4g} s (most negative eigenvalue "
-                f"{self.spectrum.lambda_min:.4g} 1/s of the assembled conduction operator at the "
-                f"largest diffusivity {self.kappa_max:.3g} m^2/s: {self.phase} at {self.T_at:.0f} K)")
+        ks = ", ".join(f"{k:.3g}" for k in self.k_max)
+        loss = f", surface losses linearised at {self.h_lin:.3g} W/(m^2 K)" if self.h_lin > 0 else ""
+        return (f"stable dt <= {self.dt_max:.4g} s (fastest decay rate {self.rate:.4g} 1/s: the "
+                f"conduction stencil's Fourier symbol with k = ({ks}) W/(m K) and rho cp >= "
+                f"{self.rho_cp_min:.4g} J/(m^3 K) up to {self.T_hot:.0f} K{loss}); for any "
+                f"conductivity field, however rough, dt <= {self.dt_any:.4g} s (Gershgorin bound)")
+
+
+@dataclass
+class Rates:
+    """One stage: dE/dt per particle and the powers crossing the surface (W; per m or m^2 in
+    2-D/1-D), this rank's share."""
+
+    dEdt: np.ndarray
+    heat_in: float  # prescribed fluxes + absorbed laser (surface and volume)
+    heat_lost: float  # convection + re-radiation
+    gas: float  # enthalpy carried out through the fronts by the gas (+ the eta source)
+    laser: float  # absorbed laser
+    dirichlet: float  # exchanged with prescribed-temperature particles and faces
 
 
 class Simulation:
-    """A case set up on particles: state, operators, boundary conditions, columns, probes."""
+    """A case set up on particles: state, the conduction operator, faces, columns, probes."""
 
     def __init__(self, case: Case, force: bool = False, rebuild: str = "local",
                  comm: parallel.Comm | None = None):
-        """``rebuild``: after ablation, re-assemble only the particles whose neighbour set or
-        boundary status changed (``local``, the default) or rebuild both operators from scratch
-        on the remaining particles (``full``); ``every-step`` is the paper's algorithm, the
-        reference of the benchmark: neighbour search and every MSPH system rebuilt at every
-        stage of every step.
+        """``rebuild``: after ablation, re-assemble the conduction rows near the columns
+        whose front moved (``local``, the default) or the whole operator (``full``);
+        ``every-step`` is the paper's algorithm, the reference of the benchmark: the stencil
+        (an MSPH system) and every row rebuilt at every stage of every step.
 
         ``comm``: the communication of an MPI run (:class:`msph.parallel.MPIComm`); this rank
         then holds its window of the box (:attr:`part`; ``box`` is the window, ``gid`` the
@@ -88,81 +103,126 @@ class Simulation:
         self.rebuild = rebuild
         self.comm = comm if comm is not None else parallel.Comm()
         g = case.geometry
-        self.dim = g.dim
+        self.dim = d = g.dim
         lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
         self.lattice = lat
         self.n_global = lat.size
         self.h = g.h_over_dx * float(np.max(lat.spacing))
         try:
-            self.decomposition = parallel.Decomposition(lat.shape, lat.spacing,
-                                                        support(g.kernel) * self.h, self.comm.size)
+            self.stencil = conduction.interior_stencil(g.kernel, g.h_over_dx, lat.spacing)
+        except ValueError as exc:
+            raise CaseError([f"geometry.h_over_dx: {g.h_over_dx:g} with geometry.kernel = {g.kernel!r}: {exc}; "
+                             f"use cubic_spline with h/dx 1.1-1.25 (default 1.2) or wendland_c2 with "
+                             f"1.2-1.5"], case.name) from None
+        # ghost columns: the stencil's reach twice (a partner's terms and its support minima
+        # are then computed here too), as a radius for the decomposition
+        ghost_radius = float(np.max((2 * self.stencil.reach) * lat.spacing))
+        try:
+            self.decomposition = parallel.Decomposition(lat.shape, lat.spacing, ghost_radius, self.comm.size)
         except parallel.DecompositionError as exc:
             raise CaseError([f"geometry.counts: {exc}"], case.name) from None
         self.part = self.decomposition.part(self.comm.rank)
-        self.box = geometry.box_part(lat, self.part.ranges)
+        self.box = b = geometry.box_part(lat, self.part.ranges)
         self.gid = self.part.ids
         self.owned = self.part.owned
-        self._halo = self.part.ghosts
-        b = self.box
         n = b.size
-        self.material = from_spec(case.material)
-        self.boundary = Boundary(b, case.face_conditions(), case.initial_temperature)
-        self.alive = np.ones(n, dtype=bool)
-        self.vol = b.volumes.copy()  # surfaces exposed by ablation keep part of their cell
-        self._build_operators()
+        self.material = m = from_spec(case.material)
+        self.Rd = m.body_rotation(d)
+        self.fractions = [conduction.face_fractions(self.stencil, a) for a in range(d)]
+        beam = case.laser is not None and case.laser.absorption == "surface"
+        self.boundary = Boundary(b, case.face_conditions(), case.initial_temperature, self.fractions, beam)
         self.columns = Columns(b.points, b.spacing[:-1])
-        self.axes = BODY_AXES[self.dim]
-        # lateral area represented by each particle (for column fluxes): V / (its z weight)
+        self.axes = BODY_AXES[d]
+        # lateral area of each particle's column (its cell's cross section)
         on_z = (b.face_mask & (b.face_bit("z-") | b.face_bit("z+"))) != 0
         self.lateral_area = b.volumes / np.where(on_z, 0.5, 1.0) / b.spacing[-1]
-        # centre column: the one nearest the lateral centre of the front face (or the beam)
+        self._zidx = np.arange(n) % b.shape[-1]
+        self._wcol = np.arange(n) // b.shape[-1]  # window column of each particle
+        # the window's columns among the global ones (lateral C order)
+        lat_shape = lat.shape[:-1]
+        if d > 1:
+            lo = [r[0] for r in self.part.ranges[:-1]]
+            wl = b.shape[:-1]
+            grids = np.meshgrid(*[np.arange(lo[a], lo[a] + wl[a]) for a in range(d - 1)], indexing="ij")
+            self._gcol_of_wcol = np.ravel_multi_index(tuple(x.ravel() for x in grids), lat_shape)
+        else:
+            self._gcol_of_wcol = np.zeros(1, dtype=np.int64)
+        self.fronts = np.zeros(int(np.prod(lat_shape)) if d > 1 else 1, dtype=np.int32)  # global
+        self.alive = np.ones(n, dtype=bool)
+        self.vol = self._volumes()
         centre = b.origin[:-1] + 0.5 * b.lengths[:-1]
         if case.laser is not None and case.laser.centre is not None:
             centre = np.asarray(case.laser.centre, dtype=float)
-        if self.dim > 1:  # nearest front node (the first of equally near ones, in id order)
-            axes = np.meshgrid(*[lat.axis(k) for k in range(self.dim - 1)], indexing="ij")
+        if d > 1:  # centre column: the front node nearest the beam centre (first of equals)
+            axes = np.meshgrid(*[lat.axis(k) for k in range(d - 1)], indexing="ij")
             dl = np.stack([x.ravel() for x in axes], axis=1) - centre
-            lat_idx = np.unravel_index(int(np.argmin((dl**2).sum(axis=1))), lat.shape[:-1])
+            lat_idx = np.unravel_index(int(np.argmin((dl**2).sum(axis=1))), lat_shape)
             cg = int(np.ravel_multi_index((*lat_idx, 0), lat.shape))
         else:
             cg = 0
         self.centre_owner = int(self.decomposition.rank_of([cg])[0])
         cl = self.part.local_of([cg], lat.shape)
         self.centre_column = int(self.columns.column_of[cl[0]]) if self.centre_owner == self.comm.rank else -1
-        own_cols = np.unique(self.columns.column_of[self.owned])
-        self._n_owned_columns = own_cols.size
+        self._n_owned_columns = np.unique(self.columns.column_of[self.owned]).size
         self.z_front0 = float(b.origin[-1])
         self.laser = laser.Laser(case.laser, b) if case.laser is not None else None
-        self.surface = b.on_face("z-") & ~self.boundary.dirichlet  # may ablate
+        self._build_geometry(full=True)
         # state
-        self.T = np.full(n, case.initial_temperature)
-        self.boundary.dirichlet_values(0.0, self.T)
-        self.chi = np.zeros((len(self.material.reactions), n))
-        self.e_abl = np.zeros(n)  # energy received by an ablation front (latent heat), J/m^3
+        self.chi = np.zeros((len(m.reactions), n))
+        T0 = np.full(n, case.initial_temperature)
+        self.boundary.dirichlet_values(0.0, T0)
+        self.T = T0  # and E = rho h(T)
+        self.e_abl = np.zeros(n)  # energy received by an ablation front beyond T_abl, J/m^3
         self.front_clamped = np.zeros(n, dtype=bool)  # ablation fronts held at T_abl
-        self._e_rate = np.zeros(n)
         self.t = 0.0
         self.step_index = 0
         self.E_in = self.E_lost = self.E_gas = self.E_laser = self.E_removed = 0.0
         self.M_removed = self.M_removed_pyro = 0.0
-        self.D = None
-        self._mdot = np.zeros(n)
-        # rows where grad x_v may differ from 0 (see _gradient_rows)
-        self._decomposed = np.zeros(n, dtype=bool)
-        self._xv_rows = np.zeros(n, dtype=bool)
+        self._mdot = np.zeros(n)  # gas mass flux through each particle's front-side face
         self._q_laser = np.zeros(n)  # absorbed laser power density, W/m^3 (output only)
-        self.removal_log: list[np.ndarray] = []  # every _remove batch, in order (restart replay)
+        self.removal_log: list[np.ndarray] = []  # every removal batch, in order (restart replay)
+        self.worst_error = (0.0, 0.0)  # (largest |energy_error| of the history rows, its time)
         self.stability = self.check_time_step(force)
         self.E0 = self.stored_energy()
         self._probe_setup()
-        self._cross = cross_rows(self.material, self.dim, n, self.probe_ids[self.probe_ids >= 0])
+        self.last_history = None
 
-    def _exchange(self, arrays) -> None:
-        """Halo exchange (MPI): the ghosts of ``arrays`` take their owners' values."""
-        if self.comm.size > 1:
-            t0 = _clock()
-            self.comm.exchange(self.part, arrays)
-            self._tick("halo exchange", t0)
+    # -- geometry -------------------------------------------------------------------------------
+    def _front_index(self) -> np.ndarray:
+        """z index of the front (first live node) of each window column (nz: empty)."""
+        nz = self.box.shape[-1]
+        return self.fronts[self._gcol_of_wcol]
+
+    def _volumes(self) -> np.ndarray:
+        """Cell volumes of the window's particles: the box's trapezoidal weights with the z
+        half taken from the column's front (a front keeps the half of its cell below its
+        plane), a removed particle 0."""
+        b = self.box
+        V = b.volumes.copy()
+        z = self._zidx
+        nz = b.shape[-1]
+        f = self._front_index()[self._wcol]
+        inner = (z > 0) & (z < nz - 1)  # full in z in the box
+        V = np.where((z == f) & inner, 0.5 * V, V)
+        return np.where(z < f, 0.0, V)
+
+    def _build_geometry(self, full: bool, columns=None):
+        """The conduction operator, the flux faces' slots and the columns for the current
+        fronts (``columns``: the global columns whose front moved, for a local update)."""
+        b = self.box
+        f = self._front_index()[self._wcol]
+        is_front = self._zidx == f
+        if full:
+            self.cond = conduction.Conduction(self.lattice.shape, [r[0] for r in self.part.ranges], b.shape,
+                                              b.spacing, self.stencil, self.Rd, self.boundary.face_odd)
+            self.cond.set_active(self.owned)
+        self.cond.set_geometry(self.fronts, self.boundary.dirichlet, self.vol)
+        if full or columns is None:
+            self.cond.build()
+        else:
+            self.cond.update(columns)
+        self.boundary.set_geometry(self.alive, is_front, self.vol)
+        self.columns.set_alive(self.alive)
 
     def _tick(self, phase: str, t0: float) -> float:
         """Add the time since t0 to ``phase`` in :attr:`timers`; returns now."""
@@ -170,26 +230,12 @@ class Simulation:
         self.timers[phase] = self.timers.get(phase, 0.0) + now - t0
         return now
 
-    def _build_operators(self, check: bool = True):
-        b = self.box
-        g = self.case.geometry
-        dead = np.flatnonzero(~self.alive)
-        halo = self._halo if self._halo.size else None
-        self.op = operators.build(b.points, self.vol, self.h, g.kernel,
-                                  constraints=self.boundary.constraints(self.alive),
-                                  removed=dead if dead.size else None, check=check,
-                                  lattice_spacing=b.spacing, halo=halo)
-        self.grad_op = operators.build(b.points, self.vol, self.h, g.kernel, gradient_only=True,
-                                       removed=dead if dead.size else None, check=check,
-                                       lattice_spacing=b.spacing, halo=halo)
-        self._refresh_constraints()
-
-    def _refresh_constraints(self):
-        self.CW = self.op.constraint_weights()
-        ids = self.boundary.constraints(self.alive).ids.astype(np.int64)
-        self.cons_ids = ids[self.owned[ids]]  # ghosts' boundary conditions: their owners'
-        self._cons_pos = -np.ones(self.box.size, dtype=np.int64)
-        self._cons_pos[self.cons_ids] = np.arange(self.cons_ids.size)
+    def _exchange(self, arrays) -> None:
+        """Halo exchange (MPI): the ghosts of ``arrays`` take their owners' values."""
+        if self.comm.size > 1:
+            t0 = _clock()
+            self.comm.exchange(self.part, arrays)
+            self._tick("halo exchange", t0)
 
     # -- properties and diagnostics ------------------------------------------------------------
     @property
@@ -203,12 +249,22 @@ class Simulation:
         self._rebind_chi(value)
 
     def _rebind_chi(self, chi, rho=None) -> None:
-        """The new state chi (made read-only), with its density if already computed."""
         self._chi = np.asarray(chi, dtype=np.float64)
         self._chi.flags.writeable = False
         self._rho = rho
         if rho is not None:
             rho.flags.writeable = False
+
+    @property
+    def T(self) -> np.ndarray:
+        """Temperature of every particle, K (set it to start from another field: the energy
+        density E follows)."""
+        return self._T
+
+    @T.setter
+    def T(self, value) -> None:
+        self._T = np.ascontiguousarray(value, dtype=np.float64).copy()
+        self.E = energy.energy_density(self.material, self._T, self.rho)
 
     @property
     def rho(self) -> np.ndarray:
@@ -224,7 +280,7 @@ class Simulation:
         return self.alive & self.owned
 
     def stored_energy(self) -> float:
-        """Sum of V (rho h + e_abl) over the live particles (J; per m or m^2 in 2-D/1-D)."""
+        """Sum of V (E + e_abl) over the live particles (J; per m or m^2 in 2-D/1-D)."""
         return self._energy_and_mass()[0]
 
     def mass_loss(self) -> float:
@@ -232,12 +288,9 @@ class Simulation:
         return self._energy_and_mass()[1] + self.M_removed_pyro
 
     def _energy_and_mass(self) -> tuple[float, float]:
-        """(stored energy, mass turned into gas by the live particles): exactly rounded sums
-        over all ranks."""
-        rho = self.rho
         a = self.mine
-        e = rho[a] * self.material.enthalpy(self.T[a], rho[a]) + self.e_abl[a]
-        E, M = self.comm.sum(self.vol[a] * e, self.vol[a] * (self.material.virgin.density - rho[a]))
+        E, M = self.comm.sum(self.vol[a] * (self.E[a] + self.e_abl[a]),
+                             self.vol[a] * (self.material.virgin.density - self.rho[a]))
         return E, M
 
     def T_range(self) -> tuple[float, float]:
@@ -246,178 +299,190 @@ class Simulation:
         hi, neg_lo = self.comm.max([T.max(initial=-np.inf), -T.min(initial=np.inf)])
         return float(-neg_lo), float(hi)
 
+    # -- probes --------------------------------------------------------------------------------
     def _probe_setup(self):
+        """Each probe reads the multilinear interpolation of the lattice cell around it: exact
+        for constant and linear fields, never outside the values of its corners. Corners that
+        have been ablated are left out (the others' weights rescaled); a probe above the front
+        of its column (outside the body) reads empty."""
         names = list(self.case.probes)
         self.probe_names = names
+        lat = self.lattice
+        d = self.dim
+        self._probe_corners = np.zeros((0, 2**d), dtype=np.int64)
+        self._probe_weights = np.zeros((0, 2**d))
+        self._probe_owner = np.zeros(0, dtype=np.int64)
         if not names:
             self.probe_ids = np.zeros(0, dtype=int)
-            self.probe_offsets = np.zeros((0, self.dim))
             return
         pos = np.array([self.case.probes[k] for k in names], dtype=float)
-        gids = self.lattice.nearest(pos)
-        self.probe_offsets = pos - self.lattice.points(gids)
-        self._probe_owner = self.decomposition.rank_of(gids)
-        loc = np.full(gids.size, -1, dtype=np.int64)
+        u = (pos - lat.origin) / lat.spacing
+        lo = np.clip(np.floor(u + 1e-9), 0, np.array(lat.shape) - 2).astype(np.int64)
+        lo = np.where(np.array(lat.shape) >= 2, lo, 0)
+        frac = np.clip(u - lo, 0.0, 1.0)
+        frac = np.where(np.abs(frac) < 1e-9, 0.0, np.where(np.abs(frac - 1) < 1e-9, 1.0, frac))
+        corners, weights = [], []
+        for bits in range(2**d):
+            off = np.array([(bits >> (d - 1 - a)) & 1 for a in range(d)])
+            idx = lo + off
+            w = np.prod(np.where(off == 1, frac, 1.0 - frac), axis=1)
+            corners.append(np.ravel_multi_index(tuple(idx.T), lat.shape))
+            weights.append(w)
+        gcorners = np.stack(corners, axis=1)
+        self._probe_weights = np.stack(weights, axis=1)
+        self._probe_depth = pos[:, -1]
+        # computed by the owner of the lower corner's column (its window holds all corners)
+        self._probe_owner = self.decomposition.rank_of(gcorners[:, 0])
         here = self._probe_owner == self.comm.rank
-        loc[here] = self.part.local_of(gids[here], self.lattice.shape)
-        self.probe_ids = loc  # window index on the owning rank, -1 elsewhere
+        loc = np.full(gcorners.shape, -1, dtype=np.int64)
+        for p in np.flatnonzero(here):
+            loc[p] = self.part.local_of(gcorners[p], lat.shape)
+        self._probe_corners = loc
+        self.probe_ids = np.where(here, loc[:, 0], -1)
 
     def probe_values(self) -> np.ndarray:
-        """T at the probes: nearest particle plus its second-order Taylor expansion (exact on
-        particles; second-order accurate between them). Collective: every rank gets all."""
+        """T at the probes (K; NaN once outside the body). Collective: every rank gets all."""
         here = np.flatnonzero(self.probe_ids >= 0)
-        mine = self._probe_values(self.probe_ids[here], self.probe_offsets[here])
+        vals = np.full(here.size, np.nan)
+        front_z = self.lattice.origin[-1] + self.lattice.spacing[-1] * self._front_index()
+        tol = 1e-9 * self.lattice.spacing[-1]
+        for k, p in enumerate(here):
+            c = self._probe_corners[p]
+            w = self._probe_weights[p]
+            live = self.alive[c]
+            nearest = c[np.argmax(w)]  # outside the body: above the front of its column
+            if not live.any() or self._probe_depth[p] < front_z[self._wcol[nearest]] - tol:
+                continue
+            wl = np.where(live, w, 0.0)
+            vals[k] = float(np.dot(wl, self.T[c]) / wl.sum()) if wl.sum() > 0 else float(self.T[c[live][0]])
         out = np.zeros(self.probe_ids.size)
-        for idx, vals in self.comm.allgather((here, mine)):
-            out[idx] = vals
-        return out
-
-    def _probe_values(self, ids, offsets) -> np.ndarray:
-        if ids.size == 0:
-            return np.zeros(0)
-        out = self.T[ids].copy()
-        dead = ~self.alive[ids]
-        if self.D is not None:
-            dlt = offsets
-            g = self.D[ids, : self.dim]
-            H = self.D[ids, self.dim:]
-            out += np.einsum("pa,pa->p", g, dlt)
-            for p, (a, b) in enumerate(operators.hessian_pairs(self.dim)):
-                out += (0.5 if a == b else 1.0) * H[:, p] * dlt[:, a] * dlt[:, b]
-        out[dead] = np.nan  # an ablated probe reads as empty
+        for idx, v in self.comm.allgather((here, vals)):
+            out[idx] = v
         return out
 
     # -- the energy equation -------------------------------------------------------------------
-    def rates(self, T, rho, rho_dot, t):
-        """dT/dt of eq. (1) and the powers [boundary in, lost, gas outflow, laser absorbed]."""
+    def rates(self, T, rho, rho_dot, t) -> Rates:
+        """dE/dt of every particle (W/m^3; 0 where E is not advanced: prescribed-temperature
+        and removed particles) and the powers through the surface, from T, rho and drho/dt."""
         m = self.material
-        d = self.dim
-        alive = self.alive
         tick = self._tick
-        if self.rebuild == "every-step":  # the paper's algorithm: search + systems every stage
+        if self.rebuild == "every-step":  # the paper's algorithm: the systems rebuilt every stage
             t0 = _clock()
-            self._build_operators(check=False)
+            conduction._stencil_cached.cache_clear()
+            self.stencil = conduction.interior_stencil(self.case.geometry.kernel, self.case.geometry.h_over_dx,
+                                                       self.lattice.spacing)
+            self._build_geometry(full=True)
             tick("operator rebuild (reference)", t0)
         t0 = _clock()
         xv, cp, kp, h_g = m.stage_properties(T, rho)
-        R = m.body_rotation(d)
-        eps = np.zeros_like(T)  # needed on the flux surfaces only
-        if self.boundary.has_radiation() and self.cons_ids.size:
-            c = self.cons_ids
-            eps[c] = m.emissivity(T[c], rho[c])
         t0 = tick("properties", t0)
-        mdot = energy.gas_mass_flux(self.columns, rho_dot)
-        t0 = tick("gas-flux columns", t0)
-        # derivatives of T (eq. 11; the mixed second ones only where used) and the gradients
-        # of the conductivities' basis fields and of h_g (div K, dh_g/dz) at the rows that use them
-        Fk, Ck = m.k_gradient_basis(kp, rho, xv)
-        nk = Fk.shape[1]
-        D, G = self.op.derivatives_and_gradients(T, self.grad_op, np.column_stack([Fk, h_g]),
-                                                 self._gradient_rows(rho, mdot), self._cross)  # G (N, nk+1, d)
-        t0 = tick("conduction operator", t0)
-        ids = self.cons_ids
-        extra, P_laser, q_vol = self._laser(T, rho, t)
+        Q, QD = self.cond.apply(T, kp, self.cond.row_minima(kp), self.boundary.face_temperatures(t))
+        t0 = tick("conduction", t0)
+        # heat through the flux faces, the laser's share in surface mode
+        s = self.boundary.slots
+        p = s["particle"]
+        extra, q_vol, P_laser = self._laser(T, rho, t)
         t0 = tick("laser columns", t0)
-        q_net, exchange = self.boundary.slot_fluxes(t, T, eps, ids, extra)
-        fronts = np.flatnonzero(self.front_clamped & alive)
-        fronts = fronts[self._cons_pos[fronts] >= 0]
-        D0_fronts = D[fronts].copy()
-        if ids.size:  # D[ids] += gamma . CW where gamma can differ from 0
-            c = self.boundary.collocation_rows(ids, R, exchange[0])
-            self.boundary.collocate(D, self.CW, R, kp, q_net[c], ids[c], self._cross)
-        t0 = tick("boundary collocation", t0)
-        div_K = energy.divergence_of_K(m.rotation, Ck, G, self.axes)
-        t0 = tick("conduction operator", t0)
-        cond = energy.conduction(R, kp, D, div_K)
-        q, dTdt = energy.rate(m, cond, T, rho, cp, h_g, rho_dot, mdot, G, nk * d + d - 1, q_vol,
-                              self.boundary.dirichlet | ~alive)
-        self._e_rate = np.zeros_like(T)
-        if fronts.size:  # energy account of the ablation fronts (see ablate)
-            # A front is held at T_abl; its cell (half a cell at a flat surface) receives the
-            # surface heat q_net A, gives (K grad T).n A to the body across the surface, and
-            # its own conduction V div(K grad T) is the difference between what crosses the
-            # surface and what crosses the inner side of its cell. Both with the actual,
-            # one-sided gradient of the temperature field (gradient-only operator), not with
-            # the flux condition, which no longer holds at a front absorbing latent heat.
-            f = fronts
-            pz = self._cons_pos[f]
-            gfree = self.grad_op.gradient_rows(T[:, None], f)[:, 0]  # at the fronts only
-            n = self.boundary.dirs[f]  # (m, d, d) outward normals per slot
-            active = np.arange(d)[None, :] < self.boundary.counts[f][:, None]
-            gamma_free = np.where(active, np.einsum("mka,ma->mk", n, gfree), 0.0)
-            Df = D0_fronts + np.einsum("mk,mkq->mq", gamma_free, self.CW[f])
-            cond_free = energy.conduction(R, kp[f], Df, div_K[f])
-            Kg = np.einsum("mab,mb->ma", m.conductivity_tensor(kp[f], d), gfree)
-            conducted = np.einsum("mka,ma->mk", n, Kg)  # (K grad T).n per slot
-            net = np.where(active, (q_net[pz] - conducted) * self.boundary.area[f], 0.0).sum(axis=1)
-            self._e_rate[f] = q[f] - cond[f] + cond_free + net / self.vol[f]
-            dTdt[f] = 0.0
-        t0 = tick("energy equation", t0)
-        rows, e_in, e_loss = self.boundary.energy_terms(exchange)
-        own = self.owned[ids[rows]]
+        eps = None
+        if self.boundary.has_radiation() and p.size:
+            eps = np.zeros_like(T)
+            eps[p] = m.emissivity(T[p], rho[p])
+        h_in, h_loss = self.boundary.slot_heat(t, T, eps, extra)
+        Qb = self.boundary.deposit(h_in - h_loss, kp, self.Rd, T.size)
+        t0 = tick("boundary heat", t0)
+        # the pyrolysis gas along the columns
+        Qg, mdot, out = self.columns.gas_flux(rho_dot, self.vol, self.lateral_area, h_g)
+        t0 = tick("gas-flux columns", t0)
+        total = Q + Qb + Qg
+        if q_vol is not None:
+            total = total + self.vol * q_vol
+        D = self.boundary.dirichlet
+        hold = D | ~self.alive
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dEdt = np.where(hold, 0.0, total / self.vol)
+        eta = energy.eta_source(m, T, rho_dot, h_g)
+        P_eta = 0.0
+        if eta is not None:
+            dEdt = dEdt + np.where(hold, 0.0, eta)
+        own_slot = self.owned[p]
         f = self.columns.front
-        f = f[self.owned[f]]
-        P_in, P_loss, P_gas, P_laser = self.comm.sum(
-            e_in[own], e_loss[own], mdot[f] * h_g[f] * self.lateral_area[f], P_laser)
+        own_front = self.owned[f]
+        mine = self.mine & ~D
+        # the heat a prescribed-temperature face gives: what its particles pass to the others
+        # (QD), less what they receive from the other terms (gas, laser), which the face takes
+        sums = self.comm.sum(h_in[own_slot], h_loss[own_slot], out[own_front], P_laser,
+                             np.concatenate([QD[mine], -total[self.mine & D]]),
+                             (self.vol * eta)[mine] if eta is not None else np.zeros(0))
+        P_in, P_loss, P_gas, P_las, P_D, P_eta = sums
         t0 = tick("reductions", t0)
-        self.D = D
         self._mdot = mdot
-        # the laser's surface share is inside P_in (it enters through the flux condition)
-        return dTdt, np.array([P_in + (P_laser if q_vol is not None else 0.0), P_loss, P_gas, P_laser])
-
-    def _gradient_rows(self, rho, mdot):
-        """The rows where this stage uses the gradients G of the conductivity basis and of
-        h_g, or None for all. grad h_g enters eq. (1) only as mdot dh_g/dz: rows with
-        mdot != 0. With constant phase conductivities the basis is the virgin fraction x_v,
-        a function of the density, whose MSPH gradient is 0 (to round-off) on a row whose
-        neighbours all have the same density: only the neighbourhoods of particles that have
-        started to decompose (rho != rho_v) need it -- the heated zone, a small part of a
-        laser case. Decomposition is irreversible, so that set only grows; it is kept up to
-        date from the particles that join it. G is 0 elsewhere (exactly the MSPH value on
-        point-symmetric rows, within round-off of it on the others)."""
-        if not self.material.k_basis_is_virgin_fraction:
-            return None  # k varies with T: grad k everywhere
-        new = np.flatnonzero((rho != self.material.virgin.density) & self.alive & ~self._decomposed)
-        if new.size:
-            self._decomposed[new] = True
-            self._xv_rows[self.op.neighbourhood(new)] = True
-        return np.flatnonzero(self._xv_rows | (mdot != 0.0))
+        if q_vol is not None:
+            P_in += P_las
+        return Rates(dEdt, P_in, P_loss, P_gas - P_eta, P_las, P_D)
 
     def _laser(self, T, rho, t):
-        """Surface mode: absorbed flux per constraint slot of the column fronts; volume mode:
-        the Beer-Lambert source. Returns (extra slot flux or None, the absorbed power of this
-        rank's particles (terms of a sum), q_vol or None)."""
+        """Surface mode: the absorbed flux a I0 of each front slot (W/m^2); volume mode: the
+        Beer-Lambert source. Returns (per-slot flux or None, q_vol or None, the absorbed power
+        of this rank's particles as terms of a sum)."""
         none = np.zeros(0)
+        self._q_laser.fill(0.0)
         if self.laser is None:
-            return None, none, None
+            return None, None, none
         pts = self.box.points
         f = self.columns.front
-        I0_front = self.laser.intensity_at(f, pts, t)
-        if not I0_front.any():
-            self._q_laser.fill(0.0)
-            return None, none, None
-        a_front = laser.mixed(self.material, rho[f], T[f], "absorptance")
+        I0 = self.laser.intensity_at(f, pts, t)
+        if not I0.any():
+            return None, None, none
+        a = laser.mixed(self.material, rho[f], T[f], "absorptance")
         if self.laser.mode == "surface":
-            pos = self._cons_pos[f]
-            slot, cos = self.boundary.beam_slot(f)
-            ok = (pos >= 0) & (cos > 0)
-            extra = np.zeros((self.cons_ids.size, self.dim))
-            q = a_front * I0_front * cos
-            extra[pos[ok], slot[ok]] = q[ok]
-            power = q[ok] * self.boundary.area[f[ok], slot[ok]]
-            self._q_laser.fill(0.0)  # in place: no allocation per stage
-            self._q_laser[f[ok]] = power / self.vol[f[ok]]  # one front per column: ids unique
-            return extra, power[self.owned[f[ok]]], None
-        absorbed = np.zeros(pts.shape[0])
-        absorbed[f] = a_front * I0_front
-        front_of = self.columns.front_of_particle()
-        alive = self.alive
-        absorbed[alive] = absorbed[front_of[alive]]
+            s = self.boundary.slots
+            extra = np.zeros(s["particle"].size)
+            fs = np.flatnonzero(s["front"])
+            # the front slots are the column fronts: map each to its column's intensity
+            pos = np.full(T.size, -1, dtype=np.int64)
+            pos[f] = np.arange(f.size)
+            k = pos[s["particle"][fs]]
+            extra[fs] = a[k] * I0[k]
+            power = extra * s["area"]
+            own = self.owned[s["particle"]]
+            vol = self.vol[s["particle"]]
+            self._q_laser[s["particle"]] = np.where(vol > 0, power / np.where(vol > 0, vol, 1.0), 0.0)
+            return extra, None, power[own]
         mu = laser.mixed(self.material, rho, T, "extinction")
-        q_vol = np.where(alive, laser.beer_lambert(self.columns, mu, absorbed), 0.0)
-        self._q_laser = q_vol
-        a = self.mine
-        return None, self.vol[a] * q_vol[a], q_vol
+        q, _passed = self.columns.beer_lambert(mu, self.vol, self.lateral_area, a * I0)
+        self._q_laser = q
+        own = self.mine
+        return None, q, self.vol[own] * q[own]
+
+    # -- the step -------------------------------------------------------------------------------
+    def _advance_E(self, E_new, rho_new, t_new):
+        """Take E_new as the state at t_new: prescribed temperatures, ablation fronts held at
+        T_abl (their excess banked), T from E everywhere else."""
+        m = self.material
+        b = self.boundary
+        T = self.T.copy()
+        b.dirichlet_values(t_new, T)
+        D = b.dirichlet
+        dE_D = 0.0
+        if D.any():
+            ED = energy.energy_density(m, T[D], rho_new[D])
+            own = D & self.owned
+            dE_D = self.comm.sum(self.vol[own] * (ED[own[D]] - self.E[own]))[0]
+            E_new = E_new.copy()
+            E_new[D] = ED
+        e_abl = self.e_abl
+        fc = self.front_clamped & self.alive
+        if fc.any():
+            Tab = np.full(int(fc.sum()), self.case.ablation.temperature)
+            Ec = energy.energy_density(m, Tab, rho_new[fc])
+            e_abl = e_abl.copy()
+            e_abl[fc] += E_new[fc] - Ec
+            E_new = E_new.copy()
+            E_new[fc] = Ec
+            T[fc] = self.case.ablation.temperature
+        skip = D | fc | ~self.alive | ~self.owned  # ghosts take their owners' T (exchange)
+        energy.temperature(m, E_new, rho_new, T, skip)
+        return E_new, T, e_abl, dE_D
 
     def step(self, dt: float):
         """Advance by dt. On a blow-up the state is put back to the start of the step (the
@@ -425,46 +490,44 @@ class Simulation:
         m = self.material
         rho0 = self.rho
         t = self.t
-        # T, chi and e_abl are rebound below (never updated in place before the check), so
-        # references to the old arrays are the last good state, without copies
-        good = (self.T, self.chi, self.e_abl, self.t, self.step_index,
+        good = (self.T, self.E, self.chi, self.e_abl, self.t, self.step_index,
                 (self.E_in, self.E_lost, self.E_gas, self.E_laser))
-        t0 = _clock()
         if self.case.time.scheme == "euler":
             chi1 = m.advance(self.chi, self.T, dt)
             rho1 = m.density(chi1)
-            k1, P = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
-            self.T = self.T + dt * k1
-            self.e_abl = self.e_abl + dt * self._e_rate
-            self._rebind_chi(chi1, rho1)  # rho1 = density(chi1), already computed
-            self.boundary.dirichlet_values(t + dt, self.T)
+            r = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
+            E1, T1, e1, dE_D = self._advance_E(self.E + dt * r.dEdt, rho1, t + dt)
+            P = (r.heat_in, r.heat_lost, r.gas, r.laser, r.dirichlet)
+            self._rebind_chi(chi1, rho1)
         else:  # Heun (RK2)
             chi1 = m.advance(self.chi, self.T, dt)
             rho1 = m.density(chi1)
-            k1, P1 = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
-            e1 = self._e_rate
-            T1 = self.T + dt * k1
-            self.boundary.dirichlet_values(t + dt, T1)
-            self._exchange([T1])
-            chi2 = m.advance(self.chi, T1, dt)
-            k2, P2 = self.rates(T1, rho1, (m.density(chi2) - rho0) / dt, t + dt)
-            self.T = self.T + 0.5 * dt * (k1 + k2)
-            self.e_abl = self.e_abl + 0.5 * dt * (e1 + self._e_rate)
-            self.chi = 0.5 * (chi1 + chi2)
-            P = 0.5 * (P1 + P2)
-            self.boundary.dirichlet_values(t + dt, self.T)
-        # ghosts take their owners' values (the ablation fronts' energy, if any, too)
+            r1 = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
+            _, T_1, _, _ = self._advance_E(self.E + dt * r1.dEdt, rho1, t + dt)
+            self._exchange([T_1])
+            chi2 = m.advance(self.chi, T_1, dt)
+            r2 = self.rates(T_1, rho1, (m.density(chi2) - rho0) / dt, t + dt)
+            chi = 0.5 * (chi1 + chi2)
+            rho = m.density(chi)
+            E1, T1, e1, dE_D = self._advance_E(self.E + 0.5 * dt * (r1.dEdt + r2.dEdt), rho, t + dt)
+            P = tuple(0.5 * (a + b) for a, b in zip(
+                (r1.heat_in, r1.heat_lost, r1.gas, r1.laser, r1.dirichlet),
+                (r2.heat_in, r2.heat_lost, r2.gas, r2.laser, r2.dirichlet)))
+            self._rebind_chi(chi, rho)
+        self.E, self._T, self.e_abl = E1, T1, e1
+        # ghosts take their owners' values
         self._exchange([self.T, self.e_abl] if self.case.ablation is not None else [self.T])
         self.t = t + dt
         self.step_index += 1
-        self.E_in += dt * P[0]
+        self.E_in += dt * (P[0] + P[4]) + dE_D
         self.E_lost += dt * P[1]
         self.E_gas += dt * P[2]
         self.E_laser += dt * P[3]
         try:
             self._check_finite()
         except BlowUp:
-            self.T, self.chi, self.e_abl, self.t, self.step_index, E = good
+            self._T, self.E, chi, self.e_abl, self.t, self.step_index, E = good
+            self._rebind_chi(chi, rho0)
             self.E_in, self.E_lost, self.E_gas, self.E_laser = E
             raise
         if self.case.ablation is not None:
@@ -477,142 +540,139 @@ class Simulation:
 
     # -- ablation (§6) -------------------------------------------------------------------------
     def ablate(self) -> int:
-        """Remove the surface particles that meet the ablation criterion (repeatedly, since a
-        removal exposes new ones); returns how many were removed.
-
-        A surface particle that reaches T_abl (with tau <= tau_max if set) becomes an
-        ablation front: its temperature is held at T_abl, it acts on its neighbours like a
-        prescribed-temperature particle, and the energy it receives -- the surface flux minus
-        the heat conducted into the body, (K grad T).n from the gradient-only operator (a
-        Stefan condition) -- accumulates in e_abl (J/m^3). It leaves once e_abl has paid for
-        everything that leaves with it: the latent heat L of its own cell, and the heating to
-        T_abl plus L of the outer half cells of the lattice neighbours it exposes (a
-        node-centred surface particle owns half a cell, so each removal moves the surface by
-        a whole spacing). Removing at the bare T >= T_abl would take those half cells away
-        unpaid: the recession would be too fast by O(dx)."""
+        """Hold the fronts that meet the ablation criterion at T_abl and remove those whose
+        account has paid (repeatedly: a removal exposes the next particle); returns how many
+        were removed (see :mod:`msph.physics.ablation`). Each rank decides for its own
+        columns; the removals are applied everywhere and the ghosts refreshed."""
         spec = self.case.ablation
         m = self.material
-        vol = self.vol
         L = spec.latent_heat
-        shape = self.box.shape
+        Tab = spec.temperature
+        nz = self.box.shape[-1]
         total = 0
-        detached = np.zeros(0, dtype=np.int64)
-        for _ in range(1000):
+        changed = False
+        for _ in range(10 * nz + 10):
             rho = self.rho
-            sid = np.flatnonzero(self.alive & self.surface & ~self.front_clamped)  # candidates
-            new = sid[ablation.candidates(self.T[sid], m.tau(rho[sid]), spec)]
-            # the enthalpy above T_abl opens the front's energy account
-            cp = m.cp(self.T[new], rho[new])
-            self.e_abl[new] += rho[new] * cp * (self.T[new] - spec.temperature)
-            self.T[new] = spec.temperature
-            self.front_clamped[new] = True
-            # a front that lost its energy (the laser went off) is solid again
-            fronts = np.flatnonzero(self.front_clamped & self.alive)
-            back = fronts[self.e_abl[fronts] < 0]
+            f = self.columns.front
+            f = f[self.owned[f] & ~self.boundary.dirichlet[f]]
+            # fronts that reach the criterion are held at T_abl, the excess banked
+            new = f[~self.front_clamped[f]]
+            new = new[ablation.candidates(self.T[new], m.tau(rho[new]), spec)]
+            if new.size:
+                Ec = energy.energy_density(m, np.full(new.size, Tab), rho[new])
+                self.e_abl[new] += self.E[new] - Ec
+                self.E[new] = Ec
+                self.T[new] = Tab
+                self.front_clamped[new] = True
+                changed = True
+            # fronts whose account went negative (the beam went off) are solid again
+            fr = f[self.front_clamped[f]]
+            back = fr[self.e_abl[fr] < 0]
             if back.size:
-                cpb = m.cp(self.T[back], rho[back])
-                self.T[back] += self.e_abl[back] / (rho[back] * cpb)
+                self.E[back] += self.e_abl[back]
                 self.e_abl[back] = 0.0
                 self.front_clamped[back] = False
-            fid = fronts[self.front_clamped[fronts]]
-            need = vol[fid] * rho[fid] * L
-            if fid.size:  # the outer half cells of the neighbours each front exposes, all at once
-                nbs = list(ablation.lattice_neighbours(shape, fid))
-                p = np.concatenate([x[2] for x in nbs])
-                of = np.tile(np.arange(fid.size), len(nbs))  # direction-major: the same order of sums
-                ok = np.concatenate([x[3] for x in nbs])
-                ok &= self.alive[p] & ~self.boundary.dirichlet[p] & ~self.front_clamped[p]
-                q = p[ok]
-                if q.size:
-                    h_abl = m.enthalpy(np.full(q.size, spec.temperature), rho[q])
-                    np.add.at(need, of[ok], 0.5 * vol[q] * rho[q] * (h_abl - m.enthalpy(self.T[q], rho[q]) + L))
-            ready = fid[self.e_abl[fid] * vol[fid] >= need]
-            ready = ready[self.owned[ready]]  # each rank decides for its own particles
-            gids = self.comm.union(self.gid[np.union1d(ready, detached).astype(np.int64)])
+                energy.temperature(m, self.E, rho, self.T, ~np.isin(np.arange(self.T.size), back))
+                changed = True
+            fr = fr[self.front_clamped[fr]]
+            nxt = np.minimum(fr + 1, self.T.size - 1)
+            has_next = (self._zidx[fr] < nz - 1)
+            V_cut = np.where(has_next, self.vol[nxt] - self._cut_volume(nxt), 0.0)
+            h_abl = m.enthalpy(np.full(fr.size, Tab), rho[nxt])
+            need = ablation.removal_need(self.vol[fr], rho[fr], V_cut, rho[nxt], h_abl,
+                                         m.enthalpy(self.T[nxt], rho[nxt]), L)
+            ready = fr[self.e_abl[fr] * self.vol[fr] >= need]
+            gids = self.comm.union(self.gid[ready])
             if gids.size == 0:
                 break
             total += gids.size
-            ids = self.part.local_of(gids, self.lattice.shape)
-            self._book_removed(ids, vol[ids])
-            self.front_clamped[ids] = False
-            detached = self._remove(gids)
+            self._remove(gids)
+            changed = True
+        if self.comm.size > 1 and self.comm.max([1.0 if changed else 0.0])[0] > 0:
+            held = self.front_clamped.astype(np.float64)
+            self._exchange([self.T, self.E, self.e_abl, held])
+            self.front_clamped = held > 0.5
         return total
 
-    def _book_removed(self, ids, volume):
-        """Energy and mass leaving with the (window) particles ``ids`` and the ``volume`` of
-        each that leaves (collective: the own ones of every rank)."""
+    def _cut_volume(self, ids):
+        """The volume particles ``ids`` keep once they are their column's front."""
+        b = self.box
+        z = self._zidx[ids]
+        V = b.volumes[ids]
+        inner = (z > 0) & (z < b.shape[-1] - 1)
+        return np.where(inner, 0.5 * V, V)
+
+    def _remove(self, gids: np.ndarray):
+        """Take the fronts ``gids`` (global ids, the same on every rank) out: book what leaves
+        with them (their cell at h(T_abl) + L, and the part of the next particle's cell above
+        the new front plane), hand the rest of their account to the new front, move the
+        fronts and re-assemble what they change."""
         m = self.material
+        spec = self.case.ablation
+        lat = self.lattice
+        self.removal_log.append(np.asarray(gids, dtype=np.int64).copy())
+        ids = self.part.local_of(gids, lat.shape)
+        nz = self.box.shape[-1]
+        rho = self.rho
+        if spec is not None:
+            L, Tab = spec.latent_heat, spec.temperature
+        else:  # a replay without ablation settings cannot happen; keep the arithmetic defined
+            L, Tab = 0.0, 0.0
+        has_next = self._zidx[ids] < nz - 1
+        nxt = np.where(has_next, ids + 1, ids)
+        V_new = np.where(has_next, self._cut_volume(nxt), 0.0)
+        V_cut = np.where(has_next, self.vol[nxt] - V_new, 0.0)
+        h_abl_f = m.enthalpy(np.full(ids.size, Tab), rho[ids])
+        h_abl_n = m.enthalpy(np.full(ids.size, Tab), rho[nxt])
+        need = ablation.removal_need(self.vol[ids], rho[ids], V_cut, rho[nxt], h_abl_n,
+                                     m.enthalpy(self.T[nxt], rho[nxt]), L)
+        excess = np.where(has_next, self.e_abl[ids] * self.vol[ids] - need, 0.0)
+        leaving = np.where(has_next,
+                           self.vol[ids] * rho[ids] * (h_abl_f + L) + V_cut * rho[nxt] * (h_abl_n + L),
+                           self.vol[ids] * (self.E[ids] + self.e_abl[ids]))
         own = self.owned[ids]
-        ids, volume = ids[own], volume[own]
-        rho = self.rho[ids]
-        e = rho * m.enthalpy(self.T[ids], rho) + self.e_abl[ids]  # J/m^3
-        E, M, Mp = self.comm.sum(volume * e, volume * rho, volume * (m.virgin.density - rho))
+        rv = self.material.virgin.density
+        E, M, Mp = self.comm.sum(leaving[own], (self.vol[ids] * rho[ids] + V_cut * rho[nxt])[own],
+                                 (self.vol[ids] * (rv - rho[ids]) + V_cut * (rv - rho[nxt]))[own])
         self.E_removed += E
         self.M_removed += M
         self.M_removed_pyro += Mp
-
-    def _remove(self, gids: np.ndarray) -> np.ndarray:
-        """Take particles out (global ids, the same on every rank); expose their lattice
-        neighbours (constraints, normals, the part of their cell left); returns this rank's
-        particles left without a solvable Taylor system (detached debris, removed next)."""
-        b = self.box
-        self.removal_log.append(np.asarray(gids, dtype=np.int64).copy())
-        ids = self.part.local_of(gids, self.lattice.shape)
+        # the new fronts: half a cell, the account's excess in their energy
+        nx = nxt[has_next]
+        self.E[nx] = self.E[nx] + excess[has_next] / V_new[has_next]
         self.alive[ids] = False
+        self.front_clamped[ids] = False
         self.e_abl[ids] = 0.0
-        exposed = ablation.exposed_by(b.shape, self.alive, ids)
-        exposed = exposed[~self.boundary.dirichlet[exposed]]
-        new_vol = ablation.surface_volumes(b.shape, self.alive, b.volumes, exposed)
-        shrink = self.vol[exposed] - new_vol
-        lost = shrink > 0  # the part of the cell now outside the body leaves with the removal
-        self._book_removed(exposed[lost], shrink[lost])  # (collective: on every rank)
-        if exposed.size:
-            self.vol[exposed] = new_vol
-            normals = ablation.indicator_normals(b.points, self.vol, self.alive, exposed, self.h,
-                                                 self.case.geometry.kernel)
-            self.boundary.expose(exposed, normals, b.spacing, self.vol)
-            self.surface[exposed] = True
-        self.columns.set_alive(self.alive)
-        if self.rebuild == "local":
-            self.op.remove(ids, check=False)
-            self.grad_op.remove(ids, check=False)
-            if exposed.size:
-                c = self.boundary.constraints()
-                sel = np.isin(c.ids, exposed)
-                self.op.set_constraints(operators.Constraints(c.ids[sel], c.counts[sel], c.directions[sel]),
-                                        check=False)
-                self.op.set_volumes(exposed, self.vol[exposed], check=False)
-                self.grad_op.set_volumes(exposed, self.vol[exposed], check=False)
-            self._refresh_constraints()
-        else:
-            self._build_operators(check=False)
-        status = self.op._core.status()
-        live = np.flatnonzero(self.mine)
-        bad = live[(status[live] != 0) | ~(self.op.condition_numbers[live] <= self.op.cond_limit)]
-        return bad.astype(np.int64)
+        self.E[ids] = 0.0
+        cols = np.unique(self._gcol_of_wcol[self._wcol[ids]])
+        for g in np.asarray(gids, dtype=np.int64):
+            c = int(g // lat.shape[-1])
+            self.fronts[c] = max(self.fronts[c], int(g % lat.shape[-1]) + 1)
+        allcols = np.unique(np.asarray(gids, dtype=np.int64) // lat.shape[-1]).astype(np.int32)
+        self.vol = self._volumes()
+        if nx.size:
+            energy.temperature(m, self.E, rho, self.T, ~np.isin(np.arange(self.T.size), nx))
+        self._build_geometry(full=self.rebuild != "local", columns=allcols)
+        del cols
 
     # -- restart state and output fields --------------------------------------------------------
-    _STATE_ARRAYS = ("T", "chi", "e_abl", "front_clamped", "alive", "vol", "surface", "D",
-                     "_mdot", "_q_laser")
+    _STATE_ARRAYS = ("T", "E", "chi", "e_abl", "front_clamped", "alive", "vol", "_mdot", "_q_laser")
     _STATE_SCALARS = ("t", "step_index", "E_in", "E_lost", "E_gas", "E_laser", "E_removed",
                       "M_removed", "M_removed_pyro", "E0")
 
     def state(self) -> dict[str, np.ndarray] | None:
         """Everything that evolves, as arrays over the whole box (a checkpoint; under MPI
-        gathered on rank 0, None on the others). The operators, boundary slots and columns
-        are not stored: they are functions of the removal history, which is
-        (``removal_log``) and is replayed by :meth:`restore`."""
+        gathered on rank 0, None on the others). The geometry (fronts, operator, slots) is a
+        function of the removal history, which is stored (``removal_log``) and replayed by
+        :meth:`restore`."""
         own = self.owned
-        mine = {}
-        for k in self._STATE_ARRAYS:
-            v = getattr(self, k)
-            if v is not None:  # particle axis last for the gather (D is (n, ncomp))
-                mine[k] = np.asarray(v).T[..., own] if k == "D" else np.asarray(v)[..., own]
+        mine = {k: np.asarray(getattr(self, k))[..., own] for k in self._STATE_ARRAYS}
         full = self.comm.gather_arrays(self.gid[own], mine, self.n_global)
         if full is None:
             return None
-        out = {k: (v.T.copy() if k == "D" else v) for k, v in full.items()}
+        out = dict(full)
         out.update({k: np.asarray(getattr(self, k)) for k in self._STATE_SCALARS})
+        out["worst_error"] = np.asarray(self.worst_error)
         log = self.removal_log
         out["removal_ids"] = np.concatenate(log) if log else np.zeros(0, dtype=np.int64)
         out["removal_sizes"] = np.array([b.size for b in log], dtype=np.int64)
@@ -620,8 +680,8 @@ class Simulation:
 
     def restore(self, st: dict[str, np.ndarray]) -> None:
         """Continue from :meth:`state` of a run of the same case: replay the removals (which
-        rebuild operators, boundary slots and columns exactly as they were built), then
-        overwrite the evolving fields and the ledger."""
+        rebuild the geometry exactly as it was), then overwrite the evolving fields and the
+        ledger."""
         if self.removal_log or self.step_index:
             raise RuntimeError("restore() needs a freshly set-up Simulation")
         ids = st["removal_ids"]
@@ -632,22 +692,23 @@ class Simulation:
         g = self.gid
         for k in self._STATE_ARRAYS:
             if k in st:
-                v = np.asarray(st[k])
-                setattr(self, k, np.array(v[g] if k == "D" else v[..., g]))
+                setattr(self, "_T" if k == "T" else k, np.array(np.asarray(st[k])[..., g]))
         for k in self._STATE_SCALARS:
             v = st[k]
             setattr(self, k, int(v) if k == "step_index" else float(v))
+        if "worst_error" in st:
+            self.worst_error = tuple(float(x) for x in st["worst_error"])
 
     def output_fields(self):
         """(global ids, positions, {field: values}) of the live particles, in id order, for
         ``fields.vtkhdf``. Collective under MPI: gathered on rank 0 (None elsewhere)."""
         a = np.flatnonzero(self.mine)
         rho = self.rho
+        exposed = (self._zidx == self._front_index()[self._wcol]) & (self._zidx > 0)
         mine = (self.gid[a], self.box.points[a], {
             "T": self.T[a], "rho": rho[a], "tau": self.material.tau(rho)[a],
             "mdot_g": self._mdot[a], "q_laser": self._q_laser[a],
-            "boundary": (self.box.face_mask[a].astype(np.int64)
-                         | np.where(self.surface & ~self.box.on_face("z-"), 64, 0)[a]),
+            "boundary": (self.box.face_mask[a].astype(np.int64) | np.where(exposed, 64, 0)[a]),
             "rank": np.full(a.size, self.comm.rank, dtype=np.int64),
             "id": self.gid[a],
         })
@@ -674,27 +735,61 @@ class Simulation:
             if self.comm.max([-1.0 if first is None else 1.0])[0] > 0:
                 found = [f for f in self.comm.allgather(first) if f is not None]
                 first = min(found, key=lambda f: f[0])
-        if first is not None:
-            i, pos, Ti = first
-            lim = self.stability.dt_max if self.stability else float("nan")
-            lo, hi = self.material.table_range()
-            if self.case.time.dt > lim:
-                cause = (f"time.dt = {self.case.time.dt:g} s is above the stable limit {lim:.4g} s "
-                         f"(the run was forced)")
-            else:
-                cause = (f"time.dt = {self.case.time.dt:g} s against a stable limit of {lim:.4g} s "
-                         f"at the assumed T_max; the temperature may have left the property tables "
-                         f"[{lo:g}, {hi:g}] K, where a lower stable dt applies (time.stability_T_max)")
-            raise BlowUp(
-                f"numerical blow-up at step {self.step_index} (t = {self.t:.6g} s): particle {i} at "
-                f"{np.array2string(pos, precision=6)} m would have T = {Ti:.6g} K "
-                f"(physical range 0 < T <= 1e5 K). Likely cause: {cause}. The outputs hold the "
-                f"last good state, that of the step before.")
+        if first is None:
+            return
+        i, pos, Ti = first
+        st = self.stability
+        dt = self.case.time.dt
+        Tm = self.T[self.mine & np.isfinite(self.T)]
+        hottest = float(self.comm.max([Tm.max(initial=-np.inf)])[0])
+        if dt > st.dt_max:
+            cause = (f"time.dt = {dt:g} s is above the stable limit {st.dt_max:.4g} s (the run was "
+                     f"forced)")
+        elif hottest > st.T_hot:
+            cause = (f"the temperature reached {hottest:.4g} K, above the {st.T_hot:.4g} K the "
+                     f"time-step check assumed for the properties and the linearised surface "
+                     f"losses; set time.stability_T_max to the temperature you expect (the check "
+                     f"then gives the stable time.dt)")
+        else:
+            cause = (f"time.dt = {dt:g} s is within the stable limit {st.dt_max:.4g} s of the "
+                     f"check, so a source term changed T by more than it can follow in one step "
+                     f"(an intense beam or a fast reaction); use a smaller time.dt")
+        raise BlowUp(
+            f"numerical blow-up at step {self.step_index} (t = {self.t:.6g} s): particle {i} at "
+            f"{np.array2string(pos, precision=6)} m would have T = {Ti:.6g} K "
+            f"(physical range 0 < T <= 1e5 K). Likely cause: {cause}. The outputs hold the "
+            f"last good state, that of the step before.")
 
     def ablation_depths(self) -> tuple[float, float]:
         """(deepest recession of a column front below the original front, that of the centre
         column); an emptied column counts its full depth. Collective."""
         return self._column_diagnostics()[:2]
+
+    def _recession(self, fronts: np.ndarray) -> np.ndarray:
+        """Recession of the given fronts below the original front face, m: the front plane's
+        depth plus the part of the next removal already paid for (the front's account over
+        its need, times the spacing), so that it grows smoothly."""
+        z = self.box.points[fronts, -1] - self.z_front0
+        spec = self.case.ablation
+        if spec is None or fronts.size == 0:
+            return z
+        dz = self.lattice.spacing[-1]
+        held = self.front_clamped[fronts]
+        prog = np.zeros(fronts.size)
+        if held.any():
+            fr = fronts[held]
+            m = self.material
+            rho = self.rho
+            nz = self.box.shape[-1]
+            has_next = self._zidx[fr] < nz - 1
+            nxt = np.where(has_next, fr + 1, fr)
+            V_cut = np.where(has_next, self.vol[nxt] - self._cut_volume(nxt), 0.0)
+            need = ablation.removal_need(self.vol[fr], rho[fr], V_cut, rho[nxt],
+                                         m.enthalpy(np.full(fr.size, spec.temperature), rho[nxt]),
+                                         m.enthalpy(self.T[nxt], rho[nxt]), spec.latent_heat)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                prog[held] = np.clip(np.where(need > 0, self.e_abl[fr] * self.vol[fr] / need, 0.0), 0.0, 1.0)
+        return z + prog * dz
 
     def _column_diagnostics(self) -> tuple[float, float, float, float, float]:
         """(deepest recession, centre-column recession, char front, virgin front, centre gas
@@ -702,18 +797,18 @@ class Simulation:
         cols = self.columns
         full = float(self.box.lengths[-1])
         f = cols.front[self.owned[cols.front]]
-        zf = self.box.points[f, -1] - self.z_front0
         empty = self._n_owned_columns - f.size
-        deepest = full if empty else float(zf.max(initial=0.0))
+        deepest = full if empty else float(self._recession(f).max(initial=0.0))
         if self.comm.size > 1:
             deepest = float(self.comm.max([deepest])[0])
         centre_vals = None
         if self.comm.rank == self.centre_owner:
             c = self.centre_column
             here = cols.column_of[cols.front] == c
-            centre = float(self.box.points[cols.front[here][0], -1] - self.z_front0) if here.any() else full
+            fr = cols.front[here]
+            centre = float(self._recession(fr)[0]) if here.any() else full
             tau = self.material.tau(self.rho)
-            mdot = float(self._mdot[cols.front[here][0]]) if here.any() else 0.0
+            mdot = float(self._mdot[fr[0]]) if here.any() else 0.0
             centre_vals = (centre, cols.crossing_depth(tau, c, 0.02, self.z_front0, full),
                            cols.crossing_depth(tau, c, 0.98, self.z_front0, full), mdot)
         centre_vals = self.comm.bcast(centre_vals, root=self.centre_owner)
@@ -723,17 +818,20 @@ class Simulation:
         """The current history row as {column: value}."""
         return dict(zip(HISTORY_COLUMNS, self.history_row()))
 
+    def energy_error(self, stored: float) -> float:
+        """(stored + removed - (in - lost - gas)) / the largest of |in|, |stored| + |removed|,
+        |lost| + |gas| (0 before anything happened)."""
+        net = self.E_in - self.E_lost - self.E_gas
+        scale = max(abs(self.E_in), abs(stored) + abs(self.E_removed), abs(self.E_lost) + abs(self.E_gas))
+        return (stored + self.E_removed - net) / scale if scale > 0 else 0.0
+
     def history_row(self) -> list:
         """The history row (collective under MPI; the same on every rank)."""
         E, M = self._energy_and_mass()
         stored = E - self.E0
-        if self.boundary.has_dirichlet:
-            err = ""  # the heat through a prescribed-temperature face is not prescribed
-        else:
-            net = self.E_in - self.E_lost - self.E_gas
-            scale = max(abs(self.E_in), abs(stored) + abs(self.E_removed),
-                        abs(self.E_lost) + abs(self.E_gas), 1e-300)
-            err = (stored + self.E_removed - net) / scale
+        err = self.energy_error(stored)
+        if abs(err) > abs(self.worst_error[0]):
+            self.worst_error = (err, self.t)
         deepest, centre, char, virgin, mdot = self._column_diagnostics()
         row = [self.t, self.T_range()[1], M + self.M_removed_pyro, char, virgin,
                mdot, deepest, centre, self.M_removed, self.E_laser, self.E_in, self.E_lost,
@@ -741,93 +839,137 @@ class Simulation:
         self.last_history = dict(zip(HISTORY_COLUMNS, row))
         return row
 
-    # -- stability of the explicit scheme (§7-§8) ----------------------------------------------
-    def conduction_matrix(self, K: np.ndarray, rho_cp: float, h_lin: np.ndarray | None = None) -> sp.csr_matrix:
-        """The assembled, linearised semi-discrete operator dT/dt = A T for uniform
-        conductivity K (d x d) and heat capacity rho_cp, boundary conditions included
-        (flux faces homogeneous, convection/radiation linearised with ``h_lin`` per slot,
-        Dirichlet particles removed)."""
-        d = self.dim
-        indptr, idx, w = self.op.weights()
-        n = self.box.size
-        pairs = operators.hessian_pairs(d)
-        coefK = np.array([(1.0 if a == b else 2.0) * K[a, b] for a, b in pairs])
-        row_coef = np.zeros((n, w.shape[1]))
-        row_coef[:, d:] = coefK
-        diag = np.zeros(n)
-        cons = self.boundary.constraints(self.alive)
-        if cons.ids.size:
-            if h_lin is None:
-                h_lin = self.boundary.slot_params(np.arange(n))[2]
-            for c in range(1, d + 1):
-                sel = (cons.counts == c) & self.owned[cons.ids]
-                if not sel.any():
-                    continue
-                i = cons.ids[sel]
-                nK = np.einsum("mka,ab->mkb", cons.directions[sel, :c], K)
-                hl = h_lin[i, :c]
-                Cg = self.CW[i, :c, :d]
-                M = np.einsum("mkb,mlb->mkl", nK, Cg)
-                e = self.CW[i, :c, d:] @ coefK  # conduction per unit gamma_l
-                Minv_T_e = np.linalg.solve(np.transpose(M, (0, 2, 1)), e[..., None])[..., 0]
-                u = np.einsum("mkb,mk->mb", nK, Minv_T_e)  # gamma = -M^-1 (nK G0 + h T_i)
-                row_coef[i, :d] = -u
-                diag[i] = -np.einsum("mk,mk->m", Minv_T_e, hl)
-        rows = np.repeat(np.arange(n), np.diff(indptr))
-        vals = np.einsum("kq,kq->k", w, row_coef[rows])
-        A = sp.csr_matrix((vals, idx, indptr), shape=(n, n)) + sp.diags(diag)
-        keep = np.flatnonzero(~self.boundary.dirichlet & self.mine)  # own rows and columns
-        return (A[keep][:, keep] / rho_cp).tocsr()
+    # -- stability of the explicit scheme (§7.1, §8) --------------------------------------------
+    def hottest_expected(self) -> float:
+        """The highest temperature the time-step check assumes (K): time.stability_T_max if
+        given, else the highest of the initial and prescribed temperatures, the ablation
+        temperature, and the radiative equilibrium of the largest flux a face can receive
+        (q_in + a I_peak = eps sigma (T^4 - T_inf^4): above it a surface only cools)."""
+        case = self.case
+        if case.time.stability_T_max is not None:
+            return float(case.time.stability_T_max)
+        m = self.material
+        T = max(case.initial_temperature, self.boundary.dirichlet_max())
+        if case.ablation is not None:
+            return max(T, case.ablation.temperature)
+        q = 0.0
+        for fi in self.boundary.flux_faces:
+            bc = self.boundary.faces[self.boundary.face_list[fi]]
+            fl = np.asarray(bc.flux, dtype=float)
+            q_face = float(np.max(fl[..., 1] if fl.ndim == 2 else fl))
+            if self.laser is not None and fi == 2 * (self.dim - 1):
+                a = max(m.virgin.absorptance.v if m.virgin.absorptance.is_constant else m.virgin.absorptance.v.max(),
+                        m.char.absorptance.v if m.char.absorptance.is_constant else m.char.absorptance.v.max())
+                q_face += a * self.laser.peak
+            q = max(q, q_face)
+        if q > 0:
+            eps = min(float(np.min(np.atleast_1d(m.virgin.emissivity.v))),
+                      float(np.min(np.atleast_1d(m.char.emissivity.v))))
+            T_inf = max([self.boundary.faces[self.boundary.face_list[fi]].T_inf or case.initial_temperature
+                         for fi in self.boundary.flux_faces] + [case.initial_temperature])
+            radiating = self.boundary.has_radiation() and eps > 0
+            if radiating:
+                T = max(T, (q / (eps * SIGMA_SB) + T_inf**4) ** 0.25)
+            else:  # no radiation: nothing bounds the surface but the tables; a generous guess
+                T = max(T, 3000.0)
+        lo, hi = m.table_range()
+        return T if np.isfinite(hi) else T
+
+    def _assembled_rate(self, kmax, rho_cp: float, bound: np.ndarray, limit: int = 200_000) -> float:
+        """The fastest decay rate of the assembled conduction operator for uniform k = kmax and
+        rho cp (1/s): Lanczos on M^-1/2 L M^-1/2 (this rank's rows; the couplings to ghosts
+        dropped, as if held fixed). Beyond ``limit`` rows: the rigorous bound instead."""
+        import scipy.sparse.linalg as sla
+
+        rows = np.flatnonzero(self.mine & ~self.boundary.dirichlet)
+        if rows.size > limit or rows.size < 3:
+            return float(bound[rows].max(initial=0.0))
+        k = np.tile(np.asarray(kmax, dtype=np.float64), (self.box.size, 1))
+        L = self.cond.matrix(k)[rows][:, rows]
+        s = 1.0 / np.sqrt(self.vol[rows] * rho_cp)
+        A = (L.multiply(s[:, None]).multiply(s[None, :])).tocsr()
+        A = 0.5 * (A + A.T)
+        lam = sla.eigsh(A, k=1, which="SA", tol=1e-6, return_eigenvectors=False, maxiter=20000)[0]
+        return abs(float(lam)) * (1 + 1e-5)
 
     def check_time_step(self, force: bool) -> StabilityReport:
+        """The explicit limit dt <= 2 / (fastest decay rate) (Euler and Heun alike) of the
+        linearised step at the worst state the body can reach up to :meth:`hottest_expected`:
+        the largest principal conductivities, the smallest heat capacity, the surface losses
+        linearised there (h_c + 4 eps sigma T^3, Gershgorin over the face slots). Two rates:
+        for uniform properties the most negative value of the conduction stencil's Fourier
+        symbol (exact for the folded box: the refusal limit ``dt_max``), and a rigorous bound
+        for any conductivity field below k_max (``dt_any``, a warning): L = L+ + L- (positive
+        and negative pair weights) with L- positive semidefinite, so |lambda| <= the
+        Gershgorin radius of L+, max_i 2 sum_j G+_ij / (V_i rho cp)."""
         case = self.case
-        T_lo = case.initial_temperature
-        T_hi = case.time.stability_T_max
-        if T_hi is None:
-            T_hi = max(self.boundary.dirichlet_max(), T_lo)
-            if not self.boundary.has_dirichlet or T_hi <= T_lo:
-                tabs = [p.range[1] for ph in (self.material.virgin, self.material.char)
-                        for p in (ph.cp, *ph.k) if not p.is_constant]
-                T_hi = max(tabs) if tabs else T_lo
-        T_lo = min(T_lo, T_hi)
-        kappa, T_at, phase = self.material.max_diffusivity(T_lo, max(T_hi, T_lo + 1e-9))
-        kp = np.array([k(np.array([T_at]))[0] for k in phase.k])
-        K = self.material.conductivity_tensor(kp[None], self.dim)[0]
-        rho_cp = phase.density * float(phase.cp(np.array([T_at]))[0])
-        # radiation linearised at the hottest temperature assumed
-        _, _, hc, _, rad = self.boundary.slot_params(np.arange(self.box.size))
-        h_lin = hc + np.where(rad, 4 * SIGMA_SB * max(T_hi, T_lo) ** 3, 0.0)
-        A = self.conduction_matrix(K, rho_cp, h_lin)
-        # MPI: each rank the principal submatrix of its own particles (the couplings to the
-        # ghosts dropped, as if they were held at zero), the extreme eigenvalues over the ranks
-        pure_neumann = (not self.boundary.has_dirichlet and not np.any(h_lin > 0)
-                        and self.comm.size == 1)
-        self.stability_matrix = A  # kept for inspection (tests compare with dense eigenvalues)
-        spec = extreme_eigenvalues(A, deflate=np.ones(A.shape[0]) if pure_neumann else None,
-                                   tol=1e-8, maxiter=20000)
-        if self.comm.size > 1:
-            specs = self.comm.allgather(spec)
-            dom = [x.dominant for x in specs if x.dominant is not None]
-            spec = Spectrum(min(x.lambda_min for x in specs), max(x.lambda_max for x in specs),
-                            max(x.iterations for x in specs), all(x.converged for x in specs),
-                            np.concatenate(dom) if dom else None)
-        if not spec.converged and self.comm.rank == 0:
-            print("warning: the eigenvalue iteration of the time-step check did not converge; "
-                  "the stable dt reported is an estimate", file=sys.stderr)
-        report = StabilityReport(spec.stable_dt(case.time.scheme), spec, kappa, T_at,
-                                 "virgin" if phase is self.material.virgin else "char")
+        m = self.material
+        T_lo = min(case.initial_temperature, self.boundary.dirichlet_max() if self.boundary.has_dirichlet
+                   else case.initial_temperature)
+        T_hot = max(self.hottest_expected(), T_lo)
+        T = np.linspace(T_lo, T_hot, 400)
+        nodes = [p.T for p in (m.virgin.cp, m.char.cp, *m.virgin.k, *m.char.k) if p.T is not None]
+        if nodes:
+            allT = np.concatenate(nodes)
+            T = np.unique(np.concatenate([T, allT[(allT >= T_lo) & (allT <= T_hot)]]))
+        kmax = np.array([max(float(np.max(kv(T))), float(np.max(kc(T))))
+                         for kv, kc in zip(m.virgin.k, m.char.k)])
+        rho_cp = min(float(np.min(m.virgin.density * m.virgin.cp(T))), float(np.min(m.char.density * m.char.cp(T))))
+        # rigorous, any field below kmax: |lambda| <= Gershgorin of the positive part
+        bound = 2.0 * self.cond.positive_rate(kmax) / rho_cp
+        # uniform properties: the folded lattice operator's spectrum lies in the range of the
+        # interior stencil's Fourier symbol (exact for a box)
+        symbol = abs(conduction.symbol_max(self.stencil, -kmax, self.Rd)) / rho_cp
+        if self.cond.averaged.any():
+            # rows whose folds are not mirror symmetric (plies whose principal axes are not
+            # along a face) take the larger view of each pair: stiffer than the symbol says.
+            # Their spectrum, from the assembled operator (Lanczos), or the bound if too big
+            symbol = max(symbol, self._assembled_rate(kmax, rho_cp, bound))
+        # linearised surface losses: a slot's loss h A (T_slot - T_inf), h = d(loss)/dT, goes to
+        # its targets in the face fractions F_m: row i's Gershgorin share sum F_m h A / V_i
+        s = self.boundary.slots
+        h_lin = 0.0
+        loss = np.zeros(self.box.size)
+        if s["particle"].size:
+            eps_max = max(float(np.max(np.atleast_1d(m.virgin.emissivity.v))),
+                          float(np.max(np.atleast_1d(m.char.emissivity.v))))
+            h = s["h_conv"] + np.where(s["radiation"], 4.0 * eps_max * SIGMA_SB * T_hot**3, 0.0)
+            h_lin = float(h.max(initial=0.0))
+            tg = s["targets"]
+            axis = s["face"] // 2
+            for mm in range(tg.shape[1]):
+                ok = tg[:, mm] >= 0
+                F = np.array([abs(self.fractions[a][mm]).sum() if mm < self.fractions[a].shape[0] else 1.0
+                              for a in axis[ok]])
+                last = ok & ((mm + 1 >= tg.shape[1]) | (tg[:, min(mm + 1, tg.shape[1] - 1)] < 0))
+                F = np.where(last[ok], np.maximum(F, 1.0 if mm == 0 else F), F)
+                np.add.at(loss, tg[ok, mm], F * h[ok] * s["area"][ok] / (self.vol[tg[ok, mm]] * rho_cp))
+        own = self.mine & ~self.boundary.dirichlet
+        worst_bound, worst_loss = self.comm.max([(bound + loss)[own].max(initial=0.0), loss[own].max(initial=0.0)])
+        rate = symbol + float(worst_loss)
+        dt_max = 2.0 / rate if rate > 0 else math.inf
+        dt_any = 2.0 / float(worst_bound) if worst_bound > 0 else math.inf
+        report = StabilityReport(dt_max, min(dt_any, dt_max), rate, float(worst_bound), tuple(float(k) for k in kmax),
+                                 rho_cp, T_hot, h_lin, case.time.scheme)
         problems = []
-        if spec.lambda_max > 1e-8 * abs(spec.lambda_min):
+        grow = conduction.symbol_max(self.stencil, kmax, self.Rd)
+        scale = abs(conduction.symbol_max(self.stencil, -kmax, self.Rd))  # |most negative|
+        if grow > 1e-9 * scale:
             problems.append(
-                f"geometry: the assembled conduction operator has a growing mode (eigenvalue "
-                f"{spec.lambda_max:.3g} 1/s > 0) whatever the time step; change geometry.kernel "
-                f"or geometry.h_over_dx (cubic_spline 1.1-1.25, wendland_c2 1.2-1.5)")
-        if case.time.dt > report.dt_max:
+                f"geometry: the conduction stencil has a growing mode (symbol {grow:.3g} > 0) with "
+                f"k = {kmax.tolist()} W/(m K), whatever the time step; change geometry.kernel or "
+                f"geometry.h_over_dx (cubic_spline 1.1-1.25, wendland_c2 1.2-1.5), or the anisotropy")
+        if case.time.dt > dt_max:
             problems.append(f"time.dt: {case.time.dt:g} s is unstable: {report.describe()}; "
-                            f"use time.dt <= {report.dt_max:.4g}")
+                            f"use time.dt <= {dt_max:.4g}")
         if problems and not force:
             raise CaseError(problems, case.name)
         if problems and self.comm.rank == 0:
             for p in problems:
                 print(f"warning (--force): {p}", file=sys.stderr)
+        elif case.time.dt > report.dt_any and self.comm.rank == 0:
+            print(f"warning: time.dt = {case.time.dt:g} s is stable for uniform properties (dt <= "
+                  f"{dt_max:.4g} s) but above the bound that holds for any conductivity field "
+                  f"({report.dt_any:.4g} s); a body with sharp, thin high-conductivity features may "
+                  f"need the smaller step", file=sys.stderr)
         return report

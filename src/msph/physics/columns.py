@@ -1,8 +1,9 @@
-"""Particle columns along the beam (z), for the gas-flux integral (3) and the laser (§4).
+"""Particle columns along the beam (z), for the gas flux (eqs. 2-3) and the laser (§4).
 
 A column is the set of particles with the same lateral lattice position (for a non-lattice
-cloud, the same bin of one spacing in x-y), ordered by z. Integrals along columns are
-summed by the C++ core in one pass over all columns (no loop in Python).
+cloud, the same bin of one spacing in x-y), ordered by z; its first live particle is its
+front. The loops along columns are the C++ core's, one pass over all columns (no loop in
+Python), each column summed on its own: the same bits whatever columns a rank holds.
 """
 
 from __future__ import annotations
@@ -41,27 +42,25 @@ class Columns:
         self.back = o[last]
         self._last = last.astype(np.uint8)  # o[k] ends its column
 
-    def integral_to_back(self, f: np.ndarray) -> np.ndarray:
-        """F_i = integral of f from z_i to the column's back end (trapezoidal rule), summed
-        from the back end of each column separately (C++ ``column_integral_to_back``: the same
-        bits whatever columns a rank holds)."""
-        return _core.column_integral_to_back(self._o, self._last, self.z,
-                                             np.ascontiguousarray(f, dtype=np.float64))
+    def gas_flux(self, rho_dot: np.ndarray, V: np.ndarray, A: np.ndarray, h_g: np.ndarray,
+                 central: bool = True):
+        """The pyrolysis gas in flux form (C++ ``gas_flux``): (energy exchanged per particle, W;
+        mass flux through each particle's front-side face, kg m^-2 s^-1; enthalpy leaving the
+        front of each column, W, in the order of :attr:`front`). The gas made in a particle,
+        -drho/dt V, flows to the front; through each face it carries the mean h_g of the two
+        particles beside it (``central``, second order) or that of the deeper one (upwind,
+        first order), through the surface the front's h_g."""
+        f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        return _core.gas_flux(self._o, self._last, f64(rho_dot), f64(V), f64(A), f64(h_g), self.front.size,
+                              bool(central))
 
-    def integral_from_front(self, f: np.ndarray) -> np.ndarray:
-        """F_i = integral of f from the column's front (its first live particle) to z_i."""
-        total = self.integral_to_back(f)
-        return total[self.front_of_particle()] - total
-
-    def front_of_particle(self) -> np.ndarray:
-        """Id of the front particle of each live particle's column (-1 for dead particles)."""
-        out = -np.ones(self.z.size, dtype=np.int64)
-        o = self._o
-        c = self.column_of[o]
-        first = np.r_[True, c[1:] != c[:-1]]
-        start_idx = np.maximum.accumulate(np.where(first, np.arange(o.size), 0))
-        out[o] = o[start_idx]
-        return out
+    def beer_lambert(self, mu: np.ndarray, V: np.ndarray, A: np.ndarray, I_front: np.ndarray):
+        """Volume absorption (C++ ``beer_lambert``): (q, W/m^3, per particle; the intensity
+        left at the back of each column). Each particle's cell, a slab of thickness V/A,
+        absorbs A I (1 - exp(-mu V/A)) of the intensity I reaching it; ``I_front``: the
+        absorbed intensity entering each column at its front (order of :attr:`front`)."""
+        f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        return _core.beer_lambert(self._o, self._last, f64(mu), f64(V), f64(A), f64(I_front))
 
     def crossing_depth(self, values: np.ndarray, column: int, level: float,
                        z_front: float, empty_depth: float) -> float:

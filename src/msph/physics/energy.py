@@ -1,6 +1,13 @@
-"""The terms of the energy equation (PHYSICS.md eq. 1), computed per particle by the C++ core:
+"""The energy equation (PHYSICS.md eq. 1) in conservative form (§7.1):
 
-    rho cp dT/dt = div(K grad T) + (h_g - hbar) drho/dt + mdot_g dh_g/dz + q_laser     (1)
+    d(rho h)/dt = div(K grad T) + d(mdot_g h_g)/dz + q_laser,
+
+which is eq. (1) with the mixture rule of §3.2 (d(rho h)/dt = rho cp dT/dt + hbar drho/dt,
+eta = 0). The solver advances the energy density E = rho h of every particle and recovers
+T from it (:func:`temperature`), so the discrete balance is exact: what the terms put in
+or take out is what the stored energy sum_i V_i E_i gains or loses. With eta != 0 eq. (1)
+keeps the source (hbar_0 - hbar_eta) drho/dt (:func:`eta_source`), which the ledger books
+with the gas.
 """
 
 from __future__ import annotations
@@ -8,56 +15,44 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _core
-from .material import P_AMBIENT, R_GAS
 
 
-def _rows(a: np.ndarray, n: int) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.float64).reshape(n, -1)
-
-
-def conduction(R: np.ndarray, kp: np.ndarray, D: np.ndarray, div_K: np.ndarray) -> np.ndarray:
-    """div(K grad T) = K : Hess T + (div K) . grad T   (§3.4), per particle (C++ core), with
-    K = R diag(k_i) R^T formed in the loop (not stored).
-
-    R (d, 3): the rows of the rotation for the body's axes (:meth:`Material.body_rotation`);
-    kp (N, 3): the principal conductivities; D (N, d + d(d+1)/2): the gradient then the
-    Hessian in the order of eq. (12); div_K (N, d), or (N, m*d) whose first d columns are div K."""
-    n = D.shape[0]
-    return _core.conduction(np.ascontiguousarray(R, dtype=np.float64), _rows(kp, n), _rows(D, n), _rows(div_K, n))
-
-
-def divergence_of_K(R: np.ndarray, C: np.ndarray, grad_rows: np.ndarray, axes: list[int]) -> np.ndarray:
-    """(div K)_a = sum_b dK_ab/dx_b with K = R diag(k_i) R^T, R constant:
-    (div K)_a = sum_i R_ai (R_{:,i} . grad k_i)   (C++ core).
-
-    The gradients of k_1..k_3 are combinations of basis fields, grad k_i = sum_b C_ib grad F_b
-    (:meth:`Material.k_gradient_basis`); grad_rows (N, m, d): per particle the gradients of m
-    fields, the first C.shape[1] the basis."""
-    n, m, d = grad_rows.shape
-    Rd = np.ascontiguousarray(R[axes], dtype=np.float64)  # rows of the body's axes
-    return _core.divergence_of_K(Rd, np.ascontiguousarray(C, dtype=np.float64), _rows(grad_rows, n), d)
-
-
-def rate(material, cond, T, rho, cp, h_g, rho_dot, mdot, G, dhg_col: int, q_vol, hold):
-    """q and dT/dt of eq. (1) per particle (C++ ``energy_rate``):
-        q = div(K grad T) + (h_g - hbar) drho/dt + mdot_g dh_g/dz + q_laser,  dT/dt = q/(rho cp),
-    dT/dt = 0 where ``hold`` (prescribed temperature, removed). hbar as :meth:`Material.hbar`;
-    the decomposition and transpiration terms only with reactions. G (N, k): dh_g/dz in
-    column ``dhg_col``."""
-    n = T.shape[0]
+def enthalpy_model(material) -> tuple[list[np.ndarray], np.ndarray]:
+    """The tables and scalars the core reads for h(T, rho): cp_v and cp_c (nodes, values,
+    cumulative integral) and (h_ref_v, h_ref_c, T_ref, rho_v, rho_c)."""
     m = material
+    tables = [*m.virgin.cp.core_table(), *m.char.cp.core_table()]
+    scalars = np.array([m.virgin.h_ref, m.char.h_ref, m.T_ref, m.virgin.density, m.char.density])
+    return tables, scalars
+
+
+def energy_density(material, T: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """E = rho h(T, rho), J/m^3 (C++ ``energy_density``; the same numbers as
+    ``rho * material.enthalpy(T, rho)``)."""
+    tables, sc = enthalpy_model(material)
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-    tables, scalars = [], None
-    if m.reactions:
-        M_gas = m.gas_molar_mass.core_table() if m.gas_molar_mass is not None else (np.zeros(1), np.zeros(1))
-        tables = [*m.virgin.cp.core_table(), *m.char.cp.core_table(), *M_gas[:2]]
-        scalars = np.array([m.virgin.h_ref, m.char.h_ref, m.T_ref, m.virgin.density, m.char.density,
-                            m.eta, P_AMBIENT, R_GAS])
-    return _core.energy_rate(f64(cond), f64(T), f64(rho), f64(cp), f64(h_g), f64(rho_dot), f64(mdot),
-                             f64(G).reshape(n, -1), int(dhg_col), None if q_vol is None else f64(q_vol),
-                             np.ascontiguousarray(hold, dtype=np.uint8), tables, scalars)
+    return _core.energy_density(f64(T), f64(rho), tables, sc)
 
 
-def gas_mass_flux(columns, rho_dot: np.ndarray) -> np.ndarray:
-    """mdot_g(z) = - integral_z^{z_b} drho/dt dz'   (eqs. 2-3), back face impermeable."""
-    return columns.integral_to_back(-rho_dot)
+def temperature(material, E: np.ndarray, rho: np.ndarray, T: np.ndarray, skip=None) -> int:
+    """T from E = rho h(T, rho) in place (safeguarded Newton from the current T, C++
+    ``temperature_from_energy``); ``skip`` (N flags) leaves those particles as they are.
+    Returns the most iterations a particle needed."""
+    tables, sc = enthalpy_model(material)
+    if not (T.flags.c_contiguous and T.dtype == np.float64):
+        raise ValueError("temperature: T must be a C-contiguous float64 array (updated in place)")
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    return _core.temperature_from_energy(f64(E), f64(rho), None if skip is None else
+                                         np.ascontiguousarray(skip, dtype=np.uint8), tables, sc, T)
+
+
+def eta_source(material, T: np.ndarray, rho_dot: np.ndarray, h_g: np.ndarray) -> np.ndarray | None:
+    """(hbar_0 - hbar_eta) drho/dt, W/m^3: what eq. (1) adds to the flux form when eta != 0
+    (None for eta = 0)."""
+    m = material
+    if m.eta == 0.0:
+        return None
+    rv, rc = m.virgin.density, m.char.density
+    hv, hc = m.phase_enthalpy(m.virgin, T), m.phase_enthalpy(m.char, T)
+    hbar0 = (rv * hv - rc * hc) / (rv - rc)
+    return (hbar0 - m.hbar(T, h_g)) * rho_dot

@@ -8,11 +8,13 @@ Temporal profiles: continuous between ``on`` and ``off``; pulsed (repetition rat
 length, between on and off); a table of [t, factor] rows.
 
 Absorption along each particle column (the first live particle is the column's front):
-  surface  the absorbed intensity a I0 enters through the flux condition of the front particle
-           (on its beam-facing constraint, times the cosine of its normal with the beam);
-  volume   Beer-Lambert from the front: I(z) = a I0 exp(-∫_{z_s}^{z} mu dz'), q_laser = mu I.
-The absorptance a (and mu) mix virgin and char values like every property (§3.2). All column
-work is vectorised over columns.
+  surface  the absorbed power a I0 A of the column's front face (A: the column's cross
+           section, whatever the front's depth) enters as heat through the front's slot
+           (:mod:`msph.physics.boundary`);
+  volume   Beer-Lambert from the front, I(z) = a I0 exp(-∫_{z_s}^{z} mu dz'), absorbed cell by
+           cell (:meth:`Columns.beer_lambert`): every particle takes what the beam loses in
+           its cell, so the power absorbed is exactly what enters minus what leaves the back.
+The absorptance a (and mu) mix virgin and char values like every property (§3.2).
 """
 
 from __future__ import annotations
@@ -74,14 +76,6 @@ class Laser:
             self._at = (ids, self.spatial(points[ids]))
         f = self.temporal(t)
         return np.zeros(ids.size) if f == 0.0 else f * self._at[1]
-
-
-def beer_lambert(columns, mu: np.ndarray, absorbed_front: np.ndarray) -> np.ndarray:
-    """q_laser = mu I(z), I(z) = I_a exp(-∫_{z_s}^{z} mu dz') per column (§4, volume mode).
-
-    ``absorbed_front``: a I0 of each particle's column (the intensity that enters), W/m^2."""
-    tau = columns.integral_from_front(mu)
-    return mu * absorbed_front * np.exp(-tau)
 
 
 def mixed(material, rho, T, which: str) -> np.ndarray:

@@ -154,41 +154,14 @@ class Material:
     def stage_properties(self, T, rho):
         """(x_v, cp, k principal (N, 3), h_g) in one pass (C++ mixture_properties): the same
         mixture rules as :meth:`virgin_fraction`, :meth:`cp`, :meth:`k_principal` and
-        ``gas_h``, for the energy equation's stage. The tensor K (:meth:`conductivity_tensor`)
-        is formed from k by the loops that need it."""
+        ``gas_h``, for the energy equation's stage (the conduction operator reads the principal
+        k, :mod:`msph.conduction`)."""
         tabs = [p.core_table() for p in (self.virgin.cp, self.char.cp, *self.virgin.k, *self.char.k,
                                          self.gas_h)]
         return _core.mixture_properties(np.ascontiguousarray(T, dtype=np.float64),
                                         np.ascontiguousarray(rho, dtype=np.float64),
                                         float(self.virgin.density), float(self.char.density),
                                         [t[0] for t in tabs], [t[1] for t in tabs])
-
-    def k_has_cross_terms(self, dim: int) -> bool:
-        """Whether K = R diag(k) R^T on the body's axes can have off-diagonal terms: not when
-        the rows of R for those axes have disjoint supports (the principal axes of the
-        material along the body's axes, e.g. plies without rotation), for any k."""
-        Rd = self.body_rotation(dim)
-        return any(bool(np.any(Rd[a] * Rd[b] != 0.0)) for a in range(dim) for b in range(a + 1, dim))
-
-    @property
-    def k_basis_is_virgin_fraction(self) -> bool:
-        """True when :meth:`k_gradient_basis` is the virgin fraction alone (the principal
-        conductivities of both phases constant)."""
-        return all(k.is_constant for k in (*self.virgin.k, *self.char.k))
-
-    def k_gradient_basis(self, kp: np.ndarray, rho: np.ndarray, xv=None) -> tuple[np.ndarray, np.ndarray]:
-        """Fields F (N, nb) and coefficients C (3, nb) with grad k_i = sum_b C_ib grad F_b, for
-        div K (§3.4) with as few gradients as the material allows. Constant principal
-        conductivities in each phase: k_i = k_ci + (k_vi - k_ci) x_v, so one field, the virgin
-        fraction x_v (exact: the MSPH gradient is linear and zero on constants, to round-off).
-        Otherwise the conductivities themselves (one if isotropic). kp: (N, 3) from
-        :meth:`k_principal`; ``xv``: virgin_fraction(rho) if already computed."""
-        if self.k_basis_is_virgin_fraction:
-            dk = np.array([kv.v - kc.v for kv, kc in zip(self.virgin.k, self.char.k)])
-            return (self.virgin_fraction(rho) if xv is None else xv)[:, None], dk[:, None]
-        if self.isotropic:
-            return kp[:, :1], np.ones((3, 1))
-        return kp, np.eye(3)
 
     def emissivity(self, T, rho):
         return self.mix(self.virgin.emissivity(T), self.char.emissivity(T), self.virgin_fraction(rho))
@@ -222,23 +195,6 @@ class Material:
         K_ab = sum_i R_ai R_bi k_i (C++ core)."""
         kp = np.ascontiguousarray(kp, dtype=np.float64)
         return _core.conductivity_tensor(self.body_rotation(dim), kp).reshape(kp.shape[0], dim, dim)
-
-    def max_diffusivity(self, T_lo: float, T_hi: float, samples: int = 400):
-        """Largest k_max/(rho cp) of either phase over [T_lo, T_hi] and the state (T, phase)
-        where it occurs (for the explicit time-step limit)."""
-        T = np.linspace(T_lo, T_hi, samples)
-        nodes = [p.T for p in (self.virgin.cp, self.char.cp, *self.virgin.k, *self.char.k) if p.T is not None]
-        if nodes:
-            allT = np.concatenate(nodes)
-            T = np.unique(np.concatenate([T, allT[(allT >= T_lo) & (allT <= T_hi)]]))
-        best = (-1.0, None, None)
-        for phase in (self.virgin, self.char):
-            kmax = np.max(np.stack([k(T) for k in phase.k]), axis=0)
-            kappa = kmax / (phase.density * phase.cp(T))
-            i = int(np.argmax(kappa))
-            if kappa[i] > best[0]:
-                best = (float(kappa[i]), float(T[i]), phase)
-        return best
 
 
 def from_spec(spec) -> Material:

@@ -1,0 +1,132 @@
+// Bindings of the conduction operator (conduction.hpp); shape checks here, meaning in
+// msph.conduction.
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
+
+#include <cstdint>
+#include <stdexcept>
+#include <vector>
+
+#include "bindings_util.hpp"
+#include "conduction.hpp"
+
+namespace nb = nanobind;
+using namespace msph;
+using namespace msph_bind;
+
+namespace {
+void need(bool ok, const char* what) {
+  if (!ok) throw std::invalid_argument(what);
+}
+}  // namespace
+
+void bind_conduction(nb::module_& m) {
+  nb::class_<LatticeConduction>(m, "LatticeConduction")
+      .def(
+          "__init__",
+          [](LatticeConduction* self, In1<std::int64_t> gshape, In1<std::int64_t> wlo, In1<std::int64_t> wshape,
+             In1<double> spacing, In2<std::int32_t> offsets, In2<double> weights, In1<std::int8_t> face_odd,
+             double cap) {
+            const std::size_t d = gshape.shape(0);
+            need(d >= 1 && d <= 3 && wlo.shape(0) == d && wshape.shape(0) == d && spacing.shape(0) == d,
+                 "LatticeConduction: gshape, wlo, wshape, spacing: one value per axis");
+            need(offsets.shape(1) == d && weights.shape(0) == offsets.shape(0) && weights.shape(1) == 3,
+                 "LatticeConduction: offsets (n, d), weights (n, 3)");
+            need(face_odd.shape(0) == 2 * d, "LatticeConduction: face_odd: 2 d values");
+            need(cap >= 0.0, "LatticeConduction: cap >= 0");
+            new (self) LatticeConduction(static_cast<int>(d), gshape.data(), wlo.data(), wshape.data(), spacing.data(),
+                                         offsets.data(), weights.data(), static_cast<int>(offsets.shape(0)),
+                                         face_odd.data(), cap);
+          },
+          nb::arg("gshape"), nb::arg("wlo"), nb::arg("wshape"), nb::arg("spacing"), nb::arg("offsets"),
+          nb::arg("weights"), nb::arg("face_odd"), nb::arg("cap"))
+      .def_prop_ro("dim", &LatticeConduction::dim)
+      .def_prop_ro("size", &LatticeConduction::size)
+      .def("set_fronts",
+           [](LatticeConduction& c, In1<std::int32_t> fronts) { c.set_fronts(fronts.data()); })
+      .def("set_dirichlet",
+           [](LatticeConduction& c, In1<std::uint8_t> mask) {
+             need(mask.shape(0) == static_cast<std::size_t>(c.size()), "set_dirichlet: one flag per particle");
+             c.set_dirichlet(mask.data());
+           })
+      .def("set_volumes",
+           [](LatticeConduction& c, In1<double> v) {
+             need(v.shape(0) == static_cast<std::size_t>(c.size()), "set_volumes: one volume per particle");
+             c.set_volumes(v.data());
+           })
+      .def("set_active",
+           [](LatticeConduction& c, In1<std::uint8_t> mask) {
+             need(mask.shape(0) == static_cast<std::size_t>(c.size()), "set_active: one flag per particle");
+             c.set_active(mask.data());
+           })
+      .def("build", [](LatticeConduction& c) {
+        nb::gil_scoped_release release;
+        c.build();
+      })
+      .def("update",
+           [](LatticeConduction& c, In1<std::int32_t> columns) {
+             std::vector<std::int32_t> rows;
+             {
+               nb::gil_scoped_release release;
+               rows = c.update(columns.data(), static_cast<std::int64_t>(columns.shape(0)));
+             }
+             return to_numpy(rows);
+           })
+      .def("row_minima",
+           [](const LatticeConduction& c, In2<double> k) {
+             need(k.shape(0) == static_cast<std::size_t>(c.size()) && k.shape(1) == 3, "row_minima: k (n, 3)");
+             double* out;
+             std::uint8_t* uni;
+             auto res = empty<double>(c.size(), 3, &out);
+             auto ru = empty<std::uint8_t>(c.size(), 0, &uni);
+             {
+               nb::gil_scoped_release release;
+               c.row_minima(k.data(), out, uni);
+             }
+             return nb::make_tuple(res, ru);
+           })
+      .def("apply",
+           [](const LatticeConduction& c, In1<double> T, In2<double> k, In2<double> kmin, In1<std::uint8_t> uniform,
+              In1<double> Tface) {
+             const std::size_t n = c.size();
+             need(T.shape(0) == n && k.shape(0) == n && k.shape(1) == 3 && kmin.shape(0) == n && kmin.shape(1) == 3 &&
+                      uniform.shape(0) == n,
+                  "apply: T, uniform (n), k and kmin (n, 3)");
+             need(Tface.shape(0) == static_cast<std::size_t>(2 * c.dim()), "apply: Tface: one value per face");
+             double *Q, *QD;
+             auto rq = empty<double>(n, 0, &Q);
+             auto rd = empty<double>(n, 0, &QD);
+             {
+               nb::gil_scoped_release release;
+               c.apply(T.data(), k.data(), kmin.data(), uniform.data(), Tface.data(), Q, QD);
+             }
+             return nb::make_tuple(rq, rd);
+           })
+      .def("positive_rate",
+           [](const LatticeConduction& c, In1<double> kmax) {
+             need(kmax.shape(0) == 3, "positive_rate: kmax (3)");
+             double* out;
+             auto res = empty<double>(c.size(), 0, &out);
+             c.positive_rate(kmax.data(), out);
+             return res;
+           })
+      .def("matrix",
+           [](const LatticeConduction& c, In2<double> k, In2<double> kmin) {
+             const std::size_t n = c.size();
+             need(k.shape(0) == n && k.shape(1) == 3 && kmin.shape(0) == n && kmin.shape(1) == 3,
+                  "matrix: k and kmin (n, 3)");
+             std::vector<std::int64_t> r, col;
+             std::vector<double> v;
+             c.matrix(k.data(), kmin.data(), r, col, v);
+             return nb::make_tuple(to_numpy(r), to_numpy(col), to_numpy(v));
+           })
+      .def("assembled", [](const LatticeConduction& c) { return to_numpy(c.assembled()); })
+      .def("averaged", [](const LatticeConduction& c) { return to_numpy(c.averaged()); })
+      .def("row_class", [](const LatticeConduction& c) { return to_numpy(c.row_class()); })
+      .def_prop_ro("class_count", &LatticeConduction::class_count)
+      .def_prop_ro("term_count", &LatticeConduction::term_count)
+      .def("storage_bytes", &LatticeConduction::storage_bytes)
+      .def("debug_terms", &LatticeConduction::debug_terms);
+}

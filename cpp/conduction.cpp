@@ -1,0 +1,912 @@
+#include "conduction.hpp"
+#include "physics_terms.hpp"  // kParallelMin
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <numeric>
+#include <stdexcept>
+#include <tuple>
+
+namespace msph {
+
+namespace {
+
+// A term's partner: a particle (window index, or relative to the row), or a prescribed face
+// temperature, coded kCoupling - face.
+constexpr std::int64_t kCoupling = -(std::int64_t{1} << 50);
+inline bool is_pair(std::int64_t j) { return j > kCoupling; }
+
+std::uint64_t bits(double x) {
+  std::uint64_t u;
+  std::memcpy(&u, &x, sizeof u);
+  return u;
+}
+
+// Cells crossed by the segment 0 -> o of the unit lattice (node-centred cells: the cell of a
+// point is its nearest node) and the fraction of the segment in each, as exact rationals
+// num / den: the breakpoints are s = (2m + 1) / (2 |o_a|). Both rows of a pair then compute
+// the same double for the same length (one correctly rounded division of equal rationals),
+// however the segment is split by folds.
+void segment_cells(int d, const std::int32_t* o, std::vector<std::array<std::int32_t, 3>>& cells,
+                   std::vector<std::int64_t>& num, std::int64_t& den) {
+  den = 2;
+  for (int a = 0; a < d; ++a)
+    if (o[a] != 0) den = std::lcm(den, std::int64_t{2} * std::abs(o[a]));
+  std::vector<std::int64_t> br{0, den};
+  for (int a = 0; a < d; ++a) {
+    const std::int64_t n = std::abs(o[a]);
+    for (std::int64_t m = 0; m < n; ++m) br.push_back((2 * m + 1) * (den / (2 * n)));
+  }
+  std::sort(br.begin(), br.end());
+  br.erase(std::unique(br.begin(), br.end()), br.end());
+  cells.clear();
+  num.clear();
+  for (std::size_t k = 0; k + 1 < br.size(); ++k) {
+    std::array<std::int32_t, 3> c{0, 0, 0};
+    for (int a = 0; a < d; ++a) {  // nearest node to the interval's midpoint (never a tie)
+      const std::int64_t twice = (br[k] + br[k + 1]) * o[a];  // 2 den x coordinate
+      c[a] = static_cast<std::int32_t>(std::floor(static_cast<double>(twice) / (2.0 * den) + 0.5));
+    }
+    cells.push_back(c);
+    num.push_back(br[k + 1] - br[k]);
+  }
+}
+
+}  // namespace
+
+LatticeConduction::LatticeConduction(int d, const std::int64_t* gshape, const std::int64_t* wlo,
+                                     const std::int64_t* wshape, const double* spacing,
+                                     const std::int32_t* offsets, const double* weights, int n_off,
+                                     const std::int8_t* face_odd, double cap)
+    : d_(d), n_off_(n_off), cap_(cap) {
+  if (d < 1 || d > 3) throw std::invalid_argument("dimension must be 1, 2 or 3");
+  n_ = 1;
+  for (int a = 0; a < 3; ++a) {
+    gshape_[a] = wlo_[a] = 0;
+    wshape_[a] = 1;
+    spacing_[a] = 1.0;
+    reach_[a] = 0;
+  }
+  for (int a = 0; a < d; ++a) {
+    gshape_[a] = gshape[a];
+    wlo_[a] = wlo[a];
+    wshape_[a] = wshape[a];
+    spacing_[a] = spacing[a];
+    if (wshape[a] < 1 || wlo[a] < 0 || wlo[a] + wshape[a] > gshape[a])
+      throw std::invalid_argument("window outside the lattice");
+    n_ *= wshape[a];
+  }
+  if (wlo_[d - 1] != 0 || wshape_[d - 1] != gshape_[d - 1])
+    throw std::invalid_argument("a window holds whole columns (all of z)");
+  stride_[d - 1] = 1;
+  for (int a = d - 2; a >= 0; --a) stride_[a] = stride_[a + 1] * wshape_[a + 1];
+  for (int f = 0; f < 6; ++f) odd_[f] = f < 2 * d ? face_odd[f] : 0;
+  off_.assign(offsets, offsets + static_cast<std::ptrdiff_t>(n_off) * d);
+  w_.assign(weights, weights + static_cast<std::ptrdiff_t>(n_off) * 3);
+  wmask_.resize(static_cast<std::size_t>(n_off) * 3);
+  for (int k = 0; k < n_off; ++k) {
+    for (int a = 0; a < d; ++a) reach_[a] = std::max(reach_[a], std::abs(off_[k * d + a]));
+    for (int a = 0; a < 3; ++a) wmask_[k * 3 + a] = w_[k * 3 + a] != 0.0;
+  }
+  // paths of the offsets' segments (cells and exact lengths)
+  path_start_.push_back(0);
+  std::vector<std::array<std::int32_t, 3>> cells;
+  std::vector<std::int64_t> num;
+  for (int k = 0; k < n_off; ++k) {
+    std::int64_t den;
+    segment_cells(d, &off_[k * d], cells, num, den);
+    for (std::size_t s = 0; s < cells.size(); ++s) {
+      for (int c = 0; c < d; ++c) path_cell_.push_back(cells[s][c]);
+      path_num_.push_back(num[s]);
+    }
+    path_den_.push_back(den);
+    path_start_.push_back(static_cast<std::int32_t>(path_num_.size()));
+  }
+  std::int64_t ncols = 1;
+  for (int a = 0; a < d - 1; ++a) ncols *= gshape_[a];
+  fronts_.assign(ncols, 0);
+  dirichlet_.assign(n_, 0);
+  vol_.assign(n_, 1.0);
+  active_.assign(n_, 1);
+  live_.assign(n_, 1);
+  assembled_.assign(n_, 0);
+  averaged_.assign(n_, 0);
+  row_class_.assign(n_, -1);
+  cls_start_.push_back(0);
+}
+
+void LatticeConduction::set_fronts(const std::int32_t* fronts) {
+  std::copy(fronts, fronts + fronts_.size(), fronts_.begin());
+  for (std::int64_t i = 0; i < n_; ++i) {
+    std::int64_t g[3] = {0, 0, 0}, r = i;
+    for (int a = d_ - 1; a >= 0; --a) {
+      g[a] = wlo_[a] + r % wshape_[a];
+      r /= wshape_[a];
+    }
+    live_[i] = inside(g);
+  }
+}
+void LatticeConduction::set_dirichlet(const std::uint8_t* dirichlet) {
+  std::copy(dirichlet, dirichlet + n_, dirichlet_.begin());
+}
+void LatticeConduction::set_volumes(const double* volumes) { std::copy(volumes, volumes + n_, vol_.begin()); }
+void LatticeConduction::set_active(const std::uint8_t* active) { std::copy(active, active + n_, active_.begin()); }
+
+std::int64_t LatticeConduction::window_index(const std::int64_t* gp) const {
+  std::int64_t idx = 0;
+  for (int a = 0; a < d_; ++a) {
+    const std::int64_t l = gp[a] - wlo_[a];
+    if (l < 0 || l >= wshape_[a]) return -1;
+    idx += l * stride_[a];
+  }
+  return idx;
+}
+
+bool LatticeConduction::inside(const std::int64_t* q) const {
+  const int z = d_ - 1;
+  std::int64_t col = 0;
+  for (int a = 0; a < z; ++a) {
+    if (q[a] < 0 || q[a] >= gshape_[a]) return false;
+    col = col * gshape_[a] + q[a];
+  }
+  return q[z] >= fronts_[col] && q[z] < gshape_[z];
+}
+
+// Walk the segment from row i (global node g) to g + o through the cells it crosses; where it
+// leaves the body, mirror the rest of it back in through the face it left by, and go on.
+// The faces: a box face (the plane through the face nodes: node-centred, their cells are
+// half cells), the top of a particle column (the plane through its front node, which keeps
+// half its cell) and the side of a column next to an ablated one (the plane between the two
+// columns: the wall of the crater, adiabatic). Leaving through an edge or a corner mirrors
+// through every face involved. A face with a prescribed temperature (odd) flips the sign of
+// the image's weight and adds a coupling with the face value, T(p) = 2 T_face - T(p').
+// Returns false if the walk cannot be folded into the body.
+bool LatticeConduction::walk(const std::int64_t* g, int k, std::int64_t* image, double* sign,
+                             std::vector<std::pair<int, double>>& couplings,
+                             std::vector<std::pair<std::int64_t, std::int64_t>>& cells) const {
+  const int d = d_, z = d - 1;
+  // current mirror map x -> s_a x + t_a per axis
+  std::int64_t s[3] = {1, 1, 1}, t[3] = {0, 0, 0};
+  double sg = 1.0;
+  std::int64_t prev[3] = {g[0], g[1], g[2]};
+  couplings.clear();
+  cells.clear();
+  for (std::int32_t c = path_start_[k]; c < path_start_[k + 1]; ++c) {
+    std::int64_t m[3] = {0, 0, 0};
+    for (int a = 0; a < d; ++a) m[a] = s[a] * (g[a] + path_cell_[c * d + a]) + t[a];
+    for (int it = 0; !inside(m); ++it) {
+      if (it > 8) return false;
+      // the axes along which m differs from prev; mirror through those whose one-axis step
+      // from prev leaves the body (all of them if none does: a convex edge or corner)
+      bool leave[3] = {false, false, false}, any = false;
+      for (int a = 0; a < d; ++a) {
+        if (m[a] == prev[a]) continue;
+        std::int64_t q[3] = {prev[0], prev[1], prev[2]};
+        q[a] = m[a];
+        leave[a] = !inside(q);
+        any = any || leave[a];
+      }
+      if (!any)
+        for (int a = 0; a < d; ++a) leave[a] = m[a] != prev[a];
+      bool moved = false;
+      for (int a = 0; a < d; ++a) {
+        if (!leave[a]) continue;
+        const std::int64_t step = m[a] > prev[a] ? 1 : -1;
+        // the plane: through prev (a box face or a column top: node-centred), or between
+        // prev and its neighbour (the wall of an ablated column)
+        std::int64_t q[3] = {prev[0], prev[1], prev[2]};
+        q[a] = prev[a] + step;
+        const bool box = q[a] < 0 || q[a] >= gshape_[a];
+        std::int64_t twice_plane;  // 2 x the plane's coordinate
+        if (box || a == z) {
+          twice_plane = 2 * prev[a];
+          if (box) {
+            const int face = 2 * a + (step < 0 ? 0 : 1);
+            if (odd_[face]) {
+              couplings.push_back({face, 2.0 * sg});
+              sg = -sg;
+            }
+          }
+        } else {
+          twice_plane = 2 * prev[a] + step;
+        }
+        // compose: x -> twice_plane - (s x + t)
+        s[a] = -s[a];
+        t[a] = twice_plane - t[a];
+        m[a] = twice_plane - m[a];
+        moved = true;
+      }
+      if (!moved) return false;
+    }
+    cells.push_back({window_index(m), path_num_[c]});
+    if (cells.back().first < 0) return false;
+    for (int a = 0; a < d; ++a) prev[a] = m[a];
+  }
+  for (int a = 0; a < d; ++a) image[a] = prev[a];
+  *sign = sg;
+  return true;
+}
+
+// A row is complete if each of its stencil points lies laterally in the window or outside
+// the lattice (folds bring it back near the row): an owned particle's always does, the ghost
+// window being twice as wide as the stencil's reach.
+bool LatticeConduction::complete(std::int64_t i) const {
+  std::int64_t g[3], p[3];
+  std::int64_t r = i;
+  for (int a = d_ - 1; a >= 0; --a) {
+    g[a] = wlo_[a] + r % wshape_[a];
+    r /= wshape_[a];
+  }
+  for (int k = 0; k < n_off_; ++k) {
+    for (int a = 0; a < d_; ++a) p[a] = g[a] + off_[k * d_ + a];
+    for (int a = 0; a < d_ - 1; ++a)
+      if (p[a] >= 0 && p[a] < gshape_[a] && (p[a] < wlo_[a] || p[a] >= wlo_[a] + wshape_[a])) return false;
+  }
+  return true;
+}
+
+// The terms of row i: for each stencil offset the (folded) partner, the cells of the pair's
+// folded segment (merged, sorted) with their lengths, and the scale V_i (times the sign of an
+// odd fold); a coupling term per odd face crossed. Terms with the same partner, weights and
+// path are merged (their scales add).
+std::vector<LatticeConduction::Raw> LatticeConduction::raw_terms(std::int64_t i) const {
+  const int d = d_;
+  std::int64_t g[3] = {0, 0, 0}, p[3] = {0, 0, 0};
+  std::int64_t r = i;
+  for (int a = d - 1; a >= 0; --a) {
+    g[a] = wlo_[a] + r % wshape_[a];
+    r /= wshape_[a];
+  }
+  std::vector<Raw> out;
+  std::vector<std::pair<int, double>> couplings;
+  std::vector<std::pair<std::int64_t, std::int64_t>> cells;
+  for (int k = 0; k < n_off_; ++k) {
+    double sign = 1.0;
+    if (!walk(g, k, p, &sign, couplings, cells)) continue;
+    const std::int64_t j = window_index(p);
+    if (j < 0) throw std::logic_error("conduction: a stencil image outside the window");
+    std::sort(cells.begin(), cells.end());
+    Raw t{j, k, {}, {}, vol_[i] * sign};
+    const double den = static_cast<double>(path_den_[k]);
+    for (std::size_t s = 0; s < cells.size();) {  // merge repeated cells (folded segments)
+      std::int64_t a = 0;
+      std::size_t e = s;
+      for (; e < cells.size() && cells[e].first == cells[s].first; ++e) a += cells[e].second;
+      t.cells.push_back(cells[s].first);
+      t.alpha.push_back(static_cast<double>(a) / den);
+      s = e;
+    }
+    if (j != i) out.push_back(t);  // a self image exchanges nothing
+    for (const auto& [face, c] : couplings) {
+      Raw u = t;
+      u.j = kCoupling - face;
+      u.scale = vol_[i] * c;
+      out.push_back(u);
+    }
+  }
+  // canonical order and merging of equal terms
+  auto key = [&](const Raw& t) {
+    return std::make_tuple(t.j, bits(w_[t.k * 3]), bits(w_[t.k * 3 + 1]), bits(w_[t.k * 3 + 2]));
+  };
+  std::sort(out.begin(), out.end(), [&](const Raw& x, const Raw& y) {
+    if (key(x) != key(y)) return key(x) < key(y);
+    if (x.cells != y.cells) return x.cells < y.cells;
+    return std::lexicographical_compare(x.alpha.begin(), x.alpha.end(), y.alpha.begin(), y.alpha.end(),
+                                        [](double u, double v) { return bits(u) < bits(v); });
+  });
+  std::vector<Raw> merged;
+  for (const Raw& t : out) {
+    if (!merged.empty()) {
+      Raw& m = merged.back();
+      if (key(m) == key(t) && m.cells == t.cells && m.alpha.size() == t.alpha.size() &&
+          std::equal(m.alpha.begin(), m.alpha.end(), t.alpha.begin(),
+                     [](double u, double v) { return bits(u) == bits(v); })) {
+        m.scale += t.scale;
+        continue;
+      }
+    }
+    merged.push_back(t);
+  }
+  std::vector<Raw> kept;
+  for (Raw& t : merged)
+    if (t.scale != 0.0) kept.push_back(std::move(t));
+  return kept;
+}
+
+// The shared term list of row i, found or added: terms relative to the row (partners and
+// cells as offsets from i).
+std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Raw>& terms) {
+  std::vector<std::int64_t> key;
+  key.reserve(terms.size() * 12);
+  for (const Raw& t : terms) {
+    key.push_back(t.j);
+    key.push_back(t.k);
+    key.push_back(is_pair(t.j) && dirichlet_[i + t.j]);
+    key.push_back(static_cast<std::int64_t>(bits(t.scale)));
+    key.push_back(t.view);
+    key.push_back(static_cast<std::int64_t>(t.cells.size()));
+    for (std::size_t s = 0; s < t.cells.size(); ++s) {
+      key.push_back(t.cells[s]);
+      key.push_back(static_cast<std::int64_t>(bits(t.alpha[s])));
+    }
+  }
+  auto it = cls_index_.find(key);
+  if (it != cls_index_.end()) return it->second;
+  const std::int32_t c = static_cast<std::int32_t>(cls_start_.size()) - 1;
+  bool dir = false;
+  const std::size_t first = t_dj_.size();
+  for (std::size_t u = 0; u < terms.size(); ++u) {
+    const Raw& t = terms[u];
+    const bool to_dir = !is_pair(t.j) || dirichlet_[i + t.j];
+    dir = dir || to_dir;
+    t_dj_.push_back(is_pair(t.j) ? t.j : 0);
+    t_k_.push_back(t.k);
+    t_kind_.push_back(static_cast<std::int8_t>(is_pair(t.j) ? -1 : kCoupling - t.j));
+    t_dir_.push_back(to_dir);
+    t_scale_.push_back(t.scale);
+    t_view_.push_back(static_cast<std::int8_t>(t.view));
+    t_gend_.push_back(t.view != 0 && (u + 1 == terms.size() || terms[u + 1].view == 0 || terms[u + 1].j != t.j));
+    for (int a = 0; a < 3; ++a) t_cw_.push_back(t.scale * w_[t.k * 3 + a]);
+    t_pstart_.push_back(static_cast<std::int64_t>(t_pcell_.size()));
+    for (std::size_t s = 0; s < t.cells.size(); ++s) {
+      t_pcell_.push_back(t.cells[s]);
+      t_palpha_.push_back(t.alpha[s]);
+    }
+  }
+  // a view group's uniform-field coefficients: each component the larger view's (k_a > 0
+  // factors out), all of it on the group's first term
+  for (std::size_t u = first; u < t_dj_.size();) {
+    if (t_view_[u] == 0) {
+      ++u;
+      continue;
+    }
+    std::size_t e = u;
+    double cv[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+    for (;; ++e) {
+      for (int a = 0; a < 3; ++a) cv[t_view_[e]][a] += t_cw_[e * 3 + a];
+      if (t_gend_[e]) break;
+    }
+    for (std::size_t q = u; q <= e; ++q)
+      for (int a = 0; a < 3; ++a) t_cw_[q * 3 + a] = q == u ? std::max(cv[1][a], cv[2][a]) : 0.0;
+    u = e + 1;
+  }
+  t_pstart_.push_back(static_cast<std::int64_t>(t_pcell_.size()));
+  // t_pstart_ holds one entry per term plus a sentinel per class: the path of term t is
+  // [t_pstart_[t + c], t_pstart_[t + c + 1]) for a term of class c
+  cls_start_.push_back(static_cast<std::int64_t>(t_dj_.size()));
+  cls_dir_.push_back(dir);
+  // the cells the class reads (partners and path cells, relative), for the row bounds
+  std::vector<std::int64_t> cells{0};
+  for (const Raw& t : terms) {
+    if (is_pair(t.j)) cells.push_back(t.j);
+    for (std::int64_t cell : t.cells) cells.push_back(cell);
+  }
+  std::sort(cells.begin(), cells.end());
+  cells.erase(std::unique(cells.begin(), cells.end()), cells.end());
+  c_cells_.insert(c_cells_.end(), cells.begin(), cells.end());
+  c_cell_start_.push_back(static_cast<std::int64_t>(c_cells_.size()));
+  cls_index_.emplace(std::move(key), c);
+  return c;
+}
+
+// What a row's final terms depend on, within twice the stencil's reach (its own walks and its
+// partners'): the distances to the box faces and the fronts of the columns around it
+// relative to its depth, each clamped where more makes no difference. Rows with equal keys
+// have the same terms relative to themselves (the box interior, a face away from edges, ...),
+// so each key is assembled once.
+std::vector<std::int64_t> LatticeConduction::local_key(std::int64_t i, int times) const {
+  const int d = d_, z = d - 1;
+  std::int64_t g[3] = {0, 0, 0};
+  std::int64_t r = i;
+  for (int a = d - 1; a >= 0; --a) {
+    g[a] = wlo_[a] + r % wshape_[a];
+    r /= wshape_[a];
+  }
+  std::vector<std::int64_t> key;
+  std::int64_t W[3] = {0, 0, 0};
+  for (int a = 0; a < d; ++a) {
+    W[a] = times * reach_[a];
+    key.push_back(std::min<std::int64_t>(g[a], W[a] + 1));
+    key.push_back(std::min<std::int64_t>(gshape_[a] - 1 - g[a], W[a] + 1));
+  }
+  const std::int64_t far = W[z] + 1;
+  std::int64_t idx[3] = {0, 0, 0};
+  for (int a = 0; a < z; ++a) idx[a] = -W[a];
+  while (true) {
+    bool in = true;
+    std::int64_t col = 0;
+    for (int a = 0; a < z; ++a) {
+      const std::int64_t c = g[a] + idx[a];
+      in = in && c >= 0 && c < gshape_[a];
+      col = col * gshape_[a] + (in ? c : 0);
+    }
+    key.push_back(in ? std::clamp<std::int64_t>(fronts_[col] - g[z], -far, far) : (std::int64_t{1} << 40));
+    int a = z - 1;
+    while (a >= 0 && idx[a] == W[a]) {
+      idx[a] = -W[a];
+      --a;
+    }
+    if (a < 0) break;
+    ++idx[a];
+  }
+  return key;
+}
+
+// The raw terms of row i relative to it, from the table of raw terms by local key (rows with
+// equal keys within the stencil's reach have equal relative terms).
+const std::vector<LatticeConduction::Raw>& LatticeConduction::raw_from(const RawMemo& memo, std::int64_t i) const {
+  const std::int32_t id = memo.key_of[i];
+  if (id < 0) throw std::logic_error("conduction: a row missing from the raw-term table");
+  return memo.terms[id];
+}
+
+// The final terms of row i relative to it: its raw terms, each pair's weights replaced by the
+// average of what the two rows see where they differ. avg: set if some pair was averaged.
+std::vector<LatticeConduction::Raw> LatticeConduction::final_terms(std::int64_t i, const RawMemo& memo,
+                                                                   bool& avg) const {
+  const std::vector<Raw>& mine = raw_from(memo, i);
+  std::vector<Raw> result;
+  result.reserve(mine.size());
+  avg = false;
+  auto same_w = [&](const Raw& a, const Raw& b) {
+    return bits(w_[a.k * 3]) == bits(w_[b.k * 3]) && bits(w_[a.k * 3 + 1]) == bits(w_[b.k * 3 + 1]) &&
+           bits(w_[a.k * 3 + 2]) == bits(w_[b.k * 3 + 2]);
+  };
+  std::size_t s = 0;
+  while (s < mine.size()) {
+    std::size_t e = s;
+    while (e < mine.size() && mine[e].j == mine[s].j) ++e;
+    const std::int64_t dj = mine[s].j;
+    bool symmetric = true;
+    const std::vector<Raw>* theirs = nullptr;
+    std::vector<std::size_t> back;  // j's terms toward i
+    if (is_pair(dj) && dj != 0 && !dirichlet_[i + dj]) {
+      theirs = &raw_from(memo, i + dj);
+      for (std::size_t u = 0; u < theirs->size(); ++u)
+        if ((*theirs)[u].j == -dj) back.push_back(u);
+      symmetric = back.size() == e - s;
+      for (std::size_t u = 0; u < back.size() && symmetric; ++u) {
+        const Raw &a = mine[s + u], &b = (*theirs)[back[u]];
+        symmetric = same_w(a, b) && bits(a.scale) == bits(b.scale) && a.cells.size() == b.cells.size();
+        for (std::size_t q = 0; q < a.cells.size() && symmetric; ++q)
+          symmetric = a.cells[q] == b.cells[q] + dj && bits(a.alpha[q]) == bits(b.alpha[q]);
+      }
+    }
+    if (symmetric) {
+      for (std::size_t u = s; u < e; ++u) result.push_back(mine[u]);
+    } else {  // both views, each principal component the larger of the two (apply)
+      avg = true;
+      for (std::size_t u = s; u < e; ++u) {
+        Raw t = mine[u];
+        t.view = 1;
+        result.push_back(std::move(t));
+      }
+      for (std::size_t u : back) {
+        Raw t = (*theirs)[u];
+        t.j = dj;
+        for (std::int64_t& c : t.cells) c += dj;
+        t.view = 2;
+        result.push_back(std::move(t));
+      }
+    }
+    s = e;
+  }
+  return result;
+}
+
+void LatticeConduction::assemble(const std::vector<std::int64_t>& rows) {
+  const std::int64_t m = static_cast<std::int64_t>(rows.size());
+  std::vector<std::vector<std::int64_t>> keys(m);
+#pragma omp parallel for schedule(static) if(m > kParallelMin)
+  for (std::int64_t r = 0; r < m; ++r) keys[r] = local_key(rows[r], 2);
+  // one representative row per key (the first in row order)
+  std::map<std::vector<std::int64_t>, std::int64_t> rep_of;
+  std::vector<std::int64_t> rep(m), reps;
+  for (std::int64_t r = 0; r < m; ++r) {
+    auto [it, added] = rep_of.try_emplace(keys[r], static_cast<std::int64_t>(reps.size()));
+    if (added) reps.push_back(r);
+    rep[r] = it->second;
+  }
+  const std::int64_t nr = static_cast<std::int64_t>(reps.size());
+  // raw terms of the representatives and their partners, once per narrow key
+  RawMemo memo;
+  memo.key_of.assign(n_, -1);
+  {
+    std::map<std::vector<std::int64_t>, std::int32_t> ids;
+    std::vector<std::int64_t> first;  // a row of each narrow key
+    auto note = [&](std::int64_t j) {
+      if (memo.key_of[j] >= 0) return;
+      auto [it, added] = ids.try_emplace(local_key(j, 1), static_cast<std::int32_t>(first.size()));
+      if (added) first.push_back(j);
+      memo.key_of[j] = it->second;
+    };
+    for (std::int64_t q = 0; q < nr; ++q) {
+      const std::int64_t i = rows[reps[q]];
+      note(i);
+      for (const Raw& t : raw_terms(i))
+        if (is_pair(t.j) && !dirichlet_[t.j]) note(t.j);
+    }
+    memo.terms.resize(first.size());
+#pragma omp parallel for schedule(dynamic, 8) if(first.size() > 64)
+    for (std::size_t u = 0; u < first.size(); ++u) {
+      const std::int64_t i = first[u];
+      memo.terms[u] = raw_terms(i);
+      for (Raw& t : memo.terms[u]) {
+        if (is_pair(t.j)) t.j -= i;
+        for (std::int64_t& c : t.cells) c -= i;
+      }
+    }
+  }
+  std::vector<std::vector<Raw>> terms(nr);
+  std::vector<std::uint8_t> avg(nr, 0);
+#pragma omp parallel for schedule(dynamic, 16) if(nr > 64)
+  for (std::int64_t q = 0; q < nr; ++q) {
+    bool a = false;
+    terms[q] = final_terms(rows[reps[q]], memo, a);
+    avg[q] = a;
+  }
+  std::vector<std::int32_t> cls(nr);
+  for (std::int64_t q = 0; q < nr; ++q) cls[q] = intern(rows[reps[q]], terms[q]);  // serial, in row order
+  for (std::int64_t r = 0; r < m; ++r) {
+    const std::int64_t i = rows[r];
+    row_class_[i] = cls[rep[r]];
+    assembled_[i] = 1;
+    averaged_[i] = avg[rep[r]];
+  }
+}
+
+void LatticeConduction::build() {
+  cls_start_.assign(1, 0);
+  cls_dir_.clear();
+  c_cell_start_.assign(1, 0);
+  c_cells_.clear();
+  t_dj_.clear();
+  t_k_.clear();
+  t_kind_.clear();
+  t_dir_.clear();
+  t_scale_.clear();
+  t_cw_.clear();
+  t_view_.clear();
+  t_gend_.clear();
+  t_pstart_.clear();
+  t_pcell_.clear();
+  t_palpha_.clear();
+  cls_index_.clear();
+  std::fill(assembled_.begin(), assembled_.end(), 0);
+  std::fill(averaged_.begin(), averaged_.end(), 0);
+  std::fill(row_class_.begin(), row_class_.end(), -1);
+  std::vector<std::int64_t> rows;
+  for (std::int64_t i = 0; i < n_; ++i) {
+    if (dirichlet_[i]) continue;
+    std::int64_t g[3] = {0, 0, 0};
+    std::int64_t r = i;
+    for (int a = d_ - 1; a >= 0; --a) {
+      g[a] = wlo_[a] + r % wshape_[a];
+      r /= wshape_[a];
+    }
+    if (inside(g) && complete(i)) rows.push_back(i);
+  }
+  assemble(rows);
+}
+
+std::vector<std::int32_t> LatticeConduction::update(const std::int32_t* columns, std::int64_t m) {
+  // A front that moved changes the walks of the rows whose stencil reaches its column above
+  // the new front plus the stencil's depth (lateral reach, depth <= front + reach), and the
+  // averaged weights of their partners (once more the reach): those rows are re-assembled.
+  const int z = d_ - 1;
+  std::vector<std::uint8_t> near(n_, 0);
+  std::int64_t zlimit = 0;
+  for (std::int64_t c = 0; c < m; ++c) {
+    std::int64_t gc[3] = {0, 0, 0}, r = columns[c];
+    if (r < 0 || r >= static_cast<std::int64_t>(fronts_.size())) throw std::out_of_range("column out of range");
+    zlimit = std::max<std::int64_t>(zlimit, fronts_[r]);
+    for (int a = z - 1; a >= 0; --a) {
+      gc[a] = r % gshape_[a];
+      r /= gshape_[a];
+    }
+    std::int64_t lo[3] = {0, 0, 0}, hi[3] = {0, 0, 0}, idx[3] = {0, 0, 0};
+    bool empty = false;
+    for (int a = 0; a < z; ++a) {
+      lo[a] = std::max<std::int64_t>(wlo_[a], gc[a] - 2 * reach_[a]);
+      hi[a] = std::min<std::int64_t>(wlo_[a] + wshape_[a] - 1, gc[a] + 2 * reach_[a]);
+      empty = empty || lo[a] > hi[a];
+      idx[a] = lo[a];
+    }
+    if (empty) continue;
+    while (true) {  // every column of the lateral box [lo, hi]
+      std::int64_t base = 0;
+      for (int a = 0; a < z; ++a) base += (idx[a] - wlo_[a]) * stride_[a];
+      near[base] = 1;  // marks the column (its first node)
+      int a = z - 1;
+      while (a >= 0 && idx[a] == hi[a]) {
+        idx[a] = lo[a];
+        --a;
+      }
+      if (a < 0) break;
+      ++idx[a];
+    }
+  }
+  zlimit = std::min<std::int64_t>(zlimit + 2 * reach_[z] + 1, wshape_[z] - 1);
+  std::vector<std::int64_t> rows, out;
+  for (std::int64_t base = 0; base < n_; base += wshape_[z]) {
+    if (!near[base]) continue;
+    for (std::int64_t zz = 0; zz <= zlimit; ++zz) {
+      const std::int64_t i = base + zz;
+      const bool was = assembled_[i];
+      assembled_[i] = 0;
+      row_class_[i] = -1;
+      averaged_[i] = 0;
+      if (dirichlet_[i]) continue;
+      std::int64_t g[3] = {0, 0, 0};
+      std::int64_t r = i;
+      for (int a = d_ - 1; a >= 0; --a) {
+        g[a] = wlo_[a] + r % wshape_[a];
+        r /= wshape_[a];
+      }
+      if (!inside(g)) {
+        if (was) out.push_back(i);
+        continue;
+      }
+      if (complete(i)) rows.push_back(i);
+    }
+  }
+  assemble(rows);
+  out.insert(out.end(), rows.begin(), rows.end());
+  std::sort(out.begin(), out.end());
+  return std::vector<std::int32_t>(out.begin(), out.end());
+}
+
+// Sliding minimum (sign = 1) or maximum (sign = -1) of f (n x 3) over [x - r_a, x + r_a] along
+// every axis in turn (the box of half-widths r around each node, cut at the window), in
+// place. Each pass runs over slabs [outer][x][inner] with the inner index contiguous.
+void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* r, double sign) const {
+  std::vector<double> slab;
+  for (int a = 0; a < d_; ++a) {
+    if (r[a] == 0 || wshape_[a] == 1) continue;
+    const std::int64_t n = wshape_[a], inner = stride_[a] * 3, outer = n_ / (n * stride_[a]);
+    slab.resize(n * inner);
+    for (std::int64_t o = 0; o < outer; ++o) {
+      double* base = &f[o * n * inner];
+      if (sign > 0) {
+        for (std::int64_t x = 0; x < n; ++x) {
+          double* out = &slab[x * inner];
+          const std::int64_t lo = std::max<std::int64_t>(0, x - r[a]), hi = std::min<std::int64_t>(n - 1, x + r[a]);
+          std::copy(base + lo * inner, base + (lo + 1) * inner, out);
+          for (std::int64_t y = lo + 1; y <= hi; ++y) {
+            const double* src = base + y * inner;
+            for (std::int64_t q = 0; q < inner; ++q) out[q] = std::min(out[q], src[q]);
+          }
+        }
+      } else {
+        for (std::int64_t x = 0; x < n; ++x) {
+          double* out = &slab[x * inner];
+          const std::int64_t lo = std::max<std::int64_t>(0, x - r[a]), hi = std::min<std::int64_t>(n - 1, x + r[a]);
+          std::copy(base + lo * inner, base + (lo + 1) * inner, out);
+          for (std::int64_t y = lo + 1; y <= hi; ++y) {
+            const double* src = base + y * inner;
+            for (std::int64_t q = 0; q < inner; ++q) out[q] = std::max(out[q], src[q]);
+          }
+        }
+      }
+      std::copy(slab.begin(), slab.end(), base);
+    }
+  }
+}
+
+void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* uniform) const {
+  // kmin: the smallest k of each principal axis over the box of the stencil's reach around
+  // a row (which holds every cell the row reads); removed particles left out
+  const double inf = std::numeric_limits<double>::infinity();
+  std::vector<double> lo(n_ * 3), hi(n_ * 3);
+  for (std::int64_t i = 0; i < n_; ++i) {
+    const bool live = live_[i];
+    for (int a = 0; a < 3; ++a) {
+      lo[i * 3 + a] = live ? k[i * 3 + a] : inf;
+      hi[i * 3 + a] = live ? k[i * 3 + a] : -inf;
+    }
+  }
+  const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
+  box_filter(lo, r1, 1.0);
+  std::copy(lo.begin(), lo.end(), kmin);
+  if (!uniform) return;
+  box_filter(hi, r1, -1.0);
+  box_filter(lo, r1, 1.0);  // now over twice the reach: the partners' minima
+  const double cap = 1.0 + cap_;
+  for (std::int64_t i = 0; i < n_; ++i) {
+    bool same = true, smooth = true;
+    for (int a = 0; a < 3; ++a) {
+      const double ka = k[i * 3 + a];
+      same = same && kmin[i * 3 + a] == ka && hi[i * 3 + a] == ka;
+      smooth = smooth && cap * lo[i * 3 + a] >= ka;
+    }
+    // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
+    uniform[i] = same ? (smooth ? 2 : 1) : 0;
+  }
+}
+
+namespace {
+// The path's harmonic mean of k_a: 1 / sum alpha_c / k_a(c); exactly k_a(c) if every cell of
+// the path has the same k_a (the usual case: no conductivity change along the pair).
+inline double path_mean(const std::int64_t* cells, const double* alpha, std::int64_t np, std::int64_t i,
+                        const double* k, int a) {
+  const double k0 = k[(i + cells[0]) * 3 + a];
+  bool same = true;
+  for (std::int64_t s = 1; s < np && same; ++s) same = k[(i + cells[s]) * 3 + a] == k0;
+  if (same) return k0;
+  double R = 0.0;
+  for (std::int64_t s = 0; s < np; ++s) R += alpha[s] / k[(i + cells[s]) * 3 + a];
+  return 1.0 / R;
+}
+}  // namespace
+
+// The principal components g_a = W'_a kh_a of term t (row i, class c): kh_a the path mean (k_a
+// itself on a flat row), capped where W'_a < 0.
+inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::int64_t i, const double* k,
+                                          const double* kmin, bool flat, double cap, double* ga) const {
+  const std::int32_t kk = t_k_[t];
+  const std::int64_t j = t_kind_[t] >= 0 ? i : i + t_dj_[t];
+  const std::int64_t p0 = t_pstart_[t + c], np = t_pstart_[t + c + 1] - p0;
+  for (int a = 0; a < 3; ++a) {
+    ga[a] = 0.0;
+    if (!wmask_[kk * 3 + a]) continue;
+    const double wa = w_[kk * 3 + a];
+    double kh = flat ? k[i * 3 + a] : path_mean(&t_pcell_[p0], &t_palpha_[p0], np, i, k, a);
+    if (wa < 0.0) kh = std::min(kh, cap * std::min(kmin[i * 3 + a], kmin[j * 3 + a]));
+    ga[a] = wa * kh;
+  }
+}
+
+void LatticeConduction::apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
+                              const double* Tface, double* Q, double* QD) const {
+  const double cap = 1.0 + cap_;
+#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
+  for (std::int64_t i = 0; i < n_; ++i) {
+    const std::int32_t c = active_[i] ? row_class_[i] : -1;
+    double q = 0.0, qd = 0.0;
+    if (c >= 0) {
+      const double Ti = T[i];
+      const double* ki = k + i * 3;
+      // every cell the row reads has the row's k (the usual case away from a front or a
+      // temperature-dependent k): each path mean is k itself, only the cap can act
+      const bool flat = uniform && uniform[i];
+      if (uniform && uniform[i] == 2) {
+        // no path mean and no cap: K_ij : W = k_i . W' for every term, three weighted sums
+        double s0 = 0.0, s1 = 0.0, s2 = 0.0, d0 = 0.0, d1 = 0.0, d2 = 0.0;
+        if (!cls_dir_[c]) {  // the usual row: pairs with evolving particles only
+          for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
+            const double dT = T[i + t_dj_[t]] - Ti;
+            const double* cw = &t_cw_[t * 3];
+            s0 += cw[0] * dT;
+            s1 += cw[1] * dT;
+            s2 += cw[2] * dT;
+          }
+          Q[i] = ki[0] * s0 + ki[1] * s1 + ki[2] * s2;
+          QD[i] = 0.0;
+          continue;
+        }
+        for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
+          const double dT = (t_kind_[t] >= 0 ? Tface[t_kind_[t]] : T[i + t_dj_[t]]) - Ti;
+          const double* cw = &t_cw_[t * 3];
+          s0 += cw[0] * dT;
+          s1 += cw[1] * dT;
+          s2 += cw[2] * dT;
+          if (t_dir_[t]) {
+            d0 += cw[0] * dT;
+            d1 += cw[1] * dT;
+            d2 += cw[2] * dT;
+          }
+        }
+        Q[i] = ki[0] * s0 + ki[1] * s1 + ki[2] * s2;
+        QD[i] = ki[0] * d0 + ki[1] * d1 + ki[2] * d2;
+        continue;
+      }
+      double view[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};  // a view group's components
+      for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
+        const bool coupling = t_kind_[t] >= 0;
+        const std::int64_t j = coupling ? i : i + t_dj_[t];
+        double ga[3];
+        components(t, c, i, k, kmin, flat, cap, ga);
+        double g;
+        if (t_view_[t] != 0) {  // both views of a pair that is not mirror symmetric
+          for (int a = 0; a < 3; ++a) view[t_view_[t]][a] += t_scale_[t] * ga[a];
+          if (!t_gend_[t]) continue;
+          g = 0.0;
+          for (int a = 0; a < 3; ++a) {
+            g += std::max(view[1][a], view[2][a]);
+            view[1][a] = view[2][a] = 0.0;
+          }
+        } else {
+          g = t_scale_[t] * (ga[0] + ga[1] + ga[2]);
+        }
+        const double dT = (coupling ? Tface[t_kind_[t]] : T[j]) - Ti;
+        const double e = g * dT;
+        q += e;
+        if (t_dir_[t]) qd += e;
+      }
+    }
+    Q[i] = q;
+    QD[i] = qd;
+  }
+}
+
+void LatticeConduction::positive_rate(const double* kmax, double* out) const {
+#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
+  for (std::int64_t i = 0; i < n_; ++i) {
+    const std::int32_t c = row_class_[i];
+    double s = 0.0;
+    if (c >= 0) {
+      double view[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+      for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
+        double ga[3];
+        for (int a = 0; a < 3; ++a) ga[a] = std::abs(t_scale_[t]) * std::max(w_[t_k_[t] * 3 + a], 0.0) * kmax[a];
+        if (t_view_[t] != 0) {
+          for (int a = 0; a < 3; ++a) view[t_view_[t]][a] += ga[a];
+          if (!t_gend_[t]) continue;
+          for (int a = 0; a < 3; ++a) {
+            s += std::max(view[1][a], view[2][a]);
+            view[1][a] = view[2][a] = 0.0;
+          }
+        } else {
+          s += ga[0] + ga[1] + ga[2];
+        }
+      }
+      s /= vol_[i];
+    }
+    out[i] = s;
+  }
+}
+
+void LatticeConduction::matrix(const double* k, const double* kmin, std::vector<std::int64_t>& rows,
+                               std::vector<std::int64_t>& cols, std::vector<double>& vals) const {
+  const double cap = 1.0 + cap_;
+  for (std::int64_t i = 0; i < n_; ++i) {
+    const std::int32_t c = row_class_[i];
+    if (c < 0) continue;
+    double diag = 0.0;
+    double view[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+    for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
+      const bool coupling = t_kind_[t] >= 0;
+      const std::int64_t j = coupling ? i : i + t_dj_[t];
+      double ga[3];
+      components(t, c, i, k, kmin, false, cap, ga);
+      double e;
+      if (t_view_[t] != 0) {
+        for (int a = 0; a < 3; ++a) view[t_view_[t]][a] += t_scale_[t] * ga[a];
+        if (!t_gend_[t]) continue;
+        e = 0.0;
+        for (int a = 0; a < 3; ++a) {
+          e += std::max(view[1][a], view[2][a]);
+          view[1][a] = view[2][a] = 0.0;
+        }
+      } else {
+        e = t_scale_[t] * (ga[0] + ga[1] + ga[2]);
+      }
+      diag -= e;
+      if (!coupling) {
+        rows.push_back(i);
+        cols.push_back(j);
+        vals.push_back(e);
+      }
+    }
+    rows.push_back(i);
+    cols.push_back(i);
+    vals.push_back(diag);
+  }
+}
+
+std::vector<std::tuple<std::int64_t, std::int32_t, double, std::vector<std::int64_t>, std::vector<double>>>
+LatticeConduction::debug_terms(std::int64_t i) const {
+  std::vector<std::tuple<std::int64_t, std::int32_t, double, std::vector<std::int64_t>, std::vector<double>>> out;
+  for (const Raw& t : raw_terms(i)) out.emplace_back(t.j, t.k, t.scale, t.cells, t.alpha);
+  return out;
+}
+
+std::size_t LatticeConduction::storage_bytes() const {
+  return t_dj_.size() * (8 + 4 + 1 + 1 + 8 + 8) + t_pcell_.size() * (8 + 8) + row_class_.size() * 4 +
+         assembled_.size() * 2 + fronts_.size() * 4 + dirichlet_.size() + vol_.size() * 8;
+}
+
+}  // namespace msph

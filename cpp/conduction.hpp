@@ -1,0 +1,171 @@
+// Conduction in flux form on a particle lattice (PHYSICS.md §7.1): pairwise antisymmetric
+// exchanges built from the interior MSPH second-derivative stencil.
+//
+// For the interior of a regular lattice MSPH gives, for constant K, the stencil
+//     K : Hess T (x_i) = sum_o (K : W(o)) (T(x_i + o) - T(x_i))        (W(o): d x d, 1/m^2)
+// (the weights of the constant and linear terms vanish: the stencil reproduces quadratics).
+// Multiplied by the particle volume V_i this is a sum of pair exchanges
+//     V_i rho_i cp_i dT_i/dt = sum_j Q_ij,   Q_ij = G_ij (T_j - T_i),   G_ij = V W(o_ij) : K_ij,
+// symmetric on the lattice (W(-o) = W(o)), so what leaves i enters j exactly.
+//
+// Boundaries (box faces and the fronts left by ablation) are handled by folding the stencil:
+// a stencil point p outside the body is mirrored into the body through the face plane it
+// crossed -- the lateral box faces, and along z the front of its own particle column or the
+// back face -- and its weight goes to the pair (i, image of p). On a plane face the fold is
+// the mirror extension of the field: it keeps the pairs symmetric and, with the heat that
+// crosses the face deposited near it (see msph.conduction), reproduces quadratic fields
+// exactly. A face with a prescribed temperature T_b folds oddly: T(p) = 2 T_b - T(image), so
+// the row also exchanges with the face value T_b ("couplings"). Where folds are not mirror
+// symmetric (column fronts at different depths, a crater; plies whose principal axes are not
+// along a face), each principal component of the pair weight is the larger of what the two rows
+// see, G_ij,a = max(G^(i)_ij,a, G^(j)_ji,a): symmetric, hence conservative, and never less
+// diffusive than either view (the average has growing modes with rotated plies at faces; the
+// larger view had none in any case tried).
+//
+// Pair conductances (jumps): for each principal axis a of the material (common rotation R),
+// the harmonic mean of k_a along the pair's segment through the lattice cells it crosses,
+//     kh_a = 1 / sum_c alpha_c / k_a(c),   sum_c alpha_c = 1,
+// so a layered body in steady state (series resistances) is reproduced exactly; then
+// K_ij : W = sum_a kh_a W'_a with W'_a = (R^T W R)_aa. MSPH weights are not all positive; a
+// component with W'_a < 0 takes at most (1 + cap) times the smallest k_a in the supports of
+// i and j. Without the cap, thin layers or rough conductivity fields give the assembled
+// operator growing modes (measured); with it no growing mode was found for any conductivity
+// field tried, and smooth fields (a contrast below 1 + cap within a support) are not touched.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <tuple>
+#include <utility>
+#include <vector>
+
+namespace msph {
+
+class LatticeConduction {
+ public:
+  // d: dimension; gshape: global lattice nodes per axis (depth last); wlo, wshape: this
+  // window's first global node and nodes per axis (all of z); spacing: m per axis.
+  // offsets (n_off x d) and weights (n_off x 3, W'_a of each offset in 1/m^2): the interior
+  // stencil without its centre. face_odd (2d: axis-major, min side first): 1 for a face with
+  // a prescribed temperature (odd fold), 0 otherwise. cap: see the header comment.
+  LatticeConduction(int d, const std::int64_t* gshape, const std::int64_t* wlo, const std::int64_t* wshape,
+                    const double* spacing, const std::int32_t* offsets, const double* weights, int n_off,
+                    const std::int8_t* face_odd, double cap);
+
+  int dim() const { return d_; }
+  std::int64_t size() const { return n_; }
+  // Geometry: the z index of the first live node of every global column (gshape[d-1]: empty);
+  // the particles held at a prescribed temperature (window); volumes (window).
+  void set_fronts(const std::int32_t* fronts);
+  void set_dirichlet(const std::uint8_t* dirichlet);
+  void set_volumes(const double* volumes);
+  // The rows apply() computes (default: every assembled row; e.g. a rank's own particles).
+  void set_active(const std::uint8_t* active);
+  // Assembles every row; update() re-assembles the rows whose terms can have changed after
+  // the fronts of the listed global columns moved (and their partners), and returns them.
+  void build();
+  std::vector<std::int32_t> update(const std::int32_t* columns, std::int64_t m);
+
+  // Per row and principal axis: the smallest k over the box of the stencil's reach around it
+  // (it holds every cell the row reads: itself, its partners, their paths); uniform (may be
+  // null): 1 where all of them have the row's k, 2 if moreover the cap cannot act on any of
+  // its terms (apply: three weighted sums).
+  void row_minima(const double* k, double* kmin, std::uint8_t* uniform) const;
+  void box_filter(std::vector<double>& f, const std::int64_t* r, double sign) const;
+  void components(std::int64_t t, std::int32_t c, std::int64_t i, const double* k, const double* kmin, bool flat,
+                  double cap, double* ga) const;
+  // Q (n): sum_j Q_ij + couplings with the prescribed face temperatures Tface (2d values),
+  // QD (n): the part of Q exchanged with prescribed-temperature particles and faces.
+  // k, kmin (n x 3). Rows not assembled get 0.
+  // uniform (may be null): from row_minima; such rows skip the path means (exactly k).
+  void apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform, const double* Tface,
+             double* Q, double* QD) const;
+  // Gershgorin-type rate bound per row: sum over terms of |scale| sum_a max(W'_a, 0) kmax_a / V_i.
+  void positive_rate(const double* kmax, double* out) const;
+  // The assembled exchange matrix for the given k, kmin: COO triplets (row, col, value) with
+  // sum_j L_ij T_j = Q_i for T with zero face temperatures (couplings only on the diagonal).
+  void matrix(const double* k, const double* kmin, std::vector<std::int64_t>& rows,
+              std::vector<std::int64_t>& cols, std::vector<double>& vals) const;
+
+  const std::vector<std::uint8_t>& assembled() const { return assembled_; }
+  const std::vector<std::int32_t>& row_class() const { return row_class_; }
+  std::int64_t class_count() const { return static_cast<std::int64_t>(cls_start_.size()) - 1; }
+  std::int64_t term_count() const { return static_cast<std::int64_t>(t_dj_.size()); }
+  // Rows whose pair weights were averaged (not mirror symmetric).
+  const std::vector<std::uint8_t>& averaged() const { return averaged_; }
+  std::size_t storage_bytes() const;
+  // The terms of row i as raw_terms computes them (before sharing and averaging), for tests:
+  // (partner or -1 - face, offset index, scale, cells, alphas) per term.
+  std::vector<std::tuple<std::int64_t, std::int32_t, double, std::vector<std::int64_t>, std::vector<double>>>
+  debug_terms(std::int64_t i) const;
+
+ private:
+  // one term of a row before sharing: partner (window index, or -1 - face for a coupling),
+  // offset index, path cells (window indices, sorted) and alphas, scale
+  struct Raw {
+    std::int64_t j;
+    std::int32_t k;
+    std::vector<std::int64_t> cells;
+    std::vector<double> alpha;
+    double scale;
+    int view = 0;  // 0: a mirror-symmetric pair; 1, 2: the row's / the partner's view of one that is not
+  };
+  bool inside(const std::int64_t* q) const;  // a global node of the body (not ablated)
+  bool walk(const std::int64_t* g, int k, std::int64_t* image, double* sign,
+            std::vector<std::pair<int, double>>& couplings,
+            std::vector<std::pair<std::int64_t, std::int64_t>>& cells) const;
+  std::int64_t window_index(const std::int64_t* gp) const;
+  bool complete(std::int64_t i) const;
+  std::vector<Raw> raw_terms(std::int64_t i) const;
+  struct RawMemo {  // raw terms relative to their row, per narrow local key
+    std::vector<std::int32_t> key_of;  // per particle, -1: not needed
+    std::vector<std::vector<Raw>> terms;
+  };
+  std::vector<std::int64_t> local_key(std::int64_t i, int times) const;
+  const std::vector<Raw>& raw_from(const RawMemo& memo, std::int64_t i) const;
+  std::vector<Raw> final_terms(std::int64_t i, const RawMemo& memo, bool& avg) const;
+  void assemble(const std::vector<std::int64_t>& rows);
+  std::int32_t intern(std::int64_t i, const std::vector<Raw>& terms);
+
+  int d_;
+  std::int64_t n_;
+  std::int64_t gshape_[3], wlo_[3], wshape_[3], stride_[3];
+  double spacing_[3];
+  std::vector<std::int32_t> off_;
+  std::vector<double> w_;
+  std::vector<std::uint8_t> wmask_;  // n_off x 3: W'_a != 0
+  int n_off_;
+  int reach_[3];  // largest |offset| per axis
+  std::int8_t odd_[6];
+  double cap_;
+  // path of the segment 0 -> o of each offset: cells (relative lattice offsets) and lengths
+  std::vector<std::int32_t> path_start_, path_cell_;
+  std::vector<std::int64_t> path_num_, path_den_;  // lengths: num / den (den per offset)
+
+  std::vector<std::int32_t> fronts_;  // global columns
+  std::vector<std::uint8_t> dirichlet_;
+  std::vector<double> vol_;
+  std::vector<std::uint8_t> active_;
+  std::vector<std::uint8_t> live_;  // not ablated (from the fronts)
+  std::vector<std::uint8_t> assembled_, averaged_;
+  std::vector<std::int32_t> row_class_;  // -1: not assembled
+  // shared term lists (classes): terms [cls_start_[c], cls_start_[c+1]); relative partner,
+  // offset index, kind (-1: pair, f >= 0: coupling with face f), scale, path [p_start_, ...)
+  std::vector<std::int64_t> cls_start_;
+  std::vector<std::uint8_t> cls_dir_;  // the class has couplings or prescribed-temperature partners
+  std::vector<std::int64_t> t_dj_;
+  std::vector<std::int32_t> t_k_;
+  std::vector<std::int8_t> t_kind_;
+  std::vector<std::uint8_t> t_dir_;  // partner held at a prescribed temperature
+  std::vector<double> t_scale_;
+  std::vector<std::int8_t> t_view_;  // Raw::view
+  std::vector<std::uint8_t> t_gend_;  // the last term of a view group
+  std::vector<double> t_cw_;  // scale * W'_a per term (3 each)
+  std::vector<std::int64_t> t_pstart_;
+  std::vector<std::int64_t> t_pcell_;  // relative cells
+  std::vector<double> t_palpha_;
+  std::vector<std::int64_t> c_cell_start_{0}, c_cells_;  // per class: the cells it reads
+  std::map<std::vector<std::int64_t>, std::int32_t> cls_index_;
+};
+
+}  // namespace msph

@@ -1,0 +1,90 @@
+"""The project's solver against the independent 1-D finite-volume reference (tests/fv1d_reference.py,
+written from PHYSICS.md; converged data in tests/fv1d_reference_gfrp.json, made by
+tests/make_fv1d_reference.py): a gfrp_epoxy slab under a laser, with pyrolysis, gas
+transpiration, re-radiation and ablation -- the case that the expanded-form conduction got
+wrong by ~280 K at the surface at 50 um (issue 14)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from msph import case as casemod
+from msph.solver import Simulation
+
+REF = json.loads((Path(__file__).parent / "fv1d_reference_gfrp.json").read_text())
+
+
+def slab(dx, dt, I0, end, ablation=True, probes=None):
+    raw = {"name": "slab", "material": "gfrp_epoxy", "initial_temperature": 298.0,
+           "geometry": {"dim": 1, "lengths": [0.01], "spacing": dx},
+           "boundary": {"front": {"type": "flux", "radiation": True}},
+           "laser": {"profile": "uniform", "peak_intensity": I0},
+           "probes": probes or {},
+           "time": {"dt": dt, "end": end}}
+    if ablation:
+        raw["ablation"] = {"temperature": 1400.0, "latent_heat": 1.0e6}
+    return Simulation(casemod.validate(raw))
+
+
+def advance_to(sim, t, dt):
+    while sim.t < t - 1e-9:
+        sim.step(dt)
+        sim.t = round(sim.t / dt) * dt
+
+
+def test_ablating_slab_agrees_with_the_reference_at_50_um():
+    """50 um (the resolution the expanded form needed 6 um for), Euler, dt = 2 ms, 12 s:
+    surface temperature within 15 K, temperatures at 0.5, 1 and 2 mm within 3 K, pyrolysis
+    mass loss within 2 %, recession within 2 % once established (from 8 s, 8 cells and
+    more) and within 0.15 spacing before; the ledger closes to round-off."""
+    ref = REF["A_ablation_12s"]["values"]
+    dx, dt = 5e-5, 2e-3
+    sim = slab(dx, dt, 0.7e6, 12.0, probes={"d05": [0.0005], "d1": [0.001], "d2": [0.002]})
+    worst = {"surface": 0.0, "depth": 0.0, "mass": 0.0, "recession_late": 0.0, "recession_abs": 0.0, "ledger": 0.0}
+    for i, t in enumerate(ref["time"]):
+        advance_to(sim, t, dt)
+        h = sim.history()
+        p = sim.probe_values()
+        Ts = sim.T[sim.columns.front[0]]
+        worst["surface"] = max(worst["surface"], abs(Ts - ref["T_surface"][i]))
+        for name, k in (("T_0.5mm", 0), ("T_1mm", 1), ("T_2mm", 2)):
+            if ref[name][i] is not None:
+                assert np.isfinite(p[k])
+                worst["depth"] = max(worst["depth"], abs(p[k] - ref[name][i]))
+        worst["mass"] = max(worst["mass"], abs(h["mass_loss_kg"] / ref["pyrolysis_mass_loss"][i] - 1))
+        drec = abs(h["ablation_depth_centre_m"] - ref["recession_m"][i])
+        worst["recession_abs"] = max(worst["recession_abs"], drec / dx)
+        if t >= 8.0:
+            worst["recession_late"] = max(worst["recession_late"], drec / ref["recession_m"][i])
+        worst["ledger"] = max(worst["ledger"], abs(h["energy_error"]))
+    print(f"\nagainst the FV reference, 50 um: {worst}")
+    assert worst["surface"] < 15.0
+    assert worst["depth"] < 3.0
+    assert worst["mass"] < 0.02
+    assert worst["recession_late"] < 0.02 and worst["recession_abs"] < 0.15
+    assert worst["ledger"] < 1e-12
+    assert h["ablation_depth_centre_m"] > 0.7e-3  # it did ablate (0.77 mm)
+
+
+@pytest.mark.parametrize("dx", [2.5e-4, 1.25e-4, 6.25e-5])
+def test_laser_column_without_ablation_ledger_and_reference(dx):
+    """The ledger-1d column of issue 14 (1.5915 MW/m^2, no ablation, 1 s): |energy_error| <= 1e-4
+    at every output time at each resolution (it was -0.32 to -0.69 with the expanded form); the
+    temperature 1 mm deep against the reference (the surface crosses the resin's
+    decomposition, which coarse cells resolve only roughly: reported, and checked at 1 s)."""
+    ref = REF["B_no_ablation_1s"]["values"]
+    dt = 2e-4
+    sim = slab(dx, dt, 1.5915e6, 1.0, ablation=False, probes={"d1": [0.001]})
+    worst, dTs, dT1 = 0.0, [], []
+    for i, t in enumerate(ref["time"]):
+        advance_to(sim, t, dt)
+        worst = max(worst, abs(sim.history()["energy_error"]))
+        dTs.append(sim.T[0] - ref["T_surface"][i])
+        dT1.append(sim.probe_values()[0] - ref["T_1mm"][i])
+    print(f"\nledger-1d column, dx {dx * 1e6:.1f} um: worst |energy_error| {worst:.1e}; surface - reference "
+          f"{np.round(dTs, 1).tolist()} K; 1 mm - reference {np.round(dT1, 2).tolist()} K")
+    assert worst <= 1e-4 and worst < 1e-12
+    assert abs(dT1[-1]) < {2.5e-4: 20.0, 1.25e-4: 6.0, 6.25e-5: 3.0}[dx]
+    assert abs(dTs[-1]) < {2.5e-4: 80.0, 1.25e-4: 40.0, 6.25e-5: 10.0}[dx]

@@ -1,0 +1,370 @@
+"""The flux-form conduction operator (msph.conduction, cpp/conduction.cpp; PHYSICS.md §7.1):
+conservation, symmetry, MSPH accuracy, the folds at faces, jumps, stability, local updates."""
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.special import erfc
+
+from msph import conduction as C
+from msph import geometry, operators
+
+AXES = {1: [2], 2: [0, 2], 3: [0, 1, 2]}
+
+
+def lattice_op(shape, dx, kernel="cubic_spline", h=1.2, face_odd=None, Rd=None, fronts=None, cap=C.CAP):
+    dim = len(shape)
+    dx = np.broadcast_to(np.asarray(dx, dtype=float), (dim,)).copy()
+    st = C.interior_stencil(kernel, h, dx)
+    Rd = np.eye(3)[AXES[dim]] if Rd is None else Rd
+    op = C.Conduction(shape, [0] * dim, shape, dx, st, Rd, face_odd if face_odd is not None else [0] * (2 * dim), cap)
+    idx = np.array(list(itertools.product(*[range(n) for n in shape])))
+    ncols = int(np.prod(shape[:-1])) if dim > 1 else 1
+    fronts = np.zeros(ncols, dtype=np.int32) if fronts is None else np.asarray(fronts, dtype=np.int32)
+    fz = fronts[np.ravel_multi_index(tuple(idx[:, :-1].T), shape[:-1])] if dim > 1 else np.zeros(len(idx), int)
+    half = (idx == 0) | (idx == np.array(shape) - 1)
+    half[:, -1] |= idx[:, -1] == fz
+    V = np.prod(dx) * np.prod(np.where(half, 0.5, 1.0), axis=1)
+    V = np.where(idx[:, -1] < fz, 0.0, V)
+    dirichlet = np.zeros(len(idx), dtype=np.uint8)
+    if face_odd is not None:
+        for f, odd in enumerate(face_odd):
+            if odd:
+                a, side = f // 2, f % 2
+                dirichlet |= (idx[:, a] == (0 if side == 0 else shape[a] - 1)).astype(np.uint8)
+    op.set_geometry(fronts, dirichlet, V)
+    op.build()
+    return op, st, idx, idx * dx, V, dx
+
+
+def kfield(n, k):
+    return np.tile(np.asarray(k, dtype=float), (n, 1))
+
+
+@pytest.mark.parametrize("dim, shape, dx", [(1, (12,), 1e-3), (2, (9, 10), [1e-3, 0.8e-3]),
+                                            (3, (7, 8, 9), [0.5e-3, 0.7e-3, 0.4e-3])])
+def test_symmetric_conservative_and_quadratics_exact_with_face_fractions(dim, shape, dx):
+    """Constant anisotropic K (principal axes along the box): the assembled matrix is
+    symmetric, its rows sum to zero (the exchanges conserve heat), and with the boundary heat
+    of every face deposited with face_fractions every row gives V K : Hess T exactly for a
+    quadratic field -- faces, edges and corners included."""
+    op, st, idx, x, V, dx = lattice_op(shape, dx)
+    n = len(V)
+    k = np.array([1.0, 2.0, 0.5])
+    L = op.matrix(kfield(n, k)).toarray()
+    assert np.abs(L - L.T).max() <= 1e-14 * np.abs(L).max()
+    assert np.abs(L.sum(axis=1)).max() <= 1e-13 * np.abs(L).max()
+    assert not op.averaged.any()  # a box: every fold is a mirror, no pair needs averaging
+    kb = k[AXES[dim]]
+    rng = np.random.default_rng(1)
+    H = np.diag(rng.uniform(0.5, 2.0, dim))  # no mixed terms: what adiabatic-compatible faces allow
+    g = rng.normal(size=dim)
+    T = x @ g + 0.5 * np.einsum("na,ab,nb->n", x, H, x)
+    rhs = L @ T
+    grad = g + x @ H
+    for a in range(dim):
+        f = C.face_fractions(st, a)
+        assert abs(f[:, a].sum() - 1.0) < 1e-15
+        assert all(abs(f[:, b].sum()) < 1e-15 for b in range(dim) if b != a)
+        for side in (0, 1):
+            on = np.flatnonzero(idx[:, a] == (0 if side == 0 else shape[a] - 1))
+            q = kb[a] * grad[on, a] * (-1.0 if side == 0 else 1.0)  # (K grad T).n_out
+            A = V[on] / (0.5 * dx[a])
+            F = f[:, a] + sum(kb[b] / kb[a] * f[:, b] for b in range(dim) if b != a)
+            for m in range(f.shape[0]):
+                tgt = idx[on].copy()
+                tgt[:, a] += (1 if side == 0 else -1) * m
+                np.add.at(rhs, np.ravel_multi_index(tuple(tgt.T), shape), F[m] * q * A)
+    exact = np.sum(np.diag(H) * kb)
+    assert np.abs(rhs / V - exact).max() <= 1e-10 * exact
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_interior_rows_are_the_msph_operator(dim):
+    """With constant K the interior rows are exactly MSPH's V K : Hess T (the operator of
+    msph.operators on the same lattice), here with a ply rotated about z (cross terms)."""
+    shape = (11,) * dim
+    dx = 1e-3
+    ang = np.deg2rad(30.0)
+    R = np.array([[np.cos(ang), -np.sin(ang), 0], [np.sin(ang), np.cos(ang), 0], [0, 0, 1.0]])
+    Rd = R[AXES[dim]]
+    op, st, idx, x, V, _ = lattice_op(shape, dx, Rd=Rd)
+    kp = np.array([3.0, 1.0, 0.5])
+    K = Rd @ np.diag(kp) @ Rd.T
+    box = geometry.box([dx * (n - 1) for n in shape], counts=list(shape))
+    mop = operators.build(box.points, box.volumes, 1.2 * dx, lattice_spacing=[dx] * dim)
+    rng = np.random.default_rng(2)
+    T = rng.normal(size=len(V))
+    D = mop.derivatives(T)
+    pairs = operators.hessian_pairs(dim)
+    KH = sum((1.0 if a == b else 2.0) * K[a, b] * D[:, dim + p] for p, (a, b) in enumerate(pairs))
+    Q = op.matrix(kfield(len(V), kp)) @ T
+    # rows whose whole support is interior (MSPH rows nearer the faces see their half volumes)
+    inner = np.all((idx >= 3) & (idx <= np.array(shape) - 4), axis=1)
+    assert np.abs(Q[inner] / V[inner] - KH[inner]).max() <= 1e-9 * np.abs(KH[inner]).max()
+
+
+def test_stencil_has_the_lattice_symmetry_exactly():
+    st = C.interior_stencil("cubic_spline", 1.2, [1e-3, 1e-3, 1e-3])
+    index = {tuple(o): k for k, o in enumerate(st.offsets)}
+    for k, o in enumerate(st.offsets):
+        for M in C._symmetries(3, st.spacing):
+            Mi = np.rint(M).astype(int)
+            assert np.array_equal(st.W[index[tuple(Mi @ o)]], M @ st.W[k] @ M.T)
+
+
+def test_steady_layered_wall_is_exact_in_1d():
+    """Series resistances: a wall of layers of different k between a flux q and a prescribed
+    temperature is piecewise linear with a continuous flux; the path-harmonic pair
+    conductances reproduce it to round-off (long pairs across an interface included), the
+    endpoint harmonic mean would not (first order)."""
+    n, dx, q, Tb = 41, 2.5e-4, 1e4, 300.0
+    op, st, idx, x, V, _ = lattice_op((n,), dx, face_odd=[0, 1])
+    z = x[:, 0]
+    k = np.where(z < 0.0031, 0.2, np.where(z < 0.0061, 2.0, 0.5))
+    L = op.matrix(np.repeat(k[:, None], 3, axis=1)).toarray()
+    f = C.face_fractions(st, 0)
+    b = np.zeros(n)
+    b[: f.shape[0]] += f[:, 0] * q  # the flux into the front face, area 1
+    rows = np.arange(n - 1)  # the last particle is held at Tb
+    Tface = np.array([0.0, Tb])
+    # L T + couplings (2 G Tb terms, on the diagonal of matrix() with zero face temperature)
+    Q_of = lambda T: op.apply(T, np.repeat(k[:, None], 3, axis=1), op.row_minima(np.repeat(k[:, None], 3, axis=1)), Tface)[0]
+    A = np.zeros((n - 1, n - 1))
+    base = Q_of(np.r_[np.zeros(n - 1), Tb])
+    for j in range(n - 1):
+        e = np.zeros(n)
+        e[j] = 1.0
+        A[:, j] = (Q_of(np.r_[e[:-1], Tb]) - base)[rows]
+    T = np.linalg.solve(A, -(base[rows] + b[rows]))
+    # exact: node-centred cells, each particle's cell of its own k; between nodes i and i + 1
+    # the resistance dx/2k_i + dx/2k_{i+1}
+    R = np.zeros(n)
+    for i in range(n - 2, -1, -1):
+        R[i] = R[i + 1] + 0.5 * dx / k[i] + 0.5 * dx / k[i + 1]
+    exact = Tb + q * R
+    assert np.abs(T - exact[:-1]).max() <= 1e-9 * (exact.max() - Tb)
+
+
+def contact_exact(z, t, z0, k1, c1, T1, k2, c2, T2):
+    e1, e2 = np.sqrt(k1 * c1), np.sqrt(k2 * c2)
+    Ti = (e1 * T1 + e2 * T2) / (e1 + e2)
+    a1, a2 = k1 / c1, k2 / c2
+    s = z - z0
+    return np.where(s < 0, T1 + (Ti - T1) * erfc(-s / (2 * np.sqrt(a1 * t))),
+                    T2 + (Ti - T2) * erfc(s / (2 * np.sqrt(a2 * t)))), Ti
+
+
+def run_contact(shape, dx, axis, mat1, mat2, t_end, frac=0.5):
+    """Two half-spaces (materials 1 below the interface plane, 2 above, along ``axis``) at
+    T1 and T2 brought into contact, explicit Euler on the flux-form operator."""
+    op, st, idx, x, V, dx = lattice_op(shape, dx)
+    n = len(V)
+    z = x[:, axis]
+    z0 = 0.5 * (np.floor(frac * (shape[axis] - 1)) + np.floor(frac * (shape[axis] - 1)) + 1) * dx[axis]
+    one = z < z0
+    k = np.where(one[:, None], mat1[0], mat2[0]) * np.ones((n, 3))
+    rc = np.where(one, mat1[1], mat2[1])
+    T = np.where(one, mat1[2], mat2[2]).astype(float)
+    L = op.matrix(k)
+    lam = float(np.max(np.abs(L).sum(axis=1).A1 / (V * rc)))
+    dt = 0.5 / lam
+    steps = int(np.ceil(t_end / dt))
+    dt = t_end / steps
+    E0 = np.sum(V * rc * T)
+    for _ in range(steps):
+        T = T + dt * (L @ T) / (V * rc)
+    return T, z, z0, k, rc, np.sum(V * rc * T) - E0
+
+
+@pytest.mark.parametrize("dim, axis", [(1, 0), (2, 1), (2, 0), (3, 2), (3, 0)])
+def test_contact_of_two_half_spaces(dim, axis):
+    """Closed form: the interface temperature is constant, (e1 T1 + e2 T2)/(e1 + e2) with
+    e = sqrt(k rho c), both sides are erfc profiles. Interface across (axis = z) and along
+    the lattice's other axes; body long enough to be semi-infinite over the run; energy
+    conserved to round-off."""
+    n_axis = 81 if dim < 3 else 41
+    dx = 2.5e-4 if dim < 3 else 5e-4
+    shape = [5] * dim
+    shape[axis] = n_axis
+    mat1, mat2 = (0.2, 1.2e6, 500.0), (2.0, 2.0e6, 300.0)  # k, rho c, T0
+    t_end = 2.0 if dim < 3 else 4.0
+    T, z, z0, k, rc, dE = run_contact(tuple(shape), dx, axis, mat1, mat2, t_end)
+    exact, Ti = contact_exact(z, t_end, z0, mat1[0], mat1[1], mat1[2], mat2[0], mat2[1], mat2[2])
+    err = np.abs(T - exact).max()
+    print(f"\ncontact {dim}-D axis {axis}: interface {Ti:.2f} K, max error {err:.3f} K of 200 K")
+    assert abs(dE) <= 1e-10 * np.sum(rc) * 200 * dx**dim
+    # a 10x jump in k: second order (test_contact_converges); 1-D/2-D on 81 particles across,
+    # 3-D on 41 (1-D measured: 7.8, 2.1, 0.51 K on 41, 81, 161)
+    assert err < (0.015 if n_axis == 81 else 0.04) * 200
+
+
+def test_contact_converges():
+    errs = []
+    for n, dx in ((41, 5e-4), (81, 2.5e-4), (161, 1.25e-4)):
+        T, z, z0, *_ = run_contact((n,), dx, 0, (0.2, 1.2e6, 500.0), (2.0, 2.0e6, 300.0), 2.0)
+        exact, _ = contact_exact(z, 2.0, z0, 0.2, 1.2e6, 500.0, 2.0, 2.0e6, 300.0)
+        errs.append(np.abs(T - exact).max())
+    print(f"\ncontact errors {np.round(errs, 4).tolist()} K")
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders > 1.8) and errs[2] < 0.6
+
+
+def layered_3d(kind, contrast, shape=(8, 8, 8), seed=3):
+    rng = np.random.default_rng(seed)
+    n = int(np.prod(shape))
+    idx = np.array(list(itertools.product(*[range(s) for s in shape])))
+    if kind == "random":
+        return np.repeat(rng.choice([1.0, contrast], size=(n, 1)), 3, axis=1)
+    if kind == "layer":
+        return np.where(idx[:, 2:3] == 3, contrast, 1.0) * np.ones((n, 3))
+    if kind == "thin-low":
+        return np.where(idx[:, 2:3] == 3, 1.0 / contrast, 1.0) * np.ones((n, 3))
+    if kind == "diagonal":
+        return np.where((idx.sum(axis=1) < 10)[:, None], contrast, 1.0) * np.ones((n, 3))
+    return np.exp(rng.uniform(0, np.log(contrast), size=(n, 3)))  # lognormal, anisotropic
+
+
+def max_eigs(op, V, k):
+    L = op.matrix(k).toarray()
+    s = 1 / np.sqrt(V)
+    ev = np.linalg.eigvalsh(0.5 * (L + L.T) * s[:, None] * s[None, :])
+    return ev.max(), ev.min()
+
+
+@pytest.mark.parametrize("kind", ["random", "layer", "thin-low", "diagonal", "lognormal"])
+def test_no_growing_mode_for_rough_conductivity_fields(kind):
+    """MSPH weights are not all positive. With the cap no growing mode appears for rough,
+    layered or random conductivity fields (contrasts 2 to 100); without it (cap = inf) the
+    same fields have modes growing as fast as the field diffuses."""
+    shape = (8, 8, 8)
+    op, st, idx, x, V, dx = lattice_op(shape, 1.0)
+    raw, _, _, _, _, _ = lattice_op(shape, 1.0, cap=1e300)
+    worst_capped, worst_raw = -np.inf, -np.inf
+    for contrast in (2.0, 10.0, 100.0):
+        k = layered_3d(kind, contrast, shape)
+        hi, lo = max_eigs(op, V, k)
+        worst_capped = max(worst_capped, hi / abs(lo))
+        hi, lo = max_eigs(raw, V, k)
+        worst_raw = max(worst_raw, hi / abs(lo))
+    print(f"\n{kind}: largest eigenvalue / |most negative| with the cap {worst_capped:.2e}, without {worst_raw:.2e}")
+    assert worst_capped <= 1e-12
+    if kind in ("random", "layer", "diagonal", "lognormal"):
+        assert worst_raw > 1e-3  # the cap is what makes the difference
+
+
+def test_gershgorin_bound_holds():
+    """The time-step check's bound: |lambda| <= 2 sum_j G+_ij / V_i with the largest k
+    (positive_rate) for any field below that k."""
+    shape = (7, 7, 7)
+    op, st, idx, x, V, dx = lattice_op(shape, 1.0)
+    kmax = np.array([10.0, 10.0, 10.0])
+    bound = 2 * op.positive_rate(kmax).max()
+    for kind in ("random", "layer", "lognormal"):
+        k = np.minimum(layered_3d(kind, 10.0, shape), 10.0)
+        _, lo = max_eigs(op, V, k)
+        assert abs(lo) <= bound
+    _, lo = max_eigs(op, V, np.full((len(V), 3), 10.0))
+    print(f"\nbound {bound:.3f}, uniform field {abs(lo):.3f} (ratio {bound / abs(lo):.2f})")
+
+
+def test_local_update_equals_full_build():
+    """After fronts move (a crater), re-assembling the rows near the changed columns gives
+    the same operator as a full build, bit for bit."""
+    shape = (9, 9, 10)
+    rng = np.random.default_rng(4)
+    fronts = np.zeros(81, dtype=np.int32)
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
+    k = np.exp(rng.normal(0, 0.3, size=(len(V), 3)))
+    for step in range(4):
+        cols = rng.choice(81, size=3, replace=False)
+        fronts[cols] += rng.integers(1, 3, size=3)
+        ref, _, idx, _, V, _ = lattice_op(shape, 1e-3, fronts=fronts)
+        op.set_geometry(fronts, np.zeros(len(V), dtype=np.uint8), V)
+        op.update(cols.astype(np.int32))
+        A, B = op.matrix(k).toarray(), ref.matrix(k).toarray()
+        assert np.array_equal(A, B)
+        assert np.array_equal(op.assembled, ref.assembled)
+    assert op.averaged.any()  # a crater: some pairs are averaged
+    L = op.matrix(k).toarray()
+    assert np.abs(L - L.T).max() <= 1e-15 * np.abs(L).max()
+    assert np.abs(L.sum(axis=1)).max() <= 1e-13 * np.abs(L).max()
+    hi, lo = max_eigs(op, np.where(V > 0, V, 1.0), k)
+    assert hi <= 1e-12 * abs(lo)
+
+
+def test_prescribed_temperature_face_is_an_odd_fold():
+    """A linear field with T = T_b on a prescribed-temperature face: every row next to it
+    (its exchanges with the face value and the face's particles included) gives 0 -- the odd
+    fold T(-s) = 2 T_b - T(s) is exact for linear fields; the face's heat is in Q_D."""
+    shape = (6, 7, 12)
+    Tb = 400.0
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, face_odd=[0, 0, 0, 0, 1, 0])
+    n = len(V)
+    k = np.array([1.5, 1.5, 0.7])
+    T = Tb + 2.0e4 * x[:, 2]
+    Q, QD = op.apply(T, kfield(n, k), op.row_minima(kfield(n, k)), np.array([0, 0, 0, 0, Tb, 0.0]))
+    rows = np.flatnonzero((idx[:, 2] > 0) & (idx[:, 2] < shape[2] - 3))  # away from the back face
+    scale = np.abs(QD).max()
+    assert np.abs(Q[rows]).max() <= 1e-12 * scale
+    assert np.all(QD[idx[:, 2] > 3] == 0.0) and np.all(QD[idx[:, 2] == 1] < 0)  # heat goes to the face
+
+
+def test_prescribed_temperature_converges_second_order():
+    """A half-space whose surface is brought to T_s: T = T_s + (T_0 - T_s) erf(z / 2 sqrt(kappa t))
+    (closed form). The odd fold leaves the row next to the face an O(1) truncation error
+    for curved fields, which the solution feels at second order (measured)."""
+    from scipy.special import erf
+
+    k, rc, Ts, T0, t_end = 1.0, 1.0e6, 600.0, 300.0, 2.0
+    kappa = k / rc
+    errs = []
+    for dx in (4e-4, 2e-4, 1e-4):
+        n = int(round(0.02 / dx)) + 1
+        op, st, idx, x, V, _ = lattice_op((n,), dx, face_odd=[1, 0])
+        kk = np.full((n, 3), k)
+        b = op.row_minima(kk)
+        Tf = np.array([Ts, 0.0])
+        dt = 0.2 * dx * dx / kappa
+        steps = int(round(t_end / dt))
+        T = np.full(n, T0)
+        T[0] = Ts
+        for _ in range(steps):
+            T = T + dt * op.apply(T, kk, b, Tf)[0] / (V * rc)
+            T[0] = Ts
+        exact = Ts + (T0 - Ts) * erf(x[:, 0] / (2 * np.sqrt(kappa * t_end)))
+        errs.append(np.abs(T - exact).max())
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    print(f"\nprescribed surface temperature: errors {np.round(errs, 4).tolist()} K, orders {np.round(orders, 2).tolist()}")
+    assert np.all(orders > 1.7) and errs[-1] < 2e-3 * (Ts - T0)
+
+
+def test_face_fractions_second_order_all_in_the_face_particle_first_order():
+    """The semi-infinite flux solution in 1-D with the boundary heat deposited by
+    face_fractions (second order) and all of it in the face particle (first order)."""
+    k, rc, q0, t_end = 1.0, 1.0e6, 1.0e5, 2.0
+    kappa = k / rc
+    res = {}
+    for mode in ("fractions", "face particle"):
+        errs = []
+        for dx in (4e-4, 2e-4, 1e-4):
+            n = int(round(0.02 / dx)) + 1
+            op, st, idx, x, V, _ = lattice_op((n,), dx)
+            L = op.matrix(np.full((n, 3), k))
+            f = C.face_fractions(st, 0)[:, 0] if mode == "fractions" else np.array([1.0])
+            src = np.zeros(n)
+            src[: f.size] = f * q0
+            dt = 0.2 * dx * dx / kappa
+            steps = int(round(t_end / dt))
+            T = np.full(n, 300.0)
+            for _ in range(steps):
+                T = T + dt * (L @ T + src) / (V * rc)
+            zz = x[:, 0]
+            s = 2 * np.sqrt(kappa * t_end)
+            exact = 300 + 2 * q0 / k * np.sqrt(kappa * t_end) * (np.exp(-(zz / s) ** 2) / np.sqrt(np.pi) - zz / s * erfc(zz / s))
+            errs.append(np.abs(T - exact).max())
+        res[mode] = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+        print(f"\n{mode}: errors {np.round(errs, 4).tolist()} K, orders {np.round(res[mode], 2).tolist()}")
+    assert np.all(res["fractions"] > 1.8)
+    assert np.all(res["face particle"] < 1.2)
