@@ -201,3 +201,135 @@ def test_progress_log_lines_when_not_a_terminal(tmp_path):
     r = cli("run", *set_args("time.end=0.02"), "--out", str(tmp_path / "q"), "--no-progress")
     assert "ETA" not in r.stderr
     assert os.path.exists(tmp_path / "q" / "fields.vtkhdf")
+
+
+# -- extending a finished run ----------------------------------------------------------------
+
+#: a 1-D column under a strong uniform beam: heats, pyrolyses, ablates within 0.5 s, in well
+#: under a second. Output rows every 0.03 s and fields every 0.07 s: 0.5 s is a multiple of
+#: neither, so the run's last rows are written only because it ends there.
+ONE_D = """
+name = "one-d"
+material = "gfrp_epoxy"
+initial_temperature = 298.0
+[geometry]
+dim = 1
+lengths = [0.005]
+counts = [41]
+[boundary.front]
+type = "flux"
+radiation = true
+[laser]
+profile = "uniform"
+peak_intensity = 3e6
+[ablation]
+temperature = 1400.0
+latent_heat = 1.0e6
+[probes]
+surface = [0.0]
+inside = [0.00037]
+[time]
+dt = 2e-3
+end = 0.5
+[output]
+interval = 0.03
+fields_interval = 0.07
+"""
+
+
+def one_d(tmp_path, *overrides):
+    f = tmp_path / "one-d.toml"
+    f.write_text(ONE_D)
+    return f, msph.load_case(str(f), list(overrides))
+
+
+@pytest.fixture(scope="module")
+def one_d_long(tmp_path_factory):
+    """The single run to t = 1 s that every extended run must equal."""
+    d = tmp_path_factory.mktemp("long")
+    _, c = one_d(d, "time.end=1.0")
+    return quiet_run(c, out=d / "run").out_dir
+
+
+@pytest.mark.parametrize("first_end", ["0.5", "0.301"])
+def test_finished_run_extended_equals_one_longer_run(one_d_long, tmp_path, first_end):
+    """A finished run, extended with --restart --set time.end=1: probes.csv and history.csv
+    byte for byte, every field of every fields.vtkhdf step bit for bit those of one run to
+    t = 1 s. 0.5 s ends on a full step between output times; 0.301 s ends with a shorter
+    step, which the longer run does not take."""
+    f, c = one_d(tmp_path, f"time.end={first_end}")
+    d = tmp_path / "run"
+    first = quiet_run(c, out=d)
+    assert first.status == "completed"
+    assert msph.output.read_csv(d / "history.csv")["time"][-1] == float(first_end)
+    assert checkpoint.list_checkpoints(d / "checkpoints"), "a finished run leaves a checkpoint"
+    r = cli("run", "--restart", str(d), "--set", "time.end=1.0", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert_same_run(one_d_long, d)
+    meta = msph.open_run(d).meta
+    assert meta["status"] == "completed" and meta["steps"] == 500
+
+
+def test_interrupted_restarted_finished_then_extended(one_d_long, tmp_path):
+    """Stopped at step 40, restarted to its end (t = 0.5 s, step 250), then extended to 1 s:
+    the extension starts from the finished state, not from the interruption's checkpoint,
+    says how many steps it ran, and equals the single longer run."""
+    f, c = one_d(tmp_path)
+    d = tmp_path / "run"
+    with pytest.raises(Interrupted):
+        quiet_run(c, out=d, stop_after=40)
+    r = cli("run", "--restart", str(d), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "one-d: 210 steps (from step 40 to 250) in" in r.stdout
+    r = cli("run", "--restart", str(d), "--set", "time.end=1.0", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "restarting from" in r.stderr and "step 250, t = 0.5 s" in r.stderr
+    assert "one-d: 250 steps (from step 250 to 500) in" in r.stdout
+    assert_same_run(one_d_long, d)
+    meta = msph.open_run(d).meta
+    assert meta["steps"] == 500 and meta["steps_run"] == 250
+    res = msph.open_run(d)
+    assert res.steps == 500 and res.steps_run == 250
+
+
+def _snapshot(d):
+    return {p.relative_to(d): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def test_restart_to_an_earlier_or_the_same_end(tmp_path):
+    """time.end before the run's current time: exit 2 naming time.end and the time, nothing
+    touched. The same time.end as a finished run: nothing to run, exit 0, nothing touched."""
+    f, c = one_d(tmp_path, "time.end=0.301")
+    d = tmp_path / "run"
+    quiet_run(c, out=d)
+    before = _snapshot(d)
+    r = cli("run", "--restart", str(d), "--set", "time.end=0.2")
+    assert r.returncode == 2, r.stderr
+    assert "time.end: 0.2 s is before the run's current time, t = 0.301 s" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = cli("run", "--restart", str(d), "--set", "time.end=0.3005")  # after the checkpoint's 0.3 s
+    assert r.returncode == 2 and "t = 0.301 s" in r.stderr
+    r = cli("run", "--restart", str(d))
+    assert r.returncode == 0, r.stderr
+    assert "nothing to run" in r.stderr and "--set time.end=" in r.stderr
+    assert _snapshot(d) == before
+
+
+def test_no_checkpoint_message_and_restart_hint(tmp_path):
+    """A run directory without checkpoints: the error says so, without the unrelated line about
+    the geometry keys (that belongs to MSPH systems that cannot be solved). The 'not empty'
+    error suggests --restart only where there is a checkpoint to restart from."""
+    f, c = one_d(tmp_path, "time.end=0.02")
+    d = tmp_path / "run"
+    quiet_run(c, out=d)
+    r = cli("run", str(f), "--out", str(d))
+    assert r.returncode == 2 and f"msph run --restart {d}" in r.stderr
+    for p in (d / "checkpoints").iterdir():
+        p.unlink()
+    r = cli("run", str(f), "--out", str(d))
+    assert r.returncode == 2 and "--overwrite" in r.stderr and "--restart" not in r.stderr
+    r = cli("run", "--restart", str(d))
+    assert r.returncode == 2
+    assert "no checkpoint to restart from" in r.stderr and "when it finishes" in r.stderr
+    assert "geometry" not in r.stderr and "Traceback" not in r.stderr
+

@@ -59,8 +59,9 @@ def _run(args) -> int:
     except Interrupted as exc:
         _say(f"stopped: {exc}")
         return 128 + exc.signum if exc.signum else 4
-    if not args.quiet:
-        _say(f"{c.name}: {res.steps} steps in {res.wall_s:.2f} s -> {res.out_dir}", sys.stdout)
+    if not args.quiet and (res.steps_run or args.restart is None):
+        more = f" (from step {res.steps - res.steps_run} to {res.steps})" if args.restart is not None else ""
+        _say(f"{c.name}: {res.steps_run} steps{more} in {res.wall_s:.2f} s -> {res.out_dir}", sys.stdout)
     return 0
 
 
@@ -288,9 +289,12 @@ def main(argv: list[str] | None = None) -> int:
         _say("\n".join([f"error: {exc.source}: {len(exc.problems)} problem(s):",
                         *[f"  {p}" for p in exc.problems]]))
         return 2
-    except (OperatorError, CheckpointError) as exc:
+    except OperatorError as exc:  # an MSPH system that cannot be solved: the particle set-up
         _say(f"error: {exc}\n  (set by the case keys geometry.kernel, geometry.h_over_dx and "
              f"geometry.counts or geometry.spacing)")
+        return 2
+    except CheckpointError as exc:
+        _say(f"error: {exc}")
         return 2
     except BaseException as exc:
         if comm.size == 1 or isinstance(exc, SystemExit):

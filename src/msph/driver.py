@@ -12,6 +12,13 @@ The files are appended row by row / step by step and flushed, so a run that stop
 any reason leaves readable outputs up to its last output. ``run(..., restart=DIR)``
 continues from the newest valid checkpoint; the files are cut back to the checkpoint's
 rows and steps and continued, so the result is identical to an uninterrupted run.
+
+A run that finishes writes a final checkpoint too, so that it can be extended
+(``restart=DIR`` with a later ``time.end``) with the result of a single longer run: the
+final checkpoint holds the state after the last full time step and the output counts
+without the rows written only because the run ended there (a longer run does not write
+them); when the last step was a shorter one (``time.end`` not a multiple of ``time.dt``),
+it holds the state before that step.
 """
 
 from __future__ import annotations
@@ -44,12 +51,19 @@ class Interrupted(RuntimeError):
 
 @dataclass
 class RunResult:
-    """A finished (or interrupted) run: its directory and how to read it back."""
+    """A finished (or interrupted) run: its directory and how to read it back. ``steps`` is
+    the run's step count (its time over time.dt), ``steps_run`` the steps this call ran
+    (fewer after a restart), ``wall_s`` the wall-clock seconds of this call."""
 
     out_dir: Path
     steps: int
     wall_s: float
     status: str
+    steps_run: int | None = None
+
+    def __post_init__(self):
+        if self.steps_run is None:
+            self.steps_run = self.steps
 
     def probes(self) -> dict[str, np.ndarray]:
         """probes.csv as {column: array}; ``time`` in s, probe temperatures in K."""
@@ -72,11 +86,14 @@ def open_run(run_dir) -> RunResult:
     """A run directory written earlier, for reading its outputs."""
     d = Path(run_dir)
     meta = json.loads((d / "run.json").read_text())
-    return RunResult(d, int(meta.get("steps", 0)), float(meta.get("wall_s", 0.0)), meta.get("status", ""))
+    steps = int(meta.get("steps", 0))
+    return RunResult(d, steps, float(meta.get("wall_s", 0.0)), meta.get("status", ""),
+                     int(meta.get("steps_run", steps)))
 
 
 def _fmt(x) -> str:
-    """A CSV cell: empty for "" and NaN (an ablated probe, an undefined balance)."""
+    """A CSV cell: empty for "" and NaN (an ablated probe, an undefined balance), else the
+    shortest text that reads back as the same double."""
     return "" if (isinstance(x, str) or not np.isfinite(x)) else repr(float(x))
 
 
@@ -86,8 +103,12 @@ def prepare_output(case: Case, out, overwrite: bool) -> Path:
         raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not a directory; "
                          f"choose another with --out"], case.name)
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
-        raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not empty; choose another "
-                         f"with --out, pass --overwrite, or continue it with --restart"], case.name)
+        how = "choose another with --out or pass --overwrite"
+        if (out_dir / "run.json").is_file() and checkpoint.list_checkpoints(out_dir / "checkpoints"):
+            how = (f"choose another with --out, pass --overwrite, or continue it with "
+                   f"msph run --restart {out_dir}")
+        raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not empty; {how}"],
+                        case.name)
     return out_dir
 
 
@@ -104,14 +125,14 @@ def case_of_run(run_dir) -> Case:
 
 
 class Schedule:
-    """Which steps write outputs: every ``every`` steps and the last one."""
+    """Which steps write outputs: every ``every`` steps (``interval`` rounded to whole time
+    steps); the run's last step writes one too (see :func:`run`)."""
 
-    def __init__(self, interval: float, dt: float, nsteps: int):
+    def __init__(self, interval: float, dt: float):
         self.every = max(1, round(interval / dt))
-        self.nsteps = nsteps
 
     def __call__(self, k: int) -> bool:
-        return k % self.every == 0 or k == self.nsteps
+        return k % self.every == 0
 
 
 class Progress:
@@ -237,6 +258,43 @@ def single_threaded_blas(fn):
     return wrapper
 
 
+def _steps_to(end: float, dt: float) -> int:
+    """Time steps of a run to ``end``: the last one shorter when ``end`` is not a multiple of
+    ``dt`` (a remainder below 1e-9 dt is dropped)."""
+    return max(1, math.ceil(end / dt - 1e-9))
+
+
+def _open_restart(case: Case, restart) -> tuple[Path, Path, dict, dict, float, dict]:
+    """Rank 0: (run dir, checkpoint path, its meta, its state, the run's current time, the
+    run's run.json) of ``msph run --restart``; a :class:`CaseError` if it cannot go on."""
+    d = Path(restart)
+    saved = case_of_run(d)
+    try:
+        ckpt_path, ck_meta, ck_state = checkpoint.load_latest(d / "checkpoints")
+    except checkpoint.CheckpointError as exc:
+        if checkpoint.list_checkpoints(d / "checkpoints"):
+            raise
+        raise checkpoint.CheckpointError(
+            f"{exc}: a run writes one when it finishes, when it is stopped (Ctrl-C, SIGTERM, "
+            f"--stop-after) and every checkpoint.wall_interval of wall time") from None
+    if saved.model_dump(exclude={"time": {"end"}}) != case.model_dump(exclude={"time": {"end"}}):
+        raise CaseError(["--restart: the case differs from the one the run was started with "
+                         "(only time.end may change)"], case.name)
+    # the time the run has reached: a final checkpoint may hold the state before a shorter
+    # last step (see run()), the run itself got to its time.end
+    reached = float(ck_meta.get("reached", ck_meta["time"]))
+    end = case.time.end
+    if end < reached - 1e-9 * case.time.dt:
+        raise CaseError([f"time.end: {end:g} s is before the run's current time, t = {reached:g} s "
+                         f"(checkpoint {ckpt_path.name}); a restart continues a run: give a "
+                         f"time.end of at least {reached:g} s"], case.name)
+    try:
+        run_meta = json.loads((d / "run.json").read_text())
+    except (OSError, ValueError):
+        run_meta = {}
+    return d, ckpt_path, ck_meta, ck_state, reached, run_meta
+
+
 @single_threaded_blas
 def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=None,
         progress: str = "auto", restart=None, stop_after: int | None = None,
@@ -246,7 +304,9 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
 
     ``out``: run directory (default ``output.directory`` or ``runs/<name>``); ``overwrite``
     reuses a non-empty one. ``restart``: a run directory to continue from its newest valid
-    checkpoint (its files are continued in place). ``progress``: ``"auto"`` (a bar on a
+    checkpoint (its files are continued in place): an interrupted run, or a finished one
+    with a later ``time.end`` (only ``time.end`` may differ from the run's case; the result
+    is that of a single run to the new end). ``progress``: ``"auto"`` (a bar on a
     terminal, log lines otherwise), ``"bar"``, ``"log"`` or ``"off"``; ``log`` is a callable
     for messages (default: stderr). ``stop_after``: stop (with a checkpoint, as on SIGTERM)
     after that many steps -- for tests and job-length control. ``rebuild``: see
@@ -263,30 +323,32 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         operators._core.set_num_threads(int(threads))
     quiet = (lambda msg: None)
     say = (log or (lambda msg: print(msg, file=sys.stderr, flush=True))) if root else quiet
-
-    def open_restart():
-        d = Path(restart)
-        ckpt_path, ck_meta, ck_state = checkpoint.load_latest(d / "checkpoints")
-        saved = case_of_run(d)
-        if saved.model_dump(exclude={"time": {"end"}}) != case.model_dump(exclude={"time": {"end"}}):
-            raise CaseError(["--restart: the case differs from the one the run was started with "
-                             "(only time.end may change)"], case.name)
-        return d, ckpt_path, ck_meta, ck_state
+    dt, end = case.time.dt, case.time.end
 
     if restart is not None:
-        out_dir, ckpt_path, ck_meta, ck_state = _collective(comm, open_restart, root_only=True)
+        out_dir, ckpt_path, ck_meta, ck_state, reached, run_meta = _collective(
+            comm, lambda: _open_restart(case, restart), root_only=True)
+        if ck_meta.get("final") and abs(end - reached) <= 1e-9 * dt:
+            say(f"{out_dir}: the run is complete at t = {reached:g} s (time.end); nothing to run. "
+                f"To run longer: msph run --restart {out_dir} --set time.end=LATER")
+            return RunResult(out_dir, int(run_meta.get("steps", ck_meta["step"])), 0.0,
+                             run_meta.get("status", "completed"), 0)
+        ended_at = run_meta.get("end_time_s")
+        if isinstance(ended_at, (int, float)) and ended_at > reached + 1e-9 * dt:
+            say(f"note: the run got to t = {ended_at:g} s, but its newest checkpoint is at "
+                f"t = {reached:g} s: continuing from there (the outputs after it are recomputed)")
     else:
         out_dir = _collective(comm, lambda: prepare_output(case, out, overwrite), root_only=True)
         ck_state = None
     t_setup = _time.perf_counter()
+
     # raises CaseError before anything is written
     sim = _collective(comm, lambda: Simulation(case, force=force, rebuild=rebuild, comm=comm))
     t_setup = _time.perf_counter() - t_setup
-    dt, end = case.time.dt, case.time.end
-    nsteps = max(1, math.ceil(end / dt - 1e-9))
-    probes_at = Schedule(case.output.interval or end / 200, dt, nsteps)
+    nsteps = _steps_to(end, dt)
+    probes_at = Schedule(case.output.interval or end / 200, dt)
     fi = case.output.fields_interval
-    fields_at = None if fi == 0 else Schedule(fi or end / 20, dt, nsteps)
+    fields_at = None if fi == 0 else Schedule(fi or end / 20, dt)
     cp = case.checkpoint
     ck_every = None if cp.interval is None else max(1, round(cp.interval / dt))
 
@@ -323,7 +385,8 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
             fh = output.CSVWriter(out_dir / "history.csv", [], resume_rows=rows)
             if writer is not None:
                 writer.resume(fsteps)
-        say(f"restarting from {ckpt_path} (step {sim.step_index}, t = {sim.t:.6g} s)")
+        say(f"restarting from {ckpt_path} (step {sim.step_index}, t = {sim.t:.6g} s) to "
+            f"time.end = {end:g} s")
     else:
         rows = fsteps = 0
         if root:
@@ -354,12 +417,16 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         counts["fields"] += 1
         sim._tick("output", t_out)
 
-    def save_checkpoint():  # collective
-        info = {"time": sim.t, "probe_rows": counts["rows"], "field_steps": counts["fields"],
-                "msph_version": __version__, "case": case.name}
+    def save_checkpoint(st=None, at=None, **extra):  # collective
+        """A checkpoint of the state now, or of ``st`` with the output counts ``at``."""
+        at = counts if at is None else at
         t_ck = _time.perf_counter()
-        st = sim.state()
-        path = checkpoint.write(ck_dir, sim.step_index, st, info, keep=cp.keep) if root else None
+        st = sim.state() if st is None else st
+        path = None
+        if root:
+            info = {"time": float(st["t"]), "probe_rows": at["rows"], "field_steps": at["fields"],
+                    "msph_version": __version__, "case": case.name, **extra}
+            path = checkpoint.write(ck_dir, int(st["step_index"]), st, info, keep=cp.keep)
         sim._tick("checkpoints", t_ck)
         return comm.bcast(path, root=0)
 
@@ -373,6 +440,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     warned_range = False
     lo, hi = sim.material.table_range()
     collective = True  # False after an error raised on this rank alone
+    start = sim.step_index
     try:
         with _Signals() as sig:
             if ck_state is None:
@@ -382,11 +450,16 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
                     emit_fields()
             else:
                 sim.history_row()  # for the progress display
-            start = sim.step_index
+            before_last = None  # (state, output counts) before a shorter last step
             for k in range(start + 1, nsteps + 1):
-                step_dt = min(dt, end - sim.t) if k == nsteps else dt
+                # every step a full dt (the time k * dt, no drift from summing dt), but the
+                # last one when time.end is not a multiple of dt
+                full = k < nsteps or end - sim.t >= dt * (1 - 1e-9)
+                step_dt = dt if full else end - sim.t
                 if step_dt <= 0:
                     break
+                if not full:  # what a longer run continues from (the final checkpoint)
+                    before_last = (sim.state(), dict(counts))
                 try:
                     sim.step(step_dt)
                 except BlowUp:
@@ -394,7 +467,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
                         emit_fields()
                     save_checkpoint()
                     raise
-                sim.t = min(k * dt, end)  # no drift from summing dt
+                sim.t = k * dt if full else end
                 # one small collective per step: temperature range, signals, wall clock
                 Tm = sim.T[sim.mine]
                 wall_due = cp.wall_interval is not None and _time.perf_counter() - last_ck > cp.wall_interval
@@ -431,6 +504,16 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
                     raise Interrupted(received or 0,
                                       f"interrupted by {name} at step {k} (t = {sim.t:.6g} s); checkpoint "
                                       f"{path}; continue with: msph run --restart {out_dir}")
+            # the end: the final checkpoint (for extending the run) holds what a longer run
+            # has at this step -- the outputs so far without the rows written only because
+            # the run ends here -- then those rows
+            last = sim.step_index
+            st, at = before_last if before_last is not None else (None, dict(counts))
+            save_checkpoint(st, at, final=True, reached=float(sim.t), end=end)
+            if not probes_at(last):
+                emit_rows()
+            if fields_at is not None and not fields_at(last):
+                emit_fields()
     except BlowUp as exc:
         status = f"failed: {exc}"
         raise
@@ -455,8 +538,9 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
             ranks = comm.allgather({"rank": comm.rank, "own": int(sim.owned.sum()),
                                     "ghosts": sim.part.halo_size, "phase_s": timers,
                                     **comm.stats})
-        meta.update(status=status, steps=sim.step_index, wall_s=_time.perf_counter() - t0,
-                    setup_s=t_setup, end_time_s=sim.t, phase_s=timers,
+        meta.update(status=status, steps=sim.step_index, steps_run=sim.step_index - start,
+                    wall_s=_time.perf_counter() - t0, setup_s=t_setup,
+                    end_time_s=sim.t, phase_s=timers,
                     operator_bytes=sim.op.storage_bytes + sim.grad_op.storage_bytes)
         if ranks is not None:
             meta["per_rank"] = ranks
@@ -464,4 +548,4 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
             tmp = out_dir / ".run.json.tmp"
             tmp.write_text(json.dumps(meta, indent=2))
             os.replace(tmp, out_dir / "run.json")
-    return RunResult(out_dir, sim.step_index, meta["wall_s"], status)
+    return RunResult(out_dir, sim.step_index, meta["wall_s"], status, sim.step_index - start)
