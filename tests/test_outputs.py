@@ -147,3 +147,27 @@ def test_no_fields_file_when_disabled(tmp_path):
     res = msph.run(c, out=tmp_path / "r", progress="off")
     assert not (res.out_dir / "fields.vtkhdf").exists()
     assert res.history()["time"].size == 2
+
+
+def test_times_written_without_float_noise(tmp_path):
+    """k * dt is 0.7000000000000001 for k = 700, dt = 1 ms: the time column of probes.csv and
+    history.csv (and the fields file's step times) say 0.7; the other columns keep every
+    digit (repr round-trips)."""
+    c = msph.case.validate({
+        "name": "rod", "initial_temperature": 300.0,
+        "geometry": {"dim": 1, "lengths": [0.01], "counts": [11]},
+        "material": {"virgin": {"density": 1000.0, "cp": 1000.0, "k": 1.0},
+                     "char": {"density": 1000.0, "cp": 1000.0, "k": 1.0}},
+        "boundary": {"front": {"type": "flux", "flux": 1e4}},
+        "probes": {"surface": [0.0]},
+        "time": {"dt": 1e-3, "end": 1.0},
+        "output": {"interval": 0.1, "fields_interval": 0.1}})
+    assert 700 * 1e-3 != 0.7  # the float noise this is about
+    res = msph.run(c, out=tmp_path / "r", progress="off")
+    want = [repr(round(0.1 * i, 10)) for i in range(11)]
+    for name in ("probes.csv", "history.csv"):
+        lines = (res.out_dir / name).read_text().splitlines()[1:]
+        assert [line.split(",")[0] for line in lines] == want, name
+    T = [line.split(",")[1] for line in (res.out_dir / "probes.csv").read_text().splitlines()[2:]]
+    assert max(len(x) for x in T) > 14  # full precision, not rounded like the time
+    assert [repr(float(t)) for t in res.fields().times] == want

@@ -91,6 +91,17 @@ def open_run(run_dir) -> RunResult:
                      int(meta.get("steps_run", steps)))
 
 
+#: significant digits of the time column of the CSV files (and of the fields file's step
+#: times): k * dt carries float noise in its last bits (0.7000000000000001); 12 digits drop
+#: it and still tell apart any two output times of a run (at most 1e9 steps).
+TIME_DIGITS = 12
+
+
+def output_time(t: float) -> float:
+    """An output time without float noise: ``t`` rounded to :data:`TIME_DIGITS` digits."""
+    return float(f"{t:.{TIME_DIGITS}g}")
+
+
 def _fmt(x) -> str:
     """A CSV cell: empty for "" and NaN (an ablated probe, an undefined balance), else the
     shortest text that reads back as the same double."""
@@ -403,8 +414,9 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         probes = sim.probe_values()
         hist = sim.history_row()
         if root:
-            fp.write([_fmt(x) for x in [sim.t, *probes]])
-            fh.write([_fmt(x) for x in hist])
+            t = output_time(sim.t)
+            fp.write([_fmt(x) for x in [t, *probes]])
+            fh.write([_fmt(x) for x in [t, *hist[1:]]])
         counts["rows"] += 1
         sim._tick("output", t_out)
 
@@ -413,7 +425,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         got = sim.output_fields()
         if root and writer is not None:
             ids, pts, f = got
-            writer.append(sim.t, ids, pts, f)
+            writer.append(output_time(sim.t), ids, pts, f)
         counts["fields"] += 1
         sim._tick("output", t_out)
 
@@ -540,7 +552,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
                                     **comm.stats})
         meta.update(status=status, steps=sim.step_index, steps_run=sim.step_index - start,
                     wall_s=_time.perf_counter() - t0, setup_s=t_setup,
-                    end_time_s=sim.t, phase_s=timers,
+                    end_time_s=output_time(sim.t), phase_s=timers,
                     operator_bytes=sim.op.storage_bytes + sim.grad_op.storage_bytes)
         if ranks is not None:
             meta["per_rank"] = ranks
