@@ -333,3 +333,36 @@ def test_no_checkpoint_message_and_restart_hint(tmp_path):
     assert "no checkpoint to restart from" in r.stderr and "when it finishes" in r.stderr
     assert "geometry" not in r.stderr and "Traceback" not in r.stderr
 
+
+def test_eta_waits_for_a_measured_rate():
+    """A first step that is slow (first-time set-up) and then 1 s per step: no ETA from the
+    first step (it would say 49:30 for a 1:40 run), and once measured over enough steps and
+    seconds, the ETA of the steady rate. The rate counts the steps of this call only (a
+    restart at step 500 of 600 has 100 to go)."""
+    import io
+    from types import SimpleNamespace
+
+    from msph.driver import Progress
+
+    hist = {"T_max": 300.0, "energy_error": 0.0, "char_front_m": 0.0, "ablation_depth_centre_m": 0.0}
+
+    def drive(k0, nsteps, first, then, upto):
+        sim = SimpleNamespace(step_index=k0, t=0.0, last_history=hist)
+        now = [0.0]
+        out = io.StringIO()
+        bar = Progress(sim, float(nsteps), nsteps, "log", stream=out, log_every=0.0,
+                       clock=lambda: now[0])
+        lines = []
+        for k in range(k0 + 1, upto + 1):
+            now[0] += first if k == k0 + 1 else then
+            sim.step_index, sim.t = k, float(k)
+            bar.update()
+            lines.append(out.getvalue().splitlines()[-1])
+        return lines
+
+    lines = drive(0, 100, 30.0, 1.0, 20)
+    assert "ETA (measuring)" in lines[0] and "steps/s" not in lines[0]
+    assert all("ETA (measuring)" in x for x in lines[:Progress.ETA_MIN_STEPS])
+    assert "1.0 steps/s, ETA 0:01:20" in lines[-1]  # 80 steps to go at 1 step/s
+    lines = drive(500, 600, 5.0, 0.5, 530)
+    assert "2.0 steps/s, ETA 0:00:35" in lines[-1]  # 70 steps at 2 steps/s

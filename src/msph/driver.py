@@ -147,23 +147,35 @@ class Schedule:
 
 
 class Progress:
-    """A progress bar on a terminal, else a one-line log record every ``log_every`` s."""
+    """A progress bar on a terminal, else a one-line log record every ``log_every`` s.
+
+    The speed (steps/s) and the ETA are measured from the end of the first step this call
+    runs (which also pays for first-time set-up: the first output, caches) and shown only
+    once they have been measured over at least :attr:`ETA_MIN_STEPS` steps and
+    :attr:`ETA_MIN_SECONDS` seconds; before that the line says ``ETA (measuring)``."""
+
+    ETA_MIN_STEPS = 10
+    ETA_MIN_SECONDS = 2.0
 
     def __init__(self, sim: Simulation, end: float, nsteps: int, mode: str, stream=None,
-                 log_every: float = 10.0):
+                 log_every: float = 10.0, clock=_time.perf_counter):
         self.sim, self.end, self.nsteps, self.mode = sim, end, nsteps, mode
         self.stream = stream or sys.stderr
         self.log_every = log_every
-        self.t0 = _time.perf_counter()
-        self.k0 = sim.step_index
+        self.clock = clock
+        self.ref: tuple[float, int] | None = None  # (clock, step) the speed is measured from
         self.last = -math.inf
 
     def _rate(self):
-        el = _time.perf_counter() - self.t0
-        done = self.sim.step_index - self.k0
-        rate = done / el if el > 0 else 0.0
-        eta = (self.nsteps - self.sim.step_index) / rate if rate > 0 else math.inf
-        return rate, eta
+        """(steps/s, ETA in s), both None while not measured well enough."""
+        now, k = self.clock(), self.sim.step_index
+        if self.ref is None:
+            self.ref = (now, k)
+        el, done = now - self.ref[0], k - self.ref[1]
+        if done < self.ETA_MIN_STEPS or el < self.ETA_MIN_SECONDS:
+            return None, None
+        rate = done / el
+        return rate, (self.nsteps - k) / rate
 
     @staticmethod
     def _hms(s):
@@ -172,23 +184,28 @@ class Progress:
         s = int(s + 0.5)
         return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
+    def _speed(self, rate, eta):
+        if rate is None:
+            return "ETA (measuring)"
+        return f"{rate:.1f} steps/s, ETA {self._hms(eta)}"
+
     def update(self, force: bool = False):
         if self.mode == "off":
             return
-        now = _time.perf_counter()
+        rate, eta = self._rate()  # every step: the first call sets the reference
+        now = self.clock()
         period = 0.25 if self.mode == "bar" else self.log_every
         if not force and now - self.last < period:
             return
         self.last = now
         sim = self.sim
-        rate, eta = self._rate()
         frac = min(1.0, sim.t / self.end)
         h = sim.last_history  # the last history row (no collective operation here)
         if self.mode == "bar":
             w = 30
             bar = "#" * int(frac * w) + "." * (w - int(frac * w))
             self.stream.write(f"\r[{bar}] {100 * frac:5.1f}%  t = {sim.t:.4g}/{self.end:g} s  "
-                              f"{rate:.1f} steps/s  ETA {self._hms(eta)}  T_max {h['T_max']:.0f} K ")
+                              f"{self._speed(rate, eta).replace(', ', '  ')}  T_max {h['T_max']:.0f} K ")
         else:
             err = h["energy_error"]
             err = f"{err:.2e}" if err != "" else "n/a"
@@ -196,7 +213,7 @@ class Progress:
                 f"t = {sim.t:.6g} s ({100 * frac:.1f}%), step {sim.step_index}/{self.nsteps}, "
                 f"T_max = {h['T_max']:.1f} K, char front {h['char_front_m'] * 1e3:.3f} mm, "
                 f"ablation {h['ablation_depth_centre_m'] * 1e3:.3f} mm, energy error {err}, "
-                f"{rate:.1f} steps/s, ETA {self._hms(eta)}\n")
+                f"{self._speed(rate, eta)}\n")
         self.stream.flush()
 
     def close(self):
