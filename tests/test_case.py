@@ -133,3 +133,27 @@ def test_tacot_preset_matches_shared_data():
     g = np.loadtxt(SHARED / "gas_1atm.csv", delimiter=",", skiprows=2)
     np.testing.assert_allclose(m.gas_h(g[:, 0]), g[:, 2], rtol=1e-6)
     assert sum(r.drho for r in m.reactions) == pytest.approx(60.0)
+
+
+def test_errors_are_labelled_as_the_user_named_the_case(tmp_path):
+    """Every error about a case starts with the case as the user gave it: the path typed
+    (relative here), or the built-in case's name -- not the installed file's path, and not
+    the case's `name` key (the solver's checks, such as the time step, included)."""
+    (tmp_path / "bad.toml").write_text(GOOD.replace("dt = 0.01", "dt = 5.0").replace("end = 0.1", "end = 10.0"))
+    (tmp_path / "typo.toml").write_text(GOOD.replace("dt = 0.01", "dt = 0.01\nstep = 3"))
+    for cmd in ("run", "check"):
+        r = cli(cmd, "bad.toml", cwd=tmp_path)  # the solver's time-step check
+        assert r.returncode == 2 and r.stderr.startswith("error: bad.toml: 1 problem(s):"), r.stderr
+        r = cli(cmd, "typo.toml", cwd=tmp_path)  # the schema
+        assert r.returncode == 2 and r.stderr.startswith("error: typo.toml: 1 problem(s):"), r.stderr
+        r = cli(cmd, "typo.toml", "--set", "time.end", cwd=tmp_path)  # a malformed --set
+        assert r.returncode == 2 and r.stderr.startswith("error: typo.toml: 1 problem(s):"), r.stderr
+        r = cli(cmd, "tacot-tc1", "--set", "time.endd=1", cwd=tmp_path)
+        assert r.returncode == 2 and r.stderr.startswith("error: tacot-tc1: 1 problem(s):"), r.stderr
+        r = cli(cmd, "tacot-tc1", "--set", "time.dt=0.05", cwd=tmp_path)
+        assert r.returncode == 2 and r.stderr.startswith("error: tacot-tc1: 1 problem(s):"), r.stderr
+        assert "site-packages" not in r.stderr and "data/cases" not in r.stderr
+    assert not any(p.name == "runs" for p in tmp_path.iterdir())
+    assert casemod.load("tacot-tc1").label == "tacot-tc1"
+    assert casemod.load(str(tmp_path / "bad.toml"), ["time.dt=0.01"]).label == str(tmp_path / "bad.toml")
+    assert casemod.validate(casemod.tomllib.loads(GOOD)).label == "good"  # no source: its name

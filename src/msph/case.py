@@ -16,7 +16,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal, Union, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator,
+                      model_validator)
 
 # A table of [x, value] rows, x strictly increasing (x = T in K, or t in s).
 Row = Annotated[list[float], Field(min_length=2, max_length=2)]
@@ -30,8 +31,13 @@ class CaseError(ValueError):
 
     def __init__(self, problems: list[str], source: str = "case"):
         self.problems = problems
+        #: what the problems are about, as the user named it: the case file's path as given,
+        #: a built-in case's name, ``RUN_DIR/run.json`` of a restart
         self.source = source
         super().__init__(f"{source}: " + "; ".join(problems))
+
+    def __str__(self):  # with the source as it is now (a caller may relabel it)
+        return f"{self.source}: " + "; ".join(self.problems)
 
 
 #: Highest temperature msph handles, K (a run above it is declared a blow-up).
@@ -498,6 +504,13 @@ class Case(Strict):
                                        description="restart files")
 
     _name = field_validator("name")(_path_text)
+    _source: str | None = PrivateAttr(None)
+
+    @property
+    def label(self) -> str:
+        """The case as the user named it, for messages: the path given, the built-in case's
+        name (set by :func:`load`/:func:`validate`), else the case's ``name``."""
+        return self._source or self.name
 
     @model_validator(mode="after")
     def _cross(self):
@@ -783,7 +796,8 @@ def apply_overrides(raw: dict, overrides: list[str] | None) -> None:
 
 
 def load_raw(source: str | Path) -> tuple[dict, str]:
-    """TOML text of a path or a built-in case name -> (dict, label)."""
+    """TOML text of a path or a built-in case name -> (dict, label); the label is the source
+    as given (a path as the user typed it, or the built-in case's name), for messages."""
     src = str(source)
     cases = builtin_cases()
     path = Path(src)
@@ -798,20 +812,24 @@ def load_raw(source: str | Path) -> tuple[dict, str]:
                          f"{', '.join(sorted(cases))})"], src)
     try:
         with open(path, "rb") as f:
-            return tomllib.load(f), str(path)
+            return tomllib.load(f), src
     except tomllib.TOMLDecodeError as exc:
-        raise CaseError([f"malformed TOML: {exc}"], str(path)) from None
+        raise CaseError([f"malformed TOML: {exc}"], src) from None
     except UnicodeDecodeError as exc:
         raise CaseError([f"malformed TOML: not UTF-8 text (byte {exc.object[exc.start:exc.start + 1]!r} "
-                         f"at offset {exc.start})"], str(path)) from None
+                         f"at offset {exc.start})"], src) from None
     except RecursionError:
-        raise CaseError(["malformed TOML: arrays or tables nested too deeply"], str(path)) from None
+        raise CaseError(["malformed TOML: arrays or tables nested too deeply"], src) from None
     except OSError as exc:
-        raise CaseError([f"cannot read: {exc.strerror}"], str(path)) from None
+        raise CaseError([f"cannot read: {exc.strerror}"], src) from None
 
 
-def validate(raw: dict, label: str = "case") -> Case:
-    """A raw case (as read from TOML) -> :class:`Case`; :class:`CaseError` lists every problem."""
+def validate(raw: dict, label: str | None = None) -> Case:
+    """A raw case (as read from TOML) -> :class:`Case`; :class:`CaseError` lists every problem,
+    labelled ``label`` (the case file or built-in name it came from; default: its name)."""
+    if label is None:
+        name = raw.get("name") if isinstance(raw, dict) else None
+        label = name if isinstance(name, str) and name.strip() else "case"
     if not isinstance(raw, dict):
         raise CaseError([f"(top level): a case is a table of keys, got {type(raw).__name__}"], label)
     problems: list[str] = []
@@ -824,12 +842,18 @@ def validate(raw: dict, label: str = "case") -> Case:
         raise CaseError(problems, label) from None
     if problems:
         raise CaseError(problems, label)
+    case._source = label
     return case
 
 
 def load(source: str | Path, overrides: list[str] | None = None) -> Case:
     """Load and validate a case (a path or a built-in name), with dotted-key overrides
-    (``["time.end=5"]``). Raises :class:`CaseError` listing every problem."""
+    (``["time.end=5"]``). Raises :class:`CaseError` listing every problem, labelled with
+    ``source`` as given."""
     raw, label = load_raw(source)
-    apply_overrides(raw, overrides)
+    try:
+        apply_overrides(raw, overrides)
+    except CaseError as exc:
+        exc.source = label
+        raise
     return validate(raw, label)

@@ -42,9 +42,14 @@ def _run(args) -> int:
     if args.restart is not None:
         c = case_of_run(args.restart) if args.case is None else casemod.load(args.case, args.set)
         if args.case is None and args.set:
+            label = f"{args.restart}/run.json"
             raw = c.model_dump(mode="json")
-            casemod.apply_overrides(raw, args.set)
-            c = casemod.validate(raw, f"{args.restart}/run.json")
+            try:
+                casemod.apply_overrides(raw, args.set)
+            except casemod.CaseError as exc:
+                exc.source = label
+                raise
+            c = casemod.validate(raw, label)
     else:
         c = casemod.load(args.case or DEFAULT_CASE, args.set)
     progress = "off" if (args.quiet or args.no_progress) else "auto"
@@ -86,7 +91,11 @@ def _check(args) -> int:
 
     c = casemod.load(args.case, args.set)
     t0 = time.perf_counter()
-    sim = Simulation(c, force=args.force)
+    try:
+        sim = Simulation(c, force=args.force)
+    except casemod.CaseError as exc:
+        exc.source = c.label
+        raise
     setup = time.perf_counter() - t0
     nb = sim.op.neighbour_counts[sim.alive]
     cond = sim.op.condition_numbers[sim.alive]

@@ -112,14 +112,14 @@ def prepare_output(case: Case, out, overwrite: bool) -> Path:
     out_dir = Path(out) if out is not None else Path(case.output.directory or f"runs/{case.name}")
     if out_dir.exists() and not out_dir.is_dir():
         raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not a directory; "
-                         f"choose another with --out"], case.name)
+                         f"choose another with --out"], case.label)
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
         how = "choose another with --out or pass --overwrite"
         if (out_dir / "run.json").is_file() and checkpoint.list_checkpoints(out_dir / "checkpoints"):
             how = (f"choose another with --out, pass --overwrite, or continue it with "
                    f"msph run --restart {out_dir}")
         raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not empty; {how}"],
-                        case.name)
+                        case.label)
     return out_dir
 
 
@@ -307,7 +307,7 @@ def _open_restart(case: Case, restart) -> tuple[Path, Path, dict, dict, float, d
             f"--stop-after) and every checkpoint.wall_interval of wall time") from None
     if saved.model_dump(exclude={"time": {"end"}}) != case.model_dump(exclude={"time": {"end"}}):
         raise CaseError(["--restart: the case differs from the one the run was started with "
-                         "(only time.end may change)"], case.name)
+                         "(only time.end may change)"], case.label)
     # the time the run has reached: a final checkpoint may hold the state before a shorter
     # last step (see run()), the run itself got to its time.end
     reached = float(ck_meta.get("reached", ck_meta["time"]))
@@ -315,7 +315,7 @@ def _open_restart(case: Case, restart) -> tuple[Path, Path, dict, dict, float, d
     if end < reached - 1e-9 * case.time.dt:
         raise CaseError([f"time.end: {end:g} s is before the run's current time, t = {reached:g} s "
                          f"(checkpoint {ckpt_path.name}); a restart continues a run: give a "
-                         f"time.end of at least {reached:g} s"], case.name)
+                         f"time.end of at least {reached:g} s"], case.label)
     try:
         run_meta = json.loads((d / "run.json").read_text())
     except (OSError, ValueError):
@@ -370,8 +370,14 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         ck_state = None
     t_setup = _time.perf_counter()
 
-    # raises CaseError before anything is written
-    sim = _collective(comm, lambda: Simulation(case, force=force, rebuild=rebuild, comm=comm))
+    def setup():  # raises CaseError before anything is written
+        try:
+            return Simulation(case, force=force, rebuild=rebuild, comm=comm)
+        except CaseError as exc:
+            exc.source = case.label
+            raise
+
+    sim = _collective(comm, setup)
     t_setup = _time.perf_counter() - t_setup
     nsteps = _steps_to(end, dt)
     probes_at = Schedule(case.output.interval or end / 200, dt)
@@ -385,7 +391,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise CaseError([f"output.directory: cannot create {str(out_dir)!r}: {exc.strerror}; "
-                             f"choose another with --out"], case.name) from None
+                             f"choose another with --out"], case.label) from None
 
     _collective(comm, make_dir, root_only=True)
     ck_dir = out_dir / "checkpoints"
