@@ -51,3 +51,19 @@ def test_check_good_and_bad(tmp_path):
     r = run("check", "tacot-tc1", "--set", "time.dt=0.05", cwd=tmp_path)
     assert r.returncode == 2 and "time.dt: 0.05 s is unstable" in r.stderr
     assert not any(tmp_path.iterdir())  # check writes nothing
+
+
+def test_help_is_plain_text_with_exit_codes():
+    r = run("--help")
+    assert r.returncode == 0
+    assert "``" not in r.stdout and ":mod:" not in r.stdout
+    for code in ("0 done", "2 bad input", "3", "4 stopped by --stop-after", "130", "143"):
+        assert code in r.stdout, code
+
+
+def test_check_threads(tmp_path):
+    r = run("check", "tacot-tc1", "--threads", "1", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "(1 threads)" in r.stdout
+    r = run("check", "tacot-tc1", "--threads", "0", cwd=tmp_path)
+    assert r.returncode == 2 and "--threads" in r.stderr and "positive integer" in r.stderr

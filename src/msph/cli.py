@@ -1,9 +1,18 @@
-"""The ``msph`` command line."""
+"""The msph command line: run, check and plot cases of the MSPH solver for laser-irradiated,
+decomposing composites."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+
+#: the text of ``msph --help`` (plain text: argparse prints it as it is)
+DESCRIPTION = ("msph: the MSPH solver for laser-irradiated, decomposing composites. Run a case "
+               "(a TOML file or a built-in case), check one before running it, plot a run.")
+EPILOG = ("exit codes: 0 done; 2 bad input (the case, the command line, a checkpoint); 3 "
+          "numerical blow-up; 4 stopped by --stop-after (continue with --restart); 128 + the "
+          "signal when stopped by one (130 Ctrl-C, 143 SIGTERM). "
+          "'msph COMMAND --help' describes a command.")
 
 #: The case ``msph run`` runs when none is named.
 DEFAULT_CASE = "gfrp-laser"
@@ -70,6 +79,17 @@ def _run(args) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (a bad one is a usage error, exit code 2)."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return n
+
+
 def _say(msg: str, stream=None) -> None:
     """Print once per run: on rank 0 of an MPI run (every rank raises the same errors)."""
     from .parallel import world
@@ -86,10 +106,12 @@ def _check(args) -> int:
     import numpy as np
 
     from . import case as casemod
-    from . import get_max_threads
+    from . import get_max_threads, set_num_threads
     from .solver import BlowUp, Simulation
 
     c = casemod.load(args.case, args.set)
+    if args.threads is not None:
+        set_num_threads(args.threads)
     t0 = time.perf_counter()
     try:
         sim = Simulation(c, force=args.force)
@@ -209,7 +231,7 @@ def _show_case(args) -> int:
 def make_parser() -> argparse.ArgumentParser:
     from msph import __version__
 
-    p = argparse.ArgumentParser(prog="msph", description=__doc__)
+    p = argparse.ArgumentParser(prog="msph", description=DESCRIPTION, epilog=EPILOG)
     p.add_argument("--version", action="version", version=f"msph {__version__}")
     sub = p.add_subparsers(dest="command")
     s = sub.add_parser("info", help="version, build, threads, MPI availability")
@@ -229,7 +251,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="run even if the time step is above the stability limit")
     s.add_argument("--overwrite", action="store_true", help="reuse a non-empty run directory")
     s.add_argument("--quiet", action="store_true", help="no progress or summary output")
-    s.add_argument("--threads", type=int, metavar="N",
+    s.add_argument("--threads", type=_positive_int, metavar="N",
                    help="OpenMP threads (per MPI rank under mpiexec; default OMP_NUM_THREADS "
                         "or all cores)")
     s.add_argument("--stop-after", type=int, metavar="STEPS",
@@ -241,6 +263,9 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("case", nargs="?", default=DEFAULT_CASE, help="case file or built-in case name")
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case value")
     s.add_argument("--force", action="store_true", help="report even if dt is unstable")
+    s.add_argument("--threads", type=_positive_int, metavar="N",
+                   help="OpenMP threads for the time estimate (default OMP_NUM_THREADS or all "
+                        "cores)")
     s.set_defaults(func=_check)
     s = sub.add_parser("plot", help="PNG figures of a run: probes, depth profiles, fronts, "
                                     "energy balance, mid-plane maps")
