@@ -147,6 +147,12 @@ def test_no_fields_file_when_disabled(tmp_path):
     res = msph.run(c, out=tmp_path / "r", progress="off")
     assert not (res.out_dir / "fields.vtkhdf").exists()
     assert res.history()["time"].size == 2
+    r = cli("plot", str(res.out_dir))  # the plots that need fields are skipped, and it says so
+    assert r.returncode == 0, r.stderr
+    assert ("warning: skipped depth_profiles.png and midplane.png: the run wrote no "
+            "fields.vtkhdf (output.fields_interval = 0)") in r.stderr
+    written = {line.rsplit("/", 1)[-1] for line in r.stdout.split()}
+    assert written == {"probes.png", "fronts.png", "energy.png"}
 
 
 def test_times_written_without_float_noise(tmp_path):

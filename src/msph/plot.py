@@ -10,6 +10,7 @@ midplane.png        maps of T and of tau (1 virgin, 0 char) on the mid-plane at 
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,8 @@ import numpy as np
 from .output import read_csv, read_fields
 
 FIGURES = ("probes.png", "depth_profiles.png", "fronts.png", "energy.png", "midplane.png")
+#: the figures drawn from fields.vtkhdf (skipped, with a warning, without it)
+FIELD_FIGURES = ("depth_profiles.png", "midplane.png")
 
 
 def _plt():
@@ -46,8 +49,9 @@ def _lateral_axes(dim: int) -> list[int]:
 
 
 def plot_run(run_dir, out_dir=None) -> list[Path]:
-    """Write the figures of ``run_dir``; returns their paths. Figures needing the fields
-    file are skipped when the run wrote none."""
+    """Write the figures of ``run_dir``; returns their paths. The figures that need the
+    fields file (:data:`FIELD_FIGURES`) are skipped, with a warning saying so, when the run
+    wrote none."""
     plt = _plt()
     run_dir = Path(run_dir)
     out = Path(out_dir) if out_dir is not None else run_dir / "plots"
@@ -112,10 +116,16 @@ def plot_run(run_dir, out_dir=None) -> list[Path]:
     save(fig, "energy.png")
 
     fpath = run_dir / "fields.vtkhdf"
-    if not fpath.exists():
-        return written
-    fields = read_fields(fpath)
-    if len(fields) == 0:
+    fields = read_fields(fpath) if fpath.exists() else None
+    if fields is None or len(fields) == 0:
+        if fields is not None:
+            why = "fields.vtkhdf holds no complete step"
+        elif meta["case"].get("output", {}).get("fields_interval") == 0:
+            why = "the run wrote no fields.vtkhdf (output.fields_interval = 0)"
+        else:
+            why = "the run directory has no fields.vtkhdf"
+        warnings.warn(f"skipped {' and '.join(FIELD_FIGURES)}: {why}; they need the particle "
+                      f"fields", stacklevel=2)
         return written
     lat = _lateral_axes(dim)
     centre = np.asarray(_centre(meta))
