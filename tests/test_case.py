@@ -157,3 +157,58 @@ def test_errors_are_labelled_as_the_user_named_the_case(tmp_path):
     assert casemod.load("tacot-tc1").label == "tacot-tc1"
     assert casemod.load(str(tmp_path / "bad.toml"), ["time.dt=0.01"]).label == str(tmp_path / "bad.toml")
     assert casemod.validate(casemod.tomllib.loads(GOOD)).label == "good"  # no source: its name
+
+
+
+#: GOOD under a pulsed beam (10 Hz, 50 ms pulses), 1 s
+PULSED_1D = (GOOD.replace("k = 1.0\n", "k = 1.0\nabsorptance = 0.9\n")
+             .replace("dt = 0.01\nend = 0.1", "dt = 0.001\nend = 1.0") + """
+[laser]
+profile = "uniform"
+peak_intensity = 1e5
+temporal = "pulsed"
+repetition_rate = 10.0
+pulse_length = 0.05
+""")
+
+
+@pytest.mark.parametrize("interval, end, expected", [
+    (0.1, 1.0, "1 x the pulse period"),             # the tutorial's trap: every row in a pulse
+    (0.2, 1.0, "2 x the pulse period"),
+    (0.102, 1.0, "nearly 1 x the pulse period"),     # drifts by 2 % of a period per row
+    (0.15, 1.0, "false oscillation of period 0.3 s"),
+    (0.04, 1.0, "fewer than two rows per pulse"),
+    (None, 20.0, "not set, rows every end/200 = 0.1 s"),
+    (0.025, 1.0, None), (0.01, 1.0, None),           # two rows or more per pulse
+])
+def test_pulse_sampling_warnings(interval, end, expected):
+    raw = casemod.tomllib.loads(PULSED_1D)
+    raw["time"]["end"] = end
+    if interval is not None:
+        raw["output"] = {"interval": interval}
+    got = casemod.pulse_sampling_warnings(casemod.validate(raw))
+    if expected is None:
+        assert got == []
+    else:
+        assert len(got) == 1 and expected in got[0], got
+        assert got[0].startswith("output.interval: ") and "use output.interval <= 0.025 s" in got[0]
+        assert "laser.repetition_rate = 10 Hz" in got[0] and "laser.pulse_length = 0.05 s" in got[0]
+
+
+def test_pulse_sampling_warning_is_not_an_error(tmp_path):
+    """Continuous beams and full duty cycles never warn; msph check warns with exit code 0."""
+    raw = casemod.tomllib.loads(PULSED_1D)
+    raw["output"] = {"interval": 0.1}
+    assert len(casemod.pulse_sampling_warnings(casemod.validate(raw))) == 1
+    raw["laser"]["pulse_length"] = 0.1  # always on
+    assert casemod.pulse_sampling_warnings(casemod.validate(raw)) == []
+    raw["laser"]["temporal"] = "continuous"
+    assert casemod.pulse_sampling_warnings(casemod.validate(raw)) == []
+    f = tmp_path / "pulsed.toml"
+    f.write_text(PULSED_1D)
+    r = cli("check", str(f), "--set", "output.interval=0.1")
+    assert r.returncode == 0, r.stderr
+    assert "case good: valid" in r.stdout
+    assert r.stderr.count("warning: output.interval: rows every 0.1 s, 1 x the pulse period") == 1
+    r = cli("check", str(f), "--set", "output.interval=0.02")
+    assert r.returncode == 0 and "warning" not in r.stderr

@@ -142,6 +142,8 @@ def _check(args) -> int:
     print(f"  memory          {mem / 1e6:.1f} MB of operators ({mem / sim.box.size:.0f} B/particle)")
     print(f"  estimate        setup {setup:.1f} s, {per_step * 1e3:.1f} ms/step -> about "
           f"{setup + per_step * steps:.0f} s for the run ({get_max_threads()} threads)")
+    for w in casemod.pulse_sampling_warnings(c):  # valid, but the outputs would not show it
+        print(f"warning: {w}", file=sys.stderr)
     return 0
 
 

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, checkpoint, operators, output, parallel
-from .case import Case, CaseError, validate
+from .case import Case, CaseError, pulse_sampling_warnings, validate
 from .solver import HISTORY_COLUMNS, BlowUp, Simulation
 
 
@@ -379,6 +379,9 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
 
     sim = _collective(comm, setup)
     t_setup = _time.perf_counter() - t_setup
+    if root:
+        for w in pulse_sampling_warnings(case):
+            warnings.warn(w, stacklevel=2)
     nsteps = _steps_to(end, dt)
     probes_at = Schedule(case.output.interval or end / 200, dt)
     fi = case.output.fields_interval
