@@ -127,3 +127,85 @@ def test_relative_links_resolve():
             if not (page.parent / path).exists():
                 bad.append(f"{page.relative_to(ROOT)} -> {target}")
     assert not bad, "broken links: " + ", ".join(bad)
+
+
+TUTORIAL = ROOT / "docs" / "tutorial.md"
+
+
+def _flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def test_tutorial_case_file_is_the_builtin_with_the_edits_it_names(tmp_path):
+    """The whole my.toml of tutorial §3 is a valid case, it is gfrp-laser-small with exactly
+    the edits the tutorial describes, and its output interval resolves the pulses (the
+    case's own interval would not: that is the trap the tutorial explains)."""
+    text = TUTORIAL.read_text(encoding="utf-8")
+    blocks = [b.split("```", 1)[0] for b in text.split("```toml\n")[1:]]
+    whole = [b for b in blocks if b.startswith("# A quick look at gfrp-laser")]
+    assert len(whole) == 1, "tutorial §3 shows my.toml as a whole file"
+    f = tmp_path / "my.toml"
+    f.write_text(whole[0])
+    mine = casemod.load(str(f))
+    builtin = casemod.load("gfrp-laser-small")
+    a, b = _flat(mine.model_dump()), _flat(builtin.model_dump())
+    changed = {k for k in a.keys() | b.keys() if a.get(k) != b.get(k)}
+    changed = {"boundary.back" if k.startswith("boundary.back.") else k for k in changed}
+    assert changed == {
+        "laser.radius", "laser.power", "laser.temporal", "laser.repetition_rate",
+        "laser.pulse_length", "boundary.back", "probes.depth_0p5mm", "time.end",
+        "output.interval", "material.virgin.absorptance"}, changed
+    assert casemod.pulse_sampling_warnings(mine) == []
+    assert casemod.pulse_sampling_warnings(casemod.load(str(f), ["output.interval=0.1"]))
+
+
+def test_tutorial_material_trap_is_real(tmp_path):
+    """What the tutorial warns about: the [material] table written where the line
+    material = "gfrp_epoxy" was takes the next line into [material.virgin]."""
+    import pytest
+
+    src = casemod.builtin_cases()["gfrp-laser-small"].read_text()
+    assert 'material = "gfrp_epoxy"\ninitial_temperature' in src
+    f = tmp_path / "trap.toml"
+    f.write_text(src.replace('material = "gfrp_epoxy"\n',
+                             '[material]\npreset = "gfrp_epoxy"\n[material.virgin]\nabsorptance = 0.9\n'))
+    with pytest.raises(casemod.CaseError) as exc:
+        casemod.load(str(f))
+    assert "material.virgin.initial_temperature: unknown key (got 298.0)" in exc.value.problems
+    assert "material.virgin.initial_temperature: unknown key" in TUTORIAL.read_text(encoding="utf-8")
+
+
+def test_history_columns_documented():
+    """README and the tutorial name every column of history.csv, and no other."""
+    import re
+
+    from msph.solver import HISTORY_COLUMNS
+
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    part = readme[readme.index("- `history.csv`"):readme.index("- `run.json`")]
+    named = re.findall(r"`([a-zA-Z_]+)`", part)
+    assert [n for n in named if n != "history.csv"] == HISTORY_COLUMNS
+    tut = TUTORIAL.read_text(encoding="utf-8")
+    table = tut[tut.index("**`history.csv`**"):tut.index("**`run.json`**")]
+    rows = re.findall(r"^\| `([a-zA-Z_]+)` \|", table, flags=re.M)
+    assert rows == HISTORY_COLUMNS
+
+
+def test_exit_codes_documented():
+    """The exit codes msph returns, --stop-after's 4 included, in the README, the tutorial and
+    msph --help."""
+    from msph.cli import EPILOG
+
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    tut = TUTORIAL.read_text(encoding="utf-8")
+    assert "4 stopped by `--stop-after`" in readme and "**4** stopped by `--stop-after`" in tut
+    assert "4 stopped by --stop-after" in EPILOG
+    for text in (readme, tut, EPILOG):
+        for code in ("130", "143", "2 bad input", "3 numerical blow-up"):
+            assert code in text.replace("**", ""), code
