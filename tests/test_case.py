@@ -212,3 +212,35 @@ def test_pulse_sampling_warning_is_not_an_error(tmp_path):
     assert r.stderr.count("warning: output.interval: rows every 0.1 s, 1 x the pulse period") == 1
     r = cli("check", str(f), "--set", "output.interval=0.02")
     assert r.returncode == 0 and "warning" not in r.stderr
+
+
+def test_gfrp_preset_tables_cover_its_cases(tmp_path):
+    """gfrp_epoxy's property tables reach 2000 K (its cases ablate at 1400 K; its cp tables
+    ended at 1000 K, so every GFRP run warned 'beyond the property tables'), with the values
+    up to 1000 K as they were and cp rising slowly above. A 1-D GFRP column heated to its
+    ablation temperature runs without that warning."""
+    import warnings
+
+    import msph
+    from msph.physics.material import from_spec
+
+    m = from_spec(casemod.load("gfrp-laser-small").material)
+    lo, hi = m.table_range()
+    assert lo <= 298.0 and hi >= 2000.0
+    T = np.array([298.0, 600.0, 1000.0])
+    np.testing.assert_array_equal(m.virgin.cp(T), [950.0, 1250.0, 1400.0])
+    np.testing.assert_array_equal(m.char.cp(np.array([298.0, 1000.0])), [850.0, 1250.0])
+    for phase in (m.virgin, m.char):
+        hot = phase.cp(np.linspace(1000.0, 2000.0, 11))
+        assert np.all(np.diff(hot) >= 0) and hot[-1] < 1.15 * hot[0]  # a slow rise
+    c = casemod.validate({
+        "name": "gfrp-column", "material": "gfrp_epoxy", "initial_temperature": 298.0,
+        "geometry": {"dim": 1, "lengths": [0.005], "counts": [41]},
+        "boundary": {"front": {"type": "flux", "radiation": True}},
+        "laser": {"profile": "uniform", "peak_intensity": 3e6},
+        "ablation": {"temperature": 1400.0, "latent_heat": 1e6},
+        "time": {"dt": 2e-3, "end": 0.7}, "output": {"fields_interval": 0}})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = msph.run(c, out=tmp_path / "r", progress="off")
+    assert res.history()["T_max"].max() == pytest.approx(1400.0)  # it did get hot

@@ -166,7 +166,7 @@ def test_blow_up_stops_with_last_good_state(tmp_path):
     """dt far above the stable limit (forced): exit 3, the step, particle, position and cause
     named; outputs hold only finite values; a checkpoint of the last good state exists."""
     d = tmp_path / "run"
-    # the stable limit is 1.68 s here: 4 s grows the fastest mode by |1 - 1.19 * 4| = 3.7 per step
+    # the stable limit is 0.885 s here: 4 s grows the fastest mode by |1 - 2.26 * 4| = 8 per step
     r = cli("run", *set_args("time.dt=4", "time.end=400", "laser.power=5", "output.interval=4",
                              "output.fields_interval=4"),
             "--out", str(d), "--force", "--no-progress")
@@ -184,11 +184,14 @@ def test_blow_up_stops_with_last_good_state(tmp_path):
 
 
 def test_beyond_tables_clamp_warns_once_or_stops(tmp_path):
-    c = ablating_case("time.end=0.1")
+    # a virgin cp table that ends at 1000 K (the preset's reaches 2000 K): the case's surface
+    # passes it on its way to the ablation temperature, 1400 K
+    short = "material.virgin.cp=[[298.0, 950.0], [1000.0, 1400.0]]"
+    c = ablating_case("time.end=0.1", short)
     with pytest.warns(UserWarning, match="beyond the property tables") as rec:
         msph.run(c, out=tmp_path / "a", progress="off")
     assert sum("property tables" in str(w.message) for w in rec) == 1
-    r = cli("run", *set_args("time.end=0.1", "material.beyond_tables=stop"), "--out",
+    r = cli("run", *set_args("time.end=0.1", short, "material.beyond_tables=stop"), "--out",
             str(tmp_path / "b"), "--no-progress")
     assert r.returncode == 3 and "outside the property tables" in r.stderr
 
