@@ -94,6 +94,30 @@ def test_restart_under_mpi_is_bitwise(shared_dir):
     _core.set_num_threads(2)
 
 
+def test_extending_a_finished_run_under_mpi_is_bitwise(shared_dir):
+    """A finished N-rank run (its end between output times) and a finished serial run (its
+    end after a shorter last step), both extended on N ranks with a later time.end: equal to
+    the single serial run to that end."""
+    case = ablating_case()
+    serial_reference(case, shared_dir / "full")
+    driver.run(ablating_case("time.end=0.25"), out=shared_dir / "a", progress="off", comm=WORLD,
+               threads=1)
+    serial_reference(ablating_case("time.end=0.301"), shared_dir / "b")
+    for k in "ab":
+        res = driver.run(case, restart=shared_dir / k, progress="off", comm=WORLD, threads=1)
+        assert res.status == "completed" and res.steps == 200
+    if WORLD.rank == 0:
+        diff = {k: differences(shared_dir / "full", shared_dir / k) for k in "ab"}
+    else:
+        diff = None
+    diff = WORLD.bcast(diff)
+    assert not diff["a"] and not diff["b"], diff
+    # the same time.end again: nothing to run, on every rank alike
+    res = driver.run(case, restart=shared_dir / "a", progress="off", comm=WORLD, threads=1)
+    assert res.steps_run == 0
+    _core.set_num_threads(2)
+
+
 def test_halo_exchange_gives_owner_values():
     """After an exchange every ghost holds its owner's value (fields of 1 and 2 rows)."""
     case = ablating_case()
