@@ -140,6 +140,7 @@ def test_plot_writes_pngs(ablated_run, tmp_path):
         assert f.stat().st_size > 10_000, name  # a figure, not an empty canvas
     r = cli("plot", str(tmp_path / "nothing-here"))
     assert r.returncode == 2 and "run.json" in r.stderr
+    assert r.stderr.startswith(f"error: {tmp_path / 'nothing-here'}: 1 problem(s):")  # as given
 
 
 def test_no_fields_file_when_disabled(tmp_path):

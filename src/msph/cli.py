@@ -155,7 +155,8 @@ def _plot(args) -> int:
     d = Path(args.run_dir)
     for f in ("run.json", "probes.csv", "history.csv"):
         if not (d / f).is_file():
-            raise CaseError([f"RUN_DIR: {str(d)!r} has no {f}; is it an msph run directory?"], "plot")
+            raise CaseError([f"RUN_DIR: {str(d)!r} has no {f}; is it an msph run directory?"],
+                            args.run_dir)
     from .plot import plot_run
 
     for path in plot_run(d, args.out):
