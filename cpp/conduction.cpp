@@ -161,7 +161,7 @@ bool LatticeConduction::inside(const std::int64_t* q) const {
 // half cells), the top of a particle column (the plane through its front node, which keeps
 // half its cell) and the side of a column next to an ablated one (the plane between the two
 // columns: the wall of the crater, adiabatic). Leaving through an edge or a corner mirrors
-// through every face involved. A face with a prescribed temperature (odd) flips the sign of
+// through every face involved; box faces are folded first (see below). A face with a prescribed temperature (odd) flips the sign of
 // the image's weight and adds a coupling with the face value, T(p) = 2 T_face - T(p').
 // Returns false if the walk cannot be folded into the body.
 bool LatticeConduction::walk(const std::int64_t* g, int k, std::int64_t* image, double* sign,
@@ -179,6 +179,24 @@ bool LatticeConduction::walk(const std::int64_t* g, int k, std::int64_t* image, 
     for (int a = 0; a < d; ++a) m[a] = s[a] * (g[a] + path_cell_[c * d + a]) + t[a];
     for (int it = 0; !inside(m); ++it) {
       if (it > 8) return false;
+      // box faces first: an adiabatic box face is a symmetry plane, so what lies beyond it is
+      // the mirror image of the body, and the column tops and crater walls met after it are
+      // those of the image (a quarter domain then folds exactly as the full one does)
+      bool boxed = false;
+      for (int a = 0; a < d; ++a) {
+        if (m[a] >= 0 && m[a] < gshape_[a]) continue;
+        const int face = 2 * a + (m[a] < 0 ? 0 : 1);
+        if (odd_[face]) {
+          couplings.push_back({face, 2.0 * sg});
+          sg = -sg;
+        }
+        const std::int64_t twice_plane = m[a] < 0 ? 0 : 2 * (gshape_[a] - 1);
+        s[a] = -s[a];
+        t[a] = twice_plane - t[a];
+        m[a] = twice_plane - m[a];
+        boxed = true;
+      }
+      if (boxed) continue;
       // the axes along which m differs from prev; mirror through those whose one-axis step
       // from prev leaves the body (all of them if none does: a convex edge or corner)
       bool leave[3] = {false, false, false}, any = false;
@@ -230,20 +248,22 @@ bool LatticeConduction::walk(const std::int64_t* g, int k, std::int64_t* image, 
   return true;
 }
 
-// A row is complete if each of its stencil points lies laterally in the window or outside
-// the lattice (folds bring it back near the row): an owned particle's always does, the ghost
-// window being twice as wide as the stencil's reach.
+// A row is assembled if everything its final terms depend on lies in the window: its own
+// stencil and its partners' (twice the reach), laterally inside the window or beyond the
+// lattice's faces (folds bring it back). An owned particle always is (the ghost window is
+// twice the reach plus one wide); ghosts near the window's edge are not (their rows are
+// their owner's, and an incomplete row must not stand for others with the same key).
 bool LatticeConduction::complete(std::int64_t i) const {
-  std::int64_t g[3], p[3];
   std::int64_t r = i;
+  std::int64_t g[3] = {0, 0, 0};
   for (int a = d_ - 1; a >= 0; --a) {
     g[a] = wlo_[a] + r % wshape_[a];
     r /= wshape_[a];
   }
-  for (int k = 0; k < n_off_; ++k) {
-    for (int a = 0; a < d_; ++a) p[a] = g[a] + off_[k * d_ + a];
-    for (int a = 0; a < d_ - 1; ++a)
-      if (p[a] >= 0 && p[a] < gshape_[a] && (p[a] < wlo_[a] || p[a] >= wlo_[a] + wshape_[a])) return false;
+  for (int a = 0; a < d_ - 1; ++a) {
+    const std::int64_t reach = 2 * reach_[a];
+    if (wlo_[a] > 0 && g[a] - reach < wlo_[a]) return false;
+    if (wlo_[a] + wshape_[a] < gshape_[a] && g[a] + reach >= wlo_[a] + wshape_[a]) return false;
   }
   return true;
 }
@@ -327,6 +347,7 @@ std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Raw>& t
     key.push_back(is_pair(t.j) && dirichlet_[i + t.j]);
     key.push_back(static_cast<std::int64_t>(bits(t.scale)));
     key.push_back(t.view);
+    key.push_back(t.group);
     key.push_back(static_cast<std::int64_t>(t.cells.size()));
     for (std::size_t s = 0; s < t.cells.size(); ++s) {
       key.push_back(t.cells[s]);
@@ -348,7 +369,7 @@ std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Raw>& t
     t_dir_.push_back(to_dir);
     t_scale_.push_back(t.scale);
     t_view_.push_back(static_cast<std::int8_t>(t.view));
-    t_gend_.push_back(t.view != 0 && (u + 1 == terms.size() || terms[u + 1].view == 0 || terms[u + 1].j != t.j));
+    t_gend_.push_back(t.view != 0 && (u + 1 == terms.size() || terms[u + 1].group != t.group));
     for (int a = 0; a < 3; ++a) t_cw_.push_back(t.scale * w_[t.k * 3 + a]);
     t_pstart_.push_back(static_cast<std::int64_t>(t_pcell_.size()));
     for (std::size_t s = 0; s < t.cells.size(); ++s) {
@@ -443,55 +464,105 @@ const std::vector<LatticeConduction::Raw>& LatticeConduction::raw_from(const Raw
   return memo.terms[id];
 }
 
-// The final terms of row i relative to it: its raw terms, each pair's weights replaced by the
-// average of what the two rows see where they differ. avg: set if some pair was averaged.
+// The final terms of row i relative to it: its raw terms, and where the two rows of a pair
+// see it differently (a fold on one side only) both views, whose principal components apply
+// takes the larger of (per view group). avg: set if some pair has two views.
 std::vector<LatticeConduction::Raw> LatticeConduction::final_terms(std::int64_t i, const RawMemo& memo,
                                                                    bool& avg) const {
   const std::vector<Raw>& mine = raw_from(memo, i);
   std::vector<Raw> result;
   result.reserve(mine.size());
   avg = false;
-  auto same_w = [&](const Raw& a, const Raw& b) {
-    return bits(w_[a.k * 3]) == bits(w_[b.k * 3]) && bits(w_[a.k * 3 + 1]) == bits(w_[b.k * 3 + 1]) &&
-           bits(w_[a.k * 3 + 2]) == bits(w_[b.k * 3 + 2]);
+  // a pair's terms of one weight class (one stencil offset up to the lattice's symmetries)
+  auto wclass = [&](const Raw& t) {
+    return std::make_tuple(bits(w_[t.k * 3]), bits(w_[t.k * 3 + 1]), bits(w_[t.k * 3 + 2]));
   };
+  auto same_w = [&](const Raw& a, const Raw& b) { return wclass(a) == wclass(b); };
+  auto mirror = [&](const Raw& a, const Raw& b, std::int64_t dj) {  // b: the partner's term of a
+    bool eq = same_w(a, b) && bits(a.scale) == bits(b.scale) && a.cells.size() == b.cells.size();
+    for (std::size_t q = 0; q < a.cells.size() && eq; ++q)
+      eq = a.cells[q] == b.cells[q] + dj && bits(a.alpha[q]) == bits(b.alpha[q]);
+    return eq;
+  };
+  int group = 0;
   std::size_t s = 0;
   while (s < mine.size()) {
     std::size_t e = s;
     while (e < mine.size() && mine[e].j == mine[s].j) ++e;
     const std::int64_t dj = mine[s].j;
-    bool symmetric = true;
     const std::vector<Raw>* theirs = nullptr;
-    std::vector<std::size_t> back;  // j's terms toward i
+    std::vector<std::size_t> back;  // j's terms toward i (in j's canonical order: by class)
     if (is_pair(dj) && dj != 0 && !dirichlet_[i + dj]) {
       theirs = &raw_from(memo, i + dj);
       for (std::size_t u = 0; u < theirs->size(); ++u)
         if ((*theirs)[u].j == -dj) back.push_back(u);
-      symmetric = back.size() == e - s;
-      for (std::size_t u = 0; u < back.size() && symmetric; ++u) {
-        const Raw &a = mine[s + u], &b = (*theirs)[back[u]];
-        symmetric = same_w(a, b) && bits(a.scale) == bits(b.scale) && a.cells.size() == b.cells.size();
-        for (std::size_t q = 0; q < a.cells.size() && symmetric; ++q)
-          symmetric = a.cells[q] == b.cells[q] + dj && bits(a.alpha[q]) == bits(b.alpha[q]);
-      }
     }
-    if (symmetric) {
-      for (std::size_t u = s; u < e; ++u) result.push_back(mine[u]);
-    } else {  // both views, each principal component the larger of the two (apply)
+    // Views are compared per weight class (one stencil offset up to mirror images): the terms
+    // of a class both rows have are the images of one pair of the unfolded lattice (a particle
+    // on a symmetry plane reaches a partner and its mirror image with the same class), so a
+    // quarter domain compares what the full domain compares. The classes only one row has
+    // (its folds changed them) are compared together, as one group.
+    std::vector<std::pair<std::size_t, std::size_t>> mine_cls, their_cls;  // [begin, end) runs
+    for (std::size_t u = s; u < e;) {
+      std::size_t v = u;
+      while (v < e && same_w(mine[v], mine[u])) ++v;
+      mine_cls.push_back({u, v});
+      u = v;
+    }
+    for (std::size_t u = 0; u < back.size();) {
+      std::size_t v = u;
+      while (v < back.size() && same_w((*theirs)[back[v]], (*theirs)[back[u]])) ++v;
+      their_cls.push_back({u, v});
+      u = v;
+    }
+    std::vector<std::size_t> rest_mine, rest_theirs;  // indices into mine / back
+    std::vector<std::uint8_t> their_used(their_cls.size(), 0);
+    auto add_views = [&](const std::vector<std::size_t>& mv, const std::vector<std::size_t>& tv) {
       avg = true;
-      for (std::size_t u = s; u < e; ++u) {
+      ++group;
+      for (std::size_t u : mv) {
         Raw t = mine[u];
         t.view = 1;
+        t.group = group;
         result.push_back(std::move(t));
       }
-      for (std::size_t u : back) {
-        Raw t = (*theirs)[u];
+      for (std::size_t u : tv) {
+        Raw t = (*theirs)[back[u]];
         t.j = dj;
-        for (std::int64_t& c : t.cells) c += dj;
+        for (std::int64_t& cell : t.cells) cell += dj;
         t.view = 2;
+        t.group = group;
         result.push_back(std::move(t));
       }
+    };
+    for (const auto& [m0, m1] : mine_cls) {
+      std::size_t c = 0;
+      while (c < their_cls.size() && !same_w(mine[m0], (*theirs)[back[their_cls[c].first]])) ++c;
+      if (!theirs || c == their_cls.size()) {
+        if (!theirs) {  // a coupling, or a partner that is held or the row itself: one view
+          for (std::size_t u = m0; u < m1; ++u) result.push_back(mine[u]);
+        } else {
+          for (std::size_t u = m0; u < m1; ++u) rest_mine.push_back(u);
+        }
+        continue;
+      }
+      their_used[c] = 1;
+      const auto [b0, b1] = their_cls[c];
+      bool symmetric = b1 - b0 == m1 - m0;
+      for (std::size_t u = 0; u < m1 - m0 && symmetric; ++u) symmetric = mirror(mine[m0 + u], (*theirs)[back[b0 + u]], dj);
+      if (symmetric) {
+        for (std::size_t u = m0; u < m1; ++u) result.push_back(mine[u]);
+        continue;
+      }
+      std::vector<std::size_t> mv, tv;
+      for (std::size_t u = m0; u < m1; ++u) mv.push_back(u);
+      for (std::size_t u = b0; u < b1; ++u) tv.push_back(u);
+      add_views(mv, tv);
     }
+    for (std::size_t c = 0; c < their_cls.size(); ++c)
+      if (!their_used[c])
+        for (std::size_t u = their_cls[c].first; u < their_cls[c].second; ++u) rest_theirs.push_back(u);
+    if (!rest_mine.empty() || !rest_theirs.empty()) add_views(rest_mine, rest_theirs);
     s = e;
   }
   return result;

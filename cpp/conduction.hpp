@@ -20,7 +20,12 @@
 // along a face), each principal component of the pair weight is the larger of what the two rows
 // see, G_ij,a = max(G^(i)_ij,a, G^(j)_ji,a): symmetric, hence conservative, and never less
 // diffusive than either view (the average has growing modes with rotated plies at faces; the
-// larger view had none in any case tried).
+// larger view had none in any case tried). The views are compared per weight class (one
+// stencil offset up to mirror images): a particle on a symmetry plane reaches a partner and
+// its mirror image through terms of one class, so a quarter domain takes the same maxima as
+// the full domain (tests/test_ablation_columns.py: equal to round-off, crater included).
+// Walks fold through box faces before column tops and crater walls, for the same reason: an
+// adiabatic box face is a symmetry plane, what lies beyond it is the body's mirror image.
 //
 // Pair conductances (jumps): for each principal axis a of the material (common rotation R),
 // the harmonic mean of k_a along the pair's segment through the lattice cells it crosses,
@@ -91,7 +96,7 @@ class LatticeConduction {
   const std::vector<std::int32_t>& row_class() const { return row_class_; }
   std::int64_t class_count() const { return static_cast<std::int64_t>(cls_start_.size()) - 1; }
   std::int64_t term_count() const { return static_cast<std::int64_t>(t_dj_.size()); }
-  // Rows whose pair weights were averaged (not mirror symmetric).
+  // Rows with a pair whose two rows see it differently (two views, see above).
   const std::vector<std::uint8_t>& averaged() const { return averaged_; }
   std::size_t storage_bytes() const;
   // The terms of row i as raw_terms computes them (before sharing and averaging), for tests:
@@ -109,6 +114,7 @@ class LatticeConduction {
     std::vector<double> alpha;
     double scale;
     int view = 0;  // 0: a mirror-symmetric pair; 1, 2: the row's / the partner's view of one that is not
+    int group = 0;  // views: the row's view group (terms whose components are compared together)
   };
   bool inside(const std::int64_t* q) const;  // a global node of the body (not ablated)
   bool walk(const std::int64_t* g, int k, std::int64_t* image, double* sign,

@@ -196,6 +196,11 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
       if (done) break;
     }
     if (!std::isfinite(e)) t = e;  // a NaN/inf energy: passed on (the blow-up check sees it)
+    if (hi < 1e-3) {  // no temperature > 0 has this energy: the Newton step from near 0 K,
+      double h, cp;   // negative, so that the blow-up check names it
+      mix.eval(1e-3, h, cp);
+      t = 1e-3 - (h - e) / cp;
+    }
     T[p] = t;
     worst = std::max(worst, it + 1);
   }

@@ -67,7 +67,8 @@ void conductivity_tensor(std::int64_t n, int d, const double* Rd, const double* 
 //     h(T) = x_v h_v(T) + (1 - x_v) h_c(T),   h_phase = h_ref + ∫_{T_ref}^{T} cp_phase,
 //     dh/dT = x_v cp_v(T) + (1 - x_v) cp_c(T) > 0,
 // x_v from rho as in mixture_properties, started from T (the previous temperature, updated
-// in place) and safeguarded by bisection. Particles with skip[p] != 0 are left as they are.
+// in place) and safeguarded by bisection; an energy below that of T -> 0 gives the (negative)
+// Newton extrapolation from 0 K. Particles with skip[p] != 0 are left as they are.
 // dec: cp_v, cp_c (with cum), h_ref_v, h_ref_c, T_ref, rho_v, rho_c. Returns the largest
 // number of iterations a particle needed.
 int temperature_from_energy(std::int64_t n, const double* E, const double* rho, const std::uint8_t* skip,

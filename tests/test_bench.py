@@ -51,4 +51,4 @@ def test_bench_paper_cli_smoke(tmp_path):
     assert "GB/s" in r.stdout and "bound" in r.stdout
     k = d["conduction_kernel"]
     assert k["particles"] == 8000 and k["pass_s"] > 0 and d["copy_bandwidth_GB_s"] > 0
-    assert k["bytes_per_pass"] > 8000 * k["neighbours_per_particle"] * 4  # the indices at least
+    assert k["bytes_per_pass"] >= 8000 * 8 * 5  # T, k (3) and Q of every row at least

@@ -45,8 +45,8 @@ def test_cases_and_show_case(tmp_path):
 def test_check_good_and_bad(tmp_path):
     r = run("check", "tacot-tc1", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    for key in ("particles       501", "neighbours      min", "worst condition number",
-                "stable dt <=", "steps           30000", "memory", "estimate"):
+    for key in ("particles       501", "conduction      MSPH stencil of 5 points, flux form",
+                "stable dt <=", "for any conductivity field", "steps           30000", "memory", "estimate"):
         assert key in r.stdout, r.stdout
     r = run("check", "tacot-tc1", "--set", "time.dt=0.05", cwd=tmp_path)
     assert r.returncode == 2 and "time.dt: 0.05 s is unstable" in r.stderr

@@ -149,7 +149,9 @@ def test_energy_ledger_closes_with_laser_and_ablation():
         sim, worst = run_watch(raw)
         h = sim.history()
         assert h["removed_mass_kg"] > 0.8  # kg/m^2: about 0.9 mm ablated
-        assert h["removed_mass_kg"] == pytest.approx(1000.0 * h["ablation_depth_centre_m"], rel=0.02)
+        front = sim.box.points[sim.columns.front[0], 0] - sim.z_front0
+        assert h["removed_mass_kg"] == pytest.approx(1000.0 * front, rel=1e-12)  # rho x removed depth
+        assert front <= h["ablation_depth_centre_m"] <= front + dx  # with the paid part of the next
         print(f"\nablation column dx {dx}: worst |energy_error| {worst:.2e}")
         assert worst <= 1e-12
 

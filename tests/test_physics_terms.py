@@ -81,26 +81,31 @@ def columns_case(seed=5):
     return b, cols, alive, np.random.default_rng(seed)
 
 
-def test_gas_flux_is_upwind_and_conservative():
+@pytest.mark.parametrize("central", [True, False])
+def test_gas_flux_face_enthalpy_and_conservation(central):
     """Per column (an independent loop from the back): the gas made below each face crosses
-    it with the enthalpy of the particle below; each particle gains (flux in) h_g(below) - (flux
-    out) h_g(itself); what leaves the front is what the column made, with the front's h_g; and
-    the particles' energy changes plus what leaves add up to zero."""
+    it with the mean h_g of the two particles beside the face (central, the default) or that
+    of the particle below (upwind); each particle gains (flux in) h_face(below) - (flux out)
+    h_face(above); what leaves the front is what the column made, with the front's own h_g;
+    and the particles' energy changes plus what leaves add up to zero."""
     b, cols, alive, rng = columns_case()
     V = b.volumes * alive
     A = np.full(b.size, 0.37e-6)
     rdot = np.where(alive, -rng.uniform(0.0, 50.0, b.size), 0.0)
     hg = rng.uniform(1e5, 3e6, b.size)
-    Qg, mdot, out = cols.gas_flux(rdot, V, A, hg)
+    Qg, mdot, out = cols.gas_flux(rdot, V, A, hg, central=central)
     z = b.points[:, -1]
     for k, c in enumerate(np.unique(cols.column_of[cols.front])):
         ids = np.flatnonzero((cols.column_of == c) & alive)
         ids = ids[np.argsort(z[ids])]
+        # h_face[pos]: the face between ids[pos - 1] and ids[pos]; h_face[0] the surface
+        h_face = [hg[ids[0]]] + [0.5 * (hg[ids[q - 1]] + hg[ids[q]]) if central else hg[ids[q]]
+                                  for q in range(1, ids.size)]
         F_below = 0.0
         for pos in range(ids.size - 1, -1, -1):
             p = ids[pos]
             F_above = F_below - rdot[p] * V[p]
-            gain = (F_below * hg[ids[pos + 1]] if pos + 1 < ids.size else 0.0) - F_above * hg[p]
+            gain = (F_below * h_face[pos + 1] if pos + 1 < ids.size else 0.0) - F_above * h_face[pos]
             assert Qg[p] == pytest.approx(gain, rel=1e-12, abs=1e-12 * abs(F_above * hg[p]))
             assert mdot[p] == pytest.approx(F_above / A[p], rel=1e-12)
             F_below = F_above
