@@ -75,8 +75,10 @@ class LatticeConduction {
   // (it holds every cell the row reads: itself, its partners, their paths); uniform (may be
   // null): 1 where all of them have the row's k, 2 if moreover the cap cannot act on any of
   // its terms (apply: three weighted sums).
+  // Incremental: only the rows near cells whose k (or liveness) changed since the last call
+  // are recomputed; the results equal a full computation exactly.
   void row_minima(const double* k, double* kmin, std::uint8_t* uniform) const;
-  void box_filter(std::vector<double>& f, const std::int64_t* r, double sign) const;
+  void box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r, double sign) const;
   void components(std::int64_t t, std::int32_t c, std::int64_t i, const double* k, const double* kmin, bool flat,
                   double cap, double* ga) const;
   // Q (n): sum_j Q_ij + couplings with the prescribed face temperatures Tface (2d values),
@@ -132,6 +134,8 @@ class LatticeConduction {
   std::vector<Raw> final_terms(std::int64_t i, const RawMemo& memo, bool& avg) const;
   void assemble(const std::vector<std::int64_t>& rows);
   std::int32_t intern(std::int64_t i, const std::vector<Raw>& terms);
+  void apply_row(std::int64_t i, const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
+                 const double* Tface, double* Q, double* QD) const;
 
   int d_;
   std::int64_t n_;
@@ -172,6 +176,9 @@ class LatticeConduction {
   std::vector<double> t_palpha_;
   std::vector<std::int64_t> c_cell_start_{0}, c_cells_;  // per class: the cells it reads
   std::map<std::vector<std::int64_t>, std::int32_t> cls_index_;
+  // row_minima's last input (k, inf where removed) and results
+  mutable std::vector<double> mm_in_, mm_kmin_;
+  mutable std::vector<std::uint8_t> mm_uni_;
 };
 
 }  // namespace msph

@@ -294,6 +294,91 @@ def test_local_update_equals_full_build():
     assert hi <= 1e-12 * abs(lo)
 
 
+@pytest.mark.parametrize("dim, shape", [(2, (11, 12)), (3, (13, 11, 12))])
+def test_incremental_row_minima_equal_a_full_computation(dim, shape):
+    """row_minima recomputes only the rows near cells whose k or liveness changed since its
+    last call; after local patches, scattered single cells, a global change, NaN and removals
+    (fronts moved) its results equal those of a fresh operator (a full computation), exactly."""
+    rng = np.random.default_rng(11)
+    ncols = int(np.prod(shape[:-1]))
+    fronts = np.zeros(ncols, dtype=np.int32)
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
+    n = len(V)
+    # a rough field: contrasts within a support near 1 + CAP, so that the flags depend on
+    # every cell of the boxes (a region cut too small changes them)
+    k = kfield(n, [0.9, 0.6, 0.35]) * np.exp(rng.normal(0.0, 0.08, size=(n, 1)))
+    k[(rng.random(n) < 0.5) | (idx[:, 0] >= shape[0] // 2)] = [0.9, 0.6, 0.35]  # half of it smooth
+    for step in range(12):
+        kind = step % 6
+        if kind == 0:  # a local patch of char
+            c = rng.integers(0, shape, size=dim)
+            near = np.all(np.abs(idx - c) <= 1, axis=1)
+            k[near] = [0.6, 0.4, 0.2]
+        elif kind == 1:  # scattered single cells, slightly changed
+            for i in rng.choice(n, size=3, replace=False):
+                k[i] *= 1.0 + 0.05 * rng.random()
+        elif kind == 2:
+            pass  # nothing changed
+        elif kind == 3:  # everything changes
+            k = k * 1.01
+        elif kind == 4:  # removals: fronts move
+            cols = rng.choice(ncols, size=2, replace=False)
+            fronts[cols] += 1
+            _, _, _, _, V, _ = lattice_op(shape, 1e-3, fronts=fronts)
+            op.set_geometry(fronts, np.zeros(n, dtype=np.uint8), V)
+            op.update(cols.astype(np.int32))
+        else:  # a NaN (compared as changed every time) and back
+            k[rng.integers(n)] = np.nan if step < 8 else 0.5
+        kmin, uni = op.row_minima(k)
+        ref = lattice_op(shape, 1e-3, fronts=fronts)[0]
+        rkmin, runi = ref.row_minima(k)
+        assert np.array_equal(kmin, rkmin, equal_nan=True), step
+        assert np.array_equal(uni, runi), step
+    assert (uni == 2).any() and (uni < 2).any()
+    # the farthest dependence: a cell c changes; the row w at 2r from it reads (for its flag)
+    # a low cell L at 2r beyond it, 4r from c
+    r = int(st.reach[0])
+    op = lattice_op(shape, 1e-3)[0]
+    k = kfield(n, [1.0, 1.0, 1.0])
+    centre = np.array(shape) // 2
+    at = lambda dxi: int(np.flatnonzero(np.all(idx == centre + np.r_[dxi, [0] * (dim - 1)], axis=1))[0])  # noqa: E731
+    k[at(-2 * r)] = 0.5  # L
+    w = at(0)
+    assert op.row_minima(k)[1][w] == 1  # its own box is uniform, the cap could act (L)
+    k[at(2 * r)] = 0.99  # c
+    kmin, uni = op.row_minima(k)
+    rkmin, runi = lattice_op(shape, 1e-3)[0].row_minima(k)
+    assert uni[w] == 1 and np.array_equal(uni, runi) and np.array_equal(kmin, rkmin)
+
+
+def test_blocked_interior_rows_equal_the_general_rows_and_threads_agree():
+    """apply does runs of interior rows (uniform k over their reach) in vectorised blocks; the
+    result agrees with the general row path (path means, per-term conductances: the same sums
+    in another order) to round-off, and is bitwise the same on 1 and 2 threads."""
+    from msph import _core
+    shape = (18, 17, 19)  # > 4096 rows: the OpenMP loop runs in parallel
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=np.r_[[0] * 300, [2] * 6])
+    n = len(V)
+    rng = np.random.default_rng(5)
+    T = 300.0 + 50.0 * rng.random(n)
+    k = kfield(n, [0.9, 0.6, 0.35])
+    k[idx[:, 0] < 4] *= 0.7  # a region that is not uniform
+    kmin, uni = op.row_minima(k)
+    assert (uni == 2).mean() > 0.5 and (uni < 2).any()
+    Tface = np.zeros(6)
+    Q1 = op.apply(T, k, (kmin, uni), Tface)[0]
+    general = op.apply(T, k, (kmin, np.zeros_like(uni)), Tface)[0]
+    scale = np.abs(op.matrix(k).toarray()).sum(axis=1) * 50.0
+    assert np.abs(Q1 - general).max() <= 1e-12 * scale.max()
+    before = _core.get_max_threads()
+    try:
+        _core.set_num_threads(2)
+        Q2 = op.apply(T, k, (kmin, uni), Tface)[0]
+    finally:
+        _core.set_num_threads(before)
+    assert np.array_equal(Q1, Q2)
+
+
 def test_prescribed_temperature_face_is_an_odd_fold():
     """A linear field with T = T_b on a prescribed-temperature face: every row next to it
     (its exchanges with the face value and the face's particles included) gives 0 -- the odd

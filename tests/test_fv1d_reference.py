@@ -323,16 +323,16 @@ def test_refuses_eta():
 
 def test_table_enthalpy_exact_and_clamped():
     """h = h_ref + int cp dT for the gfrp cp table, against a fine trapezoidal quadrature, across
-    the table's end (1000 K; cp held at its end value beyond)."""
+    the table's end (2000 K; cp held at its end value beyond)."""
     mat = fv.Material(fv.load_preset("gfrp_epoxy"))
-    T = np.array([250.0, 298.0, 450.0, 600.0, 999.0, 1000.0, 1400.0])
+    T = np.array([250.0, 298.0, 450.0, 600.0, 999.0, 1000.0, 1400.0, 2000.0, 2400.0])
     for hfun, cp in ((mat.h_v, mat.cp_v), (mat.h_c, mat.cp_c)):
         for Ti, hi in zip(T, hfun(T)):
             grid = np.linspace(298.0, Ti, 200001)
             vals = cp(grid)
             quad = np.sum(0.5 * (vals[1:] + vals[:-1]) * np.diff(grid))
             assert abs(hi - quad) < 1e-6 * max(1.0, abs(quad))
-    assert mat.cp_v(1400.0) == 1400.0 and mat.cp_c(1400.0) == 1250.0
+    assert mat.cp_v(2400.0) == 1480.0 and mat.cp_c(2400.0) == 1360.0
 
 
 # ------------------------------------------------------------------ 6. self-convergence

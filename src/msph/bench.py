@@ -68,7 +68,7 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
            "operator_bytes_per_particle": meta["operator_bytes"] / n,
            "peak_rss_mb": _peak_rss_mb(), "phase_s": meta["phase_s"]}
     say(f"msph bench paper: {c.name}, {n} particles, {meta['threads']} thread(s)")
-    say(f"  setup (neighbours + MSPH systems, stability check)  {setup:8.2f} s")
+    say(f"  setup (lattice stencil, conduction rows, dt check)  {setup:8.2f} s")
     say(f"  {steps} steps run                                     {loop:8.2f} s")
     say(f"  per step                                           {per_step * 1e3:8.2f} ms "
         f"({out['ns_per_particle_step']:.0f} ns per particle-step)")

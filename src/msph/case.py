@@ -383,7 +383,9 @@ class TimeSpec(Strict):
     scheme: Literal["euler", "heun"] = Field("euler", description="forward Euler (the paper's) or Heun RK2")
     stability_T_max: float | None = Field(
         None, gt=0, le=T_MAX, description="highest temperature assumed by the time-step check, K (default: "
-                                "the highest prescribed temperature, else the top of the property tables)")
+                                "the highest of the initial and prescribed temperatures and the ablation "
+                                "temperature; without ablation, also the radiative equilibrium of the largest "
+                                "flux a face receives, or 3000 K if no face radiates)")
 
     @model_validator(mode="after")
     def _steps(self):

@@ -872,8 +872,7 @@ class Simulation:
                 T = max(T, (q / (eps * SIGMA_SB) + T_inf**4) ** 0.25)
             else:  # no radiation: nothing bounds the surface but the tables; a generous guess
                 T = max(T, 3000.0)
-        lo, hi = m.table_range()
-        return T if np.isfinite(hi) else T
+        return T
 
     def _assembled_rate(self, kmax, rho_cp: float, bound: np.ndarray, limit: int = 200_000) -> float:
         """The fastest decay rate of the assembled conduction operator for uniform k = kmax and

@@ -197,6 +197,18 @@ class Material:
         return _core.conductivity_tensor(self.body_rotation(dim), kp).reshape(kp.shape[0], dim, dim)
 
 
+def _cos_sin_deg(angle: float) -> tuple[float, float]:
+    """cos and sin of an angle in degrees, exact (0, +-1) at multiples of 90 deg: a 90 deg ply
+    then has its principal axes exactly along the body's, so its folds at the faces are
+    mirror symmetric as for 0 deg (cos(pi/2) = 6e-17 would make every face pair take the larger
+    of two views that differ by round-off, see docs/numerics.md)."""
+    q = float(angle) / 90.0
+    if q == round(q):
+        return [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)][int(round(q)) % 4]
+    a = np.deg2rad(angle)
+    return float(np.cos(a)), float(np.sin(a))
+
+
 def from_spec(spec) -> Material:
     """Material from a validated :class:`msph.case.MaterialSpec`."""
 
@@ -221,8 +233,8 @@ def from_spec(spec) -> Material:
     if spec.rotation is not None:
         R = np.asarray(spec.rotation, dtype=float)
     else:
-        a = np.deg2rad(spec.ply_angle_deg)
-        R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        c, s = _cos_sin_deg(spec.ply_angle_deg)
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return Material(
         name=spec.name, virgin=phase(spec.virgin, "virgin"), char=phase(spec.char, "char"),
         reactions=[Reaction(r.drho, r.A, r.E, r.m, r.n, r.T_onset) for r in spec.reactions],
