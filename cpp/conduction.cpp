@@ -872,24 +872,34 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
 }
 
 namespace {
-// The path's harmonic mean of k_a: 1 / sum alpha_c / k_a(c); exactly k_a(c) if every cell of
-// the path has the same k_a (the usual case: no conductivity change along the pair).
+// The path's harmonic mean of k_a: 1 / sum alpha_c / k_a(c) (rk = 1/k, computed once per
+// call of apply); exactly k_a(c) if every cell of the path has the same k_a (the usual case:
+// no conductivity change along the pair).
 inline double path_mean(const std::int64_t* cells, const double* alpha, std::int64_t np, std::int64_t i,
-                        const double* k, int a) {
+                        const double* k, const double* rk, int a) {
   const double k0 = k[(i + cells[0]) * 3 + a];
   bool same = true;
   for (std::int64_t s = 1; s < np && same; ++s) same = k[(i + cells[s]) * 3 + a] == k0;
   if (same) return k0;
   double R = 0.0;
-  for (std::int64_t s = 0; s < np; ++s) R += alpha[s] / k[(i + cells[s]) * 3 + a];
+  for (std::int64_t s = 0; s < np; ++s) R += alpha[s] * rk[(i + cells[s]) * 3 + a];
   return 1.0 / R;
+}
+
+// 1/k per cell and principal axis (n x 3), for the path means.
+std::vector<double> reciprocals(const double* k, std::int64_t n) {
+  std::vector<double> rk(n * 3);
+#pragma omp parallel for schedule(static) if(n > kParallelMin)
+  for (std::int64_t q = 0; q < n * 3; ++q) rk[q] = 1.0 / k[q];
+  return rk;
 }
 }  // namespace
 
 // The principal components g_a = W'_a kh_a of term t (row i, class c): kh_a the path mean (k_a
 // itself on a flat row), capped where W'_a < 0.
 inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::int64_t i, const double* k,
-                                          const double* kmin, bool flat, double cap, double* ga) const {
+                                          const double* rk, const double* kmin, bool flat, double cap,
+                                          double* ga) const {
   const std::int32_t kk = t_k_[t];
   const std::int64_t j = t_kind_[t] >= 0 ? i : i + t_dj_[t];
   const std::int64_t p0 = t_pstart_[t + c], np = t_pstart_[t + c + 1] - p0;
@@ -897,14 +907,15 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
     ga[a] = 0.0;
     if (!wmask_[kk * 3 + a]) continue;
     const double wa = w_[kk * 3 + a];
-    double kh = flat ? k[i * 3 + a] : path_mean(&t_pcell_[p0], &t_palpha_[p0], np, i, k, a);
+    double kh = flat ? k[i * 3 + a] : path_mean(&t_pcell_[p0], &t_palpha_[p0], np, i, k, rk, a);
     if (wa < 0.0) kh = std::min(kh, cap * std::min(kmin[i * 3 + a], kmin[j * 3 + a]));
     ga[a] = wa * kh;
   }
 }
 
 // One row of apply (see there).
-inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const double* k, const double* kmin,
+inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const double* k, const double* rk,
+                                         const double* kmin,
                                          const std::uint8_t* uniform, const double* Tface, double* Q,
                                          double* QD) const {
   const double cap = 1.0 + cap_;
@@ -952,7 +963,7 @@ inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const 
       const bool coupling = t_kind_[t] >= 0;
       const std::int64_t j = coupling ? i : i + t_dj_[t];
       double ga[3];
-      components(t, c, i, k, kmin, flat, cap, ga);
+      components(t, c, i, k, rk, kmin, flat, cap, ga);
       double g;
       if (t_view_[t] != 0) {  // both views of a pair that is not mirror symmetric
         for (int a = 0; a < 3; ++a) view[t_view_[t]][a] += t_scale_[t] * ga[a];
@@ -1016,6 +1027,7 @@ void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* c
 // the same order, so the results do not depend on the threads or on which rows were blocked.
 void LatticeConduction::apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
                               const double* Tface, double* Q, double* QD) const {
+  const std::vector<double> rk = reciprocals(k, n_);
   auto eligible = [&](std::int64_t i, std::int32_t c) {  // a row of an interior block of class c
     return active_[i] && row_class_[i] == c && uniform[i] == 2;
   };
@@ -1034,7 +1046,7 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
         while (B < kBlock && i + B < hi && eligible(i + B, c)) ++B;
       B = B == kBlock ? kBlock : (B >= kBlock / 2 ? kBlock / 2 : 0);
       if (B == 0) {
-        apply_row(i, T, k, kmin, uniform, Tface, Q, QD);
+        apply_row(i, T, k, rk.data(), kmin, uniform, Tface, Q, QD);
         ++i;
         continue;
       }
@@ -1076,6 +1088,7 @@ void LatticeConduction::positive_rate(const double* kmax, double* out) const {
 void LatticeConduction::matrix(const double* k, const double* kmin, std::vector<std::int64_t>& rows,
                                std::vector<std::int64_t>& cols, std::vector<double>& vals) const {
   const double cap = 1.0 + cap_;
+  const std::vector<double> rk = reciprocals(k, n_);
   for (std::int64_t i = 0; i < n_; ++i) {
     const std::int32_t c = row_class_[i];
     if (c < 0) continue;
@@ -1085,7 +1098,7 @@ void LatticeConduction::matrix(const double* k, const double* kmin, std::vector<
       const bool coupling = t_kind_[t] >= 0;
       const std::int64_t j = coupling ? i : i + t_dj_[t];
       double ga[3];
-      components(t, c, i, k, kmin, false, cap, ga);
+      components(t, c, i, k, rk.data(), kmin, false, cap, ga);
       double e;
       if (t_view_[t] != 0) {
         for (int a = 0; a < 3; ++a) view[t_view_[t]][a] += t_scale_[t] * ga[a];

@@ -79,7 +79,8 @@ class LatticeConduction {
   // are recomputed; the results equal a full computation exactly.
   void row_minima(const double* k, double* kmin, std::uint8_t* uniform) const;
   void box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r, double sign) const;
-  void components(std::int64_t t, std::int32_t c, std::int64_t i, const double* k, const double* kmin, bool flat,
+  void components(std::int64_t t, std::int32_t c, std::int64_t i, const double* k, const double* rk,
+                  const double* kmin, bool flat,
                   double cap, double* ga) const;
   // Q (n): sum_j Q_ij + couplings with the prescribed face temperatures Tface (2d values),
   // QD (n): the part of Q exchanged with prescribed-temperature particles and faces.
@@ -134,7 +135,8 @@ class LatticeConduction {
   std::vector<Raw> final_terms(std::int64_t i, const RawMemo& memo, bool& avg) const;
   void assemble(const std::vector<std::int64_t>& rows);
   std::int32_t intern(std::int64_t i, const std::vector<Raw>& terms);
-  void apply_row(std::int64_t i, const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
+  void apply_row(std::int64_t i, const double* T, const double* k, const double* rk, const double* kmin,
+                 const std::uint8_t* uniform,
                  const double* Tface, double* Q, double* QD) const;
 
   int d_;
