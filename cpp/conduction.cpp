@@ -872,20 +872,6 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
 }
 
 namespace {
-// The path's harmonic mean of k_a: 1 / sum alpha_c / k_a(c) (rk = 1/k, computed once per
-// call of apply); exactly k_a(c) if every cell of the path has the same k_a (the usual case:
-// no conductivity change along the pair).
-inline double path_mean(const std::int64_t* cells, const double* alpha, std::int64_t np, std::int64_t i,
-                        const double* k, const double* rk, int a) {
-  const double k0 = k[(i + cells[0]) * 3 + a];
-  bool same = true;
-  for (std::int64_t s = 1; s < np && same; ++s) same = k[(i + cells[s]) * 3 + a] == k0;
-  if (same) return k0;
-  double R = 0.0;
-  for (std::int64_t s = 0; s < np; ++s) R += alpha[s] * rk[(i + cells[s]) * 3 + a];
-  return 1.0 / R;
-}
-
 // 1/k per cell and principal axis (n x 3), for the path means.
 std::vector<double> reciprocals(const double* k, std::int64_t n) {
   std::vector<double> rk(n * 3);
@@ -903,13 +889,38 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
   const std::int32_t kk = t_k_[t];
   const std::int64_t j = t_kind_[t] >= 0 ? i : i + t_dj_[t];
   const std::int64_t p0 = t_pstart_[t + c], np = t_pstart_[t + c + 1] - p0;
+  // the path means of the three principal conductivities, in one walk over the path's cells
+  // (per axis: exactly k_a where every cell of the path has the same k_a -- the usual case, no
+  // conductivity change along the pair -- else the harmonic mean 1 / sum_c alpha_c / k_a(c),
+  // rk = 1/k computed once per call of apply)
+  double kh[3] = {k[i * 3], k[i * 3 + 1], k[i * 3 + 2]};
+  if (!flat) {
+    const std::int64_t* cells = &t_pcell_[p0];
+    const double* alpha = &t_palpha_[p0];
+    const double* k0 = k + (i + cells[0]) * 3;
+    bool same[3] = {true, true, true};
+    for (std::int64_t q = 1; q < np; ++q) {
+      const double* kq = k + (i + cells[q]) * 3;
+      for (int a = 0; a < 3; ++a) same[a] = same[a] && kq[a] == k0[a];
+    }
+    for (int a = 0; a < 3; ++a) kh[a] = k0[a];
+    if (!(same[0] && same[1] && same[2])) {
+      double R[3] = {0.0, 0.0, 0.0};
+      for (std::int64_t q = 0; q < np; ++q) {
+        const double* r = rk + (i + cells[q]) * 3;
+        for (int a = 0; a < 3; ++a) R[a] += alpha[q] * r[a];
+      }
+      for (int a = 0; a < 3; ++a)
+        if (!same[a]) kh[a] = 1.0 / R[a];
+    }
+  }
   for (int a = 0; a < 3; ++a) {
     ga[a] = 0.0;
     if (!wmask_[kk * 3 + a]) continue;
     const double wa = w_[kk * 3 + a];
-    double kh = flat ? k[i * 3 + a] : path_mean(&t_pcell_[p0], &t_palpha_[p0], np, i, k, rk, a);
-    if (wa < 0.0) kh = std::min(kh, cap * std::min(kmin[i * 3 + a], kmin[j * 3 + a]));
-    ga[a] = wa * kh;
+    double kha = kh[a];
+    if (wa < 0.0) kha = std::min(kha, cap * std::min(kmin[i * 3 + a], kmin[j * 3 + a]));
+    ga[a] = wa * kha;
   }
 }
 

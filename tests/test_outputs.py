@@ -178,3 +178,24 @@ def test_times_written_without_float_noise(tmp_path):
     T = [line.split(",")[1] for line in (res.out_dir / "probes.csv").read_text().splitlines()[2:]]
     assert max(len(x) for x in T) > 14  # full precision, not rounded like the time
     assert [repr(float(t)) for t in res.fields().times] == want
+
+
+def test_worst_energy_error_is_reported_and_warned(tmp_path, monkeypatch):
+    """The run's largest |energy_error| over all history rows goes to run.json and the
+    result; a run warns when it passes ENERGY_WARN (here lowered below round-off so that the
+    warning must fire on a healthy run; at the real 1 % it must not)."""
+    from msph import driver
+    case = ablating_case("time.end=0.2")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a healthy run: no ledger warning at 1 %
+        res = msph.run(case, out=tmp_path / "a", progress="off")
+    meta = json.loads((tmp_path / "a" / "run.json").read_text())
+    assert res.worst_energy_error == (meta["worst_energy_error"], meta["worst_energy_error_time_s"])
+    assert 0.0 < abs(meta["worst_energy_error"]) < 1e-12
+    hist = np.genfromtxt(tmp_path / "a" / "history.csv", delimiter=",", names=True)
+    i = np.argmax(np.abs(hist["energy_error"]))
+    assert meta["worst_energy_error"] == pytest.approx(hist["energy_error"][i], rel=1e-9, abs=1e-30)
+    assert meta["worst_energy_error_time_s"] == pytest.approx(hist["time"][i])
+    monkeypatch.setattr(driver, "ENERGY_WARN", 1e-300)
+    with pytest.warns(UserWarning, match="energy ledger's error reached"):
+        msph.run(case, out=tmp_path / "b", progress="off")

@@ -75,7 +75,11 @@ def _run(args) -> int:
         return 128 + exc.signum if exc.signum else 4
     if not args.quiet and (res.steps_run or args.restart is None):
         more = f" (from step {res.steps - res.steps_run} to {res.steps})" if args.restart is not None else ""
-        _say(f"{c.name}: {res.steps_run} steps{more} in {res.wall_s:.2f} s -> {res.out_dir}", sys.stdout)
+        worst = ""
+        if res.worst_energy_error is not None:
+            e, te = res.worst_energy_error
+            worst = f", worst energy error {e:+.1e} (t = {te:.4g} s)"
+        _say(f"{c.name}: {res.steps_run} steps{more} in {res.wall_s:.2f} s{worst} -> {res.out_dir}", sys.stdout)
     return 0
 
 

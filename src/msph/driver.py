@@ -49,6 +49,11 @@ class Interrupted(RuntimeError):
         self.signum = signum
 
 
+#: A run warns when |energy_error| passes this at any output time (it closes to round-off
+#: when all is well: conduction in flux form, docs/verification.md).
+ENERGY_WARN = 0.01
+
+
 @dataclass
 class RunResult:
     """A finished (or interrupted) run: its directory and how to read it back. ``steps`` is
@@ -60,6 +65,8 @@ class RunResult:
     wall_s: float
     status: str
     steps_run: int | None = None
+    #: (largest |energy_error| of the run's history rows, signed, and its time in s)
+    worst_energy_error: tuple[float, float] | None = None
 
     def __post_init__(self):
         if self.steps_run is None:
@@ -586,4 +593,8 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
             tmp = out_dir / ".run.json.tmp"
             tmp.write_text(json.dumps(meta, indent=2))
             os.replace(tmp, out_dir / "run.json")
-    return RunResult(out_dir, sim.step_index, meta["wall_s"], status, sim.step_index - start)
+    if root and abs(sim.worst_error[0]) > ENERGY_WARN:
+        warnings.warn(f"the energy ledger's error reached {sim.worst_error[0]:+.2e} at t = {sim.worst_error[1]:.6g} s "
+                      f"(more than {ENERGY_WARN:.0%} of the energy in): the bookkeeping of this run is "
+                      f"suspect, see history.csv", stacklevel=2)
+    return RunResult(out_dir, sim.step_index, meta["wall_s"], status, sim.step_index - start, sim.worst_error)
