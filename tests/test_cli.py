@@ -64,6 +64,6 @@ def test_help_is_plain_text_with_exit_codes():
 def test_check_threads(tmp_path):
     r = run("check", "tacot-tc1", "--threads", "1", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "(1 threads)" in r.stdout
+    assert "(1 thread)" in r.stdout
     r = run("check", "tacot-tc1", "--threads", "0", cwd=tmp_path)
     assert r.returncode == 2 and "--threads" in r.stderr and "positive integer" in r.stderr

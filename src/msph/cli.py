@@ -143,7 +143,8 @@ def _check(args) -> int:
     print(f"  steps           {steps} ({c.time.scheme})")
     print(f"  memory          {mem / 1e6:.1f} MB of operators ({mem / sim.box.size:.0f} B/particle)")
     print(f"  estimate        setup {setup:.1f} s, {per_step * 1e3:.1f} ms/step -> about "
-          f"{setup + per_step * steps:.0f} s for the run ({get_max_threads()} threads)")
+          f"{setup + per_step * steps:.0f} s for the run ({get_max_threads()} thread"
+          f"{'' if get_max_threads() == 1 else 's'})")
     for w in casemod.pulse_sampling_warnings(c):  # valid, but the outputs would not show it
         print(f"warning: {w}", file=sys.stderr)
     return 0
