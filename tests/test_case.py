@@ -133,3 +133,114 @@ def test_tacot_preset_matches_shared_data():
     g = np.loadtxt(SHARED / "gas_1atm.csv", delimiter=",", skiprows=2)
     np.testing.assert_allclose(m.gas_h(g[:, 0]), g[:, 2], rtol=1e-6)
     assert sum(r.drho for r in m.reactions) == pytest.approx(60.0)
+
+
+def test_errors_are_labelled_as_the_user_named_the_case(tmp_path):
+    """Every error about a case starts with the case as the user gave it: the path typed
+    (relative here), or the built-in case's name -- not the installed file's path, and not
+    the case's `name` key (the solver's checks, such as the time step, included)."""
+    (tmp_path / "bad.toml").write_text(GOOD.replace("dt = 0.01", "dt = 5.0").replace("end = 0.1", "end = 10.0"))
+    (tmp_path / "typo.toml").write_text(GOOD.replace("dt = 0.01", "dt = 0.01\nstep = 3"))
+    for cmd in ("run", "check"):
+        r = cli(cmd, "bad.toml", cwd=tmp_path)  # the solver's time-step check
+        assert r.returncode == 2 and r.stderr.startswith("error: bad.toml: 1 problem(s):"), r.stderr
+        r = cli(cmd, "typo.toml", cwd=tmp_path)  # the schema
+        assert r.returncode == 2 and r.stderr.startswith("error: typo.toml: 1 problem(s):"), r.stderr
+        r = cli(cmd, "typo.toml", "--set", "time.end", cwd=tmp_path)  # a malformed --set
+        assert r.returncode == 2 and r.stderr.startswith("error: typo.toml: 1 problem(s):"), r.stderr
+        r = cli(cmd, "tacot-tc1", "--set", "time.endd=1", cwd=tmp_path)
+        assert r.returncode == 2 and r.stderr.startswith("error: tacot-tc1: 1 problem(s):"), r.stderr
+        r = cli(cmd, "tacot-tc1", "--set", "time.dt=0.05", cwd=tmp_path)
+        assert r.returncode == 2 and r.stderr.startswith("error: tacot-tc1: 1 problem(s):"), r.stderr
+        assert "site-packages" not in r.stderr and "data/cases" not in r.stderr
+    assert not any(p.name == "runs" for p in tmp_path.iterdir())
+    assert casemod.load("tacot-tc1").label == "tacot-tc1"
+    assert casemod.load(str(tmp_path / "bad.toml"), ["time.dt=0.01"]).label == str(tmp_path / "bad.toml")
+    assert casemod.validate(casemod.tomllib.loads(GOOD)).label == "good"  # no source: its name
+
+
+
+#: GOOD under a pulsed beam (10 Hz, 50 ms pulses), 1 s
+PULSED_1D = (GOOD.replace("k = 1.0\n", "k = 1.0\nabsorptance = 0.9\n")
+             .replace("dt = 0.01\nend = 0.1", "dt = 0.001\nend = 1.0") + """
+[laser]
+profile = "uniform"
+peak_intensity = 1e5
+temporal = "pulsed"
+repetition_rate = 10.0
+pulse_length = 0.05
+""")
+
+
+@pytest.mark.parametrize("interval, end, expected", [
+    (0.1, 1.0, "1 x the pulse period"),             # the tutorial's trap: every row in a pulse
+    (0.2, 1.0, "2 x the pulse period"),
+    (0.102, 1.0, "nearly 1 x the pulse period"),     # drifts by 2 % of a period per row
+    (0.15, 1.0, "false oscillation of period 0.3 s"),
+    (0.04, 1.0, "fewer than two rows per pulse"),
+    (None, 20.0, "not set, rows every end/200 = 0.1 s"),
+    (0.025, 1.0, None), (0.01, 1.0, None),           # two rows or more per pulse
+])
+def test_pulse_sampling_warnings(interval, end, expected):
+    raw = casemod.tomllib.loads(PULSED_1D)
+    raw["time"]["end"] = end
+    if interval is not None:
+        raw["output"] = {"interval": interval}
+    got = casemod.pulse_sampling_warnings(casemod.validate(raw))
+    if expected is None:
+        assert got == []
+    else:
+        assert len(got) == 1 and expected in got[0], got
+        assert got[0].startswith("output.interval: ") and "use output.interval <= 0.025 s" in got[0]
+        assert "laser.repetition_rate = 10 Hz" in got[0] and "laser.pulse_length = 0.05 s" in got[0]
+
+
+def test_pulse_sampling_warning_is_not_an_error(tmp_path):
+    """Continuous beams and full duty cycles never warn; msph check warns with exit code 0."""
+    raw = casemod.tomllib.loads(PULSED_1D)
+    raw["output"] = {"interval": 0.1}
+    assert len(casemod.pulse_sampling_warnings(casemod.validate(raw))) == 1
+    raw["laser"]["pulse_length"] = 0.1  # always on
+    assert casemod.pulse_sampling_warnings(casemod.validate(raw)) == []
+    raw["laser"]["temporal"] = "continuous"
+    assert casemod.pulse_sampling_warnings(casemod.validate(raw)) == []
+    f = tmp_path / "pulsed.toml"
+    f.write_text(PULSED_1D)
+    r = cli("check", str(f), "--set", "output.interval=0.1")
+    assert r.returncode == 0, r.stderr
+    assert "case good: valid" in r.stdout
+    assert r.stderr.count("warning: output.interval: rows every 0.1 s, 1 x the pulse period") == 1
+    r = cli("check", str(f), "--set", "output.interval=0.02")
+    assert r.returncode == 0 and "warning" not in r.stderr
+
+
+def test_gfrp_preset_tables_cover_its_cases(tmp_path):
+    """gfrp_epoxy's property tables reach 2000 K (its cases ablate at 1400 K; its cp tables
+    ended at 1000 K, so every GFRP run warned 'beyond the property tables'), with the values
+    up to 1000 K as they were and cp rising slowly above. A 1-D GFRP column heated to its
+    ablation temperature runs without that warning."""
+    import warnings
+
+    import msph
+    from msph.physics.material import from_spec
+
+    m = from_spec(casemod.load("gfrp-laser-small").material)
+    lo, hi = m.table_range()
+    assert lo <= 298.0 and hi >= 2000.0
+    T = np.array([298.0, 600.0, 1000.0])
+    np.testing.assert_array_equal(m.virgin.cp(T), [950.0, 1250.0, 1400.0])
+    np.testing.assert_array_equal(m.char.cp(np.array([298.0, 1000.0])), [850.0, 1250.0])
+    for phase in (m.virgin, m.char):
+        hot = phase.cp(np.linspace(1000.0, 2000.0, 11))
+        assert np.all(np.diff(hot) >= 0) and hot[-1] < 1.15 * hot[0]  # a slow rise
+    c = casemod.validate({
+        "name": "gfrp-column", "material": "gfrp_epoxy", "initial_temperature": 298.0,
+        "geometry": {"dim": 1, "lengths": [0.005], "counts": [41]},
+        "boundary": {"front": {"type": "flux", "radiation": True}},
+        "laser": {"profile": "uniform", "peak_intensity": 3e6},
+        "ablation": {"temperature": 1400.0, "latent_heat": 1e6},
+        "time": {"dt": 2e-3, "end": 0.7}, "output": {"fields_interval": 0}})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = msph.run(c, out=tmp_path / "r", progress="off")
+    assert res.history()["T_max"].max() == pytest.approx(1400.0)  # it did get hot

@@ -45,9 +45,25 @@ def test_cases_and_show_case(tmp_path):
 def test_check_good_and_bad(tmp_path):
     r = run("check", "tacot-tc1", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    for key in ("particles       501", "neighbours      min", "worst condition number",
-                "stable dt <=", "steps           30000", "memory", "estimate"):
+    for key in ("particles       501", "conduction      MSPH stencil of 5 points, flux form",
+                "stable dt <=", "for any conductivity field", "steps           30000", "memory", "estimate"):
         assert key in r.stdout, r.stdout
     r = run("check", "tacot-tc1", "--set", "time.dt=0.05", cwd=tmp_path)
     assert r.returncode == 2 and "time.dt: 0.05 s is unstable" in r.stderr
     assert not any(tmp_path.iterdir())  # check writes nothing
+
+
+def test_help_is_plain_text_with_exit_codes():
+    r = run("--help")
+    assert r.returncode == 0
+    assert "``" not in r.stdout and ":mod:" not in r.stdout
+    for code in ("0 done", "2 bad input", "3", "4 stopped by --stop-after", "130", "143"):
+        assert code in r.stdout, code
+
+
+def test_check_threads(tmp_path):
+    r = run("check", "tacot-tc1", "--threads", "1", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "(1 thread)" in r.stdout
+    r = run("check", "tacot-tc1", "--threads", "0", cwd=tmp_path)
+    assert r.returncode == 2 and "--threads" in r.stderr and "positive integer" in r.stderr

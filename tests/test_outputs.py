@@ -140,6 +140,7 @@ def test_plot_writes_pngs(ablated_run, tmp_path):
         assert f.stat().st_size > 10_000, name  # a figure, not an empty canvas
     r = cli("plot", str(tmp_path / "nothing-here"))
     assert r.returncode == 2 and "run.json" in r.stderr
+    assert r.stderr.startswith(f"error: {tmp_path / 'nothing-here'}: 1 problem(s):")  # as given
 
 
 def test_no_fields_file_when_disabled(tmp_path):
@@ -147,3 +148,54 @@ def test_no_fields_file_when_disabled(tmp_path):
     res = msph.run(c, out=tmp_path / "r", progress="off")
     assert not (res.out_dir / "fields.vtkhdf").exists()
     assert res.history()["time"].size == 2
+    r = cli("plot", str(res.out_dir))  # the plots that need fields are skipped, and it says so
+    assert r.returncode == 0, r.stderr
+    assert ("warning: skipped depth_profiles.png and midplane.png: the run wrote no "
+            "fields.vtkhdf (output.fields_interval = 0)") in r.stderr
+    written = {line.rsplit("/", 1)[-1] for line in r.stdout.split()}
+    assert written == {"probes.png", "fronts.png", "energy.png"}
+
+
+def test_times_written_without_float_noise(tmp_path):
+    """k * dt is 0.7000000000000001 for k = 700, dt = 1 ms: the time column of probes.csv and
+    history.csv (and the fields file's step times) say 0.7; the other columns keep every
+    digit (repr round-trips)."""
+    c = msph.case.validate({
+        "name": "rod", "initial_temperature": 300.0,
+        "geometry": {"dim": 1, "lengths": [0.01], "counts": [11]},
+        "material": {"virgin": {"density": 1000.0, "cp": 1000.0, "k": 1.0},
+                     "char": {"density": 1000.0, "cp": 1000.0, "k": 1.0}},
+        "boundary": {"front": {"type": "flux", "flux": 1e4}},
+        "probes": {"surface": [0.0]},
+        "time": {"dt": 1e-3, "end": 1.0},
+        "output": {"interval": 0.1, "fields_interval": 0.1}})
+    assert 700 * 1e-3 != 0.7  # the float noise this is about
+    res = msph.run(c, out=tmp_path / "r", progress="off")
+    want = [repr(round(0.1 * i, 10)) for i in range(11)]
+    for name in ("probes.csv", "history.csv"):
+        lines = (res.out_dir / name).read_text().splitlines()[1:]
+        assert [line.split(",")[0] for line in lines] == want, name
+    T = [line.split(",")[1] for line in (res.out_dir / "probes.csv").read_text().splitlines()[2:]]
+    assert max(len(x) for x in T) > 14  # full precision, not rounded like the time
+    assert [repr(float(t)) for t in res.fields().times] == want
+
+
+def test_worst_energy_error_is_reported_and_warned(tmp_path, monkeypatch):
+    """The run's largest |energy_error| over all history rows goes to run.json and the
+    result; a run warns when it passes ENERGY_WARN (here lowered below round-off so that the
+    warning must fire on a healthy run; at the real 1 % it must not)."""
+    from msph import driver
+    case = ablating_case("time.end=0.2")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a healthy run: no ledger warning at 1 %
+        res = msph.run(case, out=tmp_path / "a", progress="off")
+    meta = json.loads((tmp_path / "a" / "run.json").read_text())
+    assert res.worst_energy_error == (meta["worst_energy_error"], meta["worst_energy_error_time_s"])
+    assert 0.0 < abs(meta["worst_energy_error"]) < 1e-12
+    hist = np.genfromtxt(tmp_path / "a" / "history.csv", delimiter=",", names=True)
+    i = np.argmax(np.abs(hist["energy_error"]))
+    assert meta["worst_energy_error"] == pytest.approx(hist["energy_error"][i], rel=1e-9, abs=1e-30)
+    assert meta["worst_energy_error_time_s"] == pytest.approx(hist["time"][i])
+    monkeypatch.setattr(driver, "ENERGY_WARN", 1e-300)
+    with pytest.warns(UserWarning, match="energy ledger's error reached"):
+        msph.run(case, out=tmp_path / "b", progress="off")

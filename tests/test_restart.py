@@ -166,9 +166,10 @@ def test_blow_up_stops_with_last_good_state(tmp_path):
     """dt far above the stable limit (forced): exit 3, the step, particle, position and cause
     named; outputs hold only finite values; a checkpoint of the last good state exists."""
     d = tmp_path / "run"
-    # the stable limit is 1.68 s here: 4 s grows the fastest mode by |1 - 1.19 * 4| = 3.7 per step
-    r = cli("run", *set_args("time.dt=4", "time.end=400", "laser.power=5", "output.interval=4",
-                             "output.fields_interval=4"),
+    # the stable limit is 0.92 s here (fastest decay rate 2.2 1/s, of which 1.0 1/s is
+    # conduction): 10 s grows the fastest conduction mode by |1 - 10| = 9 per step
+    r = cli("run", *set_args("time.dt=10", "time.end=1000", "laser.power=5", "output.interval=10",
+                             "output.fields_interval=10"),
             "--out", str(d), "--force", "--no-progress")
     assert r.returncode == 3, r.stderr
     msg = r.stderr
@@ -184,11 +185,14 @@ def test_blow_up_stops_with_last_good_state(tmp_path):
 
 
 def test_beyond_tables_clamp_warns_once_or_stops(tmp_path):
-    c = ablating_case("time.end=0.1")
+    # a virgin cp table that ends at 1000 K (the preset's reaches 2000 K): the case's surface
+    # passes it on its way to the ablation temperature, 1400 K
+    short = "material.virgin.cp=[[298.0, 950.0], [1000.0, 1400.0]]"
+    c = ablating_case("time.end=0.1", short)
     with pytest.warns(UserWarning, match="beyond the property tables") as rec:
         msph.run(c, out=tmp_path / "a", progress="off")
     assert sum("property tables" in str(w.message) for w in rec) == 1
-    r = cli("run", *set_args("time.end=0.1", "material.beyond_tables=stop"), "--out",
+    r = cli("run", *set_args("time.end=0.1", short, "material.beyond_tables=stop"), "--out",
             str(tmp_path / "b"), "--no-progress")
     assert r.returncode == 3 and "outside the property tables" in r.stderr
 
@@ -201,3 +205,168 @@ def test_progress_log_lines_when_not_a_terminal(tmp_path):
     r = cli("run", *set_args("time.end=0.02"), "--out", str(tmp_path / "q"), "--no-progress")
     assert "ETA" not in r.stderr
     assert os.path.exists(tmp_path / "q" / "fields.vtkhdf")
+
+
+# -- extending a finished run ----------------------------------------------------------------
+
+#: a 1-D column under a strong uniform beam: heats, pyrolyses, ablates within 0.5 s, in well
+#: under a second. Output rows every 0.03 s and fields every 0.07 s: 0.5 s is a multiple of
+#: neither, so the run's last rows are written only because it ends there.
+ONE_D = """
+name = "one-d"
+material = "gfrp_epoxy"
+initial_temperature = 298.0
+[geometry]
+dim = 1
+lengths = [0.005]
+counts = [41]
+[boundary.front]
+type = "flux"
+radiation = true
+[laser]
+profile = "uniform"
+peak_intensity = 3e6
+[ablation]
+temperature = 1400.0
+latent_heat = 1.0e6
+[probes]
+surface = [0.0]
+inside = [0.00037]
+[time]
+dt = 2e-3
+end = 0.5
+[output]
+interval = 0.03
+fields_interval = 0.07
+"""
+
+
+def one_d(tmp_path, *overrides):
+    f = tmp_path / "one-d.toml"
+    f.write_text(ONE_D)
+    return f, msph.load_case(str(f), list(overrides))
+
+
+@pytest.fixture(scope="module")
+def one_d_long(tmp_path_factory):
+    """The single run to t = 1 s that every extended run must equal."""
+    d = tmp_path_factory.mktemp("long")
+    _, c = one_d(d, "time.end=1.0")
+    return quiet_run(c, out=d / "run").out_dir
+
+
+@pytest.mark.parametrize("first_end", ["0.5", "0.301"])
+def test_finished_run_extended_equals_one_longer_run(one_d_long, tmp_path, first_end):
+    """A finished run, extended with --restart --set time.end=1: probes.csv and history.csv
+    byte for byte, every field of every fields.vtkhdf step bit for bit those of one run to
+    t = 1 s. 0.5 s ends on a full step between output times; 0.301 s ends with a shorter
+    step, which the longer run does not take."""
+    f, c = one_d(tmp_path, f"time.end={first_end}")
+    d = tmp_path / "run"
+    first = quiet_run(c, out=d)
+    assert first.status == "completed"
+    assert msph.output.read_csv(d / "history.csv")["time"][-1] == float(first_end)
+    assert checkpoint.list_checkpoints(d / "checkpoints"), "a finished run leaves a checkpoint"
+    r = cli("run", "--restart", str(d), "--set", "time.end=1.0", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert_same_run(one_d_long, d)
+    meta = msph.open_run(d).meta
+    assert meta["status"] == "completed" and meta["steps"] == 500
+
+
+def test_interrupted_restarted_finished_then_extended(one_d_long, tmp_path):
+    """Stopped at step 40, restarted to its end (t = 0.5 s, step 250), then extended to 1 s:
+    the extension starts from the finished state, not from the interruption's checkpoint,
+    says how many steps it ran, and equals the single longer run."""
+    f, c = one_d(tmp_path)
+    d = tmp_path / "run"
+    with pytest.raises(Interrupted):
+        quiet_run(c, out=d, stop_after=40)
+    r = cli("run", "--restart", str(d), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "one-d: 210 steps (from step 40 to 250) in" in r.stdout
+    r = cli("run", "--restart", str(d), "--set", "time.end=1.0", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "restarting from" in r.stderr and "step 250, t = 0.5 s" in r.stderr
+    assert "one-d: 250 steps (from step 250 to 500) in" in r.stdout
+    assert_same_run(one_d_long, d)
+    meta = msph.open_run(d).meta
+    assert meta["steps"] == 500 and meta["steps_run"] == 250
+    res = msph.open_run(d)
+    assert res.steps == 500 and res.steps_run == 250
+
+
+def _snapshot(d):
+    return {p.relative_to(d): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def test_restart_to_an_earlier_or_the_same_end(tmp_path):
+    """time.end before the run's current time: exit 2 naming time.end and the time, nothing
+    touched. The same time.end as a finished run: nothing to run, exit 0, nothing touched."""
+    f, c = one_d(tmp_path, "time.end=0.301")
+    d = tmp_path / "run"
+    quiet_run(c, out=d)
+    before = _snapshot(d)
+    r = cli("run", "--restart", str(d), "--set", "time.end=0.2")
+    assert r.returncode == 2, r.stderr
+    assert "time.end: 0.2 s is before the run's current time, t = 0.301 s" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = cli("run", "--restart", str(d), "--set", "time.end=0.3005")  # after the checkpoint's 0.3 s
+    assert r.returncode == 2 and "t = 0.301 s" in r.stderr
+    r = cli("run", "--restart", str(d))
+    assert r.returncode == 0, r.stderr
+    assert "nothing to run" in r.stderr and "--set time.end=" in r.stderr
+    assert _snapshot(d) == before
+
+
+def test_no_checkpoint_message_and_restart_hint(tmp_path):
+    """A run directory without checkpoints: the error says so, without the unrelated line about
+    the geometry keys (that belongs to MSPH systems that cannot be solved). The 'not empty'
+    error suggests --restart only where there is a checkpoint to restart from."""
+    f, c = one_d(tmp_path, "time.end=0.02")
+    d = tmp_path / "run"
+    quiet_run(c, out=d)
+    r = cli("run", str(f), "--out", str(d))
+    assert r.returncode == 2 and f"msph run --restart {d}" in r.stderr
+    for p in (d / "checkpoints").iterdir():
+        p.unlink()
+    r = cli("run", str(f), "--out", str(d))
+    assert r.returncode == 2 and "--overwrite" in r.stderr and "--restart" not in r.stderr
+    r = cli("run", "--restart", str(d))
+    assert r.returncode == 2
+    assert "no checkpoint to restart from" in r.stderr and "when it finishes" in r.stderr
+    assert "geometry" not in r.stderr and "Traceback" not in r.stderr
+
+
+def test_eta_waits_for_a_measured_rate():
+    """A first step that is slow (first-time set-up) and then 1 s per step: no ETA from the
+    first step (it would say 49:30 for a 1:40 run), and once measured over enough steps and
+    seconds, the ETA of the steady rate. The rate counts the steps of this call only (a
+    restart at step 500 of 600 has 100 to go)."""
+    import io
+    from types import SimpleNamespace
+
+    from msph.driver import Progress
+
+    hist = {"T_max": 300.0, "energy_error": 0.0, "char_front_m": 0.0, "ablation_depth_centre_m": 0.0}
+
+    def drive(k0, nsteps, first, then, upto):
+        sim = SimpleNamespace(step_index=k0, t=0.0, last_history=hist)
+        now = [0.0]
+        out = io.StringIO()
+        bar = Progress(sim, float(nsteps), nsteps, "log", stream=out, log_every=0.0,
+                       clock=lambda: now[0])
+        lines = []
+        for k in range(k0 + 1, upto + 1):
+            now[0] += first if k == k0 + 1 else then
+            sim.step_index, sim.t = k, float(k)
+            bar.update()
+            lines.append(out.getvalue().splitlines()[-1])
+        return lines
+
+    lines = drive(0, 100, 30.0, 1.0, 20)
+    assert "ETA (measuring)" in lines[0] and "steps/s" not in lines[0]
+    assert all("ETA (measuring)" in x for x in lines[:Progress.ETA_MIN_STEPS])
+    assert "1.0 steps/s, ETA 0:01:20" in lines[-1]  # 80 steps to go at 1 step/s
+    lines = drive(500, 600, 5.0, 0.5, 530)
+    assert "2.0 steps/s, ETA 0:00:35" in lines[-1]  # 70 steps at 2 steps/s

@@ -16,7 +16,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal, Union, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator,
+                      model_validator)
 
 # A table of [x, value] rows, x strictly increasing (x = T in K, or t in s).
 Row = Annotated[list[float], Field(min_length=2, max_length=2)]
@@ -30,8 +31,13 @@ class CaseError(ValueError):
 
     def __init__(self, problems: list[str], source: str = "case"):
         self.problems = problems
+        #: what the problems are about, as the user named it: the case file's path as given,
+        #: a built-in case's name, ``RUN_DIR/run.json`` of a restart
         self.source = source
         super().__init__(f"{source}: " + "; ".join(problems))
+
+    def __str__(self):  # with the source as it is now (a caller may relabel it)
+        return f"{self.source}: " + "; ".join(self.problems)
 
 
 #: Highest temperature msph handles, K (a run above it is declared a blow-up).
@@ -377,7 +383,9 @@ class TimeSpec(Strict):
     scheme: Literal["euler", "heun"] = Field("euler", description="forward Euler (the paper's) or Heun RK2")
     stability_T_max: float | None = Field(
         None, gt=0, le=T_MAX, description="highest temperature assumed by the time-step check, K (default: "
-                                "the highest prescribed temperature, else the top of the property tables)")
+                                "the highest of the initial and prescribed temperatures and the ablation "
+                                "temperature; without ablation, also the radiative equilibrium of the largest "
+                                "flux a face receives, or 3000 K if no face radiates)")
 
     @model_validator(mode="after")
     def _steps(self):
@@ -400,6 +408,13 @@ def _path_text(v):
 
 
 class OutputSpec(Strict):
+    """What a run writes into its directory. With a pulsed laser, ``msph check`` and ``msph run``
+    warn (a warning line, exit code 0) when the rows of probes.csv and history.csv cannot show
+    the pulses: the rule is an interval (rounded to whole time steps) of at most half of
+    laser.pulse_length, two rows or more per pulse. A whole multiple of the pulse period puts
+    every row at the same phase (the pulses are invisible); more than half the period aliases
+    the pulse train into a false, slower oscillation."""
+
     interval: float | None = Field(None, gt=0, description="probe/history output interval, s "
                                                            "(default: end/200)")
     directory: str | None = Field(None, description="run directory (default: runs/<name>)")
@@ -415,7 +430,8 @@ class OutputSpec(Strict):
 
 class CheckpointSpec(Strict):
     """Restart files (``msph run --restart RUN_DIR``), written atomically with a checksum into
-    RUN_DIR/checkpoints; one is also written when a run is interrupted (SIGINT/SIGTERM)."""
+    RUN_DIR/checkpoints; one is also written when a run is interrupted (SIGINT/SIGTERM,
+    --stop-after) and when it finishes (to extend it with a later time.end)."""
 
     interval: float | None = Field(None, gt=0, description="checkpoint interval in simulated "
                                                            "time, s (default: none)")
@@ -498,6 +514,13 @@ class Case(Strict):
                                        description="restart files")
 
     _name = field_validator("name")(_path_text)
+    _source: str | None = PrivateAttr(None)
+
+    @property
+    def label(self) -> str:
+        """The case as the user named it, for messages: the path given, the built-in case's
+        name (set by :func:`load`/:func:`validate`), else the case's ``name``."""
+        return self._source or self.name
 
     @model_validator(mode="after")
     def _cross(self):
@@ -576,6 +599,51 @@ class Case(Strict):
                 bc = self.boundary.sides
             out[face] = bc or FaceBC()
         return out
+
+
+def pulse_sampling_warnings(case: Case) -> list[str]:
+    """Warnings (one line each, naming the keys) when the rows of probes.csv and history.csv
+    cannot show a pulsed beam's pulses. The rule: the row interval -- ``output.interval``
+    (default end/200) rounded to whole time steps, as the run writes them -- must be at most
+    half the pulse length, two rows or more per pulse. The warning says what a longer one
+    does: a whole multiple of the pulse period (or any interval whose rows drift through the
+    pulse train more slowly than the run lasts) samples every row at the same phase, and the
+    pulses are invisible; one longer than half the period aliases the pulse train into a false,
+    slower oscillation (its period is given); one shorter than that but longer than half the
+    pulse length misses the shape of each pulse."""
+    las = case.laser
+    if las is None or las.temporal != "pulsed":
+        return []
+    dt, end = case.time.dt, case.time.end
+    given = case.output.interval
+    every = max(1, round((given or end / 200) / dt))
+    rows = every * dt  # the interval of the rows as written
+    period, pulse = 1.0 / las.repetition_rate, las.pulse_length
+    if rows <= pulse / 2 * (1 + 1e-9) or pulse >= period * (1 - 1e-9):  # resolved, or always on
+        return []
+    what = (f"output.interval: rows every {rows:.6g} s" if given is not None else
+            f"output.interval: not set, rows every end/200 = {rows:.6g} s")
+    beam = (f"the laser's pulses (laser.repetition_rate = {las.repetition_rate:g} Hz: a period "
+            f"of {period:.6g} s; laser.pulse_length = {pulse:.6g} s)")
+    fix = f"use output.interval <= {pulse / 2:.6g} s (half the pulse length: two rows or more per pulse)"
+    if dt > pulse / 2 * (1 + 1e-9):
+        fix += f"; time.dt = {dt:g} s is longer than that too: the time steps do not resolve a pulse"
+    n = round(rows / period)
+    alias = abs(1.0 / period - n / rows)  # the pulse frequency as the rows see it, Hz
+    unseen = "the pulses do not show in probes.csv and history.csv"
+    if rows > period / 2 and abs(rows / period - n) <= 1e-6 * n:
+        return [f"{what}, {n} x the pulse period of {beam}: every row falls at the same phase "
+                f"of the pulse train, and {unseen}; {fix}"]
+    if rows > period / 2 and alias * end <= 1.0:
+        return [f"{what}, nearly {n} x the pulse period of {beam}: the rows drift through the "
+                f"pulse train with an apparent period of {1.0 / alias:.6g} s, longer than the run "
+                f"(time.end = {end:g} s), so {unseen}; {fix}"]
+    if rows > period / 2:
+        return [f"{what}, more than half the pulse period of {beam}: the rows alias the pulse "
+                f"train into a false oscillation of period {1.0 / alias:.6g} s in probes.csv and "
+                f"history.csv; {fix}"]
+    return [f"{what}, more than half the pulse length of {beam}: fewer than two rows per pulse, "
+            f"so the rows do not resolve the pulses; {fix}"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -783,7 +851,8 @@ def apply_overrides(raw: dict, overrides: list[str] | None) -> None:
 
 
 def load_raw(source: str | Path) -> tuple[dict, str]:
-    """TOML text of a path or a built-in case name -> (dict, label)."""
+    """TOML text of a path or a built-in case name -> (dict, label); the label is the source
+    as given (a path as the user typed it, or the built-in case's name), for messages."""
     src = str(source)
     cases = builtin_cases()
     path = Path(src)
@@ -798,20 +867,24 @@ def load_raw(source: str | Path) -> tuple[dict, str]:
                          f"{', '.join(sorted(cases))})"], src)
     try:
         with open(path, "rb") as f:
-            return tomllib.load(f), str(path)
+            return tomllib.load(f), src
     except tomllib.TOMLDecodeError as exc:
-        raise CaseError([f"malformed TOML: {exc}"], str(path)) from None
+        raise CaseError([f"malformed TOML: {exc}"], src) from None
     except UnicodeDecodeError as exc:
         raise CaseError([f"malformed TOML: not UTF-8 text (byte {exc.object[exc.start:exc.start + 1]!r} "
-                         f"at offset {exc.start})"], str(path)) from None
+                         f"at offset {exc.start})"], src) from None
     except RecursionError:
-        raise CaseError(["malformed TOML: arrays or tables nested too deeply"], str(path)) from None
+        raise CaseError(["malformed TOML: arrays or tables nested too deeply"], src) from None
     except OSError as exc:
-        raise CaseError([f"cannot read: {exc.strerror}"], str(path)) from None
+        raise CaseError([f"cannot read: {exc.strerror}"], src) from None
 
 
-def validate(raw: dict, label: str = "case") -> Case:
-    """A raw case (as read from TOML) -> :class:`Case`; :class:`CaseError` lists every problem."""
+def validate(raw: dict, label: str | None = None) -> Case:
+    """A raw case (as read from TOML) -> :class:`Case`; :class:`CaseError` lists every problem,
+    labelled ``label`` (the case file or built-in name it came from; default: its name)."""
+    if label is None:
+        name = raw.get("name") if isinstance(raw, dict) else None
+        label = name if isinstance(name, str) and name.strip() else "case"
     if not isinstance(raw, dict):
         raise CaseError([f"(top level): a case is a table of keys, got {type(raw).__name__}"], label)
     problems: list[str] = []
@@ -824,12 +897,18 @@ def validate(raw: dict, label: str = "case") -> Case:
         raise CaseError(problems, label) from None
     if problems:
         raise CaseError(problems, label)
+    case._source = label
     return case
 
 
 def load(source: str | Path, overrides: list[str] | None = None) -> Case:
     """Load and validate a case (a path or a built-in name), with dotted-key overrides
-    (``["time.end=5"]``). Raises :class:`CaseError` listing every problem."""
+    (``["time.end=5"]``). Raises :class:`CaseError` listing every problem, labelled with
+    ``source`` as given."""
     raw, label = load_raw(source)
-    apply_overrides(raw, overrides)
+    try:
+        apply_overrides(raw, overrides)
+    except CaseError as exc:
+        exc.source = label
+        raise
     return validate(raw, label)

@@ -1,9 +1,18 @@
-"""The ``msph`` command line."""
+"""The msph command line: run, check and plot cases of the MSPH solver for laser-irradiated,
+decomposing composites."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+
+#: the text of ``msph --help`` (plain text: argparse prints it as it is)
+DESCRIPTION = ("msph: the MSPH solver for laser-irradiated, decomposing composites. Run a case "
+               "(a TOML file or a built-in case), check one before running it, plot a run.")
+EPILOG = ("exit codes: 0 done; 2 bad input (the case, the command line, a checkpoint); 3 "
+          "numerical blow-up; 4 stopped by --stop-after (continue with --restart); 128 + the "
+          "signal when stopped by one (130 Ctrl-C, 143 SIGTERM). "
+          "'msph COMMAND --help' describes a command.")
 
 #: The case ``msph run`` runs when none is named.
 DEFAULT_CASE = "gfrp-laser"
@@ -42,9 +51,14 @@ def _run(args) -> int:
     if args.restart is not None:
         c = case_of_run(args.restart) if args.case is None else casemod.load(args.case, args.set)
         if args.case is None and args.set:
+            label = f"{args.restart}/run.json"
             raw = c.model_dump(mode="json")
-            casemod.apply_overrides(raw, args.set)
-            c = casemod.validate(raw, f"{args.restart}/run.json")
+            try:
+                casemod.apply_overrides(raw, args.set)
+            except casemod.CaseError as exc:
+                exc.source = label
+                raise
+            c = casemod.validate(raw, label)
     else:
         c = casemod.load(args.case or DEFAULT_CASE, args.set)
     progress = "off" if (args.quiet or args.no_progress) else "auto"
@@ -59,9 +73,25 @@ def _run(args) -> int:
     except Interrupted as exc:
         _say(f"stopped: {exc}")
         return 128 + exc.signum if exc.signum else 4
-    if not args.quiet:
-        _say(f"{c.name}: {res.steps} steps in {res.wall_s:.2f} s -> {res.out_dir}", sys.stdout)
+    if not args.quiet and (res.steps_run or args.restart is None):
+        more = f" (from step {res.steps - res.steps_run} to {res.steps})" if args.restart is not None else ""
+        worst = ""
+        if res.worst_energy_error is not None:
+            e, te = res.worst_energy_error
+            worst = f", worst energy error {e:+.1e} (t = {te:.4g} s)"
+        _say(f"{c.name}: {res.steps_run} steps{more} in {res.wall_s:.2f} s{worst} -> {res.out_dir}", sys.stdout)
     return 0
+
+
+def _positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (a bad one is a usage error, exit code 2)."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return n
 
 
 def _say(msg: str, stream=None) -> None:
@@ -80,15 +110,19 @@ def _check(args) -> int:
     import numpy as np
 
     from . import case as casemod
-    from . import get_max_threads
+    from . import get_max_threads, set_num_threads
     from .solver import BlowUp, Simulation
 
     c = casemod.load(args.case, args.set)
+    if args.threads is not None:
+        set_num_threads(args.threads)
     t0 = time.perf_counter()
-    sim = Simulation(c, force=args.force)
+    try:
+        sim = Simulation(c, force=args.force)
+    except casemod.CaseError as exc:
+        exc.source = c.label
+        raise
     setup = time.perf_counter() - t0
-    nb = sim.op.neighbour_counts[sim.alive]
-    cond = sim.op.condition_numbers[sim.alive]
     steps = max(1, math.ceil(c.time.end / c.time.dt - 1e-9))
     probe = min(3, steps)
     t1 = time.perf_counter()
@@ -99,17 +133,20 @@ def _check(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 3
     per_step = (time.perf_counter() - t1) / probe
-    mem = sim.op.storage_bytes + sim.grad_op.storage_bytes
+    mem = sim.cond.storage_bytes
     print(f"case {c.name}: valid")
     print(f"  particles       {sim.box.size} ({sim.dim}-D, spacing {np.round(sim.box.spacing * 1e3, 6).tolist()} mm, "
           f"{c.geometry.kernel}, h/dx = {c.geometry.h_over_dx})")
-    print(f"  neighbours      min {nb.min()}, mean {nb.mean():.1f}, max {nb.max()} per particle (itself included)")
-    print(f"  Taylor systems  worst condition number {cond.max():.3g} (limit {sim.op.cond_limit:.3g})")
+    print(f"  conduction      MSPH stencil of {len(sim.stencil.offsets) + 1} points, flux form; "
+          f"{sim.cond.class_count} distinct rows (faces, edges, corners folded)")
     print(f"  time step       dt = {c.time.dt:g} s, {sim.stability.describe()}")
     print(f"  steps           {steps} ({c.time.scheme})")
     print(f"  memory          {mem / 1e6:.1f} MB of operators ({mem / sim.box.size:.0f} B/particle)")
     print(f"  estimate        setup {setup:.1f} s, {per_step * 1e3:.1f} ms/step -> about "
-          f"{setup + per_step * steps:.0f} s for the run ({get_max_threads()} threads)")
+          f"{setup + per_step * steps:.0f} s for the run ({get_max_threads()} thread"
+          f"{'' if get_max_threads() == 1 else 's'})")
+    for w in casemod.pulse_sampling_warnings(c):  # valid, but the outputs would not show it
+        print(f"warning: {w}", file=sys.stderr)
     return 0
 
 
@@ -121,7 +158,8 @@ def _plot(args) -> int:
     d = Path(args.run_dir)
     for f in ("run.json", "probes.csv", "history.csv"):
         if not (d / f).is_file():
-            raise CaseError([f"RUN_DIR: {str(d)!r} has no {f}; is it an msph run directory?"], "plot")
+            raise CaseError([f"RUN_DIR: {str(d)!r} has no {f}; is it an msph run directory?"],
+                            args.run_dir)
     from .plot import plot_run
 
     for path in plot_run(d, args.out):
@@ -199,7 +237,7 @@ def _show_case(args) -> int:
 def make_parser() -> argparse.ArgumentParser:
     from msph import __version__
 
-    p = argparse.ArgumentParser(prog="msph", description=__doc__)
+    p = argparse.ArgumentParser(prog="msph", description=DESCRIPTION, epilog=EPILOG)
     p.add_argument("--version", action="version", version=f"msph {__version__}")
     sub = p.add_subparsers(dest="command")
     s = sub.add_parser("info", help="version, build, threads, MPI availability")
@@ -219,7 +257,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="run even if the time step is above the stability limit")
     s.add_argument("--overwrite", action="store_true", help="reuse a non-empty run directory")
     s.add_argument("--quiet", action="store_true", help="no progress or summary output")
-    s.add_argument("--threads", type=int, metavar="N",
+    s.add_argument("--threads", type=_positive_int, metavar="N",
                    help="OpenMP threads (per MPI rank under mpiexec; default OMP_NUM_THREADS "
                         "or all cores)")
     s.add_argument("--stop-after", type=int, metavar="STEPS",
@@ -231,6 +269,9 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("case", nargs="?", default=DEFAULT_CASE, help="case file or built-in case name")
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case value")
     s.add_argument("--force", action="store_true", help="report even if dt is unstable")
+    s.add_argument("--threads", type=_positive_int, metavar="N",
+                   help="OpenMP threads for the time estimate (default OMP_NUM_THREADS or all "
+                        "cores)")
     s.set_defaults(func=_check)
     s = sub.add_parser("plot", help="PNG figures of a run: probes, depth profiles, fronts, "
                                     "energy balance, mid-plane maps")
@@ -288,9 +329,12 @@ def main(argv: list[str] | None = None) -> int:
         _say("\n".join([f"error: {exc.source}: {len(exc.problems)} problem(s):",
                         *[f"  {p}" for p in exc.problems]]))
         return 2
-    except (OperatorError, CheckpointError) as exc:
+    except OperatorError as exc:  # an MSPH system that cannot be solved: the particle set-up
         _say(f"error: {exc}\n  (set by the case keys geometry.kernel, geometry.h_over_dx and "
              f"geometry.counts or geometry.spacing)")
+        return 2
+    except CheckpointError as exc:
+        _say(f"error: {exc}")
         return 2
     except BaseException as exc:
         if comm.size == 1 or isinstance(exc, SystemExit):
