@@ -11,7 +11,7 @@ from msph import driver
 
 #: gfrp-laser-small on 12^3 particles with a strong beam: pyrolysis, ablation (several
 #: removal events) and outputs, 200 steps in a couple of seconds.
-ABLATING = ["geometry.counts=[12,12,12]", "laser.power=500", "time.end=0.4",
+ABLATING = ["geometry.counts=[12,12,12]", "laser.power=500", "time.dt=2e-3", "time.end=0.4",
             "output.interval=0.02", "output.fields_interval=0.04"]
 
 

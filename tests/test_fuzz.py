@@ -816,5 +816,5 @@ def test_huge_conductivity_is_an_unstable_time_step(capsys, tmp_path):
     raw["material"]["virgin"]["k_principal"][0] = 1e300
     (tmp_path / "case.toml").write_text(toml_dump(raw))
     rc, _, err = msph(capsys, "run", str(tmp_path / "case.toml"), "--out", str(tmp_path / "o"))
-    assert rc == 2 and "time.dt: 0.002 s is unstable" in err, err
+    assert rc == 2 and "time.dt: 0.005 s is unstable" in err, err  # the case's dt
     assert not (tmp_path / "o").exists()

@@ -66,14 +66,14 @@ def test_run_restart_plot(work):
     with the files the tutorial lists."""
     r = cli("run", "my.toml", "--out", "runs/my", "--set", "time.end=0.1", "--no-progress", cwd=work)
     assert r.returncode == 0, r.stderr
-    shown = re.search(r"gfrp-laser-small: 500 steps in [0-9.]+ s, worst energy error [+-][0-9.e+-]+ "
+    shown = re.search(r"gfrp-laser-small: 200 steps in [0-9.]+ s, worst energy error [+-][0-9.e+-]+ "
                       r"\(t = [0-9.]+ s\) -> runs/my", TEXT)
     assert shown is not None, "the tutorial shows the summary line of msph run"
-    assert re.fullmatch(r"gfrp-laser-small: 50 steps in [0-9.]+ s, worst energy error [+-][0-9.]+e[+-][0-9]+ "
+    assert re.fullmatch(r"gfrp-laser-small: 20 steps in [0-9.]+ s, worst energy error [+-][0-9.]+e[+-][0-9]+ "
                         r"\(t = [0-9.]+ s\) -> runs/my\n", r.stdout), r.stdout
     r = cli("run", "--restart", "runs/my", "--set", "time.end=0.2", "--no-progress", cwd=work)
     assert r.returncode == 0, r.stderr
-    assert "50 steps (from step 50 to 100)" in r.stdout
+    assert "20 steps (from step 20 to 40)" in r.stdout
     r = cli("plot", "runs/my", cwd=work)
     assert r.returncode == 0, r.stderr
     listed = re.findall(r"^\| `([a-z_]+\.png)` \|", TEXT, flags=re.M)
