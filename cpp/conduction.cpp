@@ -873,11 +873,10 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
 
 namespace {
 // 1/k per cell and principal axis (n x 3), for the path means.
-std::vector<double> reciprocals(const double* k, std::int64_t n) {
-  std::vector<double> rk(n * 3);
+void reciprocals(const double* k, std::int64_t n, std::vector<double>& rk) {
+  rk.resize(n * 3);
 #pragma omp parallel for schedule(static) if(n > kParallelMin)
   for (std::int64_t q = 0; q < n * 3; ++q) rk[q] = 1.0 / k[q];
-  return rk;
 }
 }  // namespace
 
@@ -922,6 +921,26 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
     if (wa < 0.0) kha = std::min(kha, cap * std::min(kmin[i * 3 + a], kmin[j * 3 + a]));
     ga[a] = wa * kha;
   }
+}
+
+// The conductance of term t from its principal components ga (W'_a times the pair's k_a):
+// scale (ga_0 + ga_1 + ga_2); for the two views of a pair that is not mirror symmetric (see the
+// header) the views are summed over their group and, at the group's last term, the larger view
+// is taken per axis. Returns false for a term inside a view group that is still open.
+inline bool LatticeConduction::term_conductance(std::int64_t t, double scale, const double* ga,
+                                                double (&view)[3][3], double& g) const {
+  if (t_view_[t] == 0) {
+    g = scale * (ga[0] + ga[1] + ga[2]);
+    return true;
+  }
+  for (int a = 0; a < 3; ++a) view[t_view_[t]][a] += scale * ga[a];
+  if (!t_gend_[t]) return false;
+  g = 0.0;
+  for (int a = 0; a < 3; ++a) {
+    g += std::max(view[1][a], view[2][a]);
+    view[1][a] = view[2][a] = 0.0;
+  }
+  return true;
 }
 
 // One row of apply (see there).
@@ -976,17 +995,7 @@ inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const 
       double ga[3];
       components(t, c, i, k, rk, kmin, flat, cap, ga);
       double g;
-      if (t_view_[t] != 0) {  // both views of a pair that is not mirror symmetric
-        for (int a = 0; a < 3; ++a) view[t_view_[t]][a] += t_scale_[t] * ga[a];
-        if (!t_gend_[t]) continue;
-        g = 0.0;
-        for (int a = 0; a < 3; ++a) {
-          g += std::max(view[1][a], view[2][a]);
-          view[1][a] = view[2][a] = 0.0;
-        }
-      } else {
-        g = t_scale_[t] * (ga[0] + ga[1] + ga[2]);
-      }
+      if (!term_conductance(t, t_scale_[t], ga, view, g)) continue;
       const double dT = (coupling ? Tface[t_kind_[t]] : T[j]) - Ti;
       const double e = g * dT;
       q += e;
@@ -1038,7 +1047,8 @@ void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* c
 // the same order, so the results do not depend on the threads or on which rows were blocked.
 void LatticeConduction::apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
                               const double* Tface, double* Q, double* QD) const {
-  const std::vector<double> rk = reciprocals(k, n_);
+  reciprocals(k, n_, rk_);  // a buffer kept between calls: no allocation per step
+  const std::vector<double>& rk = rk_;
   auto eligible = [&](std::int64_t i, std::int32_t c) {  // a row of an interior block of class c
     return active_[i] && row_class_[i] == c && uniform[i] == 2;
   };
@@ -1079,16 +1089,8 @@ void LatticeConduction::positive_rate(const double* kmax, double* out) const {
       for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
         double ga[3];
         for (int a = 0; a < 3; ++a) ga[a] = std::abs(t_scale_[t]) * std::max(w_[t_k_[t] * 3 + a], 0.0) * kmax[a];
-        if (t_view_[t] != 0) {
-          for (int a = 0; a < 3; ++a) view[t_view_[t]][a] += ga[a];
-          if (!t_gend_[t]) continue;
-          for (int a = 0; a < 3; ++a) {
-            s += std::max(view[1][a], view[2][a]);
-            view[1][a] = view[2][a] = 0.0;
-          }
-        } else {
-          s += ga[0] + ga[1] + ga[2];
-        }
+        double g;  // ga already holds |scale|
+        if (term_conductance(t, 1.0, ga, view, g)) s += g;
       }
       s /= vol_[i];
     }
@@ -1099,7 +1101,8 @@ void LatticeConduction::positive_rate(const double* kmax, double* out) const {
 void LatticeConduction::matrix(const double* k, const double* kmin, std::vector<std::int64_t>& rows,
                                std::vector<std::int64_t>& cols, std::vector<double>& vals) const {
   const double cap = 1.0 + cap_;
-  const std::vector<double> rk = reciprocals(k, n_);
+  std::vector<double> rk;
+  reciprocals(k, n_, rk);
   for (std::int64_t i = 0; i < n_; ++i) {
     const std::int32_t c = row_class_[i];
     if (c < 0) continue;
@@ -1111,17 +1114,7 @@ void LatticeConduction::matrix(const double* k, const double* kmin, std::vector<
       double ga[3];
       components(t, c, i, k, rk.data(), kmin, false, cap, ga);
       double e;
-      if (t_view_[t] != 0) {
-        for (int a = 0; a < 3; ++a) view[t_view_[t]][a] += t_scale_[t] * ga[a];
-        if (!t_gend_[t]) continue;
-        e = 0.0;
-        for (int a = 0; a < 3; ++a) {
-          e += std::max(view[1][a], view[2][a]);
-          view[1][a] = view[2][a] = 0.0;
-        }
-      } else {
-        e = t_scale_[t] * (ga[0] + ga[1] + ga[2]);
-      }
+      if (!term_conductance(t, t_scale_[t], ga, view, e)) continue;
       diag -= e;
       if (!coupling) {
         rows.push_back(i);

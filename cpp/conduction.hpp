@@ -135,6 +135,7 @@ class LatticeConduction {
   std::vector<Raw> final_terms(std::int64_t i, const RawMemo& memo, bool& avg) const;
   void assemble(const std::vector<std::int64_t>& rows);
   std::int32_t intern(std::int64_t i, const std::vector<Raw>& terms);
+  bool term_conductance(std::int64_t t, double scale, const double* ga, double (&view)[3][3], double& g) const;
   void apply_row(std::int64_t i, const double* T, const double* k, const double* rk, const double* kmin,
                  const std::uint8_t* uniform,
                  const double* Tface, double* Q, double* QD) const;
@@ -181,6 +182,7 @@ class LatticeConduction {
   // row_minima's last input (k, inf where removed) and results
   mutable std::vector<double> mm_in_, mm_kmin_;
   mutable std::vector<std::uint8_t> mm_uni_;
+  mutable std::vector<double> rk_;  // apply's 1/k (n x 3), reused
 };
 
 }  // namespace msph
