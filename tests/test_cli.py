@@ -1,7 +1,10 @@
 """The command line entry point."""
 
+import os
 import subprocess
 import sys
+
+import pytest
 
 import msph
 
@@ -67,3 +70,17 @@ def test_check_threads(tmp_path):
     assert "(1 thread)" in r.stdout
     r = run("check", "tacot-tc1", "--threads", "0", cwd=tmp_path)
     assert r.returncode == 2 and "--threads" in r.stderr and "positive integer" in r.stderr
+
+
+@pytest.mark.parametrize("user, seen", [(None, "PASSIVE"), ("active", "ACTIVE")])
+def test_openmp_threads_wait_passively_unless_the_user_says_otherwise(user, seen):
+    """The core's OpenMP runtime reads OMP_WAIT_POLICY when msph loads it: PASSIVE by default
+    (spinning barriers doubled the step time on a shared machine), the user's choice kept.
+    libgomp's own report (OMP_DISPLAY_ENV) says what it uses."""
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    env["OMP_DISPLAY_ENV"] = "true"
+    if user is not None:
+        env["OMP_WAIT_POLICY"] = user
+    r = subprocess.run([sys.executable, "-c", "import msph"], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert f"OMP_WAIT_POLICY = '{seen}'" in r.stderr

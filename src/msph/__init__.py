@@ -17,7 +17,16 @@ Layers (one module per concern):
 - :mod:`msph.cli`        the ``msph`` command line
 """
 
+import os
 from importlib.metadata import PackageNotFoundError, version
+
+# OpenMP threads that wait for work sleep instead of spinning, unless the user chose otherwise.
+# libgomp spins ~300,000 iterations at every barrier by default; on a shared machine (another
+# process on a core) that doubled the step time of gfrp-laser with 2 threads (measured
+# 2026-12-18, 2 cores, `msph bench paper --steps 80`: 25.7-28.3 ms/step spinning, 12.0-14.9 ms
+# passive; idle machine 9.3-12.2 spinning, 9.5-9.6 passive). libgomp reads the variable when
+# it is loaded, i.e. at the import of the core below (not if another library loaded it first).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 try:
     __version__ = version("msph")

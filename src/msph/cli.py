@@ -4,6 +4,7 @@ decomposing composites."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 #: the text of ``msph --help`` (plain text: argparse prints it as it is)
@@ -26,7 +27,8 @@ def _info(args) -> int:
     b = msph.operators._core.build_info()
     print(f"core: compiler {b['compiler']}, C++ {b['cxx_standard']}, OpenMP {b['openmp']}, "
           f"{b['build_type']} {b['flags']}")
-    print(f"OpenMP threads: {msph.get_max_threads()} (set OMP_NUM_THREADS to change)")
+    print(f"OpenMP threads: {msph.get_max_threads()} (set OMP_NUM_THREADS to change), "
+          f"wait policy {os.environ.get('OMP_WAIT_POLICY', 'default')} (OMP_WAIT_POLICY)")
     import numpy
     import scipy
 
