@@ -22,6 +22,7 @@ from pydantic import (BaseModel, ConfigDict, Field, PrivateAttr, ValidationError
 # A table of [x, value] rows, x strictly increasing (x = T in K, or t in s).
 Row = Annotated[list[float], Field(min_length=2, max_length=2)]
 Table = Annotated[list[Row], Field(min_length=2)]
+PathTable = Annotated[list[Annotated[list[float], Field(min_length=2, max_length=3)]], Field(min_length=2)]
 ScalarOrTable = Union[float, Table]
 
 
@@ -459,8 +460,20 @@ class LaserSpec(Strict):
     repetition_rate: float | None = Field(None, gt=0, description="pulse repetition rate, Hz (pulsed)")
     pulse_length: float | None = Field(None, gt=0, description="pulse length, s (pulsed)")
     table: Table | None = Field(None, description="[[t (s), power factor], ...] (temporal = 'table')")
+    velocity: list[float] | None = Field(
+        None, description="moving beam: lateral velocity of the beam centre, m/s (d - 1 components); the "
+                          "centre is laser.centre at laser.on and moves at this velocity from then on")
+    path: PathTable | None = Field(
+        None, description="moving beam: [[t (s), x (m)(, y (m))], ...], the beam centre interpolated "
+                          "linearly in time, held at the first (last) point before (after) the table")
+    incidence: float = Field(0.0, ge=0, lt=90, description="angle between the beam axis and the front "
+                                                           "face's normal, degrees (0: normal incidence)")
+    azimuth: float = Field(0.0, description="oblique beam: direction in the face plane towards which the "
+                                            "beam is tilted (from +x towards +y; the footprint is "
+                                            "stretched by 1/cos(incidence) along it), degrees")
 
     _t = field_validator("table")(lambda v: _check_table(v, "time"))
+    _p = field_validator("path")(lambda v: _check_table(v, "time"))
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -482,6 +495,17 @@ class LaserSpec(Strict):
             raise ValueError("table power factors must be >= 0")
         if self.off is not None and self.off <= self.on:
             raise ValueError(f"off ({self.off} s) must be after on ({self.on} s)")
+        if self.velocity is not None and self.path is not None:
+            raise ValueError("give velocity or path for a moving beam, not both")
+        if self.path is not None and self.centre is not None:
+            raise ValueError("a beam on a path starts at the path's first point: leave out centre")
+        if (self.velocity is not None or self.path is not None) and self.profile == "uniform":
+            raise ValueError("a uniform beam covers the whole face: it cannot move (velocity, path)")
+        if self.incidence > 0 and self.absorption == "volume":
+            raise ValueError(f"incidence = {self.incidence} degrees with absorption = 'volume': "
+                             "Beer-Lambert absorption along a tilted path is not modelled (the beam "
+                             "would cross the particle columns); use absorption = 'surface' or "
+                             "incidence = 0")
         return self
 
 
@@ -574,6 +598,7 @@ class Case(Strict):
                     probs.append(f"laser.centre: needs {d - 1} lateral coordinate(s), got {las.centre}")
                 elif any(not (0 <= c <= L) for c, L in zip(las.centre, lateral)):
                     probs.append(f"laser.centre: {las.centre} lies outside the front face")
+            probs += self._beam_path_problems()
         if self.ablation is not None:
             if self.ablation.temperature <= self.initial_temperature:
                 probs.append(f"ablation.temperature: {self.ablation.temperature} K is not above "
@@ -585,6 +610,40 @@ class Case(Strict):
         if probs:
             raise ValueError("\n".join(probs))
         return self
+
+    def _beam_path_problems(self) -> list[str]:
+        """A moving beam's centre must stay on the front face while the beam is on."""
+        las, d = self.laser, self.geometry.dim
+        key = "laser.velocity" if las.velocity is not None else "laser.path"
+        moving = las.velocity if las.velocity is not None else las.path
+        if moving is None:
+            return []
+        if d == 1:
+            return [f"{key}: a 1-D body has no lateral direction for a beam to move along"]
+        rows = [las.velocity] if las.velocity is not None else [row[1:] for row in las.path]
+        if any(len(r) != d - 1 for r in rows):
+            bad = next(r for r in rows if len(r) != d - 1)
+            what = "components" if las.velocity is not None else "coordinates after t in each row"
+            return [f"{key}: needs {d - 1} lateral {what} in a {d}-D body, got {bad}"]
+        if las.centre is not None and len(las.centre) != d - 1:
+            return []  # reported with laser.centre
+        from .physics.laser import beam_centre
+
+        lateral = self.geometry.lengths[:-1]
+        stop = min(self.time.end, las.off if las.off is not None else self.time.end)
+        times = [las.on, max(las.on, stop)]
+        if las.path is not None:
+            times += [row[0] for row in las.path if las.on < row[0] < stop]
+        for t in sorted(times):
+            c = beam_centre(las, t, [0.5 * L for L in lateral])
+            if any(not (-1e-12 * L <= x <= L * (1 + 1e-12)) for x, L in zip(c, lateral)):
+                face = " x ".join(f"[0, {L:g}]" for L in lateral)
+                pos = "[" + ", ".join(f"{x:.6g}" for x in c) + "]"
+                return [f"{key}: the beam centre reaches {pos} m at t = {t:.6g} s, outside the front "
+                        f"face {face} m (the beam is on from laser.on = {las.on:g} s to "
+                        f"{stop:.6g} s); keep the path on the face or end the run (time.end) or "
+                        f"the beam (laser.off) earlier"]
+        return []
 
     def face_conditions(self) -> dict[str, FaceBC]:
         """Condition per face name of :mod:`msph.geometry` (every face of the body)."""

@@ -41,6 +41,11 @@ RULES: dict[type, list[str]] = {
         "needed (and `extinction` with `laser.absorption = \"volume\"`); `laser.power` only in "
         "3-D (else `laser.peak_intensity`); `laser.centre` has d - 1 coordinates on the front "
         "face; `laser.radius` at least the particle spacing and at most 100 times the body's width",
+        "a moving beam (`laser.velocity` with d - 1 components, or `laser.path` rows "
+        "[t, d - 1 coordinates]) needs a 2-D or 3-D body and a gaussian or top-hat profile, and "
+        "its centre must stay on the front face while the beam is on (from `laser.on` to "
+        "`laser.off` or `time.end`); a path starts at its first point (no `laser.centre`); "
+        "`laser.incidence` > 0 only with `laser.absorption = \"surface\"`",
         "with `[ablation]`: `ablation.temperature` above `initial_temperature`, and a front face "
         "that is not of type `temperature`",
     ],

@@ -150,9 +150,9 @@ class Simulation:
         self.fronts = np.zeros(int(np.prod(lat_shape)) if d > 1 else 1, dtype=np.int32)  # global
         self.alive = np.ones(n, dtype=bool)
         self.vol = self._volumes()
-        centre = b.origin[:-1] + 0.5 * b.lengths[:-1]
-        if case.laser is not None and case.laser.centre is not None:
-            centre = np.asarray(case.laser.centre, dtype=float)
+        self.laser = laser.Laser(case.laser, b) if case.laser is not None else None
+        # the centre column is under the beam when it switches on (a moving beam's start)
+        centre = self.laser.centre if self.laser is not None else b.origin[:-1] + 0.5 * b.lengths[:-1]
         if d > 1:  # centre column: the front node nearest the beam centre (first of equals)
             axes = np.meshgrid(*[lat.axis(k) for k in range(d - 1)], indexing="ij")
             dl = np.stack([x.ravel() for x in axes], axis=1) - centre
@@ -165,7 +165,6 @@ class Simulation:
         self.centre_column = int(self.columns.column_of[cl[0]]) if self.centre_owner == self.comm.rank else -1
         self._n_owned_columns = np.unique(self.columns.column_of[self.owned]).size
         self.z_front0 = float(b.origin[-1])
-        self.laser = laser.Laser(case.laser, b) if case.laser is not None else None
         self._build_geometry(full=True)
         # state
         self.chi = np.zeros((len(m.reactions), n))

@@ -69,6 +69,22 @@ def test_ablating_run_is_bitwise_serial(shared_dir, threads):
     _core.set_num_threads(2)
 
 
+def test_scanning_tilted_beam_is_bitwise_serial(shared_dir):
+    """A beam moving across the rank cuts at 45 degrees incidence, ablating as it goes:
+    identical to the serial run."""
+    case = ablating_case("laser.centre=[0.003, 0.004]", "laser.velocity=[0.01, 0.005]",
+                         "laser.incidence=45.0", "laser.azimuth=30.0", "time.end=0.3")
+    serial_reference(case, shared_dir / "serial")
+    res = driver.run(case, out=shared_dir / "mpi", progress="off", comm=WORLD, threads=1)
+    assert res.status == "completed"
+    diff = differences(shared_dir / "serial", shared_dir / "mpi") if WORLD.rank == 0 else []
+    diff = WORLD.bcast(diff)
+    assert not diff, f"{N} ranks differ from serial in: {diff}"
+    if WORLD.rank == 0:
+        assert res.history()["removed_mass_kg"][-1] > 0
+    _core.set_num_threads(2)
+
+
 def test_restart_under_mpi_is_bitwise(shared_dir):
     """A serial run stopped half way and continued on N ranks, and an N-rank run stopped
     half way and continued on N ranks, both equal the uninterrupted serial run."""
