@@ -30,7 +30,7 @@ def test_info():
 def test_cases_and_show_case(tmp_path):
     r = run("cases")
     assert r.returncode == 0
-    names = [line.split()[0] for line in r.stdout.splitlines()]
+    names = [line.split()[0] for line in r.stdout.splitlines() if line.strip()]
     assert {"gfrp-laser", "gfrp-laser-small", "tacot-tc1"} <= set(names)
     assert "(default)" in [line for line in r.stdout.splitlines() if line.startswith("gfrp-laser ")][0]
     r = run("show-case", "tacot-tc1")

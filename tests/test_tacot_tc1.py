@@ -13,16 +13,9 @@ import sys
 import numpy as np
 import pytest
 
+from msph import verification
 from msph.output import read_csv
 
-REFERENCE = {  # t (s): tc_1mm, tc_2mm, tc_4mm, tc_8mm, tc_12mm, tc_16mm, tc_24mm, back (K)
-    10: [1387.99, 1170.70, 831.33, 445.42, 323.78, 300.93, 298.01, 298.00],
-    20: [1455.36, 1288.03, 1006.95, 634.36, 420.37, 333.98, 299.62, 298.00],
-    30: [1486.38, 1344.06, 1099.59, 749.60, 520.10, 388.36, 308.08, 298.00],
-    40: [1505.29, 1378.79, 1157.93, 822.16, 602.82, 447.69, 324.13, 298.01],
-    50: [1518.41, 1403.09, 1199.07, 876.25, 668.14, 504.71, 345.49, 298.07],
-    60: [1528.22, 1421.35, 1230.32, 920.47, 717.87, 556.23, 370.03, 298.31],
-}
 NAMES = ["tc_1mm", "tc_2mm", "tc_4mm", "tc_8mm", "tc_12mm", "tc_16mm", "tc_24mm", "back"]
 
 
@@ -36,13 +29,20 @@ def tc1_run(tmp_path_factory):
 
 
 def test_tc1_thermocouples_converged_within_1K(tc1_run):
+    """The thermocouples against the fine run (the verification folder's reference.csv),
+    read here independently of msph.verification, and msph.verification's comparison."""
     p = read_csv(tc1_run / "probes.csv")
     assert list(p) == ["time", *NAMES]
-    for t, ref in REFERENCE.items():
+    ref = read_csv(verification.folders()["tacot-tc1"] / "reference.csv")
+    assert list(ref["time"]) == [10.0, 20.0, 30.0, 40.0, 50.0, 60.0]
+    for j, t in enumerate(ref["time"]):
         i = int(np.argmin(np.abs(p["time"] - t)))
         assert p["time"][i] == pytest.approx(t)
         got = np.array([p[k][i] for k in NAMES])
-        assert np.abs(got - ref).max() < 1.0, (t, got - ref)
+        want = np.array([ref[k][j] for k in NAMES])
+        assert np.abs(got - want).max() < 1.0, (t, got - want)
+    (o,) = verification.compare("tacot-tc1", tc1_run)
+    assert o.passed and abs(o.error) < 1.0
 
 
 def test_tc1_fronts_gas_flux_and_metadata(tc1_run):

@@ -14,6 +14,7 @@ Layers (one module per concern):
 - :mod:`msph.output`     CSV and VTKHDF writers and readers
 - :mod:`msph.checkpoint` atomic, checksummed restart files
 - :mod:`msph.plot`       the PNG figures of a run (``msph plot``)
+- :mod:`msph.verification` the verification cases and their references (``msph verify``)
 - :mod:`msph.cli`        the ``msph`` command line
 """
 

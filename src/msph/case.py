@@ -839,8 +839,18 @@ def _show(value, limit: int = 80) -> str:
 
 
 def builtin_cases() -> dict[str, Path]:
+    """{name: case file} of the built-in cases: ``data/cases/*.toml`` and the verification
+    cases ``data/verification/<name>/case.toml`` (:mod:`msph.verification`)."""
     root = resources.files("msph") / "data" / "cases"
-    return {p.name.removesuffix(".toml"): Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
+    out = {p.name.removesuffix(".toml"): Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
+    out.update(verification_cases())
+    return out
+
+
+def verification_cases() -> dict[str, Path]:
+    """{name: case file} of the verification cases."""
+    root = resources.files("msph") / "data" / "verification"
+    return {p.name: Path(str(p)) / "case.toml" for p in root.iterdir() if (Path(str(p)) / "case.toml").is_file()}
 
 
 def material_presets() -> dict[str, Path]:

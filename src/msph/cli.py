@@ -11,7 +11,7 @@ import sys
 DESCRIPTION = ("msph: the MSPH solver for laser-irradiated, decomposing composites. Run a case "
                "(a TOML file or a built-in case), check one before running it, plot a run.")
 EPILOG = ("exit codes: 0 done; 2 bad input (the case, the command line, a checkpoint); 3 "
-          "numerical blow-up; 4 stopped by --stop-after (continue with --restart); 128 + the "
+          "numerical blow-up; 1 (msph verify) a verification case outside its tolerance; 4 stopped by --stop-after (continue with --restart); 128 + the "
           "signal when stopped by one (130 Ctrl-C, 143 SIGTERM). "
           "'msph COMMAND --help' describes a command.")
 
@@ -215,14 +215,34 @@ def _case_description(path) -> str:
 
 
 def _cases(args) -> int:
-    from .case import builtin_cases
+    from .case import builtin_cases, verification_cases
 
     cases = builtin_cases()
+    checks = verification_cases()
     width = max(len(n) for n in cases)
-    for name in sorted(cases):
+    for name in sorted(set(cases) - set(checks)):
         mark = " (default)" if name == DEFAULT_CASE else ""
         print(f"{name:<{width}}  {_case_description(cases[name])}{mark}")
+    print("\nverification cases (msph verify runs them against their references):")
+    for name in sorted(checks):
+        print(f"{name:<{width}}  {_case_description(checks[name])}")
     return 0
+
+
+def _verify(args) -> int:
+    from . import verification
+
+    if args.threads is not None:
+        from . import set_num_threads
+
+        set_num_threads(args.threads)
+    print(f"msph verify: running {', '.join(args.names) if args.names else 'every verification case'} "
+          f"into {args.out}/")
+    results = verification.verify(args.names, out=args.out, plot=args.plot)
+    failed = [o for o in results if not o.passed]
+    print(f"{len(results) - len(failed)} of {len(results)} comparisons within tolerance"
+          + (f"; outside: {', '.join(sorted({o.case for o in failed}))}" if failed else ""))
+    return 1 if failed else 0
 
 
 def _show_case(args) -> int:
@@ -303,6 +323,15 @@ def make_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_bench)
     s = sub.add_parser("cases", help="list the built-in cases")
     s.set_defaults(func=_cases)
+    s = sub.add_parser("verify", help="run the verification cases and compare them with their "
+                                      "closed forms or reference data (exit code 1 if one is "
+                                      "outside its tolerance)")
+    s.add_argument("names", nargs="*", metavar="NAME", help="verification cases (default: all; "
+                                                            "msph cases lists them)")
+    s.add_argument("--out", default="verification", help="directory of the runs (default: verification)")
+    s.add_argument("--plot", action="store_true", help="also write NAME/plots/verification.png")
+    s.add_argument("--threads", type=_positive_int, metavar="N", help="OpenMP threads")
+    s.set_defaults(func=_verify)
     s = sub.add_parser("show-case", help="print a built-in case file (to copy and edit)")
     s.add_argument("name")
     s.set_defaults(func=_show_case)
