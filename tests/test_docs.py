@@ -2,6 +2,7 @@
 exactly what the schema of msph/case.py renders, and every key of the schema has a described
 row in it."""
 
+import re
 import subprocess
 import sys
 import typing
@@ -209,3 +210,58 @@ def test_exit_codes_documented():
     for text in (readme, tut, EPILOG):
         for code in ("130", "143", "2 bad input", "3 numerical blow-up"):
             assert code in text.replace("**", ""), code
+
+
+def test_every_code_name_in_equations_md_exists():
+    """Every ``Class.member`` and ``module.member`` of msph named in docs/equations.md (the map
+    from PHYSICS.md to the code) exists: a renamed method fails here, not in a reader's
+    search. Class names are looked up in every msph module; module names are msph's
+    modules (``laser`` is msph.physics.laser); other dotted names (case keys such as
+    ``time.dt``, file names, scipy) are not code of msph and are skipped."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    import msph
+
+    modules = {}
+    for info in pkgutil.walk_packages(msph.__path__, "msph."):
+        if info.name.startswith("msph._"):
+            continue
+        modules[info.name] = importlib.import_module(info.name)
+    short = {name.rsplit(".", 1)[1]: m for name, m in modules.items()}
+    classes = {}
+    for m in modules.values():
+        for cname, obj in inspect.getmembers(m, inspect.isclass):
+            if obj.__module__.startswith("msph"):
+                classes.setdefault(cname, []).append(obj)
+    text = (ROOT / "docs" / "equations.md").read_text()
+    names = set(re.findall(r"`([A-Za-z_][A-Za-z0-9_]*)\.([A-Za-z_][A-Za-z0-9_]*)`", text))
+    def has(cls, attr):  # a class attribute, a dataclass field or an attribute set on self
+        if hasattr(cls, attr) or attr in getattr(cls, "__annotations__", {}):
+            return True
+        try:
+            return re.search(rf"\bself\.{attr}\b\s*(?::[^=]*)?=", inspect.getsource(cls)) is not None
+        except (OSError, TypeError):
+            return False
+
+    def case_key(head, attr):  # a key of the case file, e.g. geometry.h_over_dx
+        spec = casemod.Case.model_fields.get(head)
+        model = typing.get_args(spec.annotation)[0] if spec and typing.get_args(spec.annotation) else (
+            spec.annotation if spec else None)
+        return isinstance(model, type) and issubclass(model, BaseModel) and attr in model.model_fields
+
+    missing, checked = [], 0
+    for head, attr in sorted(names):
+        if attr in ("md", "py", "toml", "cpp", "hpp") or case_key(head, attr):
+            continue
+        if head in classes:
+            checked += 1
+            if not any(has(c, attr) for c in classes[head]):
+                missing.append(f"{head}.{attr}")
+        elif head in short:
+            checked += 1
+            if not hasattr(short[head], attr):
+                missing.append(f"{head}.{attr}")
+    assert checked > 40
+    assert not missing, f"docs/equations.md names code that does not exist: {missing}"
