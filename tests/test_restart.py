@@ -370,3 +370,46 @@ def test_eta_waits_for_a_measured_rate():
     assert "1.0 steps/s, ETA 0:01:20" in lines[-1]  # 80 steps to go at 1 step/s
     lines = drive(500, 600, 5.0, 0.5, 530)
     assert "2.0 steps/s, ETA 0:00:35" in lines[-1]  # 70 steps at 2 steps/s
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_signal_during_setup_says_so_and_writes_nothing(tmp_path, monkeypatch, signum):
+    """A signal while the Simulation is being built stops the run at once with a message that
+    says set-up was interrupted and nothing was written; the run directory is not created,
+    and the signal handlers are the caller's again afterwards."""
+    import msph.driver as drv
+
+    real = drv.Simulation
+
+    def slow_setup(*a, **kw):
+        os.kill(os.getpid(), signum)
+        time.sleep(0.5)  # the handler interrupts this
+        return real(*a, **kw)
+
+    monkeypatch.setattr(drv, "Simulation", slow_setup)
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    out = tmp_path / "run"
+    t0 = time.perf_counter()
+    with pytest.raises(Interrupted) as exc:
+        msph.run(ablating_case(), out=out, progress="off")
+    assert time.perf_counter() - t0 < 0.4  # stopped at once, not after the sleep
+    assert exc.value.signum == signum
+    assert f"interrupted by {signal.Signals(signum).name} during set-up, nothing written" in str(exc.value)
+    assert not out.exists()
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+
+
+def test_sigterm_during_setup_from_the_command_line(tmp_path):
+    """msph run killed by SIGTERM in set-up: exit 143 and the message, nothing on disk."""
+    code = ("import os, signal, sys, time\n"
+            "import msph.driver as d\n"
+            "real = d.Simulation\n"
+            "def slow(*a, **k):\n"
+            "    os.kill(os.getpid(), signal.SIGTERM); time.sleep(2); return real(*a, **k)\n"
+            "d.Simulation = slow\n"
+            "from msph.cli import main\n"
+            f"sys.exit(main({['run', *set_args(), '--out', str(tmp_path / 'run')]!r}))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 143, r.stderr
+    assert "stopped: interrupted by SIGTERM during set-up, nothing written" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "run").exists()

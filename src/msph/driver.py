@@ -42,7 +42,8 @@ from .solver import HISTORY_COLUMNS, BlowUp, Simulation
 
 
 class Interrupted(RuntimeError):
-    """The run was stopped by a signal after a checkpoint was written."""
+    """The run was stopped by a signal after a checkpoint was written (or during set-up,
+    before anything was written)."""
 
     def __init__(self, signum: int, message: str):
         super().__init__(message)
@@ -254,6 +255,47 @@ class _Signals:
         return False
 
 
+class _SetupInterrupted(BaseException):
+    """A signal during set-up (a BaseException: no ``except Exception`` on the way swallows it)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class _SetupSignals:
+    """SIGINT/SIGTERM during set-up, before anything is written. Serial: stop at once (the
+    handler raises; a long core call finishes first). Under MPI a rank may be inside a
+    collective operation, so the signal is only noted and the ranks agree on it when set-up
+    is over (:meth:`check`), then stop together."""
+
+    def __init__(self, comm: parallel.Comm):
+        self.comm = comm
+        self.received: int | None = None
+        self._old = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.received = self.received or signum
+        if self.comm.size == 1:
+            raise _SetupInterrupted(signum)
+
+    def check(self):
+        got = int(self.comm.max([float(self.received or 0)])[0]) if self.comm.size > 1 else self.received
+        if got:
+            raise _SetupInterrupted(int(got))
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        return False
+
+
 def _collective(comm: parallel.Comm, fn, root_only: bool = False):
     """Run ``fn`` on every rank (or on rank 0 only, the result broadcast) so that an error
     raised on any rank is raised on all of them, with the first failing rank's message:
@@ -384,7 +426,16 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
             exc.source = case.label
             raise
 
-    sim = _collective(comm, setup)
+    try:
+        with _SetupSignals(comm) as stopper:
+            sim = _collective(comm, setup)
+            stopper.check()
+    except _SetupInterrupted as stop:
+        name = signal.Signals(stop.signum).name
+        kept = (f"{out_dir} is as it was" if restart is not None or out_dir.exists()
+                else f"{out_dir} was not created")
+        raise Interrupted(stop.signum, f"interrupted by {name} during set-up, nothing written ({kept}); "
+                                       f"run it again") from None
     t_setup = _time.perf_counter() - t_setup
     if root:
         for w in pulse_sampling_warnings(case):

@@ -85,6 +85,29 @@ def test_scanning_tilted_beam_is_bitwise_serial(shared_dir):
     _core.set_num_threads(2)
 
 
+def test_signal_during_setup_stops_every_rank(shared_dir, monkeypatch):
+    """SIGTERM on rank 0 alone while the ranks build the Simulation: noted (a rank may be in a
+    collective operation), then every rank stops with the set-up message; nothing written."""
+    import os
+    import signal
+
+    real = driver.Simulation
+
+    def setup(*a, **kw):
+        if WORLD.rank == 0:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(driver, "Simulation", setup)
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(driver.Interrupted) as exc:
+        driver.run(ablating_case(), out=shared_dir / "run", progress="off", comm=WORLD, threads=1)
+    agree("during set-up, nothing written" in str(exc.value) and exc.value.signum == signal.SIGTERM,
+          "set-up interrupted on every rank")
+    agree(not (shared_dir / "run").exists(), "nothing written")
+    agree(signal.getsignal(signal.SIGTERM) == before, "handlers restored")
+
+
 def test_restart_under_mpi_is_bitwise(shared_dir):
     """A serial run stopped half way and continued on N ranks, and an N-rank run stopped
     half way and continued on N ranks, both equal the uninterrupted serial run."""
