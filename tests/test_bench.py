@@ -3,6 +3,7 @@
 import warnings
 
 import numpy as np
+import pytest
 from run_cases import ablating_case, cli
 
 from msph.solver import Simulation
@@ -52,3 +53,20 @@ def test_bench_paper_cli_smoke(tmp_path):
     k = d["conduction_kernel"]
     assert k["particles"] == 8000 and k["pass_s"] > 0 and d["copy_bandwidth_GB_s"] > 0
     assert k["bytes_per_pass"] >= 8000 * 8 * 5  # T, k (3) and Q of every row at least
+
+
+def test_bench_size_runs_each_size_in_its_own_process():
+    """Rows with set-up, time per step and peak RSS per size; the time step scaled with the
+    spacing squared; a size that cannot run is a row that says why, not a crash."""
+    from msph import bench
+
+    lines = []
+    rows = bench.size("gfrp-laser-small", counts=(2, 10, 24), steps=2, say=lines.append)
+    assert rows[0]["counts"] == 2 and "too few for a 3-D MSPH system" in rows[0]["error"]
+    small, big = rows[1], rows[2]
+    assert (small["particles"], big["particles"]) == (1000, 24**3)
+    assert small["dt_s"] == 5e-3  # coarser than the case's 20^3: its dt kept
+    assert big["dt_s"] == pytest.approx(5e-3 * (19 / 23) ** 2, rel=1e-15)
+    for r in (small, big):
+        assert r["setup_s"] > 0 and r["per_step_s"] > 0 and r["peak_rss_mb"] > r["rss_before_mb"] > 0
+    assert any("not run" in ln for ln in lines) and len(lines) == 5

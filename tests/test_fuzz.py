@@ -668,10 +668,32 @@ def test_giant_particle_counts_are_refused_before_allocating():
     assert time.perf_counter() - t0 < 5
 
 
-def test_operator_memory_is_checked_against_the_machine(monkeypatch):
+def test_memory_is_checked_when_run_not_when_validated(monkeypatch, tmp_path, capsys):
+    """A case is valid whatever machine validates it; a serial run (and msph check) on a
+    machine with too little memory refuses it before building anything, with the estimate
+    (1500 B per particle + 150 MB: 1.65 GB for 10^6 particles), and --force runs anyway."""
+    from msph import driver
+
     monkeypatch.setattr(casemod, "physical_memory", lambda: 1_000_000_000)
-    p = problems_of("gfrp-laser-small", "geometry.counts=[100,100,100]", "laser.radius=2e-3")
-    assert any(line.startswith("geometry:") and "GB" in line and "h_over_dx" in line for line in p), p
+    c = casemod.load("gfrp-laser-small", ["geometry.counts=[100,100,100]", "laser.radius=2e-3"])
+    assert casemod.memory_problem(c).startswith("geometry: 1000000 particles need about 1.65 GB")
+    built = []
+    monkeypatch.setattr(driver, "Simulation", lambda *a, **k: built.append(1))
+    with pytest.raises(casemod.CaseError) as exc:
+        driver.run(c, out=tmp_path / "run", progress="off")
+    (line,) = exc.value.problems
+    assert "1.65 GB" in line and "this machine's 1 GB" in line and "geometry.counts" in line
+    assert not built and not (tmp_path / "run").exists()
+    with pytest.raises(Exception):  # --force: built (the stand-in Simulation then fails)
+        driver.run(c, out=tmp_path / "forced", progress="off", force=True)
+    assert built
+    from msph.cli import main
+
+    big = ["--set", "geometry.counts=[100,100,100]", "--set", "laser.radius=2e-3"]
+    assert main(["check", "gfrp-laser-small", *big]) == 2
+    assert "1.65 GB of memory" in capsys.readouterr().err
+    monkeypatch.setattr(casemod, "physical_memory", lambda: None)  # unknown: no refusal
+    assert casemod.memory_problem(c) is None
 
 
 def test_too_few_particles_for_the_taylor_system():

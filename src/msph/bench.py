@@ -7,7 +7,8 @@
             paper's algorithm (neighbour search and MSPH systems rebuilt every stage) for a few
             steps on the same machine and prints both per-step times, their ratio and the
             largest temperature difference between the two after those steps.
-``size``    cost per step vs problem size (counts^3 lattices of the same case).
+``size``    cost per step, set-up and peak memory vs problem size (counts^3 lattices of the
+            same case, each in its own process).
 
 Timings are wall-clock on whatever else the machine is doing: compare numbers of one run.
 """
@@ -163,21 +164,52 @@ def compare(c, steps: int) -> dict:
             "max_abs_dT_K": float(np.max(np.abs(T["local"][a] - T["every-step"][a]), initial=0.0))}
 
 
+def size_one(case_name: str, n: int, steps: int) -> dict:
+    """One row of :func:`size`, in this process: the case on an n^3 lattice, its time step
+    scaled with the spacing squared from the case's (the explicit limit scales so), run for
+    ``steps`` steps; the process's peak RSS is this size's (call it in a fresh process)."""
+    base = casemod.load(case_name)
+    n0 = base.geometry.particle_counts()[0]
+    dt = base.time.dt * min(1.0, ((n0 - 1) / (n - 1)) ** 2)
+    c = casemod.load(case_name, [f"geometry.counts=[{n},{n},{n}]", f"time.dt={dt!r}",
+                                 f"time.end={dt * (steps + 1)!r}"])
+    rss0 = _peak_rss_mb()
+    meta, _ = _timed_run(c, steps)
+    per = float(meta["wall_s"]) / steps
+    p = int(meta["particles"])
+    return {"particles": p, "dt_s": dt, "setup_s": meta["setup_s"], "per_step_s": per,
+            "ns_per_particle_step": per / p * 1e9, "operator_bytes_per_particle": meta["operator_bytes"] / p,
+            "peak_rss_mb": _peak_rss_mb(), "rss_before_mb": rss0,
+            "rss_bytes_per_particle": (_peak_rss_mb() - rss0) * 2**20 / p}
+
+
 def size(case_name: str = "gfrp-laser", counts=(20, 40, 60, 80), steps: int = 20, say=print) -> list[dict]:
-    """Cost per step vs particle count on counts^3 lattices of the case (same dt)."""
+    """Cost vs particle count on counts^3 lattices of the case, each size in its own process
+    (so that its peak RSS is its own): set-up, time per step, operator bytes and peak RSS per
+    particle (the RSS above what the process held before the case: Python, numpy, msph)."""
+    import json
+    import subprocess
+    import sys
+
     rows = []
-    say(f"msph bench size: {case_name}, {steps} steps each")
-    say(f"  {'particles':>10} {'setup (s)':>10} {'ms/step':>10} {'ns/particle-step':>17} {'B/particle':>11}")
+    say(f"msph bench size: {case_name}, {steps} steps each, dt scaled with the spacing squared, "
+        f"each size in its own process")
+    say(f"  {'particles':>10} {'setup (s)':>10} {'ms/step':>10} {'ns/particle-step':>17} "
+        f"{'operator B/particle':>20} {'peak RSS (MB)':>14} {'RSS B/particle':>15}")
     for n in counts:
-        c = casemod.load(case_name, [f"geometry.counts=[{n},{n},{n}]"])
-        meta, _ = _timed_run(c, steps)
-        per = float(meta["wall_s"]) / steps
-        p = int(meta["particles"])
-        r = {"particles": p, "setup_s": meta["setup_s"], "per_step_s": per,
-             "ns_per_particle_step": per / p * 1e9, "operator_bytes_per_particle": meta["operator_bytes"] / p}
-        rows.append(r)
-        say(f"  {p:>10} {r['setup_s']:>10.2f} {per * 1e3:>10.2f} {r['ns_per_particle_step']:>17.0f} "
-            f"{r['operator_bytes_per_particle']:>11.0f}")
+        code = (f"import json, msph.bench as b; print(json.dumps(b.size_one({case_name!r}, {int(n)}, "
+                f"{int(steps)})))")
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        if r.returncode != 0:  # say why (the last line of the error) and go on
+            why = (r.stderr.strip().splitlines() or ["no message"])[-1]
+            rows.append({"counts": int(n), "error": why})
+            say(f"  {int(n)}^3: not run: {why}")
+            continue
+        row = json.loads(r.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        say(f"  {row['particles']:>10} {row['setup_s']:>10.2f} {row['per_step_s'] * 1e3:>10.2f} "
+            f"{row['ns_per_particle_step']:>17.0f} {row['operator_bytes_per_particle']:>20.0f} "
+            f"{row['peak_rss_mb']:>14.0f} {row['rss_bytes_per_particle']:>15.0f}")
     return rows
 
 

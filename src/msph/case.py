@@ -271,10 +271,13 @@ MAX_STEPS = 1_000_000_000
 #: Kernel support radius in units of h (as msph.kernels.support; repeated here so that
 #: validating a case needs no compiled core).
 KERNEL_SUPPORT = {"cubic_spline": 2.0, "wendland_c2": 2.0, "quintic_spline": 3.0}
-#: Bytes of operator storage (Laplacian and gradient operators, stability matrix) per
-#: neighbour pair, and per particle, for the memory estimate of :meth:`GeometrySpec.memory_estimate`.
-BYTES_PER_PAIR = 160
-BYTES_PER_PARTICLE = 1000
+#: Peak resident memory of a run per particle, bytes, and what the process holds whatever the
+#: case (Python, numpy, scipy, msph), for :meth:`GeometrySpec.memory_estimate`. Measured with
+#: ``OMP_NUM_THREADS=1 msph bench size --counts 40,80,100`` (gfrp-laser, 2026-12-18): 1645,
+#: 1280 and 1264 B per particle above the baseline at 64,000, 512,000 and 10^6 particles
+#: (the conduction operator is 15-20 B of it: rows share their stencils), rounded up.
+BYTES_PER_PARTICLE = 1500
+BYTES_FIXED = 150e6
 
 
 def physical_memory() -> int | None:
@@ -363,19 +366,10 @@ class GeometrySpec(Strict):
         sp = sp * self.dim if len(sp) == 1 else sp
         return [round(L / s) + 1 for L, s in zip(self.lengths, sp)]
 
-    def memory_estimate(self) -> tuple[int, float, float]:
-        """(particles, estimated neighbours per particle, estimated bytes of operators)."""
-        n = self.particle_counts()
-        total = math.prod(n)
-        dx = [L / (k - 1) for L, k in zip(self.lengths, n)]
-        reach = KERNEL_SUPPORT[self.kernel] * self.h_over_dx * max(dx)  # support radius, m
-        # lattice points inside the support ellipsoid: its volume in lattice cells, each
-        # semi-axis capped at the body's extent along that axis
-        r = [min(reach / s, k) for s, k in zip(dx, n)]
-        ball = (2 * r[0] + 1 if self.dim == 1 else math.pi * r[0] * r[1] if self.dim == 2
-                else 4 / 3 * math.pi * r[0] * r[1] * r[2])
-        nb = min(float(total), max(1.0, ball))
-        return total, nb, total * (nb * BYTES_PER_PAIR + BYTES_PER_PARTICLE)
+    def memory_estimate(self) -> tuple[int, float]:
+        """(particles, estimated peak resident memory of a serial run in bytes)."""
+        total = math.prod(self.particle_counts())
+        return total, total * BYTES_PER_PARTICLE + BYTES_FIXED
 
 
 class TimeSpec(Strict):
@@ -565,13 +559,6 @@ class Case(Strict):
                     probs.append(f"{key_path(['probes', name])}: position {pos} lies outside the body "
                                  f"[0, {L}] along axis {a}")
                     break
-        n, nb, need = self.geometry.memory_estimate()
-        have = physical_memory()
-        if have and need > have:
-            probs.append(f"geometry: {n} particles with about {nb:.0f} neighbours each need about "
-                         f"{need / 1e9:.3g} GB of operators, more than this machine's "
-                         f"{have / 1e9:.3g} GB; use fewer particles (geometry.counts or "
-                         f"geometry.spacing) or a smaller geometry.h_over_dx")
         if self.time.dt > self.time.end:
             probs.append(f"time.dt: {self.time.dt} s exceeds time.end = {self.time.end} s")
         las = self.laser
@@ -658,6 +645,21 @@ class Case(Strict):
                 bc = self.boundary.sides
             out[face] = bc or FaceBC()
         return out
+
+
+def memory_problem(case: Case) -> str | None:
+    """The refusal of a case too large for this machine's memory (None if it fits or the
+    memory is unknown). Not part of :func:`validate`: a case is valid whatever machine it is
+    checked on; ``msph check`` and the start of a serial run ask this."""
+    n, need = case.geometry.memory_estimate()
+    have = physical_memory()
+    if not have or need <= have:
+        return None
+    return (f"geometry: {n} particles need about {need / 1e9:.3g} GB of memory (about "
+            f"{BYTES_PER_PARTICLE} B per particle, measured by msph bench size), more than this "
+            f"machine's {have / 1e9:.3g} GB; use fewer particles (geometry.counts or "
+            f"geometry.spacing), split the run over the memory of several nodes with mpiexec, "
+            f"or pass --force to try anyway")
 
 
 def pulse_sampling_warnings(case: Case) -> list[str]:

@@ -118,6 +118,9 @@ def _check(args) -> int:
     c = casemod.load(args.case, args.set)
     if args.threads is not None:
         set_num_threads(args.threads)
+    memory = casemod.memory_problem(c)
+    if memory is not None and not args.force:
+        raise casemod.CaseError([memory], c.label)
     t0 = time.perf_counter()
     try:
         sim = Simulation(c, force=args.force)
@@ -143,7 +146,9 @@ def _check(args) -> int:
           f"{sim.cond.class_count} distinct rows (faces, edges, corners folded)")
     print(f"  time step       dt = {c.time.dt:g} s, {sim.stability.describe()}")
     print(f"  steps           {steps} ({c.time.scheme})")
-    print(f"  memory          {mem / 1e6:.1f} MB of operators ({mem / sim.box.size:.0f} B/particle)")
+    need = c.geometry.memory_estimate()[1]
+    print(f"  memory          about {need / 1e9:.2g} GB at the peak (estimate); {mem / 1e6:.1f} MB of it "
+          f"the conduction operator ({mem / sim.box.size:.0f} B/particle)")
     print(f"  estimate        setup {setup:.1f} s, {per_step * 1e3:.1f} ms/step -> about "
           f"{setup + per_step * steps:.0f} s for the run ({get_max_threads()} thread"
           f"{'' if get_max_threads() == 1 else 's'})")
@@ -276,7 +281,8 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a case value by its dotted key, e.g. --set time.end=5")
     s.add_argument("--force", action="store_true",
-                   help="run even if the time step is above the stability limit")
+                   help="run even if the time step is above the stability limit or the case "
+                        "seems too large for this machine's memory")
     s.add_argument("--overwrite", action="store_true", help="reuse a non-empty run directory")
     s.add_argument("--quiet", action="store_true", help="no progress or summary output")
     s.add_argument("--threads", type=_positive_int, metavar="N",
@@ -290,7 +296,8 @@ def make_parser() -> argparse.ArgumentParser:
                                      "conditioning, stable dt, memory and a time estimate")
     s.add_argument("case", nargs="?", default=DEFAULT_CASE, help="case file or built-in case name")
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case value")
-    s.add_argument("--force", action="store_true", help="report even if dt is unstable")
+    s.add_argument("--force", action="store_true", help="report even if dt is unstable or the case "
+                                                        "seems too large for this machine's memory")
     s.add_argument("--threads", type=_positive_int, metavar="N",
                    help="OpenMP threads for the time estimate (default OMP_NUM_THREADS or all "
                         "cores)")

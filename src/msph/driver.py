@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, checkpoint, operators, output, parallel
+from . import case as _case
 from .case import Case, CaseError, pulse_sampling_warnings, validate
 from .solver import HISTORY_COLUMNS, BlowUp, Simulation
 
@@ -417,6 +418,14 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     else:
         out_dir = _collective(comm, lambda: prepare_output(case, out, overwrite), root_only=True)
         ck_state = None
+    if not force:  # before anything is built: this machine's memory (MPI: each rank's share)
+        n, need = case.geometry.memory_estimate()
+        have = _case.physical_memory()
+        if have and need / comm.size > have:
+            raise CaseError([_case.memory_problem(case) if comm.size == 1 else
+                             f"geometry: {n} particles need about {need / 1e9:.3g} GB of memory, "
+                             f"{need / comm.size / 1e9:.3g} GB per rank, more than a node's "
+                             f"{have / 1e9:.3g} GB; use more ranks or fewer particles"], case.label)
     t_setup = _time.perf_counter()
 
     def setup():  # raises CaseError before anything is written
