@@ -20,8 +20,9 @@ nanobind_add_module(_core NB_STATIC
   cpp/conduction.cpp
   cpp/neighbours.cpp
   cpp/msph_operator.cpp
-  cpp/physics_terms.cpp)
-target_include_directories(_core PRIVATE cpp)
+  cpp/physics_terms.cpp
+  benchmarks/reference_kernel.cpp)
+target_include_directories(_core PRIVATE cpp benchmarks)
 target_link_libraries(_core PRIVATE OpenMP::OpenMP_CXX)
 # -O3 without -ffast-math: results must be reproducible and IEEE-exact across thread counts.
 # -ffp-contract=off: no fused multiply-adds behind our back, so that every path through a

@@ -16,6 +16,7 @@
 #include "neighbours.hpp"
 #include "physics_terms.hpp"
 #include "bindings_util.hpp"
+#include "reference_kernel.hpp"
 
 namespace nb = nanobind;
 using namespace msph;
@@ -118,6 +119,25 @@ NB_MODULE(_core, m) {
         return res;
       },
       "Exact update of one Arrhenius reaction's advancement over dt at constant T.");
+  m.def(
+      "reference_pass",
+      [](In1<double> Tpad, std::int64_t n0, std::int64_t n1, std::int64_t n2, int pad, In1<std::int64_t> offsets,
+         In2<double> w) {
+        const std::size_t m = offsets.shape(0);
+        if (n0 < 1 || n1 < 1 || n2 < 1 || pad < 0 || w.shape(0) != m || w.shape(1) != 6 ||
+            Tpad.shape(0) != static_cast<std::size_t>((n0 + 2 * pad) * (n1 + 2 * pad) * (n2 + 2 * pad)))
+          throw std::invalid_argument("reference_pass: Tpad ((n0+2p)(n1+2p)(n2+2p)), offsets (m), w (m, 6)");
+        const std::int64_t shape[3] = {n0, n1, n2};
+        double* out;
+        auto res = empty<double>(static_cast<std::size_t>(n0 * n1 * n2), 6, &out);
+        {
+          nb::gil_scoped_release release;
+          reference_pass(Tpad.data(), shape, pad, offsets.data(), w.data(), static_cast<int>(m), out);
+        }
+        return res;
+      },
+      "The reference kernel of msph bench paper (benchmarks/reference_kernel.cpp): six weighted "
+      "sums of a shared stencil over every row, one plain scalar pass.");
   m.def(
       "conductivity_tensor",
       [](In2<double> Rd, In2<double> kp) {

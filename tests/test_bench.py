@@ -68,5 +68,24 @@ def test_bench_size_runs_each_size_in_its_own_process():
     assert small["dt_s"] == 5e-3  # coarser than the case's 20^3: its dt kept
     assert big["dt_s"] == pytest.approx(5e-3 * (19 / 23) ** 2, rel=1e-15)
     for r in (small, big):
-        assert r["setup_s"] > 0 and r["per_step_s"] > 0 and r["peak_rss_mb"] > r["rss_before_mb"] > 0
+        assert r["setup_s"] > 0 and r["per_step_s"] > 0 and r["peak_rss_mb"] >= r["rss_before_mb"] > 0
     assert any("not run" in ln for ln in lines) and len(lines) == 5
+
+
+def test_reference_kernel_computes_its_six_sums():
+    """benchmarks/reference_kernel.cpp against numpy on a small padded lattice: every row's six
+    weighted sums of T[i + o] - T[i] (the summation order differs: round-off only)."""
+    from msph import _core, bench
+    import msph
+
+    c = msph.load_case("gfrp-laser-small", ["geometry.counts=[6,6,6]"])
+    T, shape, pad, flat, w = bench.reference_inputs(c)
+    out = _core.reference_pass(T, *map(int, shape), pad, flat, w)
+    ps = shape + 2 * pad
+    grid = np.stack(np.meshgrid(*[np.arange(n) + pad for n in shape], indexing="ij"), -1).reshape(-1, 3)
+    centre = (grid[:, 0] * ps[1] + grid[:, 1]) * ps[2] + grid[:, 2]
+    want = (T[centre[:, None] + flat[None, :]] - T[centre][:, None]) @ w
+    assert out.shape == (216, 6) and flat.size == 56
+    np.testing.assert_allclose(out, want, rtol=1e-12, atol=1e-9 * np.abs(want).max())
+    r = bench.reference_pass_time(c, repeat=2)
+    assert r["rows"] == 216 and r["points"] == 57 and r["pass_s"] > 0

@@ -84,6 +84,13 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
         say(f"    {k:<46} {v / steps * 1e3:8.2f} ms  {100 * v / total:5.1f} %")
     other = loop - total
     say(f"    {'(python orchestration, not in a phase)':<46} {other / steps * 1e3:8.2f} ms")
+    if c.geometry.dim == 3:
+        ref = reference_pass_time(c)
+        out["reference_pass_s"] = ref["pass_s"]
+        out["reference_passes_per_step"] = per_step / ref["pass_s"]
+        say(f"  reference kernel (benchmarks/reference_kernel.cpp: one scalar pass, 6 weighted sums of the "
+            f"{ref['points']}-point stencil over {ref['rows']} rows): {ref['pass_s'] * 1e3:.2f} ms;")
+        say(f"    a step costs {out['reference_passes_per_step']:.2f} reference passes")
     kern = conduction_kernel(c)
     bw = copy_bandwidth()
     out["conduction_kernel"] = kern
@@ -104,6 +111,40 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
         say(f"    largest |T_reference - T_cached| after {reference_steps} steps: {ref['max_abs_dT_K']:.3g} K")
         out["reference_ratio"] = ratio
     return out
+
+
+def reference_inputs(c):
+    """The inputs of the reference kernel for case ``c`` (3-D): the padded field of the case's
+    lattice, the flat offsets of its interior stencil and six weights per offset (the
+    stencil's W_xx, W_yy, W_zz, W_xy, W_xz, W_yz)."""
+    from . import conduction, geometry
+
+    g = c.geometry
+    lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
+    st = conduction.interior_stencil(g.kernel, g.h_over_dx, lat.spacing)
+    pad = int(st.reach.max())
+    shape = np.array(lat.shape, dtype=np.int64)
+    ps = shape + 2 * pad
+    flat = (st.offsets[:, 0] * ps[1] + st.offsets[:, 1]) * ps[2] + st.offsets[:, 2]
+    W = st.W
+    w = np.ascontiguousarray(np.stack([W[:, 0, 0], W[:, 1, 1], W[:, 2, 2], W[:, 0, 1], W[:, 0, 2],
+                                       W[:, 1, 2]], axis=1), dtype=np.float64)
+    T = np.random.default_rng(0).uniform(300.0, 1000.0, int(np.prod(ps)))
+    return T, shape, pad, np.ascontiguousarray(flat, dtype=np.int64), w
+
+
+def reference_pass_time(c, repeat: int = 7) -> dict:
+    """The reference kernel (benchmarks/reference_kernel.cpp) on case ``c``'s lattice: the best
+    of ``repeat`` passes, s, with the rows and stencil points."""
+    from . import _core
+
+    T, shape, pad, flat, w = reference_inputs(c)
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        _core.reference_pass(T, int(shape[0]), int(shape[1]), int(shape[2]), pad, flat, w)
+        best = min(best, time.perf_counter() - t0)
+    return {"pass_s": best, "rows": int(np.prod(shape)), "points": int(flat.size) + 1}
 
 
 def copy_bandwidth(mb: int = 128, repeat: int = 5) -> float:
