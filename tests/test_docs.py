@@ -229,7 +229,9 @@ def test_every_code_name_in_equations_md_exists():
         if info.name.startswith("msph._"):
             continue
         modules[info.name] = importlib.import_module(info.name)
-    short = {name.rsplit(".", 1)[1]: m for name, m in modules.items()}
+    short = {}  # a short name can be several modules (physics.ablation, solver.ablation)
+    for name, m in modules.items():
+        short.setdefault(name.rsplit(".", 1)[1], []).append(m)
     classes = {}
     for m in modules.values():
         for cname, obj in inspect.getmembers(m, inspect.isclass):
@@ -261,7 +263,7 @@ def test_every_code_name_in_equations_md_exists():
                 missing.append(f"{head}.{attr}")
         elif head in short:
             checked += 1
-            if not hasattr(short[head], attr):
+            if not any(hasattr(m, attr) for m in short[head]):
                 missing.append(f"{head}.{attr}")
     assert checked > 40
     assert not missing, f"docs/equations.md names code that does not exist: {missing}"

@@ -1,0 +1,469 @@
+"""The thermal-pyrolysis solver: PHYSICS.md §2-§8 on a particle lattice, in conservative form.
+
+The state of every particle is its energy density E = rho h (J/m^3), its temperature T
+(recovered from E), the advancements chi of the reactions and, at ablation fronts, the
+energy account e_abl. Per step (forward Euler; Heun averages two such stages):
+
+  1. kinetics: chi^{n+1} exact over dt at T^n (§3.1), drho/dt = (rho^{n+1} - rho^n)/dt
+  2. properties at (T^n, rho^n) (§3.2): principal conductivities, h_g, emissivity
+  3. rates of E (:meth:`Simulation.rates`), each a flux between two places of the body or
+     across its surface (§7.1): conduction exchanges (msph.conduction), the heat of the flux
+     faces and the laser (msph.physics.boundary, laser), the gas enthalpy along the columns
+  4. E^{n+1} = E^n + dt dE/dt; T^{n+1} from E^{n+1} = rho^{n+1} h(T^{n+1}, rho^{n+1});
+     prescribed-temperature particles take T_b(t^{n+1}); ablation fronts stay at T_abl and
+     bank the rest
+  5. ablation (§6): fronts that meet the criterion are held, fronts that have paid leave.
+
+Every heat flow is booked where it crosses the body's surface, so the energy ledger
+(:meth:`Simulation.history_row`) closes to round-off: it checks the bookkeeping, not the
+accuracy, which the verification tests measure against analytic and independent solutions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from time import perf_counter as _clock
+
+import numpy as np
+
+from .. import conduction, geometry, parallel
+from ..case import Case, CaseError
+from ..physics import energy, laser
+from ..physics.boundary import Boundary
+from ..physics.columns import Columns
+from ..physics.material import BODY_AXES, from_spec
+from .ablation import Ablation
+from .diagnostics import BlowUp, Diagnostics
+from .timestep import TimeStepCheck
+
+
+@dataclass
+class Rates:
+    """One stage: dE/dt per particle and the powers crossing the surface (W; per m or m^2 in
+    2-D/1-D), this rank's share."""
+
+    dEdt: np.ndarray
+    heat_in: float  # prescribed fluxes + absorbed laser (surface and volume)
+    heat_lost: float  # convection + re-radiation
+    gas: float  # enthalpy carried out through the fronts by the gas (+ the eta source)
+    laser: float  # absorbed laser
+    dirichlet: float  # exchanged with prescribed-temperature particles and faces
+
+
+class Simulation(TimeStepCheck, Diagnostics, Ablation):
+    """A case set up on particles: state, the conduction operator, faces, columns, probes.
+
+    This module holds the set-up, the state and the step (rates of E, kinetics, the update);
+    the time-step check (:mod:`.timestep`), what the run reports (:mod:`.diagnostics`) and
+    the ablation of fronts (:mod:`.ablation`) are in their own modules, as mixins."""
+
+    def __init__(self, case: Case, force: bool = False, rebuild: str = "local",
+                 comm: parallel.Comm | None = None):
+        """``rebuild``: after ablation, re-assemble the conduction rows near the columns
+        whose front moved (``local``, the default) or the whole operator (``full``);
+        ``every-step`` is the paper's algorithm, the reference of the benchmark: the stencil
+        (an MSPH system) and every row rebuilt at every stage of every step.
+
+        ``comm``: the communication of an MPI run (:class:`msph.parallel.MPIComm`); this rank
+        then holds its window of the box (:attr:`part`; ``box`` is the window, ``gid`` the
+        global ids of its particles, ``owned`` those it computes). Serial: the whole box,
+        through the same code (results are bitwise identical for any number of ranks)."""
+        if rebuild not in ("local", "full", "every-step"):
+            raise ValueError(f"rebuild must be 'local', 'full' or 'every-step', got {rebuild!r}")
+        self.timers: dict[str, float] = {}  # wall seconds per phase of the step
+        self.case = case
+        self.rebuild = rebuild
+        self.comm = comm if comm is not None else parallel.Comm()
+        g = case.geometry
+        self.dim = d = g.dim
+        lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
+        self.lattice = lat
+        self.n_global = lat.size
+        self.h = g.h_over_dx * float(np.max(lat.spacing))
+        try:
+            self.stencil = conduction.interior_stencil(g.kernel, g.h_over_dx, lat.spacing)
+        except ValueError as exc:
+            raise CaseError([f"geometry.h_over_dx: {g.h_over_dx:g} with geometry.kernel = {g.kernel!r}: {exc}; "
+                             f"use cubic_spline with h/dx 1.1-1.25 (default 1.2) or wendland_c2 with "
+                             f"1.2-1.5"], case.name) from None
+        # ghost columns: the stencil's reach twice (a partner's terms and its support minima
+        # are then computed here too), as a radius for the decomposition
+        ghost_radius = float(np.max((2 * self.stencil.reach) * lat.spacing))
+        try:
+            self.decomposition = parallel.Decomposition(lat.shape, lat.spacing, ghost_radius, self.comm.size)
+        except parallel.DecompositionError as exc:
+            raise CaseError([f"geometry.counts: {exc}"], case.name) from None
+        self.part = self.decomposition.part(self.comm.rank)
+        self.box = b = geometry.box_part(lat, self.part.ranges)
+        self.gid = self.part.ids
+        self.owned = self.part.owned
+        n = b.size
+        self.material = m = from_spec(case.material)
+        self.Rd = m.body_rotation(d)
+        self.fractions = [conduction.face_fractions(self.stencil, a) for a in range(d)]
+        beam = case.laser is not None and case.laser.absorption == "surface"
+        self.boundary = Boundary(b, case.face_conditions(), case.initial_temperature, self.fractions, beam)
+        self.columns = Columns(b.points, b.spacing[:-1])
+        self.axes = BODY_AXES[d]
+        # lateral area of each particle's column (its cell's cross section)
+        on_z = (b.face_mask & (b.face_bit("z-") | b.face_bit("z+"))) != 0
+        self.lateral_area = b.volumes / np.where(on_z, 0.5, 1.0) / b.spacing[-1]
+        self._zidx = np.arange(n) % b.shape[-1]
+        self._wcol = np.arange(n) // b.shape[-1]  # window column of each particle
+        # the window's columns among the global ones (lateral C order)
+        lat_shape = lat.shape[:-1]
+        if d > 1:
+            lo = [r[0] for r in self.part.ranges[:-1]]
+            wl = b.shape[:-1]
+            grids = np.meshgrid(*[np.arange(lo[a], lo[a] + wl[a]) for a in range(d - 1)], indexing="ij")
+            self._gcol_of_wcol = np.ravel_multi_index(tuple(x.ravel() for x in grids), lat_shape)
+        else:
+            self._gcol_of_wcol = np.zeros(1, dtype=np.int64)
+        self.fronts = np.zeros(int(np.prod(lat_shape)) if d > 1 else 1, dtype=np.int32)  # global
+        self.alive = np.ones(n, dtype=bool)
+        self.vol = self._volumes()
+        self.laser = laser.Laser(case.laser, b) if case.laser is not None else None
+        # the centre column is under the beam when it switches on (a moving beam's start)
+        centre = self.laser.centre if self.laser is not None else b.origin[:-1] + 0.5 * b.lengths[:-1]
+        if d > 1:  # centre column: the front node nearest the beam centre (first of equals)
+            axes = np.meshgrid(*[lat.axis(k) for k in range(d - 1)], indexing="ij")
+            dl = np.stack([x.ravel() for x in axes], axis=1) - centre
+            lat_idx = np.unravel_index(int(np.argmin((dl**2).sum(axis=1))), lat_shape)
+            cg = int(np.ravel_multi_index((*lat_idx, 0), lat.shape))
+        else:
+            cg = 0
+        self.centre_owner = int(self.decomposition.rank_of([cg])[0])
+        cl = self.part.local_of([cg], lat.shape)
+        self.centre_column = int(self.columns.column_of[cl[0]]) if self.centre_owner == self.comm.rank else -1
+        self._n_owned_columns = np.unique(self.columns.column_of[self.owned]).size
+        self.z_front0 = float(b.origin[-1])
+        self._build_geometry(full=True)
+        # state
+        self.chi = np.zeros((len(m.reactions), n))
+        T0 = np.full(n, case.initial_temperature)
+        self.boundary.dirichlet_values(0.0, T0)
+        self.T = T0  # and E = rho h(T)
+        self.e_abl = np.zeros(n)  # energy received by an ablation front beyond T_abl, J/m^3
+        self.front_clamped = np.zeros(n, dtype=bool)  # ablation fronts held at T_abl
+        self.t = 0.0
+        self.step_index = 0
+        self.E_in = self.E_lost = self.E_gas = self.E_laser = self.E_removed = 0.0
+        self.M_removed = self.M_removed_pyro = 0.0
+        self._mdot = np.zeros(n)  # gas mass flux through each particle's front-side face
+        self._q_laser = np.zeros(n)  # absorbed laser power density, W/m^3 (output only)
+        self.removal_log: list[np.ndarray] = []  # every removal batch, in order (restart replay)
+        self.worst_error = (0.0, 0.0)  # (largest |energy_error| of the history rows, its time)
+        self.stability = self.check_time_step(force)
+        self.E0 = self.stored_energy()
+        self._probe_setup()
+        self.last_history = None
+
+    # -- geometry -------------------------------------------------------------------------------
+
+    def _volumes(self) -> np.ndarray:
+        """Cell volumes of the window's particles: the box's trapezoidal weights with the z
+        half taken from the column's front (a front keeps the half of its cell below its
+        plane), a removed particle 0."""
+        b = self.box
+        V = b.volumes.copy()
+        z = self._zidx
+        nz = b.shape[-1]
+        f = self._front_index()[self._wcol]
+        inner = (z > 0) & (z < nz - 1)  # full in z in the box
+        V = np.where((z == f) & inner, 0.5 * V, V)
+        return np.where(z < f, 0.0, V)
+
+    def _build_geometry(self, full: bool, columns=None):
+        """The conduction operator, the flux faces' slots and the columns for the current
+        fronts (``columns``: the global columns whose front moved, for a local update)."""
+        b = self.box
+        f = self._front_index()[self._wcol]
+        is_front = self._zidx == f
+        if full:
+            self.cond = conduction.Conduction(self.lattice.shape, [r[0] for r in self.part.ranges], b.shape,
+                                              b.spacing, self.stencil, self.Rd, self.boundary.face_odd)
+            self.cond.set_active(self.owned)
+        self.cond.set_geometry(self.fronts, self.boundary.dirichlet, self.vol)
+        if full or columns is None:
+            self.cond.build()
+        else:
+            self.cond.update(columns)
+        self.boundary.set_geometry(self.alive, is_front, self.vol)
+        self.columns.set_alive(self.alive)
+
+    def _tick(self, phase: str, t0: float) -> float:
+        """Add the time since t0 to ``phase`` in :attr:`timers`; returns now."""
+        now = _clock()
+        self.timers[phase] = self.timers.get(phase, 0.0) + now - t0
+        return now
+
+    def _exchange(self, arrays) -> None:
+        """Halo exchange (MPI): the ghosts of ``arrays`` take their owners' values."""
+        if self.comm.size > 1:
+            t0 = _clock()
+            self.comm.exchange(self.part, arrays)
+            self._tick("halo exchange", t0)
+
+    # -- properties -----------------------------------------------------------------------------
+    @property
+    def chi(self) -> np.ndarray:
+        """(n_reactions, N) advancement of each reaction (read-only: the state is rebound,
+        never changed in place, so that :attr:`rho` can be kept)."""
+        return self._chi
+
+    @chi.setter
+    def chi(self, value) -> None:
+        self._rebind_chi(value)
+
+    def _rebind_chi(self, chi, rho=None) -> None:
+        self._chi = np.asarray(chi, dtype=np.float64)
+        self._chi.flags.writeable = False
+        self._rho = rho
+        if rho is not None:
+            rho.flags.writeable = False
+
+    @property
+    def T(self) -> np.ndarray:
+        """Temperature of every particle, K (set it to start from another field: the energy
+        density E follows)."""
+        return self._T
+
+    @T.setter
+    def T(self, value) -> None:
+        self._T = np.ascontiguousarray(value, dtype=np.float64).copy()
+        self.E = energy.energy_density(self.material, self._T, self.rho)
+
+    @property
+    def rho(self) -> np.ndarray:
+        """Bulk density of the solid from chi (computed once per state; read-only)."""
+        if self._rho is None:
+            self._rho = self.material.density(self._chi)
+            self._rho.flags.writeable = False
+        return self._rho
+
+    @property
+    def mine(self) -> np.ndarray:
+        """The live particles this rank computes (serial: all live ones)."""
+        return self.alive & self.owned
+
+    # -- the energy equation -------------------------------------------------------------------
+    def rates(self, T, rho, rho_dot, t) -> Rates:
+        """dE/dt of every particle (W/m^3; 0 where E is not advanced: prescribed-temperature
+        and removed particles) and the powers through the surface, from T, rho and drho/dt."""
+        m = self.material
+        tick = self._tick
+        if self.rebuild == "every-step":  # the paper's algorithm: the systems rebuilt every stage
+            t0 = _clock()
+            conduction._stencil_cached.cache_clear()
+            self.stencil = conduction.interior_stencil(self.case.geometry.kernel, self.case.geometry.h_over_dx,
+                                                       self.lattice.spacing)
+            self._build_geometry(full=True)
+            tick("operator rebuild (reference)", t0)
+        t0 = _clock()
+        xv, cp, kp, h_g = m.stage_properties(T, rho)
+        t0 = tick("properties", t0)
+        Q, QD = self.cond.apply(T, kp, self.cond.row_minima(kp), self.boundary.face_temperatures(t))
+        t0 = tick("conduction", t0)
+        # heat through the flux faces, the laser's share in surface mode
+        s = self.boundary.slots
+        p = s["particle"]
+        extra, q_vol, P_laser = self._laser(T, rho, t)
+        t0 = tick("laser columns", t0)
+        eps = None
+        if self.boundary.has_radiation() and p.size:
+            eps = np.zeros_like(T)
+            eps[p] = m.emissivity(T[p], rho[p])
+        h_in, h_loss = self.boundary.slot_heat(t, T, eps, extra)
+        Qb = self.boundary.deposit(h_in - h_loss, kp, self.Rd, T.size)
+        t0 = tick("boundary heat", t0)
+        # the pyrolysis gas along the columns
+        Qg, mdot, out = self.columns.gas_flux(rho_dot, self.vol, self.lateral_area, h_g)
+        t0 = tick("gas-flux columns", t0)
+        total = Q + Qb + Qg
+        if q_vol is not None:
+            total = total + self.vol * q_vol
+        D = self.boundary.dirichlet
+        hold = D | ~self.alive
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dEdt = np.where(hold, 0.0, total / self.vol)
+        eta = energy.eta_source(m, T, rho_dot, h_g)
+        P_eta = 0.0
+        if eta is not None:
+            dEdt = dEdt + np.where(hold, 0.0, eta)
+        own_slot = self.owned[p]
+        f = self.columns.front
+        own_front = self.owned[f]
+        mine = self.mine & ~D
+        # the heat a prescribed-temperature face gives: what its particles pass to the others
+        # (QD), less what they receive from the other terms (gas, laser), which the face takes
+        sums = self.comm.sum(h_in[own_slot], h_loss[own_slot], out[own_front], P_laser,
+                             np.concatenate([QD[mine], -total[self.mine & D]]),
+                             (self.vol * eta)[mine] if eta is not None else np.zeros(0))
+        P_in, P_loss, P_gas, P_las, P_D, P_eta = sums
+        t0 = tick("reductions", t0)
+        self._mdot = mdot
+        if q_vol is not None:
+            P_in += P_las
+        return Rates(dEdt, P_in, P_loss, P_gas - P_eta, P_las, P_D)
+
+    def _laser(self, T, rho, t):
+        """Surface mode: the absorbed flux a I0 of each front slot (W/m^2); volume mode: the
+        Beer-Lambert source. Returns (per-slot flux or None, q_vol or None, the absorbed power
+        of this rank's particles as terms of a sum)."""
+        none = np.zeros(0)
+        self._q_laser.fill(0.0)
+        if self.laser is None:
+            return None, None, none
+        pts = self.box.points
+        f = self.columns.front
+        I0 = self.laser.intensity_at(f, pts, t)
+        if not I0.any():
+            return None, None, none
+        a = laser.mixed(self.material, rho[f], T[f], "absorptance")
+        if self.laser.mode == "surface":
+            s = self.boundary.slots
+            extra = np.zeros(s["particle"].size)
+            fs = np.flatnonzero(s["front"])
+            # the front slots are the column fronts: map each to its column's intensity
+            pos = np.full(T.size, -1, dtype=np.int64)
+            pos[f] = np.arange(f.size)
+            k = pos[s["particle"][fs]]
+            extra[fs] = a[k] * I0[k]
+            power = extra * s["area"]
+            own = self.owned[s["particle"]]
+            vol = self.vol[s["particle"]]
+            self._q_laser[s["particle"]] = np.where(vol > 0, power / np.where(vol > 0, vol, 1.0), 0.0)
+            return extra, None, power[own]
+        mu = laser.mixed(self.material, rho, T, "extinction")
+        q, _passed = self.columns.beer_lambert(mu, self.vol, self.lateral_area, a * I0)
+        self._q_laser = q
+        own = self.mine
+        return None, q, self.vol[own] * q[own]
+
+    # -- the step -------------------------------------------------------------------------------
+    def _advance_E(self, E_new, rho_new, t_new):
+        """Take E_new as the state at t_new: prescribed temperatures, ablation fronts held at
+        T_abl (their excess banked), T from E everywhere else."""
+        m = self.material
+        b = self.boundary
+        T = self.T.copy()
+        b.dirichlet_values(t_new, T)
+        D = b.dirichlet
+        dE_D = 0.0
+        if D.any():
+            ED = energy.energy_density(m, T[D], rho_new[D])
+            own = D & self.owned
+            dE_D = self.comm.sum(self.vol[own] * (ED[own[D]] - self.E[own]))[0]
+            E_new = E_new.copy()
+            E_new[D] = ED
+        e_abl = self.e_abl
+        fc = self.front_clamped & self.alive
+        if fc.any():
+            Tab = np.full(int(fc.sum()), self.case.ablation.temperature)
+            Ec = energy.energy_density(m, Tab, rho_new[fc])
+            e_abl = e_abl.copy()
+            e_abl[fc] += E_new[fc] - Ec
+            E_new = E_new.copy()
+            E_new[fc] = Ec
+            T[fc] = self.case.ablation.temperature
+        skip = D | fc | ~self.alive | ~self.owned  # ghosts take their owners' T (exchange)
+        energy.temperature(m, E_new, rho_new, T, skip)
+        return E_new, T, e_abl, dE_D
+
+    def step(self, dt: float):
+        """Advance by dt. On a blow-up the state is put back to the start of the step (the
+        last good state) before :class:`BlowUp` is raised."""
+        m = self.material
+        rho0 = self.rho
+        t = self.t
+        good = (self.T, self.E, self.chi, self.e_abl, self.t, self.step_index,
+                (self.E_in, self.E_lost, self.E_gas, self.E_laser))
+        if self.case.time.scheme == "euler":
+            chi1 = m.advance(self.chi, self.T, dt)
+            rho1 = m.density(chi1)
+            r = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
+            E1, T1, e1, dE_D = self._advance_E(self.E + dt * r.dEdt, rho1, t + dt)
+            P = (r.heat_in, r.heat_lost, r.gas, r.laser, r.dirichlet)
+            self._rebind_chi(chi1, rho1)
+        else:  # Heun (RK2)
+            chi1 = m.advance(self.chi, self.T, dt)
+            rho1 = m.density(chi1)
+            r1 = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
+            _, T_1, _, _ = self._advance_E(self.E + dt * r1.dEdt, rho1, t + dt)
+            self._exchange([T_1])
+            chi2 = m.advance(self.chi, T_1, dt)
+            r2 = self.rates(T_1, rho1, (m.density(chi2) - rho0) / dt, t + dt)
+            chi = 0.5 * (chi1 + chi2)
+            rho = m.density(chi)
+            E1, T1, e1, dE_D = self._advance_E(self.E + 0.5 * dt * (r1.dEdt + r2.dEdt), rho, t + dt)
+            P = tuple(0.5 * (a + b) for a, b in zip(
+                (r1.heat_in, r1.heat_lost, r1.gas, r1.laser, r1.dirichlet),
+                (r2.heat_in, r2.heat_lost, r2.gas, r2.laser, r2.dirichlet)))
+            self._rebind_chi(chi, rho)
+        self.E, self._T, self.e_abl = E1, T1, e1
+        # ghosts take their owners' values
+        self._exchange([self.T, self.e_abl] if self.case.ablation is not None else [self.T])
+        self.t = t + dt
+        self.step_index += 1
+        self.E_in += dt * (P[0] + P[4]) + dE_D
+        self.E_lost += dt * P[1]
+        self.E_gas += dt * P[2]
+        self.E_laser += dt * P[3]
+        try:
+            self._check_finite()
+        except BlowUp:
+            self._T, self.E, chi, self.e_abl, self.t, self.step_index, E = good
+            self._rebind_chi(chi, rho0)
+            self.E_in, self.E_lost, self.E_gas, self.E_laser = E
+            raise
+        if self.case.ablation is not None:
+            t0 = _clock()
+            self.ablate()
+            self._tick("ablation (criterion, removal, local rebuild)", t0)
+            if not self.comm.max([self.mine.any()])[0]:
+                raise BlowUp(f"at step {self.step_index} (t = {self.t:.6g} s) every particle has "
+                             f"ablated: nothing is left of the body to compute")
+
+    # -- restart state and output fields --------------------------------------------------------
+    _STATE_ARRAYS = ("T", "E", "chi", "e_abl", "front_clamped", "alive", "vol", "_mdot", "_q_laser")
+    _STATE_SCALARS = ("t", "step_index", "E_in", "E_lost", "E_gas", "E_laser", "E_removed",
+                      "M_removed", "M_removed_pyro", "E0")
+
+    def state(self) -> dict[str, np.ndarray] | None:
+        """Everything that evolves, as arrays over the whole box (a checkpoint; under MPI
+        gathered on rank 0, None on the others). The geometry (fronts, operator, slots) is a
+        function of the removal history, which is stored (``removal_log``) and replayed by
+        :meth:`restore`."""
+        own = self.owned
+        mine = {k: np.asarray(getattr(self, k))[..., own] for k in self._STATE_ARRAYS}
+        full = self.comm.gather_arrays(self.gid[own], mine, self.n_global)
+        if full is None:
+            return None
+        out = dict(full)
+        out.update({k: np.asarray(getattr(self, k)) for k in self._STATE_SCALARS})
+        out["worst_error"] = np.asarray(self.worst_error)
+        log = self.removal_log
+        out["removal_ids"] = np.concatenate(log) if log else np.zeros(0, dtype=np.int64)
+        out["removal_sizes"] = np.array([b.size for b in log], dtype=np.int64)
+        return out
+
+    def restore(self, st: dict[str, np.ndarray]) -> None:
+        """Continue from :meth:`state` of a run of the same case: replay the removals (which
+        rebuild the geometry exactly as it was), then overwrite the evolving fields and the
+        ledger."""
+        if self.removal_log or self.step_index:
+            raise RuntimeError("restore() needs a freshly set-up Simulation")
+        ids = st["removal_ids"]
+        start = 0
+        for size in st["removal_sizes"]:
+            self._remove(ids[start: start + int(size)])
+            start += int(size)
+        g = self.gid
+        for k in self._STATE_ARRAYS:
+            if k in st:
+                setattr(self, "_T" if k == "T" else k, np.array(np.asarray(st[k])[..., g]))
+        for k in self._STATE_SCALARS:
+            v = st[k]
+            setattr(self, k, int(v) if k == "step_index" else float(v))
+        if "worst_error" in st:
+            self.worst_error = tuple(float(x) for x in st["worst_error"])

@@ -1,0 +1,175 @@
+"""The explicit time-step check of a Simulation (PHYSICS.md §7.1, §8): the stencil's Fourier
+symbol for the conductivities that act, a Lanczos iteration where rows have two views, and a
+rigorous Gershgorin bound for any conductivity field. Refuses an unstable dt with the largest
+stable one."""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import conduction
+from ..case import CaseError
+from ..physics.material import SIGMA_SB
+
+
+
+@dataclass
+class StabilityReport:
+    dt_max: float  # largest stable explicit step for uniform properties (the refusal limit), s
+    dt_any: float  # largest step the rigorous bound allows for any conductivity field, s
+    rate: float  # fastest decay rate for uniform properties at the worst state, 1/s
+    rate_bound: float  # rigorous bound on it for any conductivity field up to k_max, 1/s
+    k_max: tuple[float, float, float]  # principal conductivities assumed, W/(m K)
+    rho_cp_min: float  # J/(m^3 K)
+    T_hot: float  # hottest temperature assumed (properties, linearised surface losses), K
+    h_lin: float  # largest linearised surface loss coefficient, W/(m^2 K)
+    scheme: str
+
+    def describe(self) -> str:
+        ks = ", ".join(f"{k:.3g}" for k in self.k_max)
+        loss = f", surface losses linearised at {self.h_lin:.3g} W/(m^2 K)" if self.h_lin > 0 else ""
+        return (f"stable dt <= {self.dt_max:.4g} s (fastest decay rate {self.rate:.4g} 1/s: the "
+                f"conduction stencil's Fourier symbol with k = ({ks}) W/(m K) and rho cp >= "
+                f"{self.rho_cp_min:.4g} J/(m^3 K) up to {self.T_hot:.0f} K{loss}); for any "
+                f"conductivity field, however rough, dt <= {self.dt_any:.4g} s (Gershgorin bound)")
+
+
+class TimeStepCheck:
+    """Mixin of :class:`msph.solver.Simulation` (its attributes are the Simulation's)."""
+
+    def hottest_expected(self) -> float:
+        """The highest temperature the time-step check assumes (K): time.stability_T_max if
+        given, else the highest of the initial and prescribed temperatures, the ablation
+        temperature, and the radiative equilibrium of the largest flux a face can receive
+        (q_in + a I_peak = eps sigma (T^4 - T_inf^4): above it a surface only cools)."""
+        case = self.case
+        if case.time.stability_T_max is not None:
+            return float(case.time.stability_T_max)
+        m = self.material
+        T = max(case.initial_temperature, self.boundary.dirichlet_max())
+        if case.ablation is not None:
+            return max(T, case.ablation.temperature)
+        q = 0.0
+        for fi in self.boundary.flux_faces:
+            bc = self.boundary.faces[self.boundary.face_list[fi]]
+            fl = np.asarray(bc.flux, dtype=float)
+            q_face = float(np.max(fl[..., 1] if fl.ndim == 2 else fl))
+            if self.laser is not None and fi == 2 * (self.dim - 1):
+                a = max(m.virgin.absorptance.v if m.virgin.absorptance.is_constant else m.virgin.absorptance.v.max(),
+                        m.char.absorptance.v if m.char.absorptance.is_constant else m.char.absorptance.v.max())
+                q_face += a * self.laser.peak
+            q = max(q, q_face)
+        if q > 0:
+            eps = min(float(np.min(np.atleast_1d(m.virgin.emissivity.v))),
+                      float(np.min(np.atleast_1d(m.char.emissivity.v))))
+            T_inf = max([self.boundary.faces[self.boundary.face_list[fi]].T_inf or case.initial_temperature
+                         for fi in self.boundary.flux_faces] + [case.initial_temperature])
+            radiating = self.boundary.has_radiation() and eps > 0
+            if radiating:
+                T = max(T, (q / (eps * SIGMA_SB) + T_inf**4) ** 0.25)
+            else:  # no radiation: nothing bounds the surface but the tables; a generous guess
+                T = max(T, 3000.0)
+        return T
+
+    def _assembled_rate(self, kmax, rho_cp: float, bound: np.ndarray, limit: int = 200_000) -> float:
+        """The fastest decay rate of the assembled conduction operator for uniform k = kmax and
+        rho cp (1/s): Lanczos on M^-1/2 L M^-1/2 (this rank's rows; the couplings to ghosts
+        dropped, as if held fixed). Beyond ``limit`` rows: the rigorous bound instead."""
+        import scipy.sparse.linalg as sla
+
+        rows = np.flatnonzero(self.mine & ~self.boundary.dirichlet)
+        if rows.size > limit or rows.size < 3:
+            return float(bound[rows].max(initial=0.0))
+        k = np.tile(np.asarray(kmax, dtype=np.float64), (self.box.size, 1))
+        L = self.cond.matrix(k)[rows][:, rows]
+        s = 1.0 / np.sqrt(self.vol[rows] * rho_cp)
+        A = (L.multiply(s[:, None]).multiply(s[None, :])).tocsr()
+        A = 0.5 * (A + A.T)
+        lam = sla.eigsh(A, k=1, which="SA", tol=1e-6, return_eigenvectors=False, maxiter=20000)[0]
+        return abs(float(lam)) * (1 + 1e-5)
+
+    def check_time_step(self, force: bool) -> StabilityReport:
+        """The explicit limit dt <= 2 / (fastest decay rate) (Euler and Heun alike) of the
+        linearised step at the worst state the body can reach up to :meth:`hottest_expected`:
+        the largest principal conductivities, the smallest heat capacity, the surface losses
+        linearised there (h_c + 4 eps sigma T^3, Gershgorin over the face slots). Two rates:
+        for uniform properties the most negative value of the conduction stencil's Fourier
+        symbol (exact for the folded box: the refusal limit ``dt_max``), and a rigorous bound
+        for any conductivity field below k_max (``dt_any``, a warning): L = L+ + L- (positive
+        and negative pair weights) with L- positive semidefinite, so |lambda| <= the
+        Gershgorin radius of L+, max_i 2 sum_j G+_ij / (V_i rho cp)."""
+        case = self.case
+        m = self.material
+        T_lo = min(case.initial_temperature, self.boundary.dirichlet_max() if self.boundary.has_dirichlet
+                   else case.initial_temperature)
+        T_hot = max(self.hottest_expected(), T_lo)
+        T = np.linspace(T_lo, T_hot, 400)
+        nodes = [p.T for p in (m.virgin.cp, m.char.cp, *m.virgin.k, *m.char.k) if p.T is not None]
+        if nodes:
+            allT = np.concatenate(nodes)
+            T = np.unique(np.concatenate([T, allT[(allT >= T_lo) & (allT <= T_hot)]]))
+        kmax = np.array([max(float(np.max(kv(T))), float(np.max(kc(T))))
+                         for kv, kc in zip(m.virgin.k, m.char.k)])
+        rho_cp = min(float(np.min(m.virgin.density * m.virgin.cp(T))), float(np.min(m.char.density * m.char.cp(T))))
+        # rigorous, any field below kmax: |lambda| <= Gershgorin of the positive part
+        bound = 2.0 * self.cond.positive_rate(kmax) / rho_cp
+        # uniform properties: the folded lattice operator's spectrum lies in the range of the
+        # interior stencil's Fourier symbol (exact for a box)
+        symbol = abs(conduction.symbol_max(self.stencil, -kmax, self.Rd)) / rho_cp
+        if self.cond.averaged.any():
+            # rows whose folds are not mirror symmetric (plies whose principal axes are not
+            # along a face) take the larger view of each pair: stiffer than the symbol says.
+            # Their spectrum, from the assembled operator (Lanczos), or the bound if too big
+            symbol = max(symbol, self._assembled_rate(kmax, rho_cp, bound))
+        # linearised surface losses: a slot's loss h A (T_slot - T_inf), h = d(loss)/dT, goes to
+        # its targets in the face fractions F_m: row i's Gershgorin share sum F_m h A / V_i
+        s = self.boundary.slots
+        h_lin = 0.0
+        loss = np.zeros(self.box.size)
+        if s["particle"].size:
+            eps_max = max(float(np.max(np.atleast_1d(m.virgin.emissivity.v))),
+                          float(np.max(np.atleast_1d(m.char.emissivity.v))))
+            h = s["h_conv"] + np.where(s["radiation"], 4.0 * eps_max * SIGMA_SB * T_hot**3, 0.0)
+            h_lin = float(h.max(initial=0.0))
+            tg = s["targets"]
+            axis = s["face"] // 2
+            for mm in range(tg.shape[1]):
+                ok = tg[:, mm] >= 0
+                F = np.array([abs(self.fractions[a][mm]).sum() if mm < self.fractions[a].shape[0] else 1.0
+                              for a in axis[ok]])
+                last = ok & ((mm + 1 >= tg.shape[1]) | (tg[:, min(mm + 1, tg.shape[1] - 1)] < 0))
+                F = np.where(last[ok], np.maximum(F, 1.0 if mm == 0 else F), F)
+                np.add.at(loss, tg[ok, mm], F * h[ok] * s["area"][ok] / (self.vol[tg[ok, mm]] * rho_cp))
+        own = self.mine & ~self.boundary.dirichlet
+        worst_bound, worst_loss = self.comm.max([(bound + loss)[own].max(initial=0.0), loss[own].max(initial=0.0)])
+        rate = symbol + float(worst_loss)
+        dt_max = 2.0 / rate if rate > 0 else math.inf
+        dt_any = 2.0 / float(worst_bound) if worst_bound > 0 else math.inf
+        report = StabilityReport(dt_max, min(dt_any, dt_max), rate, float(worst_bound), tuple(float(k) for k in kmax),
+                                 rho_cp, T_hot, h_lin, case.time.scheme)
+        problems = []
+        grow = conduction.symbol_max(self.stencil, kmax, self.Rd)
+        scale = abs(conduction.symbol_max(self.stencil, -kmax, self.Rd))  # |most negative|
+        if grow > 1e-9 * scale:
+            problems.append(
+                f"geometry: the conduction stencil has a growing mode (symbol {grow:.3g} > 0) with "
+                f"k = {kmax.tolist()} W/(m K), whatever the time step; change geometry.kernel or "
+                f"geometry.h_over_dx (cubic_spline 1.1-1.25, wendland_c2 1.2-1.5), or the anisotropy")
+        if case.time.dt > dt_max:
+            problems.append(f"time.dt: {case.time.dt:g} s is unstable: {report.describe()}; "
+                            f"use time.dt <= {dt_max:.4g}")
+        if problems and not force:
+            raise CaseError(problems, case.name)
+        if problems and self.comm.rank == 0:
+            for p in problems:
+                print(f"warning (--force): {p}", file=sys.stderr)
+        elif case.time.dt > report.dt_any and self.comm.rank == 0:
+            print(f"warning: time.dt = {case.time.dt:g} s is stable for uniform properties (dt <= "
+                  f"{dt_max:.4g} s) but above the bound that holds for any conductivity field "
+                  f"({report.dt_any:.4g} s); a body with sharp, thin high-conductivity features may "
+                  f"need the smaller step", file=sys.stderr)
+        return report
