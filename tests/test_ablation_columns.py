@@ -51,7 +51,6 @@ def history(sim, area):
     n = int(round(END / DT))
     for k in range(1, n + 1):
         sim.step(DT)
-        sim.t = k * DT
         if k % EVERY == 0:
             h = sim.history()
             rows.append([sim.t, *sim.probe_values(), h["ablation_depth_centre_m"], h["ablation_depth_m"],
@@ -155,7 +154,6 @@ def test_crater_at_a_side_face_closes_the_ledger(centre):
     worst = 0.0
     for k in range(400):
         sim.step(2e-3)
-        sim.t = (k + 1) * 2e-3
         if (k + 1) % 20 == 0:
             worst = max(worst, abs(sim.history()["energy_error"]))
     gone = ~sim.alive.reshape(17, 17, 11)

@@ -31,7 +31,6 @@ def slab(dx, dt, I0, end, ablation=True, probes=None):
 def advance_to(sim, t, dt):
     while sim.t < t - 1e-9:
         sim.step(dt)
-        sim.t = round(sim.t / dt) * dt
 
 
 def test_ablating_slab_agrees_with_the_reference_at_50_um():

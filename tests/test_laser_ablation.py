@@ -31,7 +31,6 @@ def run_sim(raw, rebuild="local"):
     n = int(round(case.time.end / case.time.dt))
     for k in range(n):
         sim.step(case.time.dt)
-        sim.t = (k + 1) * case.time.dt
     return sim
 
 
@@ -100,7 +99,6 @@ def recession(dx, latent, q=1e6, end=4.0):
     every = max(1, n // 200)
     for k in range(n):
         sim.step(case.time.dt)
-        sim.t = (k + 1) * case.time.dt
         if k % every == 0:
             times.append(sim.t)
             depths.append(sim.ablation_depths()[1])
@@ -164,7 +162,6 @@ def run_watch(raw):
     worst = 0.0
     for k in range(n):
         sim.step(case.time.dt)
-        sim.t = (k + 1) * case.time.dt
         if (k + 1) % max(1, n // 50) == 0:
             worst = max(worst, abs(sim.history()["energy_error"]))
     return sim, worst

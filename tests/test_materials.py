@@ -47,7 +47,6 @@ def test_the_cfrp_scan_case_closes_its_ledger_and_books_half_the_beam():
     worst = 0.0
     for k in range(int(round(1.0 / dt))):
         sim.step(dt)
-        sim.t = (k + 1) * dt
         if k % 50 == 49:
             worst = max(worst, abs(sim.history()["energy_error"]))
     assert worst < 1e-13

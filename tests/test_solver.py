@@ -18,7 +18,6 @@ def simulate(raw, steps=None, force=False):
     n = steps if steps is not None else int(round(case.time.end / case.time.dt))
     for k in range(n):
         sim.step(case.time.dt)
-        sim.t = (k + 1) * case.time.dt
     return sim
 
 
@@ -352,3 +351,21 @@ def test_dt_just_above_limit_is_refused_and_really_unstable():
     raw["time"]["dt"] = 0.97 * dt_max
     sim = simulate(raw, steps=400)
     assert np.all((sim.T > 299) & (sim.T < 400))
+
+
+def test_the_step_owns_the_clock():
+    """After k steps of dt the clock reads k dt exactly (no drift from summing dt: 0.1 added
+    ten times is 0.9999999999999999), a given end time is taken as it is, and after a step of
+    another length the clock sums (it is off the k dt grid)."""
+    raw = base_case(lengths=[0.01], spacing=1e-3, dt=0.1, end=2.0)
+    sim = Simulation(casemod.validate(raw))
+    t = 0.0
+    for k in range(1, 11):
+        sim.step(0.1)
+        t += 0.1
+        assert sim.t == k * 0.1 and sim.step_index == k
+    assert t != sim.t  # what summing would have given
+    sim.step(0.05, t_new=1.05)
+    assert sim.t == 1.05 and sim.step_index == 11
+    sim.step(0.1)
+    assert sim.t == 1.05 + 0.1

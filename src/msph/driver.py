@@ -565,13 +565,12 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
                 if not full:  # what a longer run continues from (the final checkpoint)
                     before_last = (sim.state(), dict(counts))
                 try:
-                    sim.step(step_dt)
+                    sim.step(step_dt, None if full else end)  # the clock: k dt, or time.end
                 except BlowUp:
                     if fields_at is not None:  # the last good state (step() restored it)
                         emit_fields()
                     save_checkpoint()
                     raise
-                sim.t = k * dt if full else end
                 # one small collective per step: temperature range, signals, wall clock
                 Tm = sim.T[sim.mine]
                 wall_due = cp.wall_interval is not None and _time.perf_counter() - last_ck > cp.wall_interval

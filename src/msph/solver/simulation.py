@@ -370,9 +370,12 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         energy.temperature(m, E_new, rho_new, T, skip)
         return E_new, T, e_abl, dE_D
 
-    def step(self, dt: float):
-        """Advance by dt. On a blow-up the state is put back to the start of the step (the
-        last good state) before :class:`BlowUp` is raised."""
+    def step(self, dt: float, t_new: float | None = None):
+        """Advance by dt; the clock then reads ``t_new`` if given (a run's shorter last step
+        ends exactly at time.end), else (k + 1) dt while it reads k dt after k steps (every step
+        so far of this dt: no drift from summing dt), else t + dt. On a blow-up the state is
+        put back to the start of the step (the last good state) before :class:`BlowUp` is
+        raised."""
         m = self.material
         rho0 = self.rho
         t = self.t
@@ -403,7 +406,9 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self.E, self._T, self.e_abl = E1, T1, e1
         # ghosts take their owners' values
         self._exchange([self.T, self.e_abl] if self.case.ablation is not None else [self.T])
-        self.t = t + dt
+        if t_new is None:
+            t_new = (self.step_index + 1) * dt if t == self.step_index * dt else t + dt
+        self.t = t_new
         self.step_index += 1
         self.E_in += dt * (P[0] + P[4]) + dE_D
         self.E_lost += dt * P[1]
