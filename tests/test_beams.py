@@ -25,7 +25,6 @@ from scipy.optimize import minimize_scalar
 from msph import case as casemod
 from msph.geometry import box
 from msph.physics.laser import Laser
-from msph.solver import Simulation
 
 from solver_cases import base_case
 from test_laser_ablation import LASER_TOML, laser_material, run_sim

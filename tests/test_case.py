@@ -3,6 +3,7 @@ nothing written; overrides; presets."""
 
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -88,7 +89,7 @@ def test_bad_case_exit_2_names_key_and_writes_nothing(tmp_path, label, text, exp
 
 def test_one_line_per_problem():
     with pytest.raises(casemod.CaseError) as exc:
-        casemod.validate(casemod.tomllib.loads(
+        casemod.validate(tomllib.loads(
             GOOD.replace("dim = 1", "dim = 1\nfoo = 1\nbar = 2")), "x")
     lines = exc.value.problems
     assert lines == ["geometry.foo: unknown key (got 1)", "geometry.bar: unknown key (got 2)"]
@@ -156,7 +157,7 @@ def test_errors_are_labelled_as_the_user_named_the_case(tmp_path):
     assert not any(p.name == "runs" for p in tmp_path.iterdir())
     assert casemod.load("tacot-tc1").label == "tacot-tc1"
     assert casemod.load(str(tmp_path / "bad.toml"), ["time.dt=0.01"]).label == str(tmp_path / "bad.toml")
-    assert casemod.validate(casemod.tomllib.loads(GOOD)).label == "good"  # no source: its name
+    assert casemod.validate(tomllib.loads(GOOD)).label == "good"  # no source: its name
 
 
 
@@ -182,7 +183,7 @@ pulse_length = 0.05
     (0.025, 1.0, None), (0.01, 1.0, None),           # two rows or more per pulse
 ])
 def test_pulse_sampling_warnings(interval, end, expected):
-    raw = casemod.tomllib.loads(PULSED_1D)
+    raw = tomllib.loads(PULSED_1D)
     raw["time"]["end"] = end
     if interval is not None:
         raw["output"] = {"interval": interval}
@@ -197,7 +198,7 @@ def test_pulse_sampling_warnings(interval, end, expected):
 
 def test_pulse_sampling_warning_is_not_an_error(tmp_path):
     """Continuous beams and full duty cycles never warn; msph check warns with exit code 0."""
-    raw = casemod.tomllib.loads(PULSED_1D)
+    raw = tomllib.loads(PULSED_1D)
     raw["output"] = {"interval": 0.1}
     assert len(casemod.pulse_sampling_warnings(casemod.validate(raw))) == 1
     raw["laser"]["pulse_length"] = 0.1  # always on

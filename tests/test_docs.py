@@ -1,5 +1,5 @@
 """The documentation generated from code stays in step with it: docs/case-reference.md is
-exactly what the schema of msph/case.py renders, and every key of the schema has a described
+exactly what the schema of msph/case/schema.py renders, and every key of the schema has a described
 row in it."""
 
 import re
@@ -61,7 +61,7 @@ def test_case_reference_is_up_to_date():
     assert REFERENCE.exists(), f"docs/case-reference.md is missing: run `{WRITE_HINT}`"
     current = REFERENCE.read_text(encoding="utf-8")
     assert current == case_reference(), (
-        f"docs/case-reference.md differs from the schema in msph/case.py: run `{WRITE_HINT}`")
+        f"docs/case-reference.md differs from the schema in msph/case/schema.py: run `{WRITE_HINT}`")
 
 
 def test_every_field_has_a_row():
@@ -85,7 +85,7 @@ def test_every_field_has_a_row():
 def test_every_field_is_described():
     empty = [f"{model.__name__}.{name}" for model, _ in _schema()
              for name, info in model.model_fields.items() if not (info.description or "").strip()]
-    assert not empty, "fields without a description in msph/case.py: " + ", ".join(empty)
+    assert not empty, "fields without a description in msph/case/schema.py: " + ", ".join(empty)
 
 
 def test_reference_names_presets_and_cases():

@@ -31,6 +31,7 @@ from hypothesis import strategies as st
 from hypothesis.control import currently_in_test_context
 
 from msph import case as casemod
+from msph.case import errors
 from msph import cli
 
 SCALE = float(os.environ.get("MSPH_FUZZ_SCALE", "1"))
@@ -120,9 +121,9 @@ def models():
             continue
         seen.add(m)
         for f in m.model_fields.values():
-            kind, arg = casemod._unwrap(f.annotation)
+            kind, arg = errors._unwrap(f.annotation)
             while kind in ("list", "dict"):
-                kind, arg = casemod._unwrap(arg)
+                kind, arg = errors._unwrap(arg)
             if kind == "model":
                 todo.append(arg)
     return seen
@@ -141,9 +142,9 @@ def model_at(path):
             f = arg.model_fields.get(p) if isinstance(p, str) else None
             if f is None:
                 return None
-            kind, arg = casemod._unwrap(f.annotation)
+            kind, arg = errors._unwrap(f.annotation)
         elif kind in ("list", "dict"):
-            kind, arg = casemod._unwrap(arg)
+            kind, arg = errors._unwrap(arg)
         else:
             return None
     return arg if kind == "model" else None
@@ -674,7 +675,7 @@ def test_memory_is_checked_when_run_not_when_validated(monkeypatch, tmp_path, ca
     (1500 B per particle + 150 MB: 1.65 GB for 10^6 particles), and --force runs anyway."""
     from msph import driver
 
-    monkeypatch.setattr(casemod, "physical_memory", lambda: 1_000_000_000)
+    monkeypatch.setattr(casemod.checks, "physical_memory", lambda: 1_000_000_000)
     c = casemod.load("gfrp-laser-small", ["geometry.counts=[100,100,100]", "laser.radius=2e-3"])
     assert casemod.memory_problem(c).startswith("geometry: 1000000 particles need about 1.65 GB")
     built = []
@@ -692,7 +693,7 @@ def test_memory_is_checked_when_run_not_when_validated(monkeypatch, tmp_path, ca
     big = ["--set", "geometry.counts=[100,100,100]", "--set", "laser.radius=2e-3"]
     assert main(["check", "gfrp-laser-small", *big]) == 2
     assert "1.65 GB of memory" in capsys.readouterr().err
-    monkeypatch.setattr(casemod, "physical_memory", lambda: None)  # unknown: no refusal
+    monkeypatch.setattr(casemod.checks, "physical_memory", lambda: None)  # unknown: no refusal
     assert casemod.memory_problem(c) is None
 
 

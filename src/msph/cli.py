@@ -44,7 +44,6 @@ def _info(args) -> int:
 
 
 def _run(args) -> int:
-    import signal
 
     from . import case as casemod
     from .driver import Interrupted, case_of_run, run

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, checkpoint, operators, output, parallel
-from . import case as _case
+from .case import checks as _checks
 from .case import Case, CaseError, pulse_sampling_warnings, validate
 from .solver import HISTORY_COLUMNS, BlowUp, Simulation
 
@@ -420,9 +420,9 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         ck_state = None
     if not force:  # before anything is built: this machine's memory (MPI: each rank's share)
         n, need = case.geometry.memory_estimate()
-        have = _case.physical_memory()
+        have = _checks.physical_memory()
         if have and need / comm.size > have:
-            raise CaseError([_case.memory_problem(case) if comm.size == 1 else
+            raise CaseError([_checks.memory_problem(case) if comm.size == 1 else
                              f"geometry: {n} particles need about {need / 1e9:.3g} GB of memory, "
                              f"{need / comm.size / 1e9:.3g} GB per rank, more than a node's "
                              f"{have / 1e9:.3g} GB; use more ranks or fewer particles"], case.label)

@@ -380,13 +380,13 @@ def case_reference() -> str:
     secs = sections()
     titles = {p: s.title for s in secs for p in s.paths}
     lines = [
-        "<!-- Generated from the schema in src/msph/case.py by `" + WRITE_HINT + "`;",
+        "<!-- Generated from the schema in src/msph/case/schema.py by `" + WRITE_HINT + "`;",
         "     do not edit by hand (tests/test_docs.py checks that it is up to date). -->",
         "",
         "# Case-file reference",
         "",
         "A case is a TOML file (or a built-in case name) validated against the schema in "
-        "`msph/case.py`: unknown keys are refused, every problem is reported on its own line "
+        "`msph/case/schema.py`: unknown keys are refused, every problem is reported on its own line "
         "with its dotted key path (`msph check CASE`), and nothing is written.",
         "",
         "- Units are SI throughout: m, s, K, kg, W, J. The *unit* column is the one the "

@@ -13,10 +13,10 @@ from run_cases import set_args  # noqa: E402
 original = Simulation.step
 
 
-def step(self, dt):
+def step(self, dt, t_new=None):
     if self.comm.rank == 1 and self.step_index == 3:
         raise RuntimeError("injected failure on rank 1")
-    return original(self, dt)
+    return original(self, dt, t_new)
 
 
 Simulation.step = step

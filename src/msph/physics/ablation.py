@@ -15,7 +15,6 @@ below zero (the beam went off) is solid again.
 
 from __future__ import annotations
 
-import numpy as np
 
 
 def candidates(T, tau, spec):

@@ -1,44 +1,29 @@
-"""Case files: TOML -> validated :class:`Case` (pydantic v2, unknown keys refused).
+"""The case schema: every key of a case file, its type, unit, default and bounds, and the
+rules across keys (pydantic v2 models; unknown keys refused). Every quantity is SI: m, s, K,
+kg, W, J. ``docs/case-reference.md`` is generated from it."""
 
-Every quantity is SI: m, s, K, kg, W, J. See ``docs/case-reference.md`` (generated from this
-schema) for every key with its unit and default.
-"""
 
 from __future__ import annotations
 
-import copy
-import json
 import math
-import re
-import tomllib
-import types
-from importlib import resources
-from pathlib import Path
-from typing import Annotated, Literal, Union, get_args, get_origin
+from typing import Annotated, Literal, Union
 
-from pydantic import (BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator,
-                      model_validator)
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    field_validator,
+    model_validator,
+)
+
+from .errors import key_path
 
 # A table of [x, value] rows, x strictly increasing (x = T in K, or t in s).
 Row = Annotated[list[float], Field(min_length=2, max_length=2)]
 Table = Annotated[list[Row], Field(min_length=2)]
 PathTable = Annotated[list[Annotated[list[float], Field(min_length=2, max_length=3)]], Field(min_length=2)]
 ScalarOrTable = Union[float, Table]
-
-
-class CaseError(ValueError):
-    """A case file that cannot be run; ``problems`` holds one line per problem, each naming
-    the key path."""
-
-    def __init__(self, problems: list[str], source: str = "case"):
-        self.problems = problems
-        #: what the problems are about, as the user named it: the case file's path as given,
-        #: a built-in case's name, ``RUN_DIR/run.json`` of a restart
-        self.source = source
-        super().__init__(f"{source}: " + "; ".join(problems))
-
-    def __str__(self):  # with the source as it is now (a caller may relabel it)
-        return f"{self.source}: " + "; ".join(self.problems)
 
 
 #: Highest temperature msph handles, K (a run above it is declared a blow-up).
@@ -262,15 +247,8 @@ class BoundarySpec(Strict):
 
 
 #: Most particles a case may have: the core numbers particles with 32-bit ids, and 10^8
-#: particles already need hundreds of GB of operators.
+#: particles would need over 100 GB of memory.
 MAX_PARTICLES = 100_000_000
-#: Particle spacings accepted, m (beyond them volumes and 1/dx^2 leave the floating-point range).
-MIN_SPACING, MAX_SPACING = 1e-9, 1e3
-#: Most time steps a run may take (time.end / time.dt).
-MAX_STEPS = 1_000_000_000
-#: Kernel support radius in units of h (as msph.kernels.support; repeated here so that
-#: validating a case needs no compiled core).
-KERNEL_SUPPORT = {"cubic_spline": 2.0, "wendland_c2": 2.0, "quintic_spline": 3.0}
 #: Peak resident memory of a run per particle, bytes, and what the process holds whatever the
 #: case (Python, numpy, scipy, msph), for :meth:`GeometrySpec.memory_estimate`. Measured with
 #: ``OMP_NUM_THREADS=1 msph bench size --counts 40,80,100`` (gfrp-laser, 2026-12-18): 1645,
@@ -278,16 +256,13 @@ KERNEL_SUPPORT = {"cubic_spline": 2.0, "wendland_c2": 2.0, "quintic_spline": 3.0
 #: (the conduction operator is 15-20 B of it: rows share their stencils), rounded up.
 BYTES_PER_PARTICLE = 1500
 BYTES_FIXED = 150e6
-
-
-def physical_memory() -> int | None:
-    """Bytes of physical memory of this machine (None if unknown)."""
-    import os
-
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        return None
+#: Particle spacings accepted, m (beyond them volumes and 1/dx^2 leave the floating-point range).
+MIN_SPACING, MAX_SPACING = 1e-9, 1e3
+#: Most time steps a run may take (time.end / time.dt).
+MAX_STEPS = 1_000_000_000
+#: Kernel support radius in units of h (as msph.kernels.support; repeated here so that
+#: validating a case needs no compiled core).
+KERNEL_SUPPORT = {"cubic_spline": 2.0, "wendland_c2": 2.0, "quintic_spline": 3.0}
 
 
 def _no_bool(v):
@@ -614,7 +589,7 @@ class Case(Strict):
             return [f"{key}: needs {d - 1} lateral {what} in a {d}-D body, got {bad}"]
         if las.centre is not None and len(las.centre) != d - 1:
             return []  # reported with laser.centre
-        from .physics.laser import beam_centre
+        from ..physics.laser import beam_centre
 
         lateral = self.geometry.lengths[:-1]
         stop = min(self.time.end, las.off if las.off is not None else self.time.end)
@@ -634,7 +609,7 @@ class Case(Strict):
 
     def face_conditions(self) -> dict[str, FaceBC]:
         """Condition per face name of :mod:`msph.geometry` (every face of the body)."""
-        from .geometry import face_names
+        from ..geometry import face_names
 
         out = {}
         for key, face in FACE_OF.items():
@@ -645,341 +620,3 @@ class Case(Strict):
                 bc = self.boundary.sides
             out[face] = bc or FaceBC()
         return out
-
-
-def memory_problem(case: Case) -> str | None:
-    """The refusal of a case too large for this machine's memory (None if it fits or the
-    memory is unknown). Not part of :func:`validate`: a case is valid whatever machine it is
-    checked on; ``msph check`` and the start of a serial run ask this."""
-    n, need = case.geometry.memory_estimate()
-    have = physical_memory()
-    if not have or need <= have:
-        return None
-    return (f"geometry: {n} particles need about {need / 1e9:.3g} GB of memory (about "
-            f"{BYTES_PER_PARTICLE} B per particle, measured by msph bench size), more than this "
-            f"machine's {have / 1e9:.3g} GB; use fewer particles (geometry.counts or "
-            f"geometry.spacing), split the run over the memory of several nodes with mpiexec, "
-            f"or pass --force to try anyway")
-
-
-def pulse_sampling_warnings(case: Case) -> list[str]:
-    """Warnings (one line each, naming the keys) when the rows of probes.csv and history.csv
-    cannot show a pulsed beam's pulses. The rule: the row interval -- ``output.interval``
-    (default end/200) rounded to whole time steps, as the run writes them -- must be at most
-    half the pulse length, two rows or more per pulse. The warning says what a longer one
-    does: a whole multiple of the pulse period (or any interval whose rows drift through the
-    pulse train more slowly than the run lasts) samples every row at the same phase, and the
-    pulses are invisible; one longer than half the period aliases the pulse train into a false,
-    slower oscillation (its period is given); one shorter than that but longer than half the
-    pulse length misses the shape of each pulse."""
-    las = case.laser
-    if las is None or las.temporal != "pulsed":
-        return []
-    dt, end = case.time.dt, case.time.end
-    given = case.output.interval
-    every = max(1, round((given or end / 200) / dt))
-    rows = every * dt  # the interval of the rows as written
-    period, pulse = 1.0 / las.repetition_rate, las.pulse_length
-    if rows <= pulse / 2 * (1 + 1e-9) or pulse >= period * (1 - 1e-9):  # resolved, or always on
-        return []
-    what = (f"output.interval: rows every {rows:.6g} s" if given is not None else
-            f"output.interval: not set, rows every end/200 = {rows:.6g} s")
-    beam = (f"the laser's pulses (laser.repetition_rate = {las.repetition_rate:g} Hz: a period "
-            f"of {period:.6g} s; laser.pulse_length = {pulse:.6g} s)")
-    fix = f"use output.interval <= {pulse / 2:.6g} s (half the pulse length: two rows or more per pulse)"
-    if dt > pulse / 2 * (1 + 1e-9):
-        fix += f"; time.dt = {dt:g} s is longer than that too: the time steps do not resolve a pulse"
-    n = round(rows / period)
-    alias = abs(1.0 / period - n / rows)  # the pulse frequency as the rows see it, Hz
-    unseen = "the pulses do not show in probes.csv and history.csv"
-    if rows > period / 2 and abs(rows / period - n) <= 1e-6 * n:
-        return [f"{what}, {n} x the pulse period of {beam}: every row falls at the same phase "
-                f"of the pulse train, and {unseen}; {fix}"]
-    if rows > period / 2 and alias * end <= 1.0:
-        return [f"{what}, nearly {n} x the pulse period of {beam}: the rows drift through the "
-                f"pulse train with an apparent period of {1.0 / alias:.6g} s, longer than the run "
-                f"(time.end = {end:g} s), so {unseen}; {fix}"]
-    if rows > period / 2:
-        return [f"{what}, more than half the pulse period of {beam}: the rows alias the pulse "
-                f"train into a false oscillation of period {1.0 / alias:.6g} s in probes.csv and "
-                f"history.csv; {fix}"]
-    return [f"{what}, more than half the pulse length of {beam}: fewer than two rows per pulse, "
-            f"so the rows do not resolve the pulses; {fix}"]
-
-
-# ----------------------------------------------------------------------------------------------
-# loading
-
-
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
-_ONE_KEY = r'(?:[A-Za-z0-9_-]+|"(?:[^"\\]|\\.)*")'
-#: a message that starts with a (dotted, maybe quoted) key path: 'lengths: ...'
-_KEY_PREFIX = re.compile(rf"{_ONE_KEY}(?:\.{_ONE_KEY})*: ")
-
-
-def _quote(text: str) -> str:
-    """A TOML basic string on one printable line (line breaks, control and other
-    non-printable characters escaped)."""
-    return "".join(c if c.isprintable() else f"\\u{ord(c):04x}" if ord(c) < 0x10000
-                   else f"\\U{ord(c):08x}" for c in json.dumps(text, ensure_ascii=False))
-
-
-def key_path(parts) -> str:
-    """A dotted key path as in a TOML file: ``boundary.front.flux``, list indices as numbers
-    (``material.virgin.cp.0``), keys that are not bare TOML keys quoted (``probes."a b"``)."""
-    out = []
-    for p in parts:
-        p = str(p) if isinstance(p, int) else p
-        out.append(p if _BARE_KEY.fullmatch(p) else _quote(p))
-    return ".".join(out)
-
-
-def _unwrap(tp):
-    """(kind, arg) of an annotation: ('model', cls), ('dict', value type), ('list', item type),
-    ('union', None) or ('leaf', None); Optional[X] is X."""
-    while get_origin(tp) is Annotated:
-        tp = get_args(tp)[0]
-    origin = get_origin(tp)
-    if origin in (Union, types.UnionType):
-        args = [a for a in get_args(tp) if a is not type(None)]
-        if len(args) == 1:
-            return _unwrap(args[0])
-        return "union", None
-    if origin is dict:
-        return "dict", get_args(tp)[1]
-    if origin is list:
-        return "list", get_args(tp)[0]
-    if isinstance(tp, type) and issubclass(tp, BaseModel):
-        return "model", tp
-    return "leaf", None
-
-
-def _loc_keys(loc, model=None) -> tuple[list, str | None]:
-    """The key path of a pydantic error location: the keys and list indices, without the
-    union-branch labels pydantic inserts ('float', 'list[list[float]]', ...), and the label of
-    the last union branch crossed (None if none). Follows the schema, so that a user key that
-    happens to read 'float' is kept."""
-    model = model or Case
-    kind, arg = "model", model
-    parts = []
-    skip = False
-    branch = None
-    for x in loc:
-        if skip:  # the label of a union branch: the branches below are lists and numbers
-            skip = False
-            kind, arg = "any", None
-            branch = str(x)
-            continue
-        parts.append(x)
-        if kind == "model":
-            f = arg.model_fields.get(x) if isinstance(x, str) else None
-            kind, arg = _unwrap(f.annotation) if f is not None else ("leaf", None)
-        elif kind in ("dict", "list"):  # a key of a free table, or an index
-            kind, arg = _unwrap(arg)
-        elif kind == "any":
-            kind, arg = "any", None
-        if kind == "union":
-            skip = True
-    return parts, branch
-
-
-def format_errors(exc: ValidationError, model=None) -> list[str]:
-    """One line per offending key path: ``path: message (got value)``."""
-    by_path: dict[str, list[dict]] = {}
-    located = [(*_loc_keys(e["loc"], model), e) for e in exc.errors()]
-    for parts, branch, e in located:
-        # a table given for a number-or-table: the scalar branch's "should be a valid number"
-        # is noise when the table branch names the offending row
-        if (branch is not None and isinstance(e.get("input"), list) and
-                e["type"] in ("float_type", "int_type") and
-                any(len(p) > len(parts) and p[:len(parts)] == parts for p, _, _ in located)):
-            continue
-        path = key_path(parts)
-        by_path.setdefault(path or "(top level)", []).append(e)
-    lines = []
-    for path, errs in by_path.items():
-        types_ = {e["type"] for e in errs}
-        got = errs[0].get("input")
-        if len(errs) > 1 and types_ <= {"float_parsing", "float_type", "list_type", "too_short",
-                                        "too_long", "int_type", "int_parsing", "finite_number"}:
-            msg = ("must be a finite number or a table of [x, value] rows" if "finite_number" in types_
-                   else "must be a number or a table of [x, value] rows")
-        else:
-            msg = "; ".join(dict.fromkeys(
-                "unknown key" if e["type"] == "extra_forbidden" else e["msg"].removeprefix("Value error, ")
-                for e in errs))
-        hide = (isinstance(got, dict) and types_ != {"extra_forbidden"}) or "missing" in types_ or "got" in msg
-        shown = "" if hide else f" (got {_show(got)})"
-        for part in msg.split("\n"):
-            # a model validator names the key it is about: 'lengths: ...' below 'geometry'
-            if _KEY_PREFIX.match(part):
-                lines.append(part if path == "(top level)" else f"{path}.{part}")
-            else:
-                lines.append(f"{path}: {part}{shown if part == msg else ''}")
-    return lines
-
-
-def _toml_repr(v) -> str:
-    """A value as TOML writes it: true, "text", nan, inf, [1.0, 2.0], {a = 1}."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
-    if isinstance(v, str):
-        return _quote(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_repr(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{key_path([k])} = {_toml_repr(x)}" for k, x in v.items()) + "}"
-    return "".join(c if c.isprintable() else f"\\u{ord(c):04x}" for c in repr(v))
-
-
-def _show(value, limit: int = 80) -> str:
-    """A value as TOML writes it, shortened."""
-    r = _toml_repr(value)
-    return r if len(r) <= limit else r[:limit] + " ..."
-
-
-def builtin_cases() -> dict[str, Path]:
-    """{name: case file} of the built-in cases: ``data/cases/*.toml`` and the verification
-    cases ``data/verification/<name>/case.toml`` (:mod:`msph.verification`)."""
-    root = resources.files("msph") / "data" / "cases"
-    out = {p.name.removesuffix(".toml"): Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
-    out.update(verification_cases())
-    return out
-
-
-def verification_cases() -> dict[str, Path]:
-    """{name: case file} of the verification cases."""
-    root = resources.files("msph") / "data" / "verification"
-    return {p.name: Path(str(p)) / "case.toml" for p in root.iterdir() if (Path(str(p)) / "case.toml").is_file()}
-
-
-def material_presets() -> dict[str, Path]:
-    root = resources.files("msph") / "data" / "materials"
-    return {p.name.removesuffix(".toml"): Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
-
-
-def _deep_merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
-        else:
-            out[k] = v
-    return out
-
-
-def _resolve_material(raw: dict, problems: list[str]) -> None:
-    mat = raw.get("material")
-    preset = None
-    if isinstance(mat, str):
-        preset, over = mat, {}
-    elif isinstance(mat, dict) and "preset" in mat:
-        over = {k: v for k, v in mat.items() if k != "preset"}
-        preset = mat["preset"]
-    else:
-        return
-    presets = material_presets()
-    if not isinstance(preset, str) or preset not in presets:
-        problems.append(f"material.preset: unknown material {preset!r} (presets: "
-                        f"{', '.join(sorted(presets))})")
-        raw.pop("material")
-        return
-    with open(presets[preset], "rb") as f:
-        raw["material"] = _deep_merge(tomllib.load(f), over)
-
-
-def parse_value(text: str):
-    """A --set value: a TOML value if it parses as one (number, bool, array, string in
-    quotes), else the text itself."""
-    try:
-        parsed = tomllib.loads(f"v = {text}")
-    except (tomllib.TOMLDecodeError, RecursionError):
-        return text
-    # 'v = 1\nw = 2' parses too: that is not one value
-    return parsed["v"] if list(parsed) == ["v"] else text
-
-
-def apply_overrides(raw: dict, overrides: list[str] | None) -> None:
-    for item in overrides or []:
-        if not isinstance(item, str) or "=" not in item:
-            raise CaseError([f"--set {item!r}: expected KEY=VALUE (e.g. time.end=5)"], "command line")
-        key, text = item.split("=", 1)
-        parts = [p.strip() for p in key.split(".")]
-        if not all(parts):
-            raise CaseError([f"--set {item!r}: malformed key {key!r} (expected dotted names, "
-                             f"e.g. time.end=5)"], "command line")
-        node = raw
-        for i, p in enumerate(parts[:-1]):
-            if i == 0 and p == "material" and isinstance(node.get(p), str):
-                node[p] = {"preset": node[p]}  # material = "preset": override its values
-            if not isinstance(node.get(p, {}), dict):
-                raise CaseError([f"--set {key_path(parts)}: {key_path(parts[:i + 1])} is "
-                                 f"{node[p]!r}, not a table"], "command line")
-            node = node.setdefault(p, {})
-        node[parts[-1]] = parse_value(text.strip())
-
-
-def load_raw(source: str | Path) -> tuple[dict, str]:
-    """TOML text of a path or a built-in case name -> (dict, label); the label is the source
-    as given (a path as the user typed it, or the built-in case's name), for messages."""
-    src = str(source)
-    cases = builtin_cases()
-    path = Path(src)
-    try:
-        exists = path.exists()
-    except (OSError, ValueError):  # a name no file can have (NUL, too long)
-        exists = False
-    if not exists and src in cases:
-        path = cases[src]
-    elif not exists:
-        raise CaseError([f"no such case file or built-in case {src!r} (built-in: "
-                         f"{', '.join(sorted(cases))})"], src)
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f), src
-    except tomllib.TOMLDecodeError as exc:
-        raise CaseError([f"malformed TOML: {exc}"], src) from None
-    except UnicodeDecodeError as exc:
-        raise CaseError([f"malformed TOML: not UTF-8 text (byte {exc.object[exc.start:exc.start + 1]!r} "
-                         f"at offset {exc.start})"], src) from None
-    except RecursionError:
-        raise CaseError(["malformed TOML: arrays or tables nested too deeply"], src) from None
-    except OSError as exc:
-        raise CaseError([f"cannot read: {exc.strerror}"], src) from None
-
-
-def validate(raw: dict, label: str | None = None) -> Case:
-    """A raw case (as read from TOML) -> :class:`Case`; :class:`CaseError` lists every problem,
-    labelled ``label`` (the case file or built-in name it came from; default: its name)."""
-    if label is None:
-        name = raw.get("name") if isinstance(raw, dict) else None
-        label = name if isinstance(name, str) and name.strip() else "case"
-    if not isinstance(raw, dict):
-        raise CaseError([f"(top level): a case is a table of keys, got {type(raw).__name__}"], label)
-    problems: list[str] = []
-    raw = copy.deepcopy(raw)
-    _resolve_material(raw, problems)
-    try:
-        case = Case.model_validate(raw)
-    except ValidationError as exc:
-        problems.extend(format_errors(exc))
-        raise CaseError(problems, label) from None
-    if problems:
-        raise CaseError(problems, label)
-    case._source = label
-    return case
-
-
-def load(source: str | Path, overrides: list[str] | None = None) -> Case:
-    """Load and validate a case (a path or a built-in name), with dotted-key overrides
-    (``["time.end=5"]``). Raises :class:`CaseError` listing every problem, labelled with
-    ``source`` as given."""
-    raw, label = load_raw(source)
-    try:
-        apply_overrides(raw, overrides)
-    except CaseError as exc:
-        exc.source = label
-        raise
-    return validate(raw, label)

@@ -1,0 +1,78 @@
+"""What is checked about a case beyond its validity: whether it fits this machine's memory
+(``msph check`` and the start of a run; a case is valid on any machine) and whether its
+output rows can show a pulsed beam (warnings)."""
+
+
+from __future__ import annotations
+
+from .schema import BYTES_PER_PARTICLE, Case
+
+
+def physical_memory() -> int | None:
+    """Bytes of physical memory of this machine (None if unknown)."""
+    import os
+
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def memory_problem(case: Case) -> str | None:
+    """The refusal of a case too large for this machine's memory (None if it fits or the
+    memory is unknown). Not part of :func:`validate`: a case is valid whatever machine it is
+    checked on; ``msph check`` and the start of a serial run ask this."""
+    n, need = case.geometry.memory_estimate()
+    have = physical_memory()
+    if not have or need <= have:
+        return None
+    return (f"geometry: {n} particles need about {need / 1e9:.3g} GB of memory (about "
+            f"{BYTES_PER_PARTICLE} B per particle, measured by msph bench size), more than this "
+            f"machine's {have / 1e9:.3g} GB; use fewer particles (geometry.counts or "
+            f"geometry.spacing), split the run over the memory of several nodes with mpiexec, "
+            f"or pass --force to try anyway")
+
+
+def pulse_sampling_warnings(case: Case) -> list[str]:
+    """Warnings (one line each, naming the keys) when the rows of probes.csv and history.csv
+    cannot show a pulsed beam's pulses. The rule: the row interval -- ``output.interval``
+    (default end/200) rounded to whole time steps, as the run writes them -- must be at most
+    half the pulse length, two rows or more per pulse. The warning says what a longer one
+    does: a whole multiple of the pulse period (or any interval whose rows drift through the
+    pulse train more slowly than the run lasts) samples every row at the same phase, and the
+    pulses are invisible; one longer than half the period aliases the pulse train into a false,
+    slower oscillation (its period is given); one shorter than that but longer than half the
+    pulse length misses the shape of each pulse."""
+    las = case.laser
+    if las is None or las.temporal != "pulsed":
+        return []
+    dt, end = case.time.dt, case.time.end
+    given = case.output.interval
+    every = max(1, round((given or end / 200) / dt))
+    rows = every * dt  # the interval of the rows as written
+    period, pulse = 1.0 / las.repetition_rate, las.pulse_length
+    if rows <= pulse / 2 * (1 + 1e-9) or pulse >= period * (1 - 1e-9):  # resolved, or always on
+        return []
+    what = (f"output.interval: rows every {rows:.6g} s" if given is not None else
+            f"output.interval: not set, rows every end/200 = {rows:.6g} s")
+    beam = (f"the laser's pulses (laser.repetition_rate = {las.repetition_rate:g} Hz: a period "
+            f"of {period:.6g} s; laser.pulse_length = {pulse:.6g} s)")
+    fix = f"use output.interval <= {pulse / 2:.6g} s (half the pulse length: two rows or more per pulse)"
+    if dt > pulse / 2 * (1 + 1e-9):
+        fix += f"; time.dt = {dt:g} s is longer than that too: the time steps do not resolve a pulse"
+    n = round(rows / period)
+    alias = abs(1.0 / period - n / rows)  # the pulse frequency as the rows see it, Hz
+    unseen = "the pulses do not show in probes.csv and history.csv"
+    if rows > period / 2 and abs(rows / period - n) <= 1e-6 * n:
+        return [f"{what}, {n} x the pulse period of {beam}: every row falls at the same phase "
+                f"of the pulse train, and {unseen}; {fix}"]
+    if rows > period / 2 and alias * end <= 1.0:
+        return [f"{what}, nearly {n} x the pulse period of {beam}: the rows drift through the "
+                f"pulse train with an apparent period of {1.0 / alias:.6g} s, longer than the run "
+                f"(time.end = {end:g} s), so {unseen}; {fix}"]
+    if rows > period / 2:
+        return [f"{what}, more than half the pulse period of {beam}: the rows alias the pulse "
+                f"train into a false oscillation of period {1.0 / alias:.6g} s in probes.csv and "
+                f"history.csv; {fix}"]
+    return [f"{what}, more than half the pulse length of {beam}: fewer than two rows per pulse, "
+            f"so the rows do not resolve the pulses; {fix}"]

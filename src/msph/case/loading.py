@@ -1,0 +1,161 @@
+"""Loading cases: TOML files and built-in cases (and the verification cases), material
+presets, ``--set`` overrides, and validation into a :class:`~msph.case.Case` with every
+problem reported."""
+
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from .errors import CaseError, format_errors, key_path
+from .schema import Case
+
+
+def builtin_cases() -> dict[str, Path]:
+    """{name: case file} of the built-in cases: ``data/cases/*.toml`` and the verification
+    cases ``data/verification/<name>/case.toml`` (:mod:`msph.verification`)."""
+    root = resources.files("msph") / "data" / "cases"
+    out = {p.name.removesuffix(".toml"): Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
+    out.update(verification_cases())
+    return out
+
+
+def verification_cases() -> dict[str, Path]:
+    """{name: case file} of the verification cases."""
+    root = resources.files("msph") / "data" / "verification"
+    return {p.name: Path(str(p)) / "case.toml" for p in root.iterdir() if (Path(str(p)) / "case.toml").is_file()}
+
+
+def material_presets() -> dict[str, Path]:
+    root = resources.files("msph") / "data" / "materials"
+    return {p.name.removesuffix(".toml"): Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _resolve_material(raw: dict, problems: list[str]) -> None:
+    mat = raw.get("material")
+    preset = None
+    if isinstance(mat, str):
+        preset, over = mat, {}
+    elif isinstance(mat, dict) and "preset" in mat:
+        over = {k: v for k, v in mat.items() if k != "preset"}
+        preset = mat["preset"]
+    else:
+        return
+    presets = material_presets()
+    if not isinstance(preset, str) or preset not in presets:
+        problems.append(f"material.preset: unknown material {preset!r} (presets: "
+                        f"{', '.join(sorted(presets))})")
+        raw.pop("material")
+        return
+    with open(presets[preset], "rb") as f:
+        raw["material"] = _deep_merge(tomllib.load(f), over)
+
+
+def parse_value(text: str):
+    """A --set value: a TOML value if it parses as one (number, bool, array, string in
+    quotes), else the text itself."""
+    try:
+        parsed = tomllib.loads(f"v = {text}")
+    except (tomllib.TOMLDecodeError, RecursionError):
+        return text
+    # 'v = 1\nw = 2' parses too: that is not one value
+    return parsed["v"] if list(parsed) == ["v"] else text
+
+
+def apply_overrides(raw: dict, overrides: list[str] | None) -> None:
+    for item in overrides or []:
+        if not isinstance(item, str) or "=" not in item:
+            raise CaseError([f"--set {item!r}: expected KEY=VALUE (e.g. time.end=5)"], "command line")
+        key, text = item.split("=", 1)
+        parts = [p.strip() for p in key.split(".")]
+        if not all(parts):
+            raise CaseError([f"--set {item!r}: malformed key {key!r} (expected dotted names, "
+                             f"e.g. time.end=5)"], "command line")
+        node = raw
+        for i, p in enumerate(parts[:-1]):
+            if i == 0 and p == "material" and isinstance(node.get(p), str):
+                node[p] = {"preset": node[p]}  # material = "preset": override its values
+            if not isinstance(node.get(p, {}), dict):
+                raise CaseError([f"--set {key_path(parts)}: {key_path(parts[:i + 1])} is "
+                                 f"{node[p]!r}, not a table"], "command line")
+            node = node.setdefault(p, {})
+        node[parts[-1]] = parse_value(text.strip())
+
+
+def load_raw(source: str | Path) -> tuple[dict, str]:
+    """TOML text of a path or a built-in case name -> (dict, label); the label is the source
+    as given (a path as the user typed it, or the built-in case's name), for messages."""
+    src = str(source)
+    cases = builtin_cases()
+    path = Path(src)
+    try:
+        exists = path.exists()
+    except (OSError, ValueError):  # a name no file can have (NUL, too long)
+        exists = False
+    if not exists and src in cases:
+        path = cases[src]
+    elif not exists:
+        raise CaseError([f"no such case file or built-in case {src!r} (built-in: "
+                         f"{', '.join(sorted(cases))})"], src)
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f), src
+    except tomllib.TOMLDecodeError as exc:
+        raise CaseError([f"malformed TOML: {exc}"], src) from None
+    except UnicodeDecodeError as exc:
+        raise CaseError([f"malformed TOML: not UTF-8 text (byte {exc.object[exc.start:exc.start + 1]!r} "
+                         f"at offset {exc.start})"], src) from None
+    except RecursionError:
+        raise CaseError(["malformed TOML: arrays or tables nested too deeply"], src) from None
+    except OSError as exc:
+        raise CaseError([f"cannot read: {exc.strerror}"], src) from None
+
+
+def validate(raw: dict, label: str | None = None) -> Case:
+    """A raw case (as read from TOML) -> :class:`Case`; :class:`CaseError` lists every problem,
+    labelled ``label`` (the case file or built-in name it came from; default: its name)."""
+    if label is None:
+        name = raw.get("name") if isinstance(raw, dict) else None
+        label = name if isinstance(name, str) and name.strip() else "case"
+    if not isinstance(raw, dict):
+        raise CaseError([f"(top level): a case is a table of keys, got {type(raw).__name__}"], label)
+    problems: list[str] = []
+    raw = copy.deepcopy(raw)
+    _resolve_material(raw, problems)
+    try:
+        case = Case.model_validate(raw)
+    except ValidationError as exc:
+        problems.extend(format_errors(exc))
+        raise CaseError(problems, label) from None
+    if problems:
+        raise CaseError(problems, label)
+    case._source = label
+    return case
+
+
+def load(source: str | Path, overrides: list[str] | None = None) -> Case:
+    """Load and validate a case (a path or a built-in name), with dotted-key overrides
+    (``["time.end=5"]``). Raises :class:`CaseError` listing every problem, labelled with
+    ``source`` as given."""
+    raw, label = load_raw(source)
+    try:
+        apply_overrides(raw, overrides)
+    except CaseError as exc:
+        exc.source = label
+        raise
+    return validate(raw, label)
