@@ -374,6 +374,79 @@ def _open_restart(case: Case, restart) -> tuple[Path, Path, dict, dict, float, d
 
 
 @single_threaded_blas
+class _RunFiles:
+    """The files a run writes as it goes: probes.csv and history.csv (a row per output time),
+    fields.vtkhdf (rank 0 writes; every method is collective) and the checkpoints; ``counts``
+    are the rows and field steps written (a checkpoint records them, a restart resumes
+    them)."""
+
+    def __init__(self, sim, case: Case, out_dir: Path, comm: parallel.Comm, fields: bool,
+                 resume: tuple[int, int] | None):
+        self.sim, self.case, self.comm = sim, case, comm
+        self.root = comm.rank == 0
+        self.ck_dir = out_dir / "checkpoints"
+        self.fp = self.fh = self.writer = None
+        rows, fsteps = resume if resume is not None else (0, 0)
+        if self.root:
+            if fields:
+                self.writer = output.VTKHDFWriter(out_dir / "fields.vtkhdf", case.output.precision)
+            if resume is not None:
+                self.fp = output.CSVWriter(out_dir / "probes.csv", [], resume_rows=rows)
+                self.fh = output.CSVWriter(out_dir / "history.csv", [], resume_rows=rows)
+                if self.writer is not None:
+                    self.writer.resume(fsteps)
+            else:
+                self.fp = output.CSVWriter(out_dir / "probes.csv", ["time", *sim.probe_names])
+                self.fh = output.CSVWriter(out_dir / "history.csv", HISTORY_COLUMNS)
+                if self.writer is not None:
+                    self.writer.create()
+        self.counts = {"rows": rows, "fields": fsteps}
+
+    def rows(self):
+        """A row of probes.csv and of history.csv at the current time."""
+        sim = self.sim
+        t_out = _time.perf_counter()
+        probes = sim.probe_values()
+        hist = sim.history_row()
+        if self.root:
+            t = output_time(sim.t)
+            self.fp.write([_fmt(x) for x in [t, *probes]])
+            self.fh.write([_fmt(x) for x in [t, *hist[1:]]])
+        self.counts["rows"] += 1
+        sim._tick("output", t_out)
+
+    def fields(self):
+        """A step of fields.vtkhdf at the current time."""
+        sim = self.sim
+        t_out = _time.perf_counter()
+        got = sim.output_fields()
+        if self.root and self.writer is not None:
+            ids, pts, f = got
+            self.writer.append(output_time(sim.t), ids, pts, f)
+        self.counts["fields"] += 1
+        sim._tick("output", t_out)
+
+    def checkpoint(self, st=None, at=None, **extra):
+        """A checkpoint of the state now, or of ``st`` with the output counts ``at``; returns
+        its path (on every rank)."""
+        sim = self.sim
+        at = self.counts if at is None else at
+        t_ck = _time.perf_counter()
+        st = sim.state() if st is None else st
+        path = None
+        if self.root:
+            info = {"time": float(st["t"]), "probe_rows": at["rows"], "field_steps": at["fields"],
+                    "msph_version": __version__, "case": self.case.name, **extra}
+            path = checkpoint.write(self.ck_dir, int(st["step_index"]), st, info, keep=self.case.checkpoint.keep)
+        sim._tick("checkpoints", t_ck)
+        return self.comm.bcast(path, root=0)
+
+    def close(self):
+        if self.root:
+            self.fp.close()
+            self.fh.close()
+
+
 def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=None,
         progress: str = "auto", restart=None, stop_after: int | None = None,
         rebuild: str = "local", comm: parallel.Comm | None = None,
@@ -464,9 +537,6 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
                              f"choose another with --out"], case.label) from None
 
     _collective(comm, make_dir, root_only=True)
-    ck_dir = out_dir / "checkpoints"
-    fields_path = out_dir / "fields.vtkhdf"
-    writer = output.VTKHDFWriter(fields_path, case.output.precision) if (fields_at and root) else None
     threads_now = operators._core.get_max_threads()
     meta = {
         "msph_version": __version__, "case": case.model_dump(mode="json"),
@@ -479,61 +549,19 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     if comm.size > 1:
         say(f"{comm.size} MPI ranks x {threads_now} OpenMP threads, columns split "
             f"{sim.decomposition.grid[0]} x {sim.decomposition.grid[1]}")
-    fp = fh = None
+    resume = None
     if ck_state is not None:
         sim.restore(ck_state)
-        rows, fsteps = int(ck_meta["probe_rows"]), int(ck_meta["field_steps"])
+        resume = (int(ck_meta["probe_rows"]), int(ck_meta["field_steps"]))
         meta["restarted_from"] = str(ckpt_path)
-        if root:
-            fp = output.CSVWriter(out_dir / "probes.csv", [], resume_rows=rows)
-            fh = output.CSVWriter(out_dir / "history.csv", [], resume_rows=rows)
-            if writer is not None:
-                writer.resume(fsteps)
+    files = _RunFiles(sim, case, out_dir, comm, fields=fields_at is not None, resume=resume)
+    if ck_state is not None:
         say(f"restarting from {ckpt_path} (step {sim.step_index}, t = {sim.t:.6g} s) to "
             f"time.end = {end:g} s")
-    else:
-        rows = fsteps = 0
-        if root:
-            fp = output.CSVWriter(out_dir / "probes.csv", ["time", *sim.probe_names])
-            fh = output.CSVWriter(out_dir / "history.csv", HISTORY_COLUMNS)
-            if writer is not None:
-                writer.create()
     if root:
         (out_dir / "run.json").write_text(json.dumps(meta, indent=2))
-    counts = {"rows": rows, "fields": fsteps}
-
-    def emit_rows():  # collective
-        t_out = _time.perf_counter()
-        probes = sim.probe_values()
-        hist = sim.history_row()
-        if root:
-            t = output_time(sim.t)
-            fp.write([_fmt(x) for x in [t, *probes]])
-            fh.write([_fmt(x) for x in [t, *hist[1:]]])
-        counts["rows"] += 1
-        sim._tick("output", t_out)
-
-    def emit_fields():  # collective
-        t_out = _time.perf_counter()
-        got = sim.output_fields()
-        if root and writer is not None:
-            ids, pts, f = got
-            writer.append(output_time(sim.t), ids, pts, f)
-        counts["fields"] += 1
-        sim._tick("output", t_out)
-
-    def save_checkpoint(st=None, at=None, **extra):  # collective
-        """A checkpoint of the state now, or of ``st`` with the output counts ``at``."""
-        at = counts if at is None else at
-        t_ck = _time.perf_counter()
-        st = sim.state() if st is None else st
-        path = None
-        if root:
-            info = {"time": float(st["t"]), "probe_rows": at["rows"], "field_steps": at["fields"],
-                    "msph_version": __version__, "case": case.name, **extra}
-            path = checkpoint.write(ck_dir, int(st["step_index"]), st, info, keep=cp.keep)
-        sim._tick("checkpoints", t_ck)
-        return comm.bcast(path, root=0)
+    emit_rows, emit_fields, save_checkpoint = files.rows, files.fields, files.checkpoint
+    counts = files.counts
 
     mode = progress
     if mode == "auto":
@@ -550,7 +578,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         with _Signals() as sig:
             if ck_state is None:
                 emit_rows()
-                if writer is not None or fields_at is not None:
+                if fields_at is not None:
                     emit_fields()
             else:
                 sim.history_row()  # for the progress display
@@ -632,9 +660,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         raise
     finally:
         bar.close()
-        if root:
-            fp.close()
-            fh.close()
+        files.close()
         timers = dict(sim.timers)
         ranks = None
         if collective and comm.size > 1:  # per-rank timings and halo traffic
