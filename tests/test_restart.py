@@ -175,6 +175,7 @@ def test_blow_up_stops_with_last_good_state(tmp_path):
     msg = r.stderr
     assert "numerical blow-up at step" in msg and "particle" in msg and "Likely cause" in msg
     assert "stable limit" in msg and "Traceback" not in msg
+    assert "warning: time.dt: 10 s is unstable" in msg and "(going on anyway: --force)" in msg
     h = msph.output.read_csv(d / "history.csv")
     assert np.isfinite(h["T_max"]).all()
     f = msph.read_fields(d / "fields.vtkhdf")

@@ -6,7 +6,7 @@ stable one."""
 from __future__ import annotations
 
 import math
-import sys
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -164,12 +164,13 @@ class TimeStepCheck:
                             f"use time.dt <= {dt_max:.4g}")
         if problems and not force:
             raise CaseError(problems, case.name)
+        # one warning channel (the driver's too): the command line prints them as "warning: ..."
         if problems and self.comm.rank == 0:
             for p in problems:
-                print(f"warning (--force): {p}", file=sys.stderr)
+                warnings.warn(f"{p} (going on anyway: --force)", stacklevel=2)
         elif case.time.dt > report.dt_any and self.comm.rank == 0:
-            print(f"warning: time.dt = {case.time.dt:g} s is stable for uniform properties (dt <= "
-                  f"{dt_max:.4g} s) but above the bound that holds for any conductivity field "
-                  f"({report.dt_any:.4g} s); a body with sharp, thin high-conductivity features may "
-                  f"need the smaller step", file=sys.stderr)
+            warnings.warn(f"time.dt = {case.time.dt:g} s is stable for uniform properties (dt <= "
+                          f"{dt_max:.4g} s) but above the bound that holds for any conductivity field "
+                          f"({report.dt_any:.4g} s); a body with sharp, thin high-conductivity features "
+                          f"may need the smaller step", stacklevel=2)
         return report
