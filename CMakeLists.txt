@@ -17,6 +17,8 @@ find_package(OpenMP REQUIRED COMPONENTS CXX)
 nanobind_add_module(_core NB_STATIC
   cpp/bindings.cpp
   cpp/bindings_conduction.cpp
+  cpp/bindings_operators.cpp
+  cpp/bindings_physics.cpp
   cpp/conduction.cpp
   cpp/neighbours.cpp
   cpp/msph_operator.cpp
