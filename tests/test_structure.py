@@ -1,0 +1,68 @@
+"""The package's structure: no import cycles among msph's modules at import time (a module
+may import another inside a function, lazily, and says why where it does)."""
+
+import ast
+from pathlib import Path
+
+import msph
+
+SRC = Path(msph.__file__).resolve().parent
+
+
+def module_graph() -> dict[str, set[str]]:
+    mods = {}
+    for p in SRC.rglob("*.py"):
+        parts = p.relative_to(SRC.parent).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        mods[name] = p
+    graph = {}
+    for name, p in mods.items():
+        pkg = p.name == "__init__.py"
+        deps = set()
+        for node in ast.parse(p.read_text()).body:  # top-level statements only
+            if isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = name.split(".") if pkg else name.split(".")[:-1]
+                    base = base[: len(base) - (node.level - 1)] if node.level > 1 else base
+                    target = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    target = node.module or ""
+                for a in node.names:
+                    sub = f"{target}.{a.name}"
+                    deps.add(sub if sub in mods else target)
+            elif isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names)
+        # the top package is the API facade (it imports everything); names of msph itself
+        # (_core, __version__) are not module edges
+        graph[name] = {d for d in deps if d in mods and d not in (name, "msph")}
+    return graph
+
+
+def test_no_import_cycles():
+    graph = module_graph()
+    assert len(graph) > 30 and "msph.solver.simulation" in graph and "msph.case.schema" in graph
+    state, cycles = {}, []
+
+    def visit(u, stack):
+        state[u] = "open"
+        stack.append(u)
+        for v in sorted(graph[u]):
+            if state.get(v) == "open":
+                cycles.append(stack[stack.index(v):] + [v])
+            elif v not in state:
+                visit(v, stack)
+        stack.pop()
+        state[u] = "done"
+
+    for m in sorted(graph):
+        if m != "msph" and m not in state:
+            visit(m, [])
+    assert not cycles, cycles
+
+
+def test_the_graph_sees_imports():
+    """The graph is not empty by mistake: known edges are in it."""
+    g = module_graph()
+    assert "msph.solver.timestep" in g["msph.solver.simulation"]
+    assert "msph.case.errors" in g["msph.case.schema"]
+    assert "msph.conduction" in g["msph.solver.simulation"]
