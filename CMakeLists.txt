@@ -22,6 +22,8 @@ nanobind_add_module(_core NB_STATIC
   cpp/conduction.cpp
   cpp/neighbours.cpp
   cpp/msph_operator.cpp
+  cpp/msph_lattice.cpp
+  cpp/msph_apply.cpp
   cpp/physics_terms.cpp
   benchmarks/reference_kernel.cpp)
 target_include_directories(_core PRIVATE cpp benchmarks)
