@@ -13,8 +13,6 @@ References, all written here from the heat equation (not from the code under tes
   beam frame.
 """
 
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -27,7 +25,7 @@ from msph.geometry import box
 from msph.physics.laser import Laser
 
 from solver_cases import base_case
-from test_laser_ablation import LASER_TOML, laser_material, run_sim
+from test_laser_ablation import LASER_TOML, assert_refused, laser_material, run_sim
 
 ALPHA, RHO_C = 1e-6, 1e6  # laser_material(): k = 1, rho = cp = 1000
 
@@ -214,13 +212,7 @@ def test_moving_beam_reaches_the_quasi_steady_moving_source_solution():
     (("power = 5.0", "power = 5.0\nvelocity = [0.01, 0.0]\npath = [[0.0, 0.001, 0.001], [0.02, 0.0015, 0.001]]"), "laser"),
 ])
 def test_bad_beam_input(tmp_path, change, key):
-    f = tmp_path / "bad.toml"
-    f.write_text(LASER_TOML.replace(*change))
-    r = subprocess.run([sys.executable, "-m", "msph", "run", str(f), "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True)
-    assert r.returncode == 2, r.stderr
-    assert f"  {key}" in r.stderr, r.stderr
-    assert "Traceback" not in r.stderr and not (tmp_path / "o").exists()
+    assert_refused(tmp_path, LASER_TOML.replace(*change), key)
 
 
 def test_moving_beam_refused_in_1d_and_for_uniform_beams():

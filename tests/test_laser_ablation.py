@@ -248,8 +248,13 @@ end = 0.01
     (("[laser]", "[laser]\ncentre = [0.01, 0.0]"), "laser.centre"),
 ])
 def test_bad_laser_and_ablation_input(tmp_path, change, key):
+    assert_refused(tmp_path, LASER_TOML.replace(*change), key)
+
+
+def assert_refused(tmp_path, text, key):
+    """msph run of the case text: exit 2, the key named, no traceback, nothing written."""
     f = tmp_path / "bad.toml"
-    f.write_text(LASER_TOML.replace(*change))
+    f.write_text(text)
     r = subprocess.run([sys.executable, "-m", "msph", "run", str(f), "--out", str(tmp_path / "o")],
                        capture_output=True, text=True)
     assert r.returncode == 2, r.stderr

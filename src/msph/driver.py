@@ -264,22 +264,15 @@ class _SetupInterrupted(BaseException):
         self.signum = signum
 
 
-class _SetupSignals:
+class _SetupSignals(_Signals):
     """SIGINT/SIGTERM during set-up, before anything is written. Serial: stop at once (the
     handler raises; a long core call finishes first). Under MPI a rank may be inside a
     collective operation, so the signal is only noted and the ranks agree on it when set-up
     is over (:meth:`check`), then stop together."""
 
     def __init__(self, comm: parallel.Comm):
+        super().__init__()
         self.comm = comm
-        self.received: int | None = None
-        self._old = {}
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGINT, signal.SIGTERM):
-                self._old[s] = signal.signal(s, self._handle)
-        return self
 
     def _handle(self, signum, frame):
         self.received = self.received or signum
@@ -290,11 +283,6 @@ class _SetupSignals:
         got = int(self.comm.max([float(self.received or 0)])[0]) if self.comm.size > 1 else self.received
         if got:
             raise _SetupInterrupted(int(got))
-
-    def __exit__(self, *exc):
-        for s, h in self._old.items():
-            signal.signal(s, h)
-        return False
 
 
 def _collective(comm: parallel.Comm, fn, root_only: bool = False):

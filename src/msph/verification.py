@@ -153,9 +153,10 @@ def compare(name: str, run_dir: Path) -> list[Outcome]:
     rel = "tolerance_rel" in spec
     unit = "rel" if rel else "K"
     errors = {}  # probe: (times, msph, reference, error)
+    if kind == "data":
+        ref_tab = np.genfromtxt(folders()[name] / "reference.csv", delimiter=",", names=True)
     for probe, pos in case.probes.items():
         if kind == "data":
-            ref_tab = np.genfromtxt(folders()[name] / "reference.csv", delimiter=",", names=True)
             sel = np.isin(np.round(t, 9), np.round(ref_tab["time"], 9))
             if sel.sum() != ref_tab["time"].size:
                 raise ValueError(f"{name}: the run has no rows at the reference times {ref_tab['time']}")

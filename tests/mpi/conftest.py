@@ -6,13 +6,11 @@ Outside ``mpiexec`` (or with one rank) they are not collected: the serial suite 
 Each test is collective: all ranks run it and compare on rank 0, then agree on the verdict
 (so a failure on one rank fails the test on all, and nobody waits forever)."""
 
-import os
 import sys
 from pathlib import Path
 
-# Oversubscribed ranks (4 on 2 cores) must not spin while they wait: OpenMP threads sleep
-# at barriers (read when the core library loads, so before msph is imported).
-os.environ.setdefault("OMP_WAIT_POLICY", "passive")
+# Oversubscribed ranks (4 on 2 cores) must not spin while they wait: msph itself makes the
+# OpenMP threads sleep at barriers (OMP_WAIT_POLICY=PASSIVE unless set, msph/__init__.py).
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/run_cases.py
 
