@@ -141,6 +141,20 @@ def _check(args) -> int:
     print(f"case {c.name}: valid")
     print(f"  particles       {sim.box.size} ({sim.dim}-D, spacing {np.round(sim.box.spacing * 1e3, 6).tolist()} mm, "
           f"{c.geometry.kernel}, h/dx = {c.geometry.h_over_dx})")
+    if c.layers is not None:
+        body = sim.body
+        dz = float(sim.box.spacing[-1])
+        for i, ply in enumerate(c.layer_stack()):
+            m = ply.material
+            ang = f", ply angle {m.ply_angle_deg:g} deg" if m.rotation is None else ""
+            inter = ""
+            if i > 0:
+                h = ply.contact_conductance
+                inter = (f"; interface in front: {body.interfaces[i - 1].size} particles, "
+                         + ("perfect contact" if h is None else f"contact conductance {h:g} W/(m^2 K)"))
+            print(f"  layer {i:<9} z {ply.z0 * 1e3:.6g}-{(ply.z0 + ply.thickness) * 1e3:.6g} mm "
+                  f"({ply.thickness / dz:.0f} spacings of {dz * 1e3:.6g} mm), {m.name!r}{ang}, "
+                  f"{int(np.sum(body.part == i))} particles inside{inter}")
     print(f"  conduction      MSPH stencil of {len(sim.stencil.offsets) + 1} points, flux form; "
           f"{sim.cond.class_count} distinct rows (faces, edges, corners folded)")
     print(f"  time step       dt = {c.time.dt:g} s, {sim.stability.describe()}")

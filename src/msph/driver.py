@@ -559,7 +559,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     status = "completed"
     last_ck = _time.perf_counter()
     warned_range = False
-    lo, hi = sim.material.table_range()
+    lo, hi = sim.body.table_range()
     collective = True  # False after an error raised on this rank alone
     start = sim.step_index
     try:

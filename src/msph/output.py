@@ -34,9 +34,11 @@ FIELDS = {
                           "64 surface exposed by ablation"),
     "rank": ("-", "MPI rank that owns the particle"),
     "id": ("-", "particle id (C order of the initial lattice)"),
+    "layer": ("-", "layer of the body, 0 at the front ([[layers]], a layup's plies counted one by one; "
+                   "a particle on an interface: the layer in front of it)"),
 }
 #: fields that never change for a particle: written once per particle set
-STATIC_FIELDS = ("boundary", "rank", "id")
+STATIC_FIELDS = ("boundary", "rank", "id", "layer")
 VTK_VERTEX = 1
 
 

@@ -49,6 +49,18 @@ RULES: dict[type, list[str]] = {
         "with `[ablation]`: `ablation.temperature` above `initial_temperature`, and a front face "
         "that is not of type `temperature`",
     ],
+    casemod.LayerSpec: [
+        "the layers' thicknesses add up to the body's depth (`geometry.lengths`, last entry); every "
+        "interface (between plies too) lies on a particle plane: each layer and each ply is a whole "
+        "number of spacings along z thick",
+        "the first layer has no `contact_conductance` (it applies to the interface in front of a "
+        "layer); `layup` or `ply_angle_deg`, not both",
+        "plies with different in-plane conductivities (k1 != k2) need angles equal modulo 90 degrees "
+        "(cross-ply 0/90 or angle-ply +45/-45; not quasi-isotropic 0/45/90/-45); principal axes turn "
+        "only about z; `eta = 0` in every layer of a body of several layers",
+        "with a `[laser]` each layer's material needs `absorptance` (and `extinction` for volume "
+        "absorption); `ablation.temperature` above every layer's `initial_temperature`",
+    ],
     casemod.GeometrySpec: [
         "`lengths` has `dim` entries; give exactly one of `spacing` or `counts` (`dim` entries, "
         "each >= 2); each length is a whole multiple of the spacing",
@@ -318,8 +330,13 @@ def sections() -> list[Section]:
                     children.append([sub, [name], as_list])
                 else:
                     group[1].append(name)
-                ttext += f", see {{[[{prefix}{name}]]}}" if as_list else f", see {{[{prefix}{name}]}}"
-                if model is casemod.Case and name == "material":
+                if sub is casemod.MaterialSpec and model is not casemod.Case:
+                    # documented once, under [material] (a layer's material has the same keys)
+                    children.pop()
+                    ttext += ", the keys of {[material]}"
+                else:
+                    ttext += f", see {{[[{prefix}{name}]]}}" if as_list else f", see {{[{prefix}{name}]}}"
+                if sub is casemod.MaterialSpec:
                     ttext += ", or string (a preset name)"
             elif typing.get_origin(_strip(info.annotation)) is dict:
                 children.append([None, name, info])

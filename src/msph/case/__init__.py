@@ -15,8 +15,8 @@ from .loading import (apply_overrides, builtin_cases, load, load_raw, material_p
                       validate, verification_cases)
 from .schema import (FACE_OF, KERNEL_SUPPORT, MAX_PARTICLES, MAX_SPACING, MAX_STEPS, MIN_SPACING, T_MAX,
                      AblationSpec, BoundarySpec, Case, CheckpointSpec, FaceBC, GasSpec, GeometrySpec,
-                     LaserSpec, MaterialSpec, OutputSpec, PathTable, PhaseSpec, ReactionSpec, Row,
-                     ScalarOrTable, Strict, Table, TimeSpec)
+                     LaserSpec, LayerSpec, MaterialSpec, OutputSpec, PathTable, PhaseSpec, Ply, ReactionSpec,
+                     Row, ScalarOrTable, Strict, Table, TimeSpec, parse_layup)
 
 __all__ = [
     "memory_problem", "physical_memory", "pulse_sampling_warnings",
@@ -25,6 +25,6 @@ __all__ = [
     "verification_cases",
     "FACE_OF", "KERNEL_SUPPORT", "MAX_PARTICLES", "MAX_SPACING", "MAX_STEPS", "MIN_SPACING", "T_MAX",
     "AblationSpec", "BoundarySpec", "Case", "CheckpointSpec", "FaceBC", "GasSpec", "GeometrySpec",
-    "LaserSpec", "MaterialSpec", "OutputSpec", "PathTable", "PhaseSpec", "ReactionSpec", "Row",
-    "ScalarOrTable", "Strict", "Table", "TimeSpec",
+    "LaserSpec", "LayerSpec", "MaterialSpec", "OutputSpec", "PathTable", "PhaseSpec", "Ply", "ReactionSpec",
+    "Row", "ScalarOrTable", "Strict", "Table", "TimeSpec", "parse_layup",
 ]

@@ -46,7 +46,14 @@ def _deep_merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _resolve_material(raw: dict, problems: list[str]) -> None:
+def _resolve_material(raw: dict, problems: list[str], where: str = "") -> None:
+    """A preset name (or a table with ``preset``) under ``raw["material"]`` replaced by the
+    preset's table with the overrides merged in; every ``[[layers]]`` entry likewise."""
+    layers = raw.get("layers")
+    if not where and isinstance(layers, list):
+        for i, lay in enumerate(layers):
+            if isinstance(lay, dict):
+                _resolve_material(lay, problems, f"layers.{i}.")
     mat = raw.get("material")
     preset = None
     if isinstance(mat, str):
@@ -58,7 +65,7 @@ def _resolve_material(raw: dict, problems: list[str]) -> None:
         return
     presets = material_presets()
     if not isinstance(preset, str) or preset not in presets:
-        problems.append(f"material.preset: unknown material {preset!r} (presets: "
+        problems.append(f"{where}material.preset: unknown material {preset!r} (presets: "
                         f"{', '.join(sorted(presets))})")
         raw.pop("material")
         return

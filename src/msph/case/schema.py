@@ -6,6 +6,8 @@ kg, W, J. ``docs/case-reference.md`` is generated from it."""
 from __future__ import annotations
 
 import math
+import re
+from dataclasses import dataclass
 from typing import Annotated, Literal, Union
 
 from pydantic import (
@@ -487,13 +489,104 @@ class AblationSpec(Strict):
                                                       "reaching T_abl)")
 
 
+class LayerSpec(Strict):
+    """One layer of the body along the depth (front to back), or a laminate of plies
+    (``layup``). Interfaces lie on particle planes: the particle on an interface is half in
+    each layer (its cell's halves)."""
+
+    thickness: float = Field(gt=0, description="thickness of the layer along z, m (a layup: of all "
+                                               "its plies together, shared equally)")
+    material: MaterialSpec | None = Field(
+        None, description="the layer's material: a preset name, a table with preset and "
+                          "overrides, or a full table (default: the case's material)")
+    ply_angle_deg: float | None = Field(
+        None, description="rotation of the layer's principal conductivity axes about z, degrees "
+                          "(default: its material's)")
+    layup: str | None = Field(
+        None, description="laminate shorthand: ply angles in degrees, e.g. '[0/90]s', '[0/90]2s', "
+                          "'[+-45/0]' (+-45 gives 45/-45); the plies share thickness equally")
+    contact_conductance: float | None = Field(
+        None, gt=0, description="thermal contact conductance of the interface with the layer in "
+                                "front of this one, W/(m^2 K) (default: perfect contact)")
+    initial_temperature: float | None = Field(
+        None, gt=0, le=T_MAX, description="initial temperature of the layer, K (default: the "
+                                          "case's initial_temperature)")
+
+    @model_validator(mode="after")
+    def _one_angle(self):
+        if self.layup is not None:
+            if self.ply_angle_deg is not None:
+                raise ValueError("give layup or ply_angle_deg, not both")
+            parse_layup(self.layup)
+        return self
+
+
+def parse_layup(text: str) -> list[float]:
+    """Ply angles (degrees) of a layup in the usual notation: ``[a/b/c]`` (front to back),
+    ``n`` after the bracket repeats it, a final ``s`` appends the mirror image;
+    ``+-45`` (or ``±45``) is 45/-45."""
+    m = re.fullmatch(r"\s*\[([^\]]+)\]\s*(\d*)\s*(s?)\s*", text)
+    if not m:
+        raise ValueError(f"layup: {text!r} is not a layup such as '[0/90]s' or '[0/+-45/90]2s'")
+    angles = []
+    for item in m.group(1).split("/"):
+        item = item.strip().replace("±", "+-")
+        try:
+            if item.startswith("+-"):
+                a = float(item[2:])
+                angles += [a, -a]
+            else:
+                angles.append(float(item))
+        except ValueError:
+            raise ValueError(f"layup: {item!r} in {text!r} is not an angle in degrees") from None
+    angles = angles * (int(m.group(2)) if m.group(2) else 1)
+    if m.group(3):
+        angles = angles + angles[::-1]
+    if not angles or len(angles) > 1000:
+        raise ValueError(f"layup: {text!r} gives {len(angles)} plies (1 to 1000)")
+    return angles
+
+
+@dataclass(frozen=True)
+class Ply:
+    """One layer of the stack (a layup's ply counts as one): front plane z0 and thickness (m),
+    material, contact conductance with the ply in front (W/(m^2 K); None: perfect), initial
+    temperature (None: the case's), and the key that names it in messages."""
+
+    z0: float
+    thickness: float
+    material: MaterialSpec
+    contact_conductance: float | None
+    initial_temperature: float | None
+    key: str
+
+
+def _ply_angle(m: MaterialSpec) -> float | None:
+    """The rotation of the principal axes about z, degrees; None if they do not turn about z."""
+    if m.rotation is None:
+        return float(m.ply_angle_deg)
+    R = m.rotation
+    if abs(abs(R[2][2]) - 1.0) > 1e-9:
+        return None
+    return math.degrees(math.atan2(R[1][0], R[0][0]))
+
+
+def _in_plane_anisotropic(m: MaterialSpec) -> bool:
+    """k1 != k2 in either phase (then the ply angle matters)."""
+    return any(ph.k is None and ph.k_principal[0] != ph.k_principal[1] for ph in (m.virgin, m.char))
+
+
 class Case(Strict):
     """A run: geometry, material, initial state, boundary conditions, probes, time, output."""
 
     name: str = Field("case", description="case name")
     description: str = Field("", description="free text")
     geometry: GeometrySpec = Field(description="the particle box")
-    material: MaterialSpec = Field(description="the composite (a table, or the name of a preset)")
+    material: MaterialSpec = Field(description="the composite (a table, or the name of a preset); "
+                                               "with layers, the default of each layer")
+    layers: list[LayerSpec] | None = Field(
+        None, description="layers along the depth, front to back ([[layers]]); their thicknesses "
+                          "add up to the body's depth (default: one material throughout)")
     initial_temperature: float = Field(gt=0, le=T_MAX, description="uniform initial temperature, K")
     boundary: BoundarySpec = Field(default_factory=BoundarySpec,
                                    description="face conditions (default: adiabatic)")
@@ -569,9 +662,96 @@ class Case(Strict):
             if front is not None and front.type == "temperature":
                 probs.append("ablation: the front face has a prescribed temperature; ablation needs "
                              "a flux or adiabatic front")
+        probs += self._layer_problems()
         if probs:
             raise ValueError("\n".join(probs))
         return self
+
+    def layer_stack(self) -> list[Ply]:
+        """The body's layers front to back, layups expanded into their plies (one layer of
+        the case's material without ``layers``)."""
+        if not self.layers:
+            return [Ply(0.0, float(self.geometry.lengths[-1]), self.material, None, None, "material")]
+        out, z = [], 0.0
+        for i, lay in enumerate(self.layers):
+            mat = lay.material if lay.material is not None else self.material
+            angles = parse_layup(lay.layup) if lay.layup is not None else [lay.ply_angle_deg]
+            t = lay.thickness / len(angles)
+            for n, a in enumerate(angles):
+                m = mat if a is None else mat.model_copy(update={"ply_angle_deg": float(a), "rotation": None})
+                key = f"layers.{i}" + (f" (ply {n + 1} of layup {lay.layup!r})" if lay.layup is not None else "")
+                out.append(Ply(z, t, m, lay.contact_conductance if n == 0 else None,
+                               lay.initial_temperature, key))
+                z += t
+        return out
+
+    def _layer_problems(self) -> list[str]:
+        if self.layers is None:
+            return []
+        if not self.layers:
+            return ["layers: an empty list; leave it out for a body of one material"]
+        probs = []
+        depth = float(self.geometry.lengths[-1])
+        nz = self.geometry.particle_counts()[-1]
+        dz = depth / (nz - 1)
+        total = sum(lay.thickness for lay in self.layers)
+        if not abs(total - depth) <= 1e-9 * depth:
+            probs.append(f"layers: the thicknesses add up to {total:.9g} m, but the body is "
+                         f"{depth:.9g} m deep (geometry.lengths[-1])")
+            return probs
+        plies = self.layer_stack()
+        for p in plies[:-1]:
+            z = p.z0 + p.thickness
+            r = z / dz
+            if abs(r - round(r)) > 1e-6 or round(r) < 1:
+                probs.append(f"{p.key}.thickness: the interface behind it lies at z = {z:.9g} m, not on "
+                             f"a particle plane (the spacing along z is {dz:.6g} m: planes at whole "
+                             f"multiples of it); make each layer (each ply) a whole number of spacings "
+                             f"thick")
+                break
+        if self.layers[0].contact_conductance is not None:
+            probs.append("layers.0.contact_conductance: the first layer has no interface in front of "
+                         "it (its front is the body's front face)")
+        ref = None  # the first in-plane anisotropic ply: (angle, key)
+        for p in plies:
+            m = p.material
+            if len(plies) > 1 and m.eta != 0:
+                probs.append(f"{p.key}.material.eta: {m.eta:g}; eta != 0 is not supported in a body "
+                             f"of several layers")
+            ang = _ply_angle(m)
+            if ang is None:
+                probs.append(f"{p.key}.material.rotation: in a layered body the principal axes may turn "
+                             f"only about z (the third axis along z); got {m.rotation}")
+                continue
+            if not _in_plane_anisotropic(m):
+                continue
+            if ref is None:
+                ref = (ang, p.key)
+            elif abs(math.remainder(ang - ref[0], 90.0)) > 1e-9:
+                probs.append(
+                    f"{p.key}.ply_angle_deg: {ang:g} degrees beside a ply at {ref[0]:g} degrees "
+                    f"({ref[1]}): plies whose angles differ by other than a multiple of 90 degrees "
+                    f"need a tensor mean of the conductivity along pair paths that msph's conduction "
+                    f"operator does not have; supported: angles equal modulo 90 degrees (cross-ply "
+                    f"0/90, angle-ply +-45)")
+                break
+        if self.laser is not None:
+            for i, lay in enumerate(self.layers):
+                if lay.material is None:
+                    continue
+                for ph in ("virgin", "char"):
+                    if getattr(lay.material, ph).absorptance is None:
+                        probs.append(f"layers.{i}.material.{ph}.absorptance: needed with a laser")
+                    if self.laser.absorption == "volume" and getattr(lay.material, ph).extinction is None:
+                        probs.append(f"layers.{i}.material.{ph}.extinction: needed with "
+                                     f"laser.absorption = 'volume'")
+        if self.ablation is not None:
+            for i, lay in enumerate(self.layers):
+                T0 = lay.initial_temperature
+                if T0 is not None and self.ablation.temperature <= T0:
+                    probs.append(f"ablation.temperature: {self.ablation.temperature} K is not above "
+                                 f"layers.{i}.initial_temperature = {T0} K")
+        return probs
 
     def _beam_path_problems(self) -> list[str]:
         """A moving beam's centre must stay on the front face while the beam is on."""

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..physics import ablation, energy
+from ..physics import ablation
 
 
 
@@ -24,7 +24,7 @@ class Ablation:
         were removed (see :mod:`msph.physics.ablation`). Each rank decides for its own
         columns; the removals are applied everywhere and the ghosts refreshed."""
         spec = self.case.ablation
-        m = self.material
+        body = self.body
         L = spec.latent_heat
         Tab = spec.temperature
         nz = self.box.shape[-1]
@@ -36,9 +36,9 @@ class Ablation:
             f = f[self.owned[f] & ~self.boundary.dirichlet[f]]
             # fronts that reach the criterion are held at T_abl, the excess banked
             new = f[~self.front_clamped[f]]
-            new = new[ablation.candidates(self.T[new], m.tau(rho[new]), spec)]
+            new = new[ablation.candidates(self.T[new], body.tau(self.chi, rho[new], at=new), spec)]
             if new.size:
-                Ec = energy.energy_density(m, np.full(new.size, Tab), rho[new])
+                Ec = body.energy_density(np.full(new.size, Tab), self.chi, rho[new], at=new)
                 self.e_abl[new] += self.E[new] - Ec
                 self.E[new] = Ec
                 self.T[new] = Tab
@@ -51,15 +51,15 @@ class Ablation:
                 self.E[back] += self.e_abl[back]
                 self.e_abl[back] = 0.0
                 self.front_clamped[back] = False
-                energy.temperature(m, self.E, rho, self.T, ~np.isin(np.arange(self.T.size), back))
+                body.temperature(self.E, self.chi, rho, self.T, ~np.isin(np.arange(self.T.size), back))
                 changed = True
             fr = fr[self.front_clamped[fr]]
             nxt = np.minimum(fr + 1, self.T.size - 1)
             has_next = (self._zidx[fr] < nz - 1)
             V_cut = np.where(has_next, self.vol[nxt] - self._cut_volume(nxt), 0.0)
-            h_abl = m.enthalpy(np.full(fr.size, Tab), rho[nxt])
+            h_abl = body.enthalpy(np.full(fr.size, Tab), self.chi, rho[nxt], at=nxt)
             need = ablation.removal_need(self.vol[fr], rho[fr], V_cut, rho[nxt], h_abl,
-                                         m.enthalpy(self.T[nxt], rho[nxt]), L)
+                                         body.enthalpy(self.T[nxt], self.chi, rho[nxt], at=nxt), L)
             ready = fr[self.e_abl[fr] * self.vol[fr] >= need]
             gids = self.comm.union(self.gid[ready])
             if gids.size == 0:
@@ -86,7 +86,7 @@ class Ablation:
         with them (their cell at h(T_abl) + L, and the part of the next particle's cell above
         the new front plane), hand the rest of their account to the new front, move the
         fronts and re-assemble what they change."""
-        m = self.material
+        body = self.body
         spec = self.case.ablation
         lat = self.lattice
         self.removal_log.append(np.asarray(gids, dtype=np.int64).copy())
@@ -101,18 +101,20 @@ class Ablation:
         nxt = np.where(has_next, ids + 1, ids)
         V_new = np.where(has_next, self._cut_volume(nxt), 0.0)
         V_cut = np.where(has_next, self.vol[nxt] - V_new, 0.0)
-        h_abl_f = m.enthalpy(np.full(ids.size, Tab), rho[ids])
-        h_abl_n = m.enthalpy(np.full(ids.size, Tab), rho[nxt])
+        chi = self.chi
+        h_abl_f = body.enthalpy(np.full(ids.size, Tab), chi, rho[ids], at=ids)
+        h_abl_n = body.enthalpy(np.full(ids.size, Tab), chi, rho[nxt], at=nxt)
         need = ablation.removal_need(self.vol[ids], rho[ids], V_cut, rho[nxt], h_abl_n,
-                                     m.enthalpy(self.T[nxt], rho[nxt]), L)
+                                     body.enthalpy(self.T[nxt], chi, rho[nxt], at=nxt), L)
         excess = np.where(has_next, self.e_abl[ids] * self.vol[ids] - need, 0.0)
         leaving = np.where(has_next,
                            self.vol[ids] * rho[ids] * (h_abl_f + L) + V_cut * rho[nxt] * (h_abl_n + L),
                            self.vol[ids] * (self.E[ids] + self.e_abl[ids]))
         own = self.owned[ids]
-        rv = self.material.virgin.density
+        rv = body.virgin_density()
+        rv_f, rv_n = (rv, rv) if np.isscalar(rv) else (rv[ids], rv[nxt])
         E, M, Mp = self.comm.sum(leaving[own], (self.vol[ids] * rho[ids] + V_cut * rho[nxt])[own],
-                                 (self.vol[ids] * (rv - rho[ids]) + V_cut * (rv - rho[nxt]))[own])
+                                 (self.vol[ids] * (rv_f - rho[ids]) + V_cut * (rv_n - rho[nxt]))[own])
         self.E_removed += E
         self.M_removed += M
         self.M_removed_pyro += Mp
@@ -130,6 +132,6 @@ class Ablation:
         allcols = np.unique(np.asarray(gids, dtype=np.int64) // lat.shape[-1]).astype(np.int32)
         self.vol = self._volumes()
         if nx.size:
-            energy.temperature(m, self.E, rho, self.T, ~np.isin(np.arange(self.T.size), nx))
+            body.temperature(self.E, chi, rho, self.T, ~np.isin(np.arange(self.T.size), nx))
         self._build_geometry(full=self.rebuild != "local", columns=allcols)
         del cols

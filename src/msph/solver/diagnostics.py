@@ -35,8 +35,12 @@ class Diagnostics:
     def _energy_and_mass(self) -> tuple[float, float]:
         a = self.mine
         E, M = self.comm.sum(self.vol[a] * (self.E[a] + self.e_abl[a]),
-                             self.vol[a] * (self.material.virgin.density - self.rho[a]))
+                             self.vol[a] * (self._virgin_density(a) - self.rho[a]))
         return E, M
+
+    def _virgin_density(self, a):
+        rv = self.body.virgin_density()
+        return rv if np.isscalar(rv) else rv[a]
 
     def T_range(self) -> tuple[float, float]:
         """(min, max) temperature of the live particles over all ranks."""
@@ -111,11 +115,12 @@ class Diagnostics:
         rho = self.rho
         exposed = (self._zidx == self._front_index()[self._wcol]) & (self._zidx > 0)
         mine = (self.gid[a], self.box.points[a], {
-            "T": self.T[a], "rho": rho[a], "tau": self.material.tau(rho)[a],
+            "T": self.T[a], "rho": rho[a], "tau": self.body.tau(self.chi, rho)[a],
             "mdot_g": self._mdot[a], "q_laser": self._q_laser[a],
             "boundary": (self.box.face_mask[a].astype(np.int64) | np.where(exposed, 64, 0)[a]),
             "rank": np.full(a.size, self.comm.rank, dtype=np.int64),
             "id": self.gid[a],
+            "layer": self.body.layer[a].astype(np.int64),
         })
         parts = self.comm.gather(mine)
         if parts is None:
@@ -183,15 +188,15 @@ class Diagnostics:
         prog = np.zeros(fronts.size)
         if held.any():
             fr = fronts[held]
-            m = self.material
+            body, chi = self.body, self.chi
             rho = self.rho
             nz = self.box.shape[-1]
             has_next = self._zidx[fr] < nz - 1
             nxt = np.where(has_next, fr + 1, fr)
             V_cut = np.where(has_next, self.vol[nxt] - self._cut_volume(nxt), 0.0)
             need = ablation.removal_need(self.vol[fr], rho[fr], V_cut, rho[nxt],
-                                         m.enthalpy(np.full(fr.size, spec.temperature), rho[nxt]),
-                                         m.enthalpy(self.T[nxt], rho[nxt]), spec.latent_heat)
+                                         body.enthalpy(np.full(fr.size, spec.temperature), chi, rho[nxt], at=nxt),
+                                         body.enthalpy(self.T[nxt], chi, rho[nxt], at=nxt), spec.latent_heat)
             with np.errstate(divide="ignore", invalid="ignore"):
                 prog[held] = np.clip(np.where(need > 0, self.e_abl[fr] * self.vol[fr] / need, 0.0), 0.0, 1.0)
         return z + prog * dz
@@ -212,7 +217,7 @@ class Diagnostics:
             here = cols.column_of[cols.front] == c
             fr = cols.front[here]
             centre = float(self._recession(fr)[0]) if here.any() else full
-            tau = self.material.tau(self.rho)
+            tau = self.body.tau(self.chi, self.rho)
             mdot = float(self._mdot[fr[0]]) if here.any() else 0.0
             centre_vals = (centre, cols.crossing_depth(tau, c, 0.02, self.z_front0, full),
                            cols.crossing_depth(tau, c, 0.98, self.z_front0, full), mdot)

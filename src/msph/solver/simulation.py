@@ -28,10 +28,11 @@ import numpy as np
 
 from .. import conduction, geometry, parallel
 from ..case import Case, CaseError
-from ..physics import energy, laser
+from ..physics import laser
 from ..physics.boundary import Boundary
 from ..physics.columns import Columns
-from ..physics.material import BODY_AXES, from_spec
+from ..physics.layers import Body
+from ..physics.material import BODY_AXES
 from .ablation import Ablation
 from .diagnostics import BlowUp, Diagnostics
 from .timestep import TimeStepCheck
@@ -98,8 +99,11 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self.gid = self.part.ids
         self.owned = self.part.owned
         n = b.size
-        self.material = m = from_spec(case.material)
-        self.Rd = m.body_rotation(d)
+        self._zidx = np.arange(n) % b.shape[-1]
+        #: the materials (one per layer) and where they are
+        self.body = Body.from_case(case, self._zidx, float(lat.spacing[-1]))
+        self.material = self.body.first  # the front layer's (the only one without layers)
+        self.Rd = self.material.body_rotation(d)
         self.fractions = [conduction.face_fractions(self.stencil, a) for a in range(d)]
         beam = case.laser is not None and case.laser.absorption == "surface"
         self.boundary = Boundary(b, case.face_conditions(), case.initial_temperature, self.fractions, beam)
@@ -108,7 +112,6 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         # lateral area of each particle's column (its cell's cross section)
         on_z = (b.face_mask & (b.face_bit("z-") | b.face_bit("z+"))) != 0
         self.lateral_area = b.volumes / np.where(on_z, 0.5, 1.0) / b.spacing[-1]
-        self._zidx = np.arange(n) % b.shape[-1]
         self._wcol = np.arange(n) // b.shape[-1]  # window column of each particle
         # the window's columns among the global ones (lateral C order)
         lat_shape = lat.shape[:-1]
@@ -139,8 +142,12 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self.z_front0 = float(b.origin[-1])
         self._build_geometry(full=True)
         # state
-        self.chi = np.zeros((len(m.reactions), n))
-        T0 = np.full(n, case.initial_temperature)
+        self.chi = np.zeros((self.body.n_reactions, n))
+        plies = case.layer_stack()
+        self.initial_temperatures = [case.initial_temperature if p.initial_temperature is None
+                                     else p.initial_temperature for p in plies]
+        T0 = (np.full(n, case.initial_temperature) if self.body.single
+              else self.body.initial_temperatures(self.initial_temperatures))
         self.boundary.dirichlet_values(0.0, T0)
         self.T = T0  # and E = rho h(T)
         self.e_abl = np.zeros(n)  # energy received by an ablation front beyond T_abl, J/m^3
@@ -231,13 +238,13 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
     @T.setter
     def T(self, value) -> None:
         self._T = np.ascontiguousarray(value, dtype=np.float64).copy()
-        self.E = energy.energy_density(self.material, self._T, self.rho)
+        self.E = self.body.energy_density(self._T, self._chi, self.rho)
 
     @property
     def rho(self) -> np.ndarray:
         """Bulk density of the solid from chi (computed once per state; read-only)."""
         if self._rho is None:
-            self._rho = self.material.density(self._chi)
+            self._rho = self.body.density(self._chi)
             self._rho.flags.writeable = False
         return self._rho
 
@@ -247,10 +254,12 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         return self.alive & self.owned
 
     # -- the energy equation -------------------------------------------------------------------
-    def rates(self, T, rho, rho_dot, t) -> Rates:
+    def rates(self, T, rho, rho_dot, t, chi=None) -> Rates:
         """dE/dt of every particle (W/m^3; 0 where E is not advanced: prescribed-temperature
-        and removed particles) and the powers through the surface, from T, rho and drho/dt."""
-        m = self.material
+        and removed particles) and the powers through the surface, from T, rho (from ``chi``,
+        default the state's) and drho/dt."""
+        body = self.body
+        chi = self.chi if chi is None else chi
         tick = self._tick
         if self.rebuild == "every-step":  # the paper's algorithm: the systems rebuilt every stage
             t0 = _clock()
@@ -260,19 +269,19 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             self._build_geometry(full=True)
             tick("operator rebuild (reference)", t0)
         t0 = _clock()
-        xv, cp, kp, h_g = m.stage_properties(T, rho)
+        kp, h_g = body.stage_properties(T, chi, rho)
         t0 = tick("properties", t0)
         Q, QD = self.cond.apply(T, kp, self.cond.row_minima(kp), self.boundary.face_temperatures(t))
         t0 = tick("conduction", t0)
         # heat through the flux faces, the laser's share in surface mode
         s = self.boundary.slots
         p = s["particle"]
-        extra, q_vol, P_laser = self._laser(T, rho, t)
+        extra, q_vol, P_laser = self._laser(T, chi, rho, t)
         t0 = tick("laser columns", t0)
         eps = None
         if self.boundary.has_radiation() and p.size:
             eps = np.zeros_like(T)
-            eps[p] = m.emissivity(T[p], rho[p])
+            eps[p] = body.emissivity(T[p], chi, rho[p], at=p)
         h_in, h_loss = self.boundary.slot_heat(t, T, eps, extra)
         Qb = self.boundary.deposit(h_in - h_loss, kp, self.Rd, T.size)
         t0 = tick("boundary heat", t0)
@@ -286,7 +295,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         hold = D | ~self.alive
         with np.errstate(divide="ignore", invalid="ignore"):
             dEdt = np.where(hold, 0.0, total / self.vol)
-        eta = energy.eta_source(m, T, rho_dot, h_g)
+        eta = body.eta_source(T, rho_dot, h_g)
         P_eta = 0.0
         if eta is not None:
             dEdt = dEdt + np.where(hold, 0.0, eta)
@@ -306,7 +315,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             P_in += P_las
         return Rates(dEdt, P_in, P_loss, P_gas - P_eta, P_las, P_D)
 
-    def _laser(self, T, rho, t):
+    def _laser(self, T, chi, rho, t):
         """Surface mode: the absorbed flux a I0 of each front slot (W/m^2); volume mode: the
         Beer-Lambert source. Returns (per-slot flux or None, q_vol or None, the absorbed power
         of this rank's particles as terms of a sum)."""
@@ -319,7 +328,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         I0 = self.laser.intensity_at(f, pts, t)
         if not I0.any():
             return None, None, none
-        a = laser.mixed(self.material, rho[f], T[f], "absorptance")
+        a = self.body.optical("absorptance", T[f], chi, rho[f], at=f)
         if self.laser.mode == "surface":
             s = self.boundary.slots
             extra = np.zeros(s["particle"].size)
@@ -334,24 +343,25 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             vol = self.vol[s["particle"]]
             self._q_laser[s["particle"]] = np.where(vol > 0, power / np.where(vol > 0, vol, 1.0), 0.0)
             return extra, None, power[own]
-        mu = laser.mixed(self.material, rho, T, "extinction")
+        mu = self.body.optical("extinction", T, chi, rho)
         q, _passed = self.columns.beer_lambert(mu, self.vol, self.lateral_area, a * I0)
         self._q_laser = q
         own = self.mine
         return None, q, self.vol[own] * q[own]
 
     # -- the step -------------------------------------------------------------------------------
-    def _advance_E(self, E_new, rho_new, t_new):
+    def _advance_E(self, E_new, chi_new, rho_new, t_new):
         """Take E_new as the state at t_new: prescribed temperatures, ablation fronts held at
         T_abl (their excess banked), T from E everywhere else."""
-        m = self.material
+        body = self.body
         b = self.boundary
         T = self.T.copy()
         b.dirichlet_values(t_new, T)
         D = b.dirichlet
         dE_D = 0.0
         if D.any():
-            ED = energy.energy_density(m, T[D], rho_new[D])
+            d_ = np.flatnonzero(D)
+            ED = body.energy_density(T[d_], chi_new, rho_new[d_], at=d_)
             own = D & self.owned
             dE_D = self.comm.sum(self.vol[own] * (ED[own[D]] - self.E[own]))[0]
             E_new = E_new.copy()
@@ -360,14 +370,15 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         fc = self.front_clamped & self.alive
         if fc.any():
             Tab = np.full(int(fc.sum()), self.case.ablation.temperature)
-            Ec = energy.energy_density(m, Tab, rho_new[fc])
+            c_ = np.flatnonzero(fc)
+            Ec = body.energy_density(Tab, chi_new, rho_new[c_], at=c_)
             e_abl = e_abl.copy()
             e_abl[fc] += E_new[fc] - Ec
             E_new = E_new.copy()
             E_new[fc] = Ec
             T[fc] = self.case.ablation.temperature
         skip = D | fc | ~self.alive | ~self.owned  # ghosts take their owners' T (exchange)
-        energy.temperature(m, E_new, rho_new, T, skip)
+        body.temperature(E_new, chi_new, rho_new, T, skip)
         return E_new, T, e_abl, dE_D
 
     def step(self, dt: float, t_new: float | None = None):
@@ -376,7 +387,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         so far of this dt: no drift from summing dt), else t + dt. On a blow-up the state is
         put back to the start of the step (the last good state) before :class:`BlowUp` is
         raised."""
-        m = self.material
+        m = self.body
         rho0 = self.rho
         t = self.t
         good = (self.T, self.E, self.chi, self.e_abl, self.t, self.step_index,
@@ -385,20 +396,20 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             chi1 = m.advance(self.chi, self.T, dt)
             rho1 = m.density(chi1)
             r = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
-            E1, T1, e1, dE_D = self._advance_E(self.E + dt * r.dEdt, rho1, t + dt)
+            E1, T1, e1, dE_D = self._advance_E(self.E + dt * r.dEdt, chi1, rho1, t + dt)
             P = (r.heat_in, r.heat_lost, r.gas, r.laser, r.dirichlet)
             self._rebind_chi(chi1, rho1)
         else:  # Heun (RK2)
             chi1 = m.advance(self.chi, self.T, dt)
             rho1 = m.density(chi1)
             r1 = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
-            _, T_1, _, _ = self._advance_E(self.E + dt * r1.dEdt, rho1, t + dt)
+            _, T_1, _, _ = self._advance_E(self.E + dt * r1.dEdt, chi1, rho1, t + dt)
             self._exchange([T_1])
             chi2 = m.advance(self.chi, T_1, dt)
-            r2 = self.rates(T_1, rho1, (m.density(chi2) - rho0) / dt, t + dt)
+            r2 = self.rates(T_1, rho1, (m.density(chi2) - rho0) / dt, t + dt, chi=chi1)
             chi = 0.5 * (chi1 + chi2)
             rho = m.density(chi)
-            E1, T1, e1, dE_D = self._advance_E(self.E + 0.5 * dt * (r1.dEdt + r2.dEdt), rho, t + dt)
+            E1, T1, e1, dE_D = self._advance_E(self.E + 0.5 * dt * (r1.dEdt + r2.dEdt), chi, rho, t + dt)
             P = tuple(0.5 * (a + b) for a, b in zip(
                 (r1.heat_in, r1.heat_lost, r1.gas, r1.laser, r1.dirichlet),
                 (r2.heat_in, r2.heat_lost, r2.gas, r2.laser, r2.dirichlet)))

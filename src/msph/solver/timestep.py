@@ -49,8 +49,8 @@ class TimeStepCheck:
         case = self.case
         if case.time.stability_T_max is not None:
             return float(case.time.stability_T_max)
-        m = self.material
-        T = max(case.initial_temperature, self.boundary.dirichlet_max())
+        mats = self.body.materials
+        T = max(max(self.initial_temperatures), self.boundary.dirichlet_max())
         if case.ablation is not None:
             return max(T, case.ablation.temperature)
         q = 0.0
@@ -59,13 +59,13 @@ class TimeStepCheck:
             fl = np.asarray(bc.flux, dtype=float)
             q_face = float(np.max(fl[..., 1] if fl.ndim == 2 else fl))
             if self.laser is not None and fi == 2 * (self.dim - 1):
-                a = max(m.virgin.absorptance.v if m.virgin.absorptance.is_constant else m.virgin.absorptance.v.max(),
-                        m.char.absorptance.v if m.char.absorptance.is_constant else m.char.absorptance.v.max())
+                a = max(max(ph.absorptance.v if ph.absorptance.is_constant else ph.absorptance.v.max()
+                            for ph in (m.virgin, m.char)) for m in mats)
                 q_face += a * self.laser.peak
             q = max(q, q_face)
         if q > 0:
-            eps = min(float(np.min(np.atleast_1d(m.virgin.emissivity.v))),
-                      float(np.min(np.atleast_1d(m.char.emissivity.v))))
+            eps = min(min(float(np.min(np.atleast_1d(m.virgin.emissivity.v))),
+                          float(np.min(np.atleast_1d(m.char.emissivity.v)))) for m in mats)
             T_inf = max([self.boundary.faces[self.boundary.face_list[fi]].T_inf or case.initial_temperature
                          for fi in self.boundary.flux_faces] + [case.initial_temperature])
             radiating = self.boundary.has_radiation() and eps > 0
@@ -103,18 +103,21 @@ class TimeStepCheck:
         and negative pair weights) with L- positive semidefinite, so |lambda| <= the
         Gershgorin radius of L+, max_i 2 sum_j G+_ij / (V_i rho cp)."""
         case = self.case
-        m = self.material
-        T_lo = min(case.initial_temperature, self.boundary.dirichlet_max() if self.boundary.has_dirichlet
-                   else case.initial_temperature)
+        mats = self.body.in_common_frame()
+        T_init = min(self.initial_temperatures)
+        T_lo = min(T_init, self.boundary.dirichlet_max() if self.boundary.has_dirichlet else T_init)
         T_hot = max(self.hottest_expected(), T_lo)
         T = np.linspace(T_lo, T_hot, 400)
-        nodes = [p.T for p in (m.virgin.cp, m.char.cp, *m.virgin.k, *m.char.k) if p.T is not None]
+        nodes = [p.T for m, _ in mats for p in (m.virgin.cp, m.char.cp, *m.virgin.k, *m.char.k) if p.T is not None]
         if nodes:
             allT = np.concatenate(nodes)
             T = np.unique(np.concatenate([T, allT[(allT >= T_lo) & (allT <= T_hot)]]))
-        kmax = np.array([max(float(np.max(kv(T))), float(np.max(kc(T))))
-                         for kv, kc in zip(m.virgin.k, m.char.k)])
-        rho_cp = min(float(np.min(m.virgin.density * m.virgin.cp(T))), float(np.min(m.char.density * m.char.cp(T))))
+        # the largest conductivities (in the common frame of the layers) and smallest heat
+        # capacity of any layer
+        kmax = np.array([max(max(float(np.max(m.virgin.k[p[a]](T))), float(np.max(m.char.k[p[a]](T))))
+                             for m, p in mats) for a in range(3)])
+        rho_cp = min(min(float(np.min(m.virgin.density * m.virgin.cp(T))), float(np.min(m.char.density * m.char.cp(T))))
+                     for m, _ in mats)
         # rigorous, any field below kmax: |lambda| <= Gershgorin of the positive part
         bound = 2.0 * self.cond.positive_rate(kmax) / rho_cp
         # uniform properties: the folded lattice operator's spectrum lies in the range of the
@@ -131,8 +134,8 @@ class TimeStepCheck:
         h_lin = 0.0
         loss = np.zeros(self.box.size)
         if s["particle"].size:
-            eps_max = max(float(np.max(np.atleast_1d(m.virgin.emissivity.v))),
-                          float(np.max(np.atleast_1d(m.char.emissivity.v))))
+            eps_max = max(max(float(np.max(np.atleast_1d(m.virgin.emissivity.v))),
+                              float(np.max(np.atleast_1d(m.char.emissivity.v)))) for m, _ in mats)
             h = s["h_conv"] + np.where(s["radiation"], 4.0 * eps_max * SIGMA_SB * T_hot**3, 0.0)
             h_lin = float(h.max(initial=0.0))
             tg = s["targets"]
@@ -152,13 +155,19 @@ class TimeStepCheck:
         report = StabilityReport(dt_max, min(dt_any, dt_max), rate, float(worst_bound), tuple(float(k) for k in kmax),
                                  rho_cp, T_hot, h_lin, case.time.scheme)
         problems = []
-        grow = conduction.symbol_max(self.stencil, kmax, self.Rd)
-        scale = abs(conduction.symbol_max(self.stencil, -kmax, self.Rd))  # |most negative|
-        if grow > 1e-9 * scale:
-            problems.append(
-                f"geometry: the conduction stencil has a growing mode (symbol {grow:.3g} > 0) with "
-                f"k = {kmax.tolist()} W/(m K), whatever the time step; change geometry.kernel or "
-                f"geometry.h_over_dx (cubic_spline 1.1-1.25, wendland_c2 1.2-1.5), or the anisotropy")
+        # a growing mode of the stencil for the conductivities of one layer (of each layer)
+        for m, p in mats:
+            k_m = kmax if len(mats) == 1 else np.array(
+                [max(float(np.max(m.virgin.k[p[a]](T))), float(np.max(m.char.k[p[a]](T)))) for a in range(3)])
+            grow = conduction.symbol_max(self.stencil, k_m, self.Rd)
+            scale = abs(conduction.symbol_max(self.stencil, -k_m, self.Rd))  # |most negative|
+            if grow > 1e-9 * scale:
+                problems.append(
+                    f"geometry: the conduction stencil has a growing mode (symbol {grow:.3g} > 0) with "
+                    f"k = {k_m.tolist()} W/(m K){'' if len(mats) == 1 else f' (material {m.name!r})'}, "
+                    f"whatever the time step; change geometry.kernel or geometry.h_over_dx "
+                    f"(cubic_spline 1.1-1.25, wendland_c2 1.2-1.5), or the anisotropy")
+                break
         if case.time.dt > dt_max:
             problems.append(f"time.dt: {case.time.dt:g} s is unstable: {report.describe()}; "
                             f"use time.dt <= {dt_max:.4g}")

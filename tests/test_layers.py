@@ -1,0 +1,380 @@
+"""Layered bodies (``[[layers]]``, msph.physics.layers): series resistances, contact
+conductance, a transient two-layer wall against an independent finite-volume computation and
+the contact of two half-spaces against its closed form, the 3-D stack against the 1-D one,
+layup symmetries, and the input checks."""
+
+from __future__ import annotations
+
+import copy
+import math
+import warnings
+
+import numpy as np
+import pytest
+from scipy.special import erfc
+
+from msph import case as casemod
+from msph.solver import Simulation
+
+
+def solid(name, rho, cp, k, eps=0.0, k_principal=None):
+    ph = {"density": rho, "cp": cp, "emissivity": eps}
+    if k_principal is not None:
+        ph["k_principal"] = k_principal
+    else:
+        ph["k"] = k
+    return {"name": name, "virgin": dict(ph), "char": dict(ph)}
+
+
+A = solid("A", 1000.0, 1000.0, 1.0)
+B = solid("B", 2000.0, 500.0, 10.0)
+C = solid("C", 1500.0, 800.0, 0.2)
+
+
+def wall(n, layers, front, back, T0=300.0, dt=1e-3, end=1e-2, dim=1, probes=None):
+    """A case dict: a wall of depth 0.01 m, ``n`` particles through it (3-D: 5 x 5 columns at
+    the same spacing)."""
+    L = 0.01
+    lateral = [4 * L / (n - 1)] * (dim - 1)
+    geo = {"dim": dim, "lengths": [*lateral, L], "counts": [*(5 for _ in lateral), n]}
+    raw = {"name": "wall", "initial_temperature": T0, "geometry": geo, "material": copy.deepcopy(A),
+           "layers": copy.deepcopy(layers), "boundary": {"front": front, "back": back},
+           "time": {"dt": dt, "end": end}}
+    if probes:
+        raw["probes"] = probes
+    return raw
+
+
+def steady(sim):
+    """The steady state of the real solver's rates (affine in T for constant properties):
+    Newton with the Jacobian by columns."""
+    T0 = sim.T.copy()
+    z = np.zeros(T0.size)
+    free = np.flatnonzero(~sim.boundary.dirichlet)
+    r0 = sim.rates(T0, sim.rho, z, 0.0).dEdt
+    J = np.empty((free.size, free.size))
+    for c, i in enumerate(free):
+        T = T0.copy()
+        T[i] += 1.0
+        J[:, c] = (sim.rates(T, sim.rho, z, 0.0).dEdt - r0)[free]
+    T = T0.copy()
+    T[free] -= np.linalg.solve(J, r0[free])
+    return T
+
+
+HOT = {"type": "temperature", "temperature": 400.0}
+COLD = {"type": "temperature", "temperature": 300.0}
+
+
+@pytest.mark.parametrize("contact", [None, 500.0, 5000.0])
+def test_steady_three_layer_wall_is_series_resistances(contact):
+    """T(z) of a steady wall A | B | C between 400 K and 300 K: the series resistances
+    sum t_i / k_i + 1 / h_c, exact (round-off) at every particle off the interfaces; the
+    particle on an interface lies between the temperatures of its two sides."""
+    layers = [{"thickness": 0.0025}, {"thickness": 0.005, "material": B},
+              {"thickness": 0.0025, "material": C}]
+    if contact is not None:
+        layers[1]["contact_conductance"] = contact
+        layers[2]["contact_conductance"] = 2 * contact
+    c = casemod.validate(wall(41, layers, HOT, COLD))
+    sim = Simulation(c)
+    T = steady(sim)
+    z = sim.box.points[:, -1]
+    t = [0.0025, 0.005, 0.0025]
+    k = [1.0, 10.0, 0.2]
+    Rc = [0.0, 0.0] if contact is None else [1 / contact, 1 / (2 * contact)]
+    q = 100.0 / (sum(ti / ki for ti, ki in zip(t, k)) + sum(Rc))
+    # the exact profile, left and right limits at the interfaces
+    z1, z2 = 0.0025, 0.0075
+    T1a = 400 - q * z1 / k[0]
+    T1b = T1a - q * Rc[0]
+    T2a = T1b - q * (z2 - z1) / k[1]
+    T2b = T2a - q * Rc[1]
+    ex = np.where(z < z1, 400 - q * z / k[0], np.where(z < z2, T1b - q * (z - z1) / k[1], T2b - q * (z - z2) / k[2]))
+    off = sim.body.part >= 0
+    err = np.abs(T - ex)[off].max()
+    print(f"\nsteady wall, contact {contact}: max error off the interfaces {err:.2e} K of 100 K; "
+          f"interfaces {T[~off].round(3).tolist()} between {[round(T1a, 3), round(T1b, 3)]}, "
+          f"{[round(T2a, 3), round(T2b, 3)]}")
+    assert err < 1e-9 * 100
+    i1, i2 = np.flatnonzero(~off)
+    # between the particles either side (perfect contact: within the profile's O(dz) bend)
+    assert min(T[i1 - 1], T[i1 + 1]) < T[i1] < max(T[i1 - 1], T[i1 + 1])
+    assert min(T[i2 - 1], T[i2 + 1]) < T[i2] < max(T[i2 - 1], T[i2 + 1])
+
+
+def contact_closed_form(z, t, z0, k1, c1, T1, k2, c2, T2):
+    """Two half-spaces (k, rho c, T) brought into perfect contact at z0 at t = 0."""
+    e1, e2 = math.sqrt(k1 * c1), math.sqrt(k2 * c2)
+    Ti = (e1 * T1 + e2 * T2) / (e1 + e2)
+    s = z - z0
+    return np.where(s < 0, T1 + (Ti - T1) * erfc(-s / (2 * np.sqrt(k1 / c1 * t))),
+                    T2 + (Ti - T2) * erfc(s / (2 * np.sqrt(k2 / c2 * t)))), Ti
+
+
+def run_case(raw, steps=None):
+    c = casemod.validate(raw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = Simulation(c)
+    n = steps if steps is not None else int(round(c.time.end / c.time.dt))
+    for _ in range(n):
+        sim.step(c.time.dt)
+    return sim
+
+
+def test_contact_of_two_half_spaces_closed_form():
+    """A at 500 K against B at 300 K (layer initial temperatures): the closed form for two
+    half-spaces while the heat has not reached the ends (0.05 s: erfc of the distance to an
+    end over the diffusion length < 1e-6). Off the interface the error falls at second order;
+    the particle on the interface reads its two half cells' mean, within O(dz) of the contact
+    temperature (first order)."""
+    errs, on = [], []
+    for n in (81, 161):
+        layers = [{"thickness": 0.005, "initial_temperature": 500.0},
+                  {"thickness": 0.005, "material": B, "initial_temperature": 300.0}]
+        dz = 0.01 / (n - 1)
+        dt = 0.2 * 1e6 * dz**2 / 10.0
+        end = 0.05
+        raw = wall(n, layers, {"type": "adiabatic"}, {"type": "adiabatic"}, dt=end / round(end / dt), end=end)
+        sim = run_case(raw)
+        z = sim.box.points[:, -1]
+        ex, Ti = contact_closed_form(z, sim.t, 0.005, 1.0, 1e6, 500.0, 10.0, 1e6, 300.0)
+        off = sim.body.part >= 0
+        errs.append(np.abs(sim.T - ex)[off].max())
+        on.append(abs(sim.T[~off][0] - Ti))
+        # energy: what A lost B gained (the stored energy is conserved to round-off)
+        assert abs(sim.stored_energy() - sim.E0) < 1e-12 * abs(sim.E0)
+    print(f"\ncontact of two half-spaces: interface {Ti:.2f} K, max errors off it "
+          f"{np.round(errs, 3).tolist()} K, on it {np.round(on, 3).tolist()} K (81, 161 particles)")
+    assert errs[1] < 0.35 * errs[0]  # second order: 0.25
+    assert errs[1] < 0.005 * 200
+    assert on[1] < 0.6 * on[0] and on[1] < 0.03 * 200  # first order: 0.5
+
+
+def fv_two_layer(t_end, q, layers, Rc, T0, cells_per_mm=100, dt=1e-4):
+    """An independent 1-D finite-volume computation: cells of equal width, each interface at a
+    cell face (its conductance the series of the two half cells and the contact resistance),
+    a flux q into the front, the back adiabatic, Crank-Nicolson in time (banded solves).
+    ``layers``: [(thickness, k, rho c), ...], ``Rc``: contact resistance per interface.
+    Returns (cell centres, T)."""
+    from scipy.linalg import solve_banded
+
+    counts = [int(round(t * 1000 * cells_per_mm)) for t, _, _ in layers]
+    w = np.concatenate([np.full(n, t / n) for n, (t, _, _) in zip(counts, layers)])
+    k = np.concatenate([np.full(n, kk) for n, (_, kk, _) in zip(counts, layers)])
+    c = np.concatenate([np.full(n, cc) for n, (_, _, cc) in zip(counts, layers)])
+    x = np.cumsum(w) - 0.5 * w
+    G = 1.0 / (0.5 * w[:-1] / k[:-1] + 0.5 * w[1:] / k[1:])  # face conductances, W/(m^2 K)
+    for f, r in zip(np.cumsum(counts)[:-1] - 1, Rc):
+        G[f] = 1.0 / (1.0 / G[f] + r)
+    # C dT/dt = -A T + b: A tridiagonal (the face conductances), b the front flux
+    C = c * w
+    diag = np.r_[G, 0.0] + np.r_[0.0, G]
+    steps = int(round(t_end / dt))
+    ab = np.zeros((3, w.size))  # C/dt + A/2
+    ab[0, 1:] = -0.5 * G
+    ab[1] = C / dt + 0.5 * diag
+    ab[2, :-1] = -0.5 * G
+    b = np.zeros(w.size)
+    b[0] = q
+    T = np.full(w.size, float(T0))
+    for _ in range(steps):
+        AT = diag * T - np.r_[G * T[1:], 0.0] - np.r_[0.0, G * T[:-1]]
+        T = solve_banded((1, 1), ab, C / dt * T - 0.5 * AT + b)
+    return x, T
+
+
+def test_transient_two_layer_wall_with_contact_against_finite_volumes():
+    """A flux of 1e5 W/m^2 into a coating C (1 mm) on B, contact conductance 2e3 W/(m^2 K),
+    for 2 s: msph's probes against the independent FV computation (200 cells per mm), at
+    41 and 81 particles: the error falls with the spacing, below 1 % of the rise at 81."""
+    probes = {"front": [0.0], "coating_mid": [0.0005], "b_2mm": [0.003], "b_5mm": [0.006]}
+    x, Tfv = fv_two_layer(2.0, 1e5, [(0.001, 0.2, 1.2e6), (0.009, 10.0, 1e6)], [1 / 2e3], 300.0)
+    ref = np.interp([p[0] for p in probes.values()], x, Tfv, left=None)
+    # the front face: extrapolate the first two cells to x = 0
+    ref[0] = Tfv[0] - (Tfv[1] - Tfv[0]) * x[0] / (x[1] - x[0])
+    errs = []
+    for n in (41, 81):
+        layers = [{"thickness": 0.001, "material": C},
+                  {"thickness": 0.009, "material": B, "contact_conductance": 2e3}]
+        dz = 0.01 / (n - 1)
+        dt = 0.2 * 1.2e6 * dz**2 / 10.0
+        raw = wall(n, layers, {"type": "flux", "flux": 1e5}, {"type": "adiabatic"}, dt=2.0 / round(2.0 / dt),
+                   end=2.0, probes=probes)
+        sim = run_case(raw)
+        got = sim.probe_values()
+        errs.append(np.abs(got - ref).max())
+        # the ledger: what came in through the front is what is stored
+        assert abs(sim.stored_energy() - sim.E0 - sim.E_in) < 1e-10 * sim.E_in
+    rise = ref[0] - 300.0
+    print(f"\ntwo-layer wall with contact: probes {np.round(ref, 2).tolist()} K (FV); msph errors "
+          f"{np.round(errs, 3).tolist()} K of a {rise:.0f} K rise")
+    assert errs[1] < 0.6 * errs[0]
+    assert errs[1] < 0.01 * rise
+
+
+D = solid("D", 1000.0, 1000.0, 0.6)
+
+
+def test_3d_stack_reduces_to_the_1d_stack():
+    """A coating C on D (k 0.2 | 0.6, contact 2e3 W/(m^2 K)) under 1e5 W/m^2 for 2 s, as a 1-D
+    wall and as a 3-D box (5 x 5 columns, adiabatic sides): every 3-D column is the same
+    (round-off), and both converge to the independent FV computation, within 1 % of the
+    rise at 81 particles through the depth.
+
+    At a sharper contrast (C on B: 0.2 | 10) the 3-D operator's cap on negative weights
+    acts at the interface (cpp/conduction.hpp: without it the operator has growing modes
+    there) and the 3-D error falls at first order: measured 10.7, 12.1 K -> 3.7, 6.1 K at the
+    front and mid-coating (41 -> 81 particles) against 7.9, 5.5 -> 1.8, 1.3 K in 1-D."""
+    probes = {"front": [0.0], "coating_mid": [0.0005], "d_2mm": [0.003]}
+    x, Tfv = fv_two_layer(2.0, 1e5, [(0.001, 0.2, 1.2e6), (0.009, 0.6, 1e6)], [1 / 2e3], 300.0)
+    ref = np.interp([p[0] for p in probes.values()], x, Tfv)
+    ref[0] = Tfv[0] - (Tfv[1] - Tfv[0]) * x[0] / (x[1] - x[0])
+    rise = ref[0] - 300.0
+    errs = {}
+    for dim in (1, 3):
+        for n in (41, 81):
+            layers = [{"thickness": 0.001, "material": C},
+                      {"thickness": 0.009, "material": D, "contact_conductance": 2e3}]
+            dz = 0.01 / (n - 1)
+            dt = 0.3 * 1.2e6 * dz**2 / 0.6
+            pr = {k: [2 * dz] * (dim - 1) + v for k, v in probes.items()}
+            raw = wall(n, layers, {"type": "flux", "flux": 1e5}, {"type": "adiabatic"},
+                       dt=2.0 / round(2.0 / dt), end=2.0, probes=pr, dim=dim)
+            sim = run_case(raw)
+            errs[dim, n] = np.abs(sim.probe_values() - ref).max()
+            if dim == 3:
+                T = sim.T.reshape(25, n)
+                assert np.abs(T - T[12]).max() < 1e-12 * rise
+    print(f"\ncoating on D, 1-D and 3-D against FV: errors "
+          f"{ {k: round(float(v), 3) for k, v in errs.items()} } K of a {rise:.0f} K rise")
+    for dim in (1, 3):
+        assert errs[dim, 81] < 0.6 * errs[dim, 41]
+        assert errs[dim, 81] < 0.01 * rise
+
+
+ANISO = solid("ply", 1600.0, 900.0, None, k_principal=[6.0, 0.6, 0.5])
+
+
+def plate(layup_angles, power=2.0, both_faces=False, sym_layup=None):
+    raw = {"name": "plate", "initial_temperature": 300.0,
+           "geometry": {"dim": 3, "lengths": [0.003, 0.003, 0.002], "counts": [13, 13, 9]},
+           "material": copy.deepcopy(ANISO),
+           "boundary": {"front": {"type": "flux", "flux": 2e5}},
+           "time": {"dt": 2e-3, "end": 0.02}}
+    if both_faces:
+        raw["boundary"]["back"] = {"type": "flux", "flux": 2e5}
+    if sym_layup is not None:
+        raw["layers"] = [{"thickness": 0.002, "layup": sym_layup}]
+    else:
+        raw["layers"] = [{"thickness": 0.002 / len(layup_angles), "ply_angle_deg": a} for a in layup_angles]
+    return raw
+
+
+def test_layup_expands_and_rotating_every_ply_rotates_the_field():
+    """[0/90] against [90/0] under a flux patch off the centre line: the second field is the
+    first with x and y swapped (round-off); '[0/90]s' expands to four plies."""
+    assert casemod.parse_layup("[0/90]s") == [0, 90, 90, 0]
+    assert casemod.parse_layup("[+-45/0]2") == [45, -45, 0, 45, -45, 0]
+    assert casemod.parse_layup("[0/±45]s") == [0, 45, -45, -45, 45, 0]
+    c = casemod.validate(plate(None, sym_layup="[0/90]s"))
+    assert [p.material.ply_angle_deg for p in c.layer_stack()] == [0, 90, 90, 0]
+    assert [p.thickness for p in c.layer_stack()] == [0.0005] * 4
+
+    def field(angles):
+        raw = plate(angles)
+        # a beam off the diagonal, mirrored with the plies: the load of the swapped case
+        return raw
+
+    raw_a = field([0, 90, 90, 0])
+    raw_b = field([90, 0, 0, 90])
+    for raw, centre in ((raw_a, [0.001, 0.002]), (raw_b, [0.002, 0.001])):
+        raw["laser"] = {"profile": "gaussian", "radius": 0.001, "power": 2.0, "centre": centre}
+        for ph in ("virgin", "char"):
+            raw["material"][ph]["absorptance"] = 0.9
+    a, b = run_case(raw_a), run_case(raw_b)
+    Ta, Tb = a.T.reshape(13, 13, 9), b.T.reshape(13, 13, 9)
+    dev = np.abs(Ta - Tb.transpose(1, 0, 2)).max()
+    print(f"\n[0/90]s against [90/0]s with the load mirrored: largest difference {dev:.2e} K "
+          f"(rise {Ta.max() - 300:.1f} K)")
+    assert Ta.max() - 300.0 > 1.0
+    assert dev < 1e-9 * (Ta.max() - 300.0)
+    # the plies matter: the same load on a unidirectional plate differs
+    raw_u = copy.deepcopy(raw_a)
+    raw_u["layers"] = [{"thickness": 0.002}]
+    assert np.abs(run_case(raw_u).T - a.T).max() > 1e-3 * (Ta.max() - 300.0)
+
+
+def test_symmetric_layup_symmetric_load_gives_a_symmetric_field():
+    """[0/90]s heated equally on both faces: the field is symmetric about the mid-plane."""
+    s = run_case(plate(None, both_faces=True, sym_layup="[0/90]s"))
+    T = s.T.reshape(13, 13, 9)
+    dev = np.abs(T - T[:, :, ::-1]).max()
+    print(f"\n[0/90]s, both faces heated: largest asymmetry {dev:.2e} K (rise {T.max() - 300:.1f} K)")
+    assert dev < 1e-9 * (T.max() - 300.0)
+
+
+def _problems(raw):
+    with pytest.raises(casemod.CaseError) as e:
+        casemod.validate(raw)
+    return "\n".join(e.value.problems)
+
+
+def test_bad_layers_name_the_key():
+    base = wall(41, [{"thickness": 0.004}, {"thickness": 0.006, "material": B}], HOT, COLD)
+    r = copy.deepcopy(base)
+    r["layers"][1]["thickness"] = 0.005
+    assert "layers: the thicknesses add up to 0.009 m, but the body is 0.01 m deep" in _problems(r)
+    r = copy.deepcopy(base)
+    r["layers"] = [{"thickness": 0.0041}, {"thickness": 0.0059}]
+    p = _problems(r)
+    assert "layers.0.thickness: the interface behind it lies at z = 0.0041 m, not on a particle plane" in p
+    assert "0.00025 m" in p
+    r = copy.deepcopy(base)
+    r["layers"][0]["contact_conductance"] = 100.0
+    assert "layers.0.contact_conductance: the first layer has no interface in front" in _problems(r)
+    r = copy.deepcopy(base)
+    r["layers"][1]["contact_conductance"] = -1.0
+    assert "layers.1.contact_conductance" in _problems(r)
+    r = copy.deepcopy(base)
+    r["layers"][1]["colour"] = "red"
+    assert "layers.1.colour" in _problems(r)
+    r = copy.deepcopy(base)
+    r["layers"][1]["material"] = "no_such_preset"
+    assert "layers.1.material.preset: unknown material 'no_such_preset'" in _problems(r)
+    r = copy.deepcopy(base)
+    r["layers"] = []
+    assert "layers: an empty list" in _problems(r)
+    p = plate([0, 45])
+    assert ("layers.1.ply_angle_deg: 45 degrees beside a ply at 0 degrees (layers.0): plies whose "
+            "angles differ by other than a multiple of 90 degrees") in _problems(p)
+    p = plate(None, sym_layup="[0/90")
+    assert "layers.0.layup: '[0/90' is not a layup such as '[0/90]s'" in _problems(p)
+    p = plate(None, sym_layup="[0/x]s")
+    assert "'x' in '[0/x]s' is not an angle" in _problems(p)
+    p = plate(None, sym_layup="[0/90]s")
+    p["layers"][0]["ply_angle_deg"] = 0.0
+    assert "give layup or ply_angle_deg, not both" in _problems(p)
+    # an in-plane isotropic ply may sit at any angle
+    ok = plate([0, 45])
+    ok["layers"][1]["material"] = copy.deepcopy(C)
+    casemod.validate(ok)
+
+
+def test_layer_field_and_preset_layers(tmp_path):
+    """A preset as a layer's material (with an override), the ``layer`` output field."""
+    from msph import driver
+
+    raw = wall(21, [{"thickness": 0.002, "material": {"preset": "gfrp_epoxy", "name": "coat"}},
+                    {"thickness": 0.008}], {"type": "flux", "flux": 1e4}, {"type": "adiabatic"},
+               dt=1e-2, end=0.05)
+    c = casemod.validate(raw)
+    assert c.layer_stack()[0].material.name == "coat"
+    assert c.layer_stack()[0].material.virgin.density == 1948.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        driver.run(c, out=tmp_path / "run", progress="off", log=lambda m: None)
+    f = driver.open_run(tmp_path / "run").fields()
+    layer = f.step(len(f) - 1)["layer"]
+    assert layer.tolist() == [0] * 5 + [1] * 16
