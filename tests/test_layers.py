@@ -378,3 +378,50 @@ def test_layer_field_and_preset_layers(tmp_path):
     f = driver.open_run(tmp_path / "run").fields()
     layer = f.step(len(f) - 1)["layer"]
     assert layer.tolist() == [0] * 5 + [1] * 16
+
+
+def test_the_coated_cfrp_case_closes_its_ledger_and_spreads_along_the_fibres():
+    """The built-in coated-cfrp at twice its spacing for 0.6 s: the energy ledger closes to
+    round-off with pyrolysis in the coating, the quarter plate absorbs a P / 4 with a between
+    the glass ply's virgin and char absorptance, and in the first carbon ply (fibres along x)
+    the heat reaches further along x than along y; in the second (90 degrees) the other way."""
+    import msph
+
+    case = msph.load_case("coated-cfrp", ["geometry.spacing=2.5e-4", "time.end=0.6"])
+    sim = Simulation(case)
+    dt = case.time.dt
+    worst = 0.0
+    for k in range(int(round(0.6 / dt))):
+        sim.step(dt)
+        if k % 25 == 24:
+            worst = max(worst, abs(sim.history()["energy_error"]))
+    assert worst < 1e-13
+    P = case.laser.power / 4 * 0.6
+    assert 0.85 * P * (1 - 1e-12) <= sim.E_laser <= 0.95 * P
+    assert sim.mass_loss() > 0
+    # z index 2 is inside ply 1 (0.5 mm), 4 inside ply 2 (1.0 mm); 1.5 mm off the axis
+    rise = sim.T.reshape(17, 17, 10) - 298.0
+    ud = Simulation(msph.load_case("coated-cfrp", ["geometry.spacing=2.5e-4", "time.end=0.6",
+                                                   "layers.1.layup=[0/0]s"]))
+    for _ in range(int(round(0.6 / dt))):
+        ud.step(dt)
+    rise_ud = ud.T.reshape(17, 17, 10) - 298.0
+    ratio = rise[0, 6, 4] / rise[6, 0, 4]  # y over x in ply 2
+    ratio_ud = rise_ud[0, 6, 4] / rise_ud[6, 0, 4]
+    print(f"\ncoated-cfrp (coarse, 0.6 s): worst energy error {worst:.1e}; 1.5 mm off the axis in "
+          f"ply 1: x {rise[6, 0, 2]:.1f} K, y {rise[0, 6, 2]:.1f} K; in ply 2, y/x = {ratio:.3f} "
+          f"([0/90]s) against {ratio_ud:.3f} (all plies at 0)")
+    assert rise[6, 0, 2] > 1.1 * rise[0, 6, 2]  # ply 1: along its fibres
+    assert ratio > 1.2 * ratio_ud  # ply 2 carries heat along y
+
+
+def test_set_reaches_into_layers():
+    """--set with an entry index: ``layers.1.layup=[0/0]s``; a wrong index names the range."""
+    c = casemod.load("coated-cfrp", ["layers.1.layup=[0/0]s", "layers.0.material.virgin.emissivity=0.5"])
+    assert c.layers[1].layup == "[0/0]s" and c.layers[0].material.virgin.emissivity == 0.5
+    with pytest.raises(casemod.CaseError) as e:
+        casemod.load("coated-cfrp", ["layers.2.thickness=1e-3"])
+    assert e.value.problems == ["--set layers.2.thickness: layers has 2 entries (0 to 1), not '2'"]
+    with pytest.raises(casemod.CaseError) as e:
+        casemod.load("coated-cfrp", ["geometry.lengths.0=1"])
+    assert "geometry.lengths is [0.004, 0.004, 0.00225], not a table" in e.value.problems[0]

@@ -123,8 +123,35 @@ def steady_recession_speed(case) -> float:
     return q / (rho * (c * (case.ablation.temperature - case.initial_temperature) + case.ablation.latent_heat))
 
 
+def two_material_contact(case, z, t):
+    """Two half-spaces (the case's two layers: constant k, rho c, initial temperature) in
+    perfect contact from t = 0 at the interface: T_i = (e_A T_A + e_B T_B)/(e_A + e_B) with
+    e = sqrt(k rho c), and erfc profiles either side."""
+    plies = case.layer_stack()
+    if len(plies) != 2:
+        raise ValueError(f"layers: the two-material closed form needs two layers, got {len(plies)}")
+    side = []
+    for i, p in enumerate(plies):
+        v = p.material.virgin
+        k = _const(v.k, f"layers.{i}.material.virgin.k")
+        rc = _const(v.density, f"layers.{i}.material.virgin.density") * _const(v.cp, f"layers.{i}.material.virgin.cp")
+        T0 = case.initial_temperature if p.initial_temperature is None else p.initial_temperature
+        side.append((k, rc, T0))
+    (ka, ca, Ta), (kb, cb, Tb) = side
+    ea, eb = np.sqrt(ka * ca), np.sqrt(kb * cb)
+    Ti = (ea * Ta + eb * Tb) / (ea + eb)
+    s = z - plies[1].z0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tt = np.where(t > 0, t, 1.0)
+        A = Ta + (Ti - Ta) * erfc(-s / (2 * np.sqrt(ka / ca * tt)))
+        B = Tb + (Ti - Tb) * erfc(s / (2 * np.sqrt(kb / cb * tt)))
+    T = np.where(s < 0, A, B)
+    return np.where(t > 0, T, np.where(s < 0, Ta, Tb))
+
+
 CLOSED_FORMS = {"semi_infinite_flux": semi_infinite_flux, "slab_flux": slab_flux,
-                "gaussian_beam_centre": gaussian_beam_centre, "beer_lambert_surface": beer_lambert_surface}
+                "gaussian_beam_centre": gaussian_beam_centre, "beer_lambert_surface": beer_lambert_surface,
+                "two_material_contact": two_material_contact}
 
 
 def reference_spec(name: str) -> dict:

@@ -85,6 +85,29 @@ def test_scanning_tilted_beam_is_bitwise_serial(shared_dir):
     _core.set_num_threads(2)
 
 
+def test_layered_run_is_bitwise_serial(shared_dir):
+    """A CFRP coating on a [0/90] layup of the GFRP with a contact conductance, ablating
+    through the coating: identical to the serial run (the interfaces are planes, every rank
+    holds all of them)."""
+    from msph import case as casemod
+
+    dz = 0.01 / 11
+    raw = ablating_case("time.end=0.3").model_dump(exclude_none=True)
+    raw["layers"] = [{"thickness": 3 * dz, "material": {"preset": "cfrp_epoxy"}},
+                     {"thickness": 8 * dz, "layup": "[0/90]", "contact_conductance": 2e3}]
+    case = casemod.validate(raw)
+    serial_reference(case, shared_dir / "serial")
+    res = driver.run(case, out=shared_dir / "mpi", progress="off", comm=WORLD, threads=1)
+    assert res.status == "completed"
+    diff = differences(shared_dir / "serial", shared_dir / "mpi") if WORLD.rank == 0 else []
+    diff = WORLD.bcast(diff)
+    assert not diff, f"{N} ranks differ from serial in: {diff}"
+    if WORLD.rank == 0:
+        assert res.history()["removed_mass_kg"][-1] > 0
+        assert set(np.unique(res.fields().step(-1)["layer"]).tolist()) == {0, 1, 2}
+    _core.set_num_threads(2)
+
+
 def test_signal_during_setup_stops_every_rank(shared_dir, monkeypatch):
     """SIGTERM on rank 0 alone while the ranks build the Simulation: noted (a rank may be in a
     collective operation), then every rank stops with the set-up message; nothing written."""

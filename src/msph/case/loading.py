@@ -94,14 +94,28 @@ def apply_overrides(raw: dict, overrides: list[str] | None) -> None:
             raise CaseError([f"--set {item!r}: malformed key {key!r} (expected dotted names, "
                              f"e.g. time.end=5)"], "command line")
         node = raw
-        for i, p in enumerate(parts[:-1]):
-            if i == 0 and p == "material" and isinstance(node.get(p), str):
+        for i, p in enumerate(parts):
+            if isinstance(node, list):  # an entry of an array of tables: layers.1.thickness
+                if not (p.isdigit() and int(p) < len(node)):
+                    raise CaseError([f"--set {key_path(parts)}: {key_path(parts[:i])} has "
+                                     f"{len(node)} entries (0 to {len(node) - 1}), not {p!r}"],
+                                    "command line")
+                p = int(p)
+                if i == len(parts) - 1:
+                    node[p] = parse_value(text.strip())
+                    break
+                node = node[p]
+                continue
+            if i == len(parts) - 1:
+                node[p] = parse_value(text.strip())
+                break
+            if p == "material" and isinstance(node.get(p), str):
                 node[p] = {"preset": node[p]}  # material = "preset": override its values
-            if not isinstance(node.get(p, {}), dict):
+            cur = node.get(p, {})
+            if not (isinstance(cur, dict) or (isinstance(cur, list) and all(isinstance(e, dict) for e in cur))):
                 raise CaseError([f"--set {key_path(parts)}: {key_path(parts[:i + 1])} is "
-                                 f"{node[p]!r}, not a table"], "command line")
+                                 f"{cur!r}, not a table"], "command line")
             node = node.setdefault(p, {})
-        node[parts[-1]] = parse_value(text.strip())
 
 
 def load_raw(source: str | Path) -> tuple[dict, str]:

@@ -230,9 +230,12 @@ class Diagnostics:
 
     def energy_error(self, stored: float) -> float:
         """(stored + removed - (in - lost - gas)) / the largest of |in|, |stored| + |removed|,
-        |lost| + |gas| (0 before anything happened)."""
+        |lost| + |gas| and 1e-6 sum V |E| at the start (0 before anything happened). The last
+        one keeps a body that only exchanges heat inside (layers at different initial
+        temperatures) from dividing the round-off of its stored energy by itself."""
         net = self.E_in - self.E_lost - self.E_gas
-        scale = max(abs(self.E_in), abs(stored) + abs(self.E_removed), abs(self.E_lost) + abs(self.E_gas))
+        scale = max(abs(self.E_in), abs(stored) + abs(self.E_removed), abs(self.E_lost) + abs(self.E_gas),
+                    1e-6 * self._E0_abs)
         return (stored + self.E_removed - net) / scale if scale > 0 else 0.0
 
     def history_row(self) -> list:

@@ -162,6 +162,8 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self.worst_error = (0.0, 0.0)  # (largest |energy_error| of the history rows, its time)
         self.stability = self.check_time_step(force)
         self.E0 = self.stored_energy()
+        a = self.mine
+        self._E0_abs = self.comm.sum(self.vol[a] * np.abs(self.E[a]))[0]
         self._probe_setup()
         self.last_history = None
 
