@@ -143,6 +143,19 @@ def test_plot_writes_pngs(ablated_run, tmp_path):
     assert r.stderr.startswith(f"error: {tmp_path / 'nothing-here'}: 1 problem(s):")  # as given
 
 
+def test_plot_at_a_time(ablated_run, tmp_path):
+    """--time picks the field output nearest it for the maps; outside the outputs: exit 2
+    naming --time and the range, nothing written."""
+    from msph.plot import plot_run
+
+    times = ablated_run.fields().times
+    paths = plot_run(ablated_run.out_dir, tmp_path / "p", time=float(times[1]) + 1e-4)
+    assert tmp_path / "p" / "midplane.png" in paths
+    r = cli("plot", str(ablated_run.out_dir), "--out", str(tmp_path / "q"), "--time", "1e6")
+    assert r.returncode == 2 and "--time: 1e+06 s is outside the field outputs of the run" in r.stderr
+    assert not (tmp_path / "q").exists()
+
+
 def test_no_fields_file_when_disabled(tmp_path):
     c = ablating_case("output.fields_interval=0", "time.end=0.02")
     res = msph.run(c, out=tmp_path / "r", progress="off")

@@ -182,7 +182,11 @@ def _plot(args) -> int:
                             args.run_dir)
     from .plot import plot_run
 
-    for path in plot_run(d, args.out):
+    try:
+        paths = plot_run(d, args.out, time=args.time)
+    except ValueError as exc:
+        raise CaseError([str(exc)], args.run_dir) from None
+    for path in paths:
         print(path)
     return 0
 
@@ -319,6 +323,8 @@ def make_parser() -> argparse.ArgumentParser:
                                     "energy balance, mid-plane maps")
     s.add_argument("run_dir", metavar="RUN_DIR")
     s.add_argument("--out", help="where to write the PNGs (default: RUN_DIR/plots)")
+    s.add_argument("--time", type=float, metavar="T",
+                   help="the mid-plane maps at the field output nearest T seconds (default: the last)")
     s.set_defaults(func=_plot)
     s = sub.add_parser("bench", help="benchmarks: 'paper' (the paper's case, phases, the "
                                      "paper's algorithm), 'size' (cost vs particle count) or "

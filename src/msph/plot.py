@@ -48,12 +48,24 @@ def _lateral_axes(dim: int) -> list[int]:
     return {1: [], 2: [0], 3: [0, 1]}[dim]
 
 
-def plot_run(run_dir, out_dir=None) -> list[Path]:
+def plot_run(run_dir, out_dir=None, time: float | None = None) -> list[Path]:
     """Write the figures of ``run_dir``; returns their paths. The figures that need the
     fields file (:data:`FIELD_FIGURES`) are skipped, with a warning saying so, when the run
-    wrote none."""
+    wrote none. ``time``: the mid-plane maps at the field output nearest it (s; default the
+    last); ValueError if it lies outside the outputs' times."""
     plt = _plt()
     run_dir = Path(run_dir)
+    fpath = run_dir / "fields.vtkhdf"
+    fields = read_fields(fpath) if fpath.exists() else None
+    k_map = None if fields is None or len(fields) == 0 else len(fields) - 1
+    if time is not None:  # checked before anything is written
+        if k_map is None:
+            raise ValueError(f"--time: {time:g} s, but the run has no field outputs")
+        t = np.asarray(fields.times)
+        if not (t[0] - 1e-9 * max(1.0, abs(t[-1])) <= time <= t[-1] * (1 + 1e-9) + 1e-12):
+            raise ValueError(f"--time: {time:g} s is outside the field outputs of the run "
+                             f"({t[0]:g} to {t[-1]:g} s)")
+        k_map = int(np.argmin(np.abs(t - time)))
     out = Path(out_dir) if out_dir is not None else run_dir / "plots"
     out.mkdir(parents=True, exist_ok=True)
     meta = json.loads((run_dir / "run.json").read_text())
@@ -115,8 +127,6 @@ def plot_run(run_dir, out_dir=None) -> list[Path]:
     ax2.set(xlabel="time (s)")
     save(fig, "energy.png")
 
-    fpath = run_dir / "fields.vtkhdf"
-    fields = read_fields(fpath) if fpath.exists() else None
     if fields is None or len(fields) == 0:
         if fields is not None:
             why = "fields.vtkhdf holds no complete step"
@@ -151,10 +161,11 @@ def plot_run(run_dir, out_dir=None) -> list[Path]:
     ax.legend(fontsize=8)
     save(fig, "depth_profiles.png")
 
-    # mid-plane maps at the last output
-    s = fields.step(len(fields) - 1)
+    # mid-plane maps at the last output (or the one nearest ``time``)
+    k = k_map
+    s = fields.step(k)
     p = s["points"]
-    tl = fields.times[-1]
+    tl = fields.times[k]
     if dim == 1:
         fig, ax = plt.subplots(figsize=(6.4, 4.0))
         o = np.argsort(p[:, 2])
