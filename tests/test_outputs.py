@@ -49,7 +49,7 @@ def test_vtkhdf_read_by_vtk(ablated_run):
     res = ablated_run
     times, steps = read_with_vtk(res.out_dir / "fields.vtkhdf")
     ours = res.fields()
-    dt, fi, end = 2e-3, 0.04, 0.4
+    fi, end = 0.04, 0.4
     expect_t = np.arange(0, round(end / fi) + 1) * fi
     assert len(steps) == len(ours) == expect_t.size == 11
     np.testing.assert_allclose(times, expect_t, rtol=0, atol=1e-12)
