@@ -20,6 +20,7 @@ nanobind_add_module(_core NB_STATIC
   cpp/bindings_operators.cpp
   cpp/bindings_physics.cpp
   cpp/conduction.cpp
+  cpp/conduction_apply.cpp
   cpp/neighbours.cpp
   cpp/msph_operator.cpp
   cpp/msph_lattice.cpp

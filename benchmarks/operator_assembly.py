@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 import msph
-from msph import geometry, operators
+from msph.numerics import geometry, operators
 
 
 def main():

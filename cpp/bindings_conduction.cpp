@@ -1,5 +1,5 @@
 // Bindings of the conduction operator (conduction.hpp); shape checks here, meaning in
-// msph.conduction.
+// msph.numerics.conduction.
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/tuple.h>

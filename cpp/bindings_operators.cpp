@@ -1,6 +1,6 @@
 // Bindings of the kernels (kernels.hpp), the neighbour search (neighbours.hpp) and the MSPH
 // operators of a particle cloud (msph_operator.hpp). Shape checks here, meaning in
-// msph.kernels, msph.neighbours and msph.operators.
+// msph.numerics.kernels, msph.numerics.neighbours and msph.numerics.operators.
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/optional.h>

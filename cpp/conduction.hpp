@@ -13,7 +13,7 @@
 // crossed -- the lateral box faces, and along z the front of its own particle column or the
 // back face -- and its weight goes to the pair (i, image of p). On a plane face the fold is
 // the mirror extension of the field: it keeps the pairs symmetric and, with the heat that
-// crosses the face deposited near it (see msph.conduction), reproduces quadratic fields
+// crosses the face deposited near it (see msph.numerics.conduction), reproduces quadratic fields
 // exactly. A face with a prescribed temperature T_b folds oddly: T(p) = 2 T_b - T(image), so
 // the row also exchanges with the face value T_b ("couplings"). Where folds are not mirror
 // symmetric (column fronts at different depths, a crater; plies whose principal axes are not

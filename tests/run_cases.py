@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 import msph
-from msph import driver
+from msph.app import driver
 
 #: gfrp-laser-small on 12^3 particles with a strong beam: pyrolysis, ablation (several
 #: removal events) and outputs, 200 steps in a couple of seconds.

@@ -21,7 +21,7 @@ from scipy.interpolate import CubicSpline
 from scipy.optimize import minimize_scalar
 
 from msph import case as casemod
-from msph.geometry import box
+from msph.numerics.geometry import box
 from msph.physics.laser import Laser
 
 from solver_cases import base_case

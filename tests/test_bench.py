@@ -58,7 +58,7 @@ def test_bench_paper_cli_smoke(tmp_path):
 def test_bench_size_runs_each_size_in_its_own_process():
     """Rows with set-up, time per step and peak RSS per size; the time step scaled with the
     spacing squared; a size that cannot run is a row that says why, not a crash."""
-    from msph import bench
+    from msph.app import bench
 
     lines = []
     rows = bench.size("gfrp-laser-small", counts=(2, 10, 24), steps=2, say=lines.append)
@@ -75,7 +75,8 @@ def test_bench_size_runs_each_size_in_its_own_process():
 def test_reference_kernel_computes_its_six_sums():
     """benchmarks/reference_kernel.cpp against numpy on a small padded lattice: every row's six
     weighted sums of T[i + o] - T[i] (the summation order differs: round-off only)."""
-    from msph import _core, bench
+    from msph import _core
+    from msph.app import bench
     import msph
 
     c = msph.load_case("gfrp-laser-small", ["geometry.counts=[6,6,6]"])

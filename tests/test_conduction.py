@@ -1,4 +1,4 @@
-"""The flux-form conduction operator (msph.conduction, cpp/conduction.cpp; PHYSICS.md §7.1):
+"""The flux-form conduction operator (msph.numerics.conduction, cpp/conduction.cpp; PHYSICS.md §7.1):
 conservation, symmetry, MSPH accuracy, the folds at faces, jumps, stability, local updates."""
 
 import itertools
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.special import erfc
 
-from msph import conduction as C
-from msph import geometry, operators
+from msph.numerics import conduction as C
+from msph.numerics import geometry, operators
 
 AXES = {1: [2], 2: [0, 2], 3: [0, 1, 2]}
 
@@ -83,7 +83,7 @@ def test_symmetric_conservative_and_quadratics_exact_with_face_fractions(dim, sh
 @pytest.mark.parametrize("dim", [2, 3])
 def test_interior_rows_are_the_msph_operator(dim):
     """With constant K the interior rows are exactly MSPH's V K : Hess T (the operator of
-    msph.operators on the same lattice), here with a ply rotated about z (cross terms)."""
+    msph.numerics.operators on the same lattice), here with a ply rotated about z (cross terms)."""
     shape = (11,) * dim
     dx = 1e-3
     ang = np.deg2rad(30.0)

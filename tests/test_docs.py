@@ -11,7 +11,7 @@ from pathlib import Path
 from pydantic import BaseModel
 
 from msph import case as casemod
-from msph.reference import WRITE_HINT, case_reference, unit_of
+from msph.case.reference import WRITE_HINT, case_reference, unit_of
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "docs" / "case-reference.md"
@@ -109,7 +109,7 @@ def test_unit_of_descriptions():
 
 def test_reference_command(tmp_path):
     out = tmp_path / "ref.md"
-    r = subprocess.run([sys.executable, "-m", "msph.reference", "--write", str(out)],
+    r = subprocess.run([sys.executable, "-m", "msph.case.reference", "--write", str(out)],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert out.read_text(encoding="utf-8") == case_reference()
@@ -201,7 +201,7 @@ def test_history_columns_documented():
 def test_exit_codes_documented():
     """The exit codes msph returns, --stop-after's 4 included, in the README, the tutorial and
     msph --help."""
-    from msph.cli import EPILOG
+    from msph.app.cli import EPILOG
 
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     tut = TUTORIAL.read_text(encoding="utf-8")

@@ -32,7 +32,7 @@ from hypothesis.control import currently_in_test_context
 
 from msph import case as casemod
 from msph.case import errors
-from msph import cli
+from msph.app import cli
 
 SCALE = float(os.environ.get("MSPH_FUZZ_SCALE", "1"))
 settings.register_profile(
@@ -673,7 +673,7 @@ def test_memory_is_checked_when_run_not_when_validated(monkeypatch, tmp_path, ca
     """A case is valid whatever machine validates it; a serial run (and msph check) on a
     machine with too little memory refuses it before building anything, with the estimate
     (1500 B per particle + 150 MB: 1.65 GB for 10^6 particles), and --force runs anyway."""
-    from msph import driver
+    from msph.app import driver
 
     monkeypatch.setattr(casemod.checks, "physical_memory", lambda: 1_000_000_000)
     c = casemod.load("gfrp-laser-small", ["geometry.counts=[100,100,100]", "laser.radius=2e-3"])
@@ -688,7 +688,7 @@ def test_memory_is_checked_when_run_not_when_validated(monkeypatch, tmp_path, ca
     with pytest.raises(Exception):  # --force: built (the stand-in Simulation then fails)
         driver.run(c, out=tmp_path / "forced", progress="off", force=True)
     assert built
-    from msph.cli import main
+    from msph.app.cli import main
 
     big = ["--set", "geometry.counts=[100,100,100]", "--set", "laser.radius=2e-3"]
     assert main(["check", "gfrp-laser-small", *big]) == 2

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from msph import geometry
+from msph.numerics import geometry
 
 
 @pytest.mark.parametrize("dim", [1, 2, 3])

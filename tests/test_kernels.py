@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from msph import kernels
+from msph.numerics import kernels
 
 NAMES = ["cubic_spline", "wendland_c2", "quintic_spline"]
 

@@ -8,7 +8,7 @@ import pytest
 from scipy.special import erfcx
 
 from msph import case as casemod
-from msph.output import read_csv
+from msph.io.output import read_csv
 from msph.solver import Simulation
 
 from solver_cases import base_case
@@ -196,7 +196,7 @@ def test_ablated_probe_reads_empty(tmp_path):
     import tomllib  # noqa: F401  (the case goes through the file path like a user's)
 
     case = casemod.validate(raw)
-    from msph.driver import run
+    from msph.app.driver import run
 
     res = run(case, out=tmp_path / "run")
     p = read_csv(res.out_dir / "probes.csv")
@@ -263,7 +263,7 @@ def assert_refused(tmp_path, text, key):
 
 
 def test_beam_profiles_and_temporal_shapes():
-    from msph.geometry import box
+    from msph.numerics.geometry import box
     from msph.physics.laser import Laser
 
     b = box([0.01, 0.01, 0.01], counts=11)
@@ -298,7 +298,7 @@ def test_beam_profiles_and_temporal_shapes():
 def test_columns_on_a_jittered_cloud():
     """Columns bin a non-lattice cloud by the lateral spacing, ordered by z; fronts follow
     removals."""
-    from msph.geometry import box
+    from msph.numerics.geometry import box
     from msph.physics.columns import Columns
 
     b = box([1.0, 1.0, 1.0], counts=11, jitter=0.2, seed=2)

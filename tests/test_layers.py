@@ -364,7 +364,7 @@ def test_bad_layers_name_the_key():
 
 def test_layer_field_and_preset_layers(tmp_path):
     """A preset as a layer's material (with an override), the ``layer`` output field."""
-    from msph import driver
+    from msph.app import driver
 
     raw = wall(21, [{"thickness": 0.002, "material": {"preset": "gfrp_epoxy", "name": "coat"}},
                     {"thickness": 0.008}], {"type": "flux", "flux": 1e4}, {"type": "adiabatic"},

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from msph import driver
+from msph.app import driver
 from run_cases import differences, set_args
 
 pytest.importorskip("mpi4py")

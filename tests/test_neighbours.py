@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import msph
-from msph.neighbours import neighbours
+from msph.numerics.neighbours import neighbours
 
 
 def brute_force(x, radius):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import msph
-from msph import geometry, operators
+from msph.numerics import geometry, operators
 
 COUNTS = {1: 21, 2: 11, 3: 7}
 

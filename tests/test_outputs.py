@@ -8,7 +8,7 @@ import pytest
 from run_cases import ablating_case, cli
 
 import msph
-from msph import output
+from msph.io import output
 
 vtk = pytest.importorskip("vtk")
 from vtk.util.numpy_support import vtk_to_numpy  # noqa: E402
@@ -132,7 +132,7 @@ def test_csv_and_run_json(ablated_run):
 def test_plot_writes_pngs(ablated_run, tmp_path):
     r = cli("plot", str(ablated_run.out_dir), "--out", str(tmp_path / "plots"))
     assert r.returncode == 0, r.stderr
-    from msph.plot import FIGURES
+    from msph.io.plot import FIGURES
 
     for name in FIGURES:
         f = tmp_path / "plots" / name
@@ -146,7 +146,7 @@ def test_plot_writes_pngs(ablated_run, tmp_path):
 def test_plot_at_a_time(ablated_run, tmp_path):
     """--time picks the field output nearest it for the maps; outside the outputs: exit 2
     naming --time and the range, nothing written."""
-    from msph.plot import plot_run
+    from msph.io.plot import plot_run
 
     times = ablated_run.fields().times
     paths = plot_run(ablated_run.out_dir, tmp_path / "p", time=float(times[1]) + 1e-4)
@@ -197,7 +197,7 @@ def test_worst_energy_error_is_reported_and_warned(tmp_path, monkeypatch):
     """The run's largest |energy_error| over all history rows goes to run.json and the
     result; a run warns when it passes ENERGY_WARN (here lowered below round-off so that the
     warning must fire on a healthy run; at the real 1 % it must not)."""
-    from msph import driver
+    from msph.app import driver
     case = ablating_case("time.end=0.2")
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a healthy run: no ledger warning at 1 %

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import msph
-from msph import _core, geometry, parallel
+from msph import _core, parallel
+from msph.numerics import geometry
 from msph.case import CaseError
 from msph.parallel import Decomposition, DecompositionError
 from msph.solver import Simulation

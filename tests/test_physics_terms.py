@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from msph import geometry, load_case
+from msph.numerics import geometry
+from msph import load_case
 from msph.physics import energy, material
 from msph.physics.boundary import Boundary
 from msph.physics.columns import Columns
@@ -140,10 +141,10 @@ def test_beer_lambert_cells_absorb_what_the_beam_loses():
 
 def test_face_heat_is_deposited_in_full_with_the_stencil_fractions():
     """A flux face's slots pass all their heat to their particles (the last live one takes
-    the rest: exact), in the fractions of msph.conduction.face_fractions, weighted by K_bb/K_aa
+    the rest: exact), in the fractions of msph.numerics.conduction.face_fractions, weighted by K_bb/K_aa
     of the slot's particle."""
     from msph import case as casemod
-    from msph import conduction
+    from msph.numerics import conduction
 
     b = geometry.box([2e-3, 2e-3, 3e-3], counts=(5, 5, 7))
     st = conduction.interior_stencil("cubic_spline", 1.2, b.spacing)

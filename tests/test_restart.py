@@ -19,8 +19,8 @@ import pytest
 from run_cases import ablating_case, cli, set_args
 
 import msph
-from msph import checkpoint
-from msph.driver import Interrupted
+from msph.io import checkpoint
+from msph.app.driver import Interrupted
 
 
 def quiet_run(case, **kw):
@@ -53,7 +53,7 @@ def test_stop_and_restart_is_bitwise(reference, tmp_path, stop):
     d = tmp_path / "run"
     with pytest.raises(Interrupted, match="msph run --restart"):
         quiet_run(ablating_case(), out=d, stop_after=stop)
-    h = msph.output.read_csv(d / "history.csv")
+    h = msph.io.output.read_csv(d / "history.csv")
     assert h["time"][-1] < 0.4  # really stopped early
     quiet_run(ablating_case(), restart=d)
     assert_same_run(reference.out_dir, d)
@@ -103,7 +103,7 @@ def test_sigkill_leaves_readable_outputs_and_restarts(reference, tmp_path):
     p.kill()
     p.wait(timeout=60)
     assert p.returncode == -signal.SIGKILL
-    h = msph.output.read_csv(d / "history.csv")
+    h = msph.io.output.read_csv(d / "history.csv")
     assert h["time"].size >= 9 and np.isfinite(h["T_max"]).all()
     f = msph.read_fields(d / "fields.vtkhdf")
     assert len(f) >= 1 and all(np.isfinite(s["T"]).all() for s in f.steps)
@@ -176,7 +176,7 @@ def test_blow_up_stops_with_last_good_state(tmp_path):
     assert "numerical blow-up at step" in msg and "particle" in msg and "Likely cause" in msg
     assert "stable limit" in msg and "Traceback" not in msg
     assert "warning: time.dt: 10 s is unstable" in msg and "(going on anyway: --force)" in msg
-    h = msph.output.read_csv(d / "history.csv")
+    h = msph.io.output.read_csv(d / "history.csv")
     assert np.isfinite(h["T_max"]).all()
     f = msph.read_fields(d / "fields.vtkhdf")
     assert all(np.isfinite(s["T"]).all() and (s["T"] > 0).all() for s in f.steps)
@@ -266,7 +266,7 @@ def test_finished_run_extended_equals_one_longer_run(one_d_long, tmp_path, first
     d = tmp_path / "run"
     first = quiet_run(c, out=d)
     assert first.status == "completed"
-    assert msph.output.read_csv(d / "history.csv")["time"][-1] == float(first_end)
+    assert msph.io.output.read_csv(d / "history.csv")["time"][-1] == float(first_end)
     assert checkpoint.list_checkpoints(d / "checkpoints"), "a finished run leaves a checkpoint"
     r = cli("run", "--restart", str(d), "--set", "time.end=1.0", "--no-progress")
     assert r.returncode == 0, r.stderr
@@ -347,7 +347,7 @@ def test_eta_waits_for_a_measured_rate():
     import io
     from types import SimpleNamespace
 
-    from msph.driver import Progress
+    from msph.app.driver import Progress
 
     hist = {"T_max": 300.0, "energy_error": 0.0, "char_front_m": 0.0, "ablation_depth_centre_m": 0.0}
 
@@ -378,7 +378,7 @@ def test_signal_during_setup_says_so_and_writes_nothing(tmp_path, monkeypatch, s
     """A signal while the Simulation is being built stops the run at once with a message that
     says set-up was interrupted and nothing was written; the run directory is not created,
     and the signal handlers are the caller's again afterwards."""
-    import msph.driver as drv
+    import msph.app.driver as drv
 
     real = drv.Simulation
 
@@ -403,12 +403,12 @@ def test_signal_during_setup_says_so_and_writes_nothing(tmp_path, monkeypatch, s
 def test_sigterm_during_setup_from_the_command_line(tmp_path):
     """msph run killed by SIGTERM in set-up: exit 143 and the message, nothing on disk."""
     code = ("import os, signal, sys, time\n"
-            "import msph.driver as d\n"
+            "import msph.app.driver as d\n"
             "real = d.Simulation\n"
             "def slow(*a, **k):\n"
             "    os.kill(os.getpid(), signal.SIGTERM); time.sleep(2); return real(*a, **k)\n"
             "d.Simulation = slow\n"
-            "from msph.cli import main\n"
+            "from msph.app.cli import main\n"
             f"sys.exit(main({['run', *set_args(), '--out', str(tmp_path / 'run')]!r}))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 143, r.stderr

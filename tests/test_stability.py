@@ -4,7 +4,7 @@ eigenvalues, and the flux-boundary boxes."""
 import numpy as np
 import pytest
 
-from msph import geometry, operators, stability
+from msph.numerics import geometry, operators, stability
 
 # PHYSICS.md §7, measured before this code existed: (kernel, dim, h/dx) -> (neighbours, max
 # symbol * dx^2 or None for "ok"). Reproduced here by an independent implementation.

@@ -65,4 +65,13 @@ def test_the_graph_sees_imports():
     g = module_graph()
     assert "msph.solver.timestep" in g["msph.solver.simulation"]
     assert "msph.case.errors" in g["msph.case.schema"]
-    assert "msph.conduction" in g["msph.solver.simulation"]
+    assert "msph.numerics.conduction" in g["msph.solver.simulation"]
+
+
+def test_every_module_lives_in_its_concern():
+    """The package is a tree by concern: numerics, case, physics, solver, io, app (and
+    parallel); at the top only the facade, ``python -m msph`` and the parallel module."""
+    top = sorted(p.name for p in SRC.glob("*.py"))
+    assert top == ["__init__.py", "__main__.py", "parallel.py"], top
+    folders = sorted(p.parent.name for p in SRC.glob("*/__init__.py"))
+    assert folders == ["app", "case", "io", "numerics", "physics", "solver"], folders

@@ -13,8 +13,8 @@ import sys
 import numpy as np
 import pytest
 
-from msph import verification
-from msph.output import read_csv
+from msph.app import verification
+from msph.io.output import read_csv
 
 NAMES = ["tc_1mm", "tc_2mm", "tc_4mm", "tc_8mm", "tc_12mm", "tc_16mm", "tc_24mm", "back"]
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import msph
-from msph import verification
+from msph.app import verification
 
 from test_laser_ablation import laser_material  # noqa: F401  (the same constants as the cases)
 from test_solver import ierfc, slab_exact

@@ -1,21 +1,21 @@
 """msph -- Modified SPH solver for laser-irradiated, decomposing resin-matrix composites.
 
-Layers (one module per concern):
+The package by concern (PHYSICS.md sections in brackets):
 
-- :mod:`msph.kernels`    smoothing kernels W(r, h) and their derivatives
-- :mod:`msph.neighbours` cell-linked-list neighbour search
-- :mod:`msph.operators`  MSPH gradient/Hessian/Laplacian operators (paper eqs. 4-14)
-- :mod:`msph.stability`  growing-mode checks of the assembled operators (PHYSICS.md §7)
-- :mod:`msph.geometry`   particle generation (boxes) and face tags
-- :mod:`msph.case`       case files: TOML schema, validation, overrides
-- :mod:`msph.physics`    material, kinetics, boundary conditions, laser, ablation, columns
-- :mod:`msph.solver`     the Simulation: state and one time step
-- :mod:`msph.driver`     running a case: outputs, progress, checkpoints, signals
-- :mod:`msph.output`     CSV and VTKHDF writers and readers
-- :mod:`msph.checkpoint` atomic, checksummed restart files
-- :mod:`msph.plot`       the PNG figures of a run (``msph plot``)
-- :mod:`msph.verification` the verification cases and their references (``msph verify``)
-- :mod:`msph.cli`        the ``msph`` command line
+- :mod:`msph.numerics`   kernels, neighbour search, MSPH operators (paper eqs. 4-14), their
+                          growing-mode checks, particle lattices, conduction in flux form (§7)
+- :mod:`msph.case`       case files: the schema, loading and overrides, error messages,
+                          machine checks, the generated reference (docs/case-reference.md)
+- :mod:`msph.physics`    properties and materials (§3), layers, energy terms (eq. 1), boundary
+                          heat (§5), the laser (§4), columns (gas, Beer-Lambert), ablation (§6)
+- :mod:`msph.solver`     the Simulation: state, the step, time-step check, diagnostics, ablation
+- :mod:`msph.parallel`   the decomposition into windows and the halo exchange (mpi4py)
+- :mod:`msph.io`         CSV and VTKHDF writers and readers, checkpoints, the PNG figures
+- :mod:`msph.app`        running a case (driver), the ``msph`` command line, benchmarks,
+                          the verification cases (``msph verify``)
+
+The names below are the Python API (``msph.run``, ``msph.load_case``, ...); ``msph.geometry``,
+``msph.operators`` etc. are the numerics modules under their short names.
 """
 
 import os
@@ -34,11 +34,13 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
     __version__ = "0+unknown"
 
-from . import geometry, kernels, neighbours, operators, stability  # noqa: E402
-from . import case, driver, output, solver  # noqa: E402
+from .numerics import geometry, kernels, neighbours, operators, stability  # noqa: E402
+from . import case, solver  # noqa: E402
+from .app import driver  # noqa: E402
+from .io import output  # noqa: E402
 from .case import load as load_case  # noqa: E402
-from .driver import open_run, run  # noqa: E402
-from .output import read_fields  # noqa: E402
+from .app.driver import open_run, run  # noqa: E402
+from .io.output import read_fields  # noqa: E402
 from ._core import get_max_threads, set_num_threads  # noqa: E402
 
 __all__ = [

@@ -6,7 +6,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from msph import cli, parallel  # noqa: E402
+from msph.app import cli
+from msph import parallel  # noqa: E402
 from msph.solver import Simulation  # noqa: E402
 from run_cases import set_args  # noqa: E402
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from msph import _core, driver, parallel
+from msph import _core, parallel
+from msph.app import driver
 from msph.solver import Simulation
 from run_cases import ablating_case, differences
 

@@ -18,7 +18,7 @@ from .schema import Case
 
 def builtin_cases() -> dict[str, Path]:
     """{name: case file} of the built-in cases: ``data/cases/*.toml`` and the verification
-    cases ``data/verification/<name>/case.toml`` (:mod:`msph.verification`)."""
+    cases ``data/verification/<name>/case.toml`` (:mod:`msph.app.verification`)."""
     root = resources.files("msph") / "data" / "cases"
     out = {p.name.removesuffix(".toml"): Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
     out.update(verification_cases())

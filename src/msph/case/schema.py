@@ -262,7 +262,7 @@ BYTES_FIXED = 150e6
 MIN_SPACING, MAX_SPACING = 1e-9, 1e3
 #: Most time steps a run may take (time.end / time.dt).
 MAX_STEPS = 1_000_000_000
-#: Kernel support radius in units of h (as msph.kernels.support; repeated here so that
+#: Kernel support radius in units of h (as msph.numerics.kernels.support; repeated here so that
 #: validating a case needs no compiled core).
 KERNEL_SUPPORT = {"cubic_spline": 2.0, "wendland_c2": 2.0, "quintic_spline": 3.0}
 
@@ -788,8 +788,8 @@ class Case(Strict):
         return []
 
     def face_conditions(self) -> dict[str, FaceBC]:
-        """Condition per face name of :mod:`msph.geometry` (every face of the body)."""
-        from ..geometry import face_names
+        """Condition per face name of :mod:`msph.numerics.geometry` (every face of the body)."""
+        from ..numerics.geometry import face_names
 
         out = {}
         for key, face in FACE_OF.items():

@@ -3,7 +3,7 @@ energy balance of the particles at the face, exactly as much as the face receive
 
 Each face carries one condition. A particle on a ``temperature`` face is held at T_b(t) (on
 an edge with another condition the prescribed temperature wins); the conduction operator
-folds oddly across such a face (:mod:`msph.conduction`), and the heat it takes from the
+folds oddly across such a face (:mod:`msph.numerics.conduction`), and the heat it takes from the
 face is booked from the exchanges. Every ``flux`` face is a set of *slots*, one per face
 particle (after ablation: the front of every particle column), each with the area of its
 cell on the face, ``A = V / (dx_n / 2)``. A slot receives
@@ -12,7 +12,7 @@ cell on the face, ``A = V / (dx_n / 2)``. A slot receives
 
 (W; per m or m^2 in 2-D/1-D) with the temperature of its particle, and passes it to that
 particle and the ones behind it along the inward normal in the fixed proportions of
-:func:`msph.conduction.face_fractions` (all of it, to round-off: the last share is the
+:func:`msph.numerics.conduction.face_fractions` (all of it, to round-off: the last share is the
 rest). Adiabatic faces have no slots.
 """
 
@@ -29,7 +29,7 @@ class Boundary:
     def __init__(self, box, faces: dict[str, FaceBC], T_initial: float, fractions: list[np.ndarray],
                  beam: bool = False):
         """``box``: this rank's window; ``fractions``: per axis the (R, d) shares of
-        :func:`msph.conduction.face_fractions`; ``beam``: a beam absorbed at the front face
+        :func:`msph.numerics.conduction.face_fractions`; ``beam``: a beam absorbed at the front face
         (which then has slots even if adiabatic: the laser is its only heat)."""
         self.box = box
         self.dim = d = box.dim

@@ -9,7 +9,7 @@ volume mixture: with A, B the two layers,
 
 each half with its own reactions (``chi`` holds the reactions of every layer, layer after
 layer; a particle advances the reactions of the layers it is in, the others stay 0). Its
-conductivity, read by the conduction operator's path means (msph.conduction): in the plane the
+conductivity, read by the conduction operator's path means (msph.numerics.conduction): in the plane the
 arithmetic mean of the halves (they conduct side by side), through the thickness the series
 value of the two half cells and the interface's contact resistance 1/h_c,
 

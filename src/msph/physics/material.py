@@ -155,7 +155,7 @@ class Material:
         """(x_v, cp, k principal (N, 3), h_g) in one pass (C++ mixture_properties): the same
         mixture rules as :meth:`virgin_fraction`, :meth:`cp`, :meth:`k_principal` and
         ``gas_h``, for the energy equation's stage (the conduction operator reads the principal
-        k, :mod:`msph.conduction`)."""
+        k, :mod:`msph.numerics.conduction`)."""
         tabs = [p.core_table() for p in (self.virgin.cp, self.char.cp, *self.virgin.k, *self.char.k,
                                          self.gas_h)]
         return _core.mixture_properties(np.ascontiguousarray(T, dtype=np.float64),

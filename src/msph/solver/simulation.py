@@ -7,7 +7,7 @@ energy account e_abl. Per step (forward Euler; Heun averages two such stages):
   1. kinetics: chi^{n+1} exact over dt at T^n (§3.1), drho/dt = (rho^{n+1} - rho^n)/dt
   2. properties at (T^n, rho^n) (§3.2): principal conductivities, h_g, emissivity
   3. rates of E (:meth:`Simulation.rates`), each a flux between two places of the body or
-     across its surface (§7.1): conduction exchanges (msph.conduction), the heat of the flux
+     across its surface (§7.1): conduction exchanges (msph.numerics.conduction), the heat of the flux
      faces and the laser (msph.physics.boundary, laser), the gas enthalpy along the columns
   4. E^{n+1} = E^n + dt dE/dt; T^{n+1} from E^{n+1} = rho^{n+1} h(T^{n+1}, rho^{n+1});
      prescribed-temperature particles take T_b(t^{n+1}); ablation fronts stay at T_abl and
@@ -26,7 +26,8 @@ from time import perf_counter as _clock
 
 import numpy as np
 
-from .. import conduction, geometry, parallel
+from ..numerics import conduction, geometry
+from .. import parallel
 from ..case import Case, CaseError
 from ..physics import laser
 from ..physics.boundary import Boundary
@@ -200,7 +201,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self.boundary.set_geometry(self.alive, is_front, self.vol)
         self.columns.set_alive(self.alive)
 
-    def _tick(self, phase: str, t0: float) -> float:
+    def tick(self, phase: str, t0: float) -> float:
         """Add the time since t0 to ``phase`` in :attr:`timers`; returns now."""
         now = _clock()
         self.timers[phase] = self.timers.get(phase, 0.0) + now - t0
@@ -211,7 +212,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         if self.comm.size > 1:
             t0 = _clock()
             self.comm.exchange(self.part, arrays)
-            self._tick("halo exchange", t0)
+            self.tick("halo exchange", t0)
 
     # -- properties -----------------------------------------------------------------------------
     @property
@@ -262,7 +263,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         default the state's) and drho/dt."""
         body = self.body
         chi = self.chi if chi is None else chi
-        tick = self._tick
+        tick = self.tick
         if self.rebuild == "every-step":  # the paper's algorithm: the systems rebuilt every stage
             t0 = _clock()
             conduction._stencil_cached.cache_clear()
@@ -437,7 +438,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         if self.case.ablation is not None:
             t0 = _clock()
             self.ablate()
-            self._tick("ablation (criterion, removal, local rebuild)", t0)
+            self.tick("ablation (criterion, removal, local rebuild)", t0)
             if not self.comm.max([self.mine.any()])[0]:
                 raise BlowUp(f"at step {self.step_index} (t = {self.t:.6g} s) every particle has "
                              f"ablated: nothing is left of the body to compute")

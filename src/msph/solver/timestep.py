@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import conduction
+from ..numerics import conduction
 from ..case import CaseError
 from ..physics.material import SIGMA_SB
 

@@ -7,8 +7,8 @@ Markdown section per TOML table with a row per key. Descriptions end with ``, un
 ``: unit``); the unit column is read from there and the description is shown as written.
 The output is deterministic (no paths, no dates), so a test compares it with the file::
 
-    python -m msph.reference                                  # print it
-    python -m msph.reference --write docs/case-reference.md   # regenerate the file
+    python -m msph.case.reference                                  # print it
+    python -m msph.case.reference --write docs/case-reference.md   # regenerate the file
 """
 
 from __future__ import annotations
@@ -25,11 +25,11 @@ from pathlib import Path
 import annotated_types as at
 from pydantic import BaseModel
 
-from . import case as casemod
+from .. import case as casemod
 
 __all__ = ["case_reference", "sections", "unit_of", "main"]
 
-WRITE_HINT = "python -m msph.reference --write docs/case-reference.md"
+WRITE_HINT = "python -m msph.case.reference --write docs/case-reference.md"
 
 # Cross-key rules enforced by the models' validators (they cannot be read from the
 # annotations); shown under the section of their model.
@@ -454,7 +454,7 @@ def case_reference() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m msph.reference",
+    p = argparse.ArgumentParser(prog="python -m msph.case.reference",
                                 description="Print (or write) the case-file reference.")
     p.add_argument("--write", metavar="PATH", help="write it to PATH (docs/case-reference.md)")
     args = p.parse_args(argv)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _core
+from .. import _core
 
 KERNELS = {
     "cubic_spline": _core.Kernel.cubic_spline,

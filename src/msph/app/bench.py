@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import case as casemod
+from .. import case as casemod
 from .driver import Interrupted, run, single_threaded_blas
-from .solver import Simulation
+from ..solver import Simulation
 
 #: the paper's numbers (PHYSICS.md §9): serial time, and 128 MPI processes
 PAPER_SERIAL_S = 117_159.0
@@ -117,7 +117,7 @@ def reference_inputs(c):
     """The inputs of the reference kernel for case ``c`` (3-D): the padded field of the case's
     lattice, the flat offsets of its interior stencil and six weights per offset (the
     stencil's W_xx, W_yy, W_zz, W_xy, W_xz, W_yz)."""
-    from . import conduction, geometry
+    from ..numerics import conduction, geometry
 
     g = c.geometry
     lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
@@ -136,7 +136,7 @@ def reference_inputs(c):
 def reference_pass_time(c, repeat: int = 7) -> dict:
     """The reference kernel (benchmarks/reference_kernel.cpp) on case ``c``'s lattice: the best
     of ``repeat`` passes, s, with the rows and stencil points."""
-    from . import _core
+    from .. import _core
 
     T, shape, pad, flat, w = reference_inputs(c)
     best = math.inf
@@ -163,7 +163,7 @@ def copy_bandwidth(mb: int = 128, repeat: int = 5) -> float:
 
 def conduction_kernel(c, repeat: int = 10) -> dict:
     """The conduction operator's pass on the case's lattice at its initial state -- the
-    support minima of k and the exchanges of every row (msph.conduction), as every stage
+    support minima of k and the exchanges of every row (msph.numerics.conduction), as every stage
     needs them -- timed alone: seconds per pass and the bytes it must move at least (the
     row classes, T and k read once, Q written once), hence the achieved rate against
     :func:`copy_bandwidth`."""
@@ -238,7 +238,7 @@ def size(case_name: str = "gfrp-laser", counts=(20, 40, 60, 80), steps: int = 20
     say(f"  {'particles':>10} {'setup (s)':>10} {'ms/step':>10} {'ns/particle-step':>17} "
         f"{'operator B/particle':>20} {'peak RSS (MB)':>14} {'RSS B/particle':>15}")
     for n in counts:
-        code = (f"import json, msph.bench as b; print(json.dumps(b.size_one({case_name!r}, {int(n)}, "
+        code = (f"import json, msph.app.bench as b; print(json.dumps(b.size_one({case_name!r}, {int(n)}, "
                 f"{int(steps)})))")
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         if r.returncode != 0:  # say why (the last line of the error) and go on
@@ -265,8 +265,9 @@ def halo_model(case_name: str = "gfrp-laser", ranks=(2, 4, 8, 16, 32, 64, 128), 
                say=print) -> list[dict]:
     """Communication per rank per step from the decomposition's plan (no run, no MPI): the
     halo of this code against the paper's all-gather of the same fields of every particle."""
-    from . import geometry, parallel
-    from .kernels import support
+    from ..numerics import geometry
+    from .. import parallel
+    from ..numerics.kernels import support
 
     c = casemod.load(case_name, overrides)
     g = c.geometry

@@ -24,7 +24,7 @@ def _info(args) -> int:
 
     print(f"msph {msph.__version__}")
     print(f"python {sys.version.split()[0]}")
-    b = msph.operators._core.build_info()
+    b = msph._core.build_info()
     print(f"core: compiler {b['compiler']}, C++ {b['cxx_standard']}, OpenMP {b['openmp']}, "
           f"{b['build_type']} {b['flags']}")
     print(f"OpenMP threads: {msph.get_max_threads()} (set OMP_NUM_THREADS to change), "
@@ -45,9 +45,9 @@ def _info(args) -> int:
 
 def _run(args) -> int:
 
-    from . import case as casemod
+    from .. import case as casemod
     from .driver import Interrupted, case_of_run, run
-    from .solver import BlowUp
+    from ..solver import BlowUp
 
     if args.restart is not None:
         c = case_of_run(args.restart) if args.case is None else casemod.load(args.case, args.set)
@@ -97,7 +97,7 @@ def _positive_int(text: str) -> int:
 
 def _say(msg: str, stream=None) -> None:
     """Print once per run: on rank 0 of an MPI run (every rank raises the same errors)."""
-    from .parallel import world
+    from ..parallel import world
 
     if world().rank == 0:
         print(msg, file=stream or sys.stderr, flush=True)
@@ -110,9 +110,9 @@ def _check(args) -> int:
 
     import numpy as np
 
-    from . import case as casemod
-    from . import get_max_threads, set_num_threads
-    from .solver import BlowUp, Simulation
+    from .. import case as casemod
+    from .. import get_max_threads, set_num_threads
+    from ..solver import BlowUp, Simulation
 
     c = casemod.load(args.case, args.set)
     if args.threads is not None:
@@ -173,14 +173,14 @@ def _check(args) -> int:
 def _plot(args) -> int:
     from pathlib import Path
 
-    from .case import CaseError
+    from ..case import CaseError
 
     d = Path(args.run_dir)
     for f in ("run.json", "probes.csv", "history.csv"):
         if not (d / f).is_file():
             raise CaseError([f"RUN_DIR: {str(d)!r} has no {f}; is it an msph run directory?"],
                             args.run_dir)
-    from .plot import plot_run
+    from ..io.plot import plot_run
 
     try:
         paths = plot_run(d, args.out, time=args.time)
@@ -217,7 +217,7 @@ def _bench(args) -> int:
 
 
 def _ints(text: str, name: str) -> list[int]:
-    from .case import CaseError
+    from ..case import CaseError
 
     try:
         vals = [int(x) for x in text.split(",") if x.strip()]
@@ -237,7 +237,7 @@ def _case_description(path) -> str:
 
 
 def _cases(args) -> int:
-    from .case import builtin_cases, verification_cases
+    from ..case import builtin_cases, verification_cases
 
     cases = builtin_cases()
     checks = verification_cases()
@@ -255,7 +255,7 @@ def _verify(args) -> int:
     from . import verification
 
     if args.threads is not None:
-        from . import set_num_threads
+        from .. import set_num_threads
 
         set_num_threads(args.threads)
     print(f"msph verify: running {', '.join(args.names) if args.names else 'every verification case'} "
@@ -268,7 +268,7 @@ def _verify(args) -> int:
 
 
 def _show_case(args) -> int:
-    from .case import CaseError, builtin_cases
+    from ..case import CaseError, builtin_cases
 
     cases = builtin_cases()
     if args.name not in cases:
@@ -373,11 +373,11 @@ def main(argv: list[str] | None = None) -> int:
     import warnings
 
     warnings.showwarning = lambda message, *a, **k: print(f"warning: {message}", file=sys.stderr)
-    from .case import CaseError
-    from .checkpoint import CheckpointError
-    from .operators import OperatorError
+    from ..case import CaseError
+    from ..io.checkpoint import CheckpointError
+    from ..numerics.operators import OperatorError
 
-    from .parallel import world
+    from ..parallel import world
 
     comm = world()
     try:
@@ -393,6 +393,11 @@ def main(argv: list[str] | None = None) -> int:
     except CheckpointError as exc:
         _say(f"error: {exc}")
         return 2
+    except BrokenPipeError:  # the reader went away (msph cases | head): stop quietly
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except BaseException as exc:
         if comm.size == 1 or isinstance(exc, SystemExit):
             raise

@@ -31,7 +31,7 @@ from functools import lru_cache
 import numpy as np
 import scipy.sparse as sp
 
-from . import _core
+from .. import _core
 from .kernels import support
 
 #: Negative MSPH weights take at most (1 + CAP) times the smallest conductivity in the two
@@ -96,7 +96,7 @@ def _stencil_cached(kernel: str, h_over_dx: float, spacing: tuple) -> Stencil:
     box = geometry.box(dx * (n - 1), counts=n)
     centre = int(np.ravel_multi_index(tuple(n // 2), tuple(n)))
     op = operators.build(box.points, box.volumes, h, kernel, lattice_spacing=dx, check=False)
-    status = op._core.status()
+    status = op.status
     if status[centre] != 0 or not op.condition_numbers[centre] <= operators.DEFAULT_COND_LIMIT:
         why = {1: "too few neighbours in the support", 2: "a singular Taylor system"}.get(int(status[centre]),
                                                                                          "an ill-conditioned Taylor system")

@@ -6,7 +6,7 @@ are the value, the gradient and the Hessian of a field at x_i (10 unknowns in 3-
 values: :func:`build` computes its weights once (in C++, ``cpp/msph_operator.cpp``) and the
 operator applies them to any field::
 
-    op = msph.operators.build(points, volumes, h, kernel="cubic_spline")
+    op = msph.numerics.operators.build(points, volumes, h, kernel="cubic_spline")
     g = op.gradient(T)      # (N, d)
     H = op.hessian(T)       # (N, d(d+1)/2): xx, yy, zz, xy, yz, xz (2-D: xx, yy, xy)
     L = op.laplacian(T)     # (N,)
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from . import _core
+from .. import _core
 from ._checks import as_field, as_ids, as_points
 from .kernels import kernel_id, support
 
@@ -142,6 +142,11 @@ class Operator:
     def neighbour_counts(self) -> np.ndarray:
         """Neighbours per particle (itself included; 0 for removed particles)."""
         return self._core.row_len()
+
+    @property
+    def status(self) -> np.ndarray:
+        """Per particle: 0 a solved Taylor system, else why not (see ``_STATUS``; 4: removed)."""
+        return self._core.status()
 
     @property
     def condition_numbers(self) -> np.ndarray:
@@ -321,7 +326,7 @@ class Operator:
     def check(self, ids=None) -> None:
         """Raise :class:`OperatorError` naming every particle (of ``ids``, default all live
         ones) whose Taylor system is unsolvable or has a condition number above the limit."""
-        status = self._core.status()
+        status = self.status
         cond = self._core.condition()
         sel = np.arange(self.size) if ids is None else np.asarray(ids, dtype=np.int64)
         bad_status = (status[sel] != 0) & (status[sel] != 4)

@@ -27,7 +27,7 @@ from scipy.special import erfc, erfcx
 
 def folders() -> dict[str, Path]:
     """{case name: folder} of the verification cases."""
-    from .case import verification_cases
+    from ..case import verification_cases
 
     return {n: p.parent for n, p in sorted(verification_cases().items())}
 
@@ -220,7 +220,7 @@ def compare(name: str, run_dir: Path) -> list[Outcome]:
 def verify(names=None, out: Path | str = "verification", threads=None, log=print, plot=False) -> list[Outcome]:
     """Run the verification cases (default: all) into ``out/<name>`` and compare each with its
     reference; returns the outcomes (also printed through ``log``)."""
-    from . import case as casemod
+    from .. import case as casemod
     from .driver import run
 
     known = folders()

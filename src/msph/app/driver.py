@@ -36,10 +36,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, checkpoint, operators, output, parallel
-from .case import checks as _checks
-from .case import Case, CaseError, pulse_sampling_warnings, validate
-from .solver import HISTORY_COLUMNS, BlowUp, Simulation
+from .. import __version__, parallel
+from ..io import checkpoint, output
+from .._core import get_max_threads, set_num_threads
+from ..numerics.operators import OperatorError
+from ..case import checks as _checks
+from ..case import Case, CaseError, pulse_sampling_warnings, validate
+from ..solver import HISTORY_COLUMNS, BlowUp, Simulation
 
 
 class Interrupted(RuntimeError):
@@ -295,7 +298,7 @@ def _collective(comm: parallel.Comm, fn, root_only: bool = False):
     if not root_only or comm.rank == 0:
         try:
             result = fn()
-        except (CaseError, checkpoint.CheckpointError, operators.OperatorError, BlowUp) as exc:
+        except (CaseError, checkpoint.CheckpointError, OperatorError, BlowUp) as exc:
             error = exc
     if root_only:
         result, error = comm.bcast((result, error), root=0)
@@ -401,7 +404,7 @@ class _RunFiles:
             self.fp.write([_fmt(x) for x in [t, *probes]])
             self.fh.write([_fmt(x) for x in [t, *hist[1:]]])
         self.counts["rows"] += 1
-        sim._tick("output", t_out)
+        sim.tick("output", t_out)
 
     def fields(self):
         """A step of fields.vtkhdf at the current time."""
@@ -412,7 +415,7 @@ class _RunFiles:
             ids, pts, f = got
             self.writer.append(output_time(sim.t), ids, pts, f)
         self.counts["fields"] += 1
-        sim._tick("output", t_out)
+        sim.tick("output", t_out)
 
     def checkpoint(self, st=None, at=None, **extra):
         """A checkpoint of the state now, or of ``st`` with the output counts ``at``; returns
@@ -426,13 +429,91 @@ class _RunFiles:
             info = {"time": float(st["t"]), "probe_rows": at["rows"], "field_steps": at["fields"],
                     "msph_version": __version__, "case": self.case.name, **extra}
             path = checkpoint.write(self.ck_dir, int(st["step_index"]), st, info, keep=self.case.checkpoint.keep)
-        sim._tick("checkpoints", t_ck)
+        sim.tick("checkpoints", t_ck)
         return self.comm.bcast(path, root=0)
 
     def close(self):
         if self.root:
             self.fp.close()
             self.fh.close()
+
+
+def _set_up(case: Case, force: bool, rebuild: str, comm: parallel.Comm, out_dir: Path, kept: bool) -> Simulation:
+    """The Simulation of every rank, after the memory check (MPI: each rank's share);
+    CaseError before anything is written, Interrupted on a signal during set-up."""
+    if not force:
+        n, need = case.geometry.memory_estimate()
+        have = _checks.physical_memory()
+        if have and need / comm.size > have:
+            raise CaseError([_checks.memory_problem(case) if comm.size == 1 else
+                             f"geometry: {n} particles need about {need / 1e9:.3g} GB of memory, "
+                             f"{need / comm.size / 1e9:.3g} GB per rank, more than a node's "
+                             f"{have / 1e9:.3g} GB; use more ranks or fewer particles"], case.label)
+
+    def setup():
+        try:
+            return Simulation(case, force=force, rebuild=rebuild, comm=comm)
+        except CaseError as exc:
+            exc.source = case.label
+            raise
+
+    try:
+        with _SetupSignals(comm) as stopper:
+            sim = _collective(comm, setup)
+            stopper.check()
+    except _SetupInterrupted as stop:
+        name = signal.Signals(stop.signum).name
+        state = f"{out_dir} is as it was" if kept else f"{out_dir} was not created"
+        raise Interrupted(stop.signum, f"interrupted by {name} during set-up, nothing written ({state}); "
+                                       f"run it again") from None
+    return sim
+
+
+class _TableRange:
+    """Temperatures beyond the property tables: a warning the first time (clamped), or a
+    stop (with a checkpoint) where a layer's material says ``beyond_tables = 'stop'``."""
+
+    def __init__(self, case: Case, lo_hi: tuple[float, float], root: bool):
+        self.lo, self.hi = lo_hi
+        self.root = root
+        plies = case.layer_stack()
+        stop = [p for p in plies if p.material.beyond_tables == "stop"]
+        self.stop_key = None if not stop else (
+            "material.beyond_tables" if case.layers is None else f"{stop[0].key}: its material's beyond_tables")
+        self.warned = False
+
+    def check(self, k: int, t: float, Tmax: float, Tmin: float, save_checkpoint) -> None:
+        if self.warned or not (Tmax > self.hi or Tmin < self.lo):
+            return
+        what = f"above {self.hi:g} K" if Tmax > self.hi else f"below {self.lo:g} K"
+        if self.stop_key is not None:
+            save_checkpoint()
+            raise BlowUp(f"at step {k} (t = {t:.6g} s) the temperature went {what}, outside the "
+                         f"property tables, and {self.stop_key} = 'stop'; extend the tables or set "
+                         f"it to 'clamp'")
+        if self.root:
+            warnings.warn(f"t = {t:.6g} s: temperature {what}, beyond the property tables; properties "
+                          f"are held at their end values (clamped). Set material.beyond_tables = 'stop' "
+                          f"to stop instead.", stacklevel=3)
+        self.warned = True
+
+
+def _write_run_record(sim: Simulation, comm: parallel.Comm, out_dir: Path, meta: dict, collective: bool) -> None:
+    """run.json at the end (atomically): status, steps, timings per phase (and per rank under
+    MPI, if every rank got here), the worst energy error."""
+    timers = dict(sim.timers)
+    ranks = None
+    if collective and comm.size > 1:  # per-rank timings and halo traffic
+        ranks = comm.allgather({"rank": comm.rank, "own": int(sim.owned.sum()),
+                                "ghosts": sim.part.halo_size, "phase_s": timers, **comm.stats})
+    meta.update(end_time_s=output_time(sim.t), phase_s=timers, operator_bytes=sim.cond.storage_bytes,
+                worst_energy_error=sim.worst_error[0], worst_energy_error_time_s=sim.worst_error[1])
+    if ranks is not None:
+        meta["per_rank"] = ranks
+    if comm.rank == 0:
+        tmp = out_dir / ".run.json.tmp"
+        tmp.write_text(json.dumps(meta, indent=2))
+        os.replace(tmp, out_dir / "run.json")
 
 
 def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=None,
@@ -459,7 +540,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     comm = parallel.world() if comm is None else comm
     root = comm.rank == 0
     if threads is not None:
-        operators._core.set_num_threads(int(threads))
+        set_num_threads(int(threads))
     quiet = (lambda msg: None)
     say = (log or (lambda msg: print(msg, file=sys.stderr, flush=True))) if root else quiet
     dt, end = case.time.dt, case.time.end
@@ -479,33 +560,8 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     else:
         out_dir = _collective(comm, lambda: prepare_output(case, out, overwrite), root_only=True)
         ck_state = None
-    if not force:  # before anything is built: this machine's memory (MPI: each rank's share)
-        n, need = case.geometry.memory_estimate()
-        have = _checks.physical_memory()
-        if have and need / comm.size > have:
-            raise CaseError([_checks.memory_problem(case) if comm.size == 1 else
-                             f"geometry: {n} particles need about {need / 1e9:.3g} GB of memory, "
-                             f"{need / comm.size / 1e9:.3g} GB per rank, more than a node's "
-                             f"{have / 1e9:.3g} GB; use more ranks or fewer particles"], case.label)
     t_setup = _time.perf_counter()
-
-    def setup():  # raises CaseError before anything is written
-        try:
-            return Simulation(case, force=force, rebuild=rebuild, comm=comm)
-        except CaseError as exc:
-            exc.source = case.label
-            raise
-
-    try:
-        with _SetupSignals(comm) as stopper:
-            sim = _collective(comm, setup)
-            stopper.check()
-    except _SetupInterrupted as stop:
-        name = signal.Signals(stop.signum).name
-        kept = (f"{out_dir} is as it was" if restart is not None or out_dir.exists()
-                else f"{out_dir} was not created")
-        raise Interrupted(stop.signum, f"interrupted by {name} during set-up, nothing written ({kept}); "
-                                       f"run it again") from None
+    sim = _set_up(case, force, rebuild, comm, out_dir, kept=restart is not None or out_dir.exists())
     t_setup = _time.perf_counter() - t_setup
     if root:
         for w in pulse_sampling_warnings(case):
@@ -525,7 +581,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
                              f"choose another with --out"], case.label) from None
 
     _collective(comm, make_dir, root_only=True)
-    threads_now = operators._core.get_max_threads()
+    threads_now = get_max_threads()
     meta = {
         "msph_version": __version__, "case": case.model_dump(mode="json"),
         "particles": sim.n_global, "dim": sim.dim, "ranks": comm.size,
@@ -558,8 +614,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     t0 = _time.perf_counter()
     status = "completed"
     last_ck = _time.perf_counter()
-    warned_range = False
-    lo, hi = sim.body.table_range()
+    tables = _TableRange(case, sim.body.table_range(), root)
     collective = True  # False after an error raised on this rank alone
     start = sim.step_index
     try:
@@ -594,19 +649,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
                     [Tm.max(initial=-np.inf), -Tm.min(initial=np.inf),
                      float(sig.received or 0), float(wall_due)])
                 received = int(got_sig) or None
-                if not warned_range and (Tmax > hi or -negTmin < lo):
-                    what = f"above {hi:g} K" if Tmax > hi else f"below {lo:g} K"
-                    if case.material.beyond_tables == "stop":
-                        save_checkpoint()
-                        raise BlowUp(f"at step {k} (t = {sim.t:.6g} s) the temperature went {what}, "
-                                     f"outside the property tables, and material.beyond_tables = "
-                                     f"'stop'; extend the tables or set it to 'clamp'")
-                    if root:
-                        warnings.warn(f"t = {sim.t:.6g} s: temperature {what}, beyond the property "
-                                      f"tables; properties are held at their end values (clamped). "
-                                      f"Set material.beyond_tables = 'stop' to stop instead.",
-                                      stacklevel=2)
-                    warned_range = True
+                tables.check(k, sim.t, Tmax, -negTmin, save_checkpoint)
                 if probes_at(k):
                     emit_rows()
                 if fields_at is not None and fields_at(k):
@@ -649,23 +692,9 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     finally:
         bar.close()
         files.close()
-        timers = dict(sim.timers)
-        ranks = None
-        if collective and comm.size > 1:  # per-rank timings and halo traffic
-            ranks = comm.allgather({"rank": comm.rank, "own": int(sim.owned.sum()),
-                                    "ghosts": sim.part.halo_size, "phase_s": timers,
-                                    **comm.stats})
         meta.update(status=status, steps=sim.step_index, steps_run=sim.step_index - start,
-                    wall_s=_time.perf_counter() - t0, setup_s=t_setup,
-                    end_time_s=output_time(sim.t), phase_s=timers,
-                    operator_bytes=sim.cond.storage_bytes,
-                    worst_energy_error=sim.worst_error[0], worst_energy_error_time_s=sim.worst_error[1])
-        if ranks is not None:
-            meta["per_rank"] = ranks
-        if root:
-            tmp = out_dir / ".run.json.tmp"
-            tmp.write_text(json.dumps(meta, indent=2))
-            os.replace(tmp, out_dir / "run.json")
+                    wall_s=_time.perf_counter() - t0, setup_s=t_setup)
+        _write_run_record(sim, comm, out_dir, meta, collective)
     if root and abs(sim.worst_error[0]) > ENERGY_WARN:
         warnings.warn(f"the energy ledger's error reached {sim.worst_error[0]:+.2e} at t = {sim.worst_error[1]:.6g} s "
                       f"(more than {ENERGY_WARN:.0%} of the energy in): the bookkeeping of this run is "

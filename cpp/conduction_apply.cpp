@@ -1,0 +1,424 @@
+// Conduction in flux form, the part that runs every stage (see conduction.hpp): the support
+// minima of k per row, the path means and capped components of every term, the exchanges
+// Q_ij = G_ij (T_j - T_i) of the assembled rows, the Gershgorin rate bound and the assembled
+// matrix. The assembly (walks, folds, term classes) is in conduction.cpp.
+#include "conduction.hpp"
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+#include "physics_terms.hpp"  // kParallelMin
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <vector>
+
+namespace msph {
+// Sliding minimum (sign = 1) or maximum (sign = -1) of f (prod(shape) x 3, a box of lattice
+// nodes, depth last) over [x - r_a, x + r_a] along every axis in turn: the box of half-widths
+// r around each node, cut at the box. Each pass reads f and writes a second buffer (then
+// swapped), over slabs [outer][x][inner] with the inner index contiguous; the (outer, x)
+// lines are independent (exact min/max: the result does not depend on the order).
+void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r,
+                                   double sign) const {
+  std::int64_t stride[3] = {1, 1, 1}, total = 1;
+  for (int a = d_ - 1; a >= 0; --a) {
+    stride[a] = total;
+    total *= shape[a];
+  }
+  std::vector<double> g(f.size());
+  for (int a = 0; a < d_; ++a) {
+    if (r[a] == 0 || shape[a] == 1) continue;
+    const std::int64_t n = shape[a], inner = stride[a] * 3, outer = total / (n * stride[a]), ra = r[a];
+    const double* src = f.data();
+    double* dst = g.data();
+#pragma omp parallel for collapse(2) schedule(static) if(total > kParallelMin)
+    for (std::int64_t o = 0; o < outer; ++o) {
+      for (std::int64_t x = 0; x < n; ++x) {
+        const double* base = src + o * n * inner;
+        double* out = dst + (o * n + x) * inner;
+        const std::int64_t lo = std::max<std::int64_t>(0, x - ra), hi = std::min<std::int64_t>(n - 1, x + ra);
+        std::copy(base + lo * inner, base + (lo + 1) * inner, out);
+        for (std::int64_t y = lo + 1; y <= hi; ++y) {
+          const double* s = base + y * inner;
+          if (sign > 0)
+            for (std::int64_t q = 0; q < inner; ++q) out[q] = std::min(out[q], s[q]);
+          else
+            for (std::int64_t q = 0; q < inner; ++q) out[q] = std::max(out[q], s[q]);
+        }
+      }
+    }
+    f.swap(g);
+  }
+}
+
+void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* uniform) const {
+  // kmin: the smallest k of each principal axis over the box of the stencil's reach r around a
+  // row (which holds every cell the row reads); removed particles left out. uniform: every
+  // cell of that box has the row's k (1), and moreover (2) (1 + cap) x the smallest k over the
+  // box of twice the reach (the partners' kmin) is at least the row's k: no cap can act.
+  //
+  // Incremental: the results of the last call are kept with its input (k, inf where removed).
+  // Only rows within 2r of a cell whose input changed can change: they are recomputed by the
+  // same filters on the bounding box of the changed cells grown by 4r (cut at the window), so
+  // the results are those of a full computation, exactly (min, max and comparisons only).
+  const double inf = std::numeric_limits<double>::infinity();
+  std::int64_t lo_c[3] = {0, 0, 0}, hi_c[3] = {0, 0, 0};  // bounding box of the changed cells
+  bool any = false;
+  const bool first = mm_in_.empty();
+  if (first) {
+    mm_in_.assign(n_ * 3, 0.0);
+    mm_kmin_.assign(n_ * 3, 0.0);
+    mm_uni_.assign(n_, 0);
+  }
+  for (std::int64_t i = 0; i < n_; ++i) {
+    bool changed = first;
+    for (int a = 0; a < 3; ++a) {
+      const double v = live_[i] ? k[i * 3 + a] : inf;
+      // bitwise comparison (a NaN k is "changed" every time, never equal to itself)
+      changed = changed || !(mm_in_[i * 3 + a] == v);
+      mm_in_[i * 3 + a] = v;
+    }
+    if (!changed) continue;
+    std::int64_t g[3] = {0, 0, 0}, rem = i;
+    for (int a = d_ - 1; a >= 0; --a) {
+      g[a] = rem % wshape_[a];
+      rem /= wshape_[a];
+    }
+    for (int a = 0; a < d_; ++a) {
+      lo_c[a] = any ? std::min(lo_c[a], g[a]) : g[a];
+      hi_c[a] = any ? std::max(hi_c[a], g[a]) : g[a];
+    }
+    any = true;
+  }
+  if (any) {
+    // rows that can change: the changed box grown by 2r; their inputs: grown by 4r
+    std::int64_t olo[3] = {0, 0, 0}, ohi[3] = {0, 0, 0}, ilo[3] = {0, 0, 0}, shape[3] = {1, 1, 1};
+    std::int64_t region = 1;
+    for (int a = 0; a < d_; ++a) {
+      olo[a] = std::max<std::int64_t>(0, lo_c[a] - 2 * reach_[a]);
+      ohi[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + 2 * reach_[a]);
+      ilo[a] = std::max<std::int64_t>(0, lo_c[a] - 4 * reach_[a]);
+      shape[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + 4 * reach_[a]) - ilo[a] + 1;
+      region *= shape[a];
+    }
+    std::vector<double> lo(region * 3), hi(region * 3);
+    std::int64_t rs[3] = {1, 1, 1};
+    for (int a = d_ - 2; a >= 0; --a) rs[a] = rs[a + 1] * shape[a + 1];
+    auto window_of = [&](std::int64_t l) {  // region index -> window index
+      std::int64_t w = 0;
+      for (int a = 0; a < d_; ++a) {
+        w += (ilo[a] + l / rs[a]) * stride_[a];
+        l %= rs[a];
+      }
+      return w;
+    };
+    for (std::int64_t l = 0; l < region; ++l) {
+      const std::int64_t w = window_of(l);
+      for (int a = 0; a < 3; ++a) {
+        lo[l * 3 + a] = mm_in_[w * 3 + a];
+        hi[l * 3 + a] = live_[w] ? mm_in_[w * 3 + a] : -inf;
+      }
+    }
+    const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
+    box_filter(lo, shape, r1, 1.0);
+    std::vector<double> lo2(lo);
+    box_filter(hi, shape, r1, -1.0);
+    box_filter(lo2, shape, r1, 1.0);  // over twice the reach: the partners' minima
+    const double cap = 1.0 + cap_;
+    for (std::int64_t l = 0; l < region; ++l) {
+      std::int64_t rem = l;
+      bool in = true;
+      for (int a = 0; a < d_; ++a) {
+        const std::int64_t x = ilo[a] + rem / rs[a];
+        rem %= rs[a];
+        in = in && x >= olo[a] && x <= ohi[a];
+      }
+      if (!in) continue;
+      const std::int64_t w = window_of(l);
+      bool same = true, smooth = true;
+      for (int a = 0; a < 3; ++a) {
+        const double ka = k[w * 3 + a];
+        mm_kmin_[w * 3 + a] = lo[l * 3 + a];
+        same = same && lo[l * 3 + a] == ka && hi[l * 3 + a] == ka;
+        smooth = smooth && cap * lo2[l * 3 + a] >= ka;
+      }
+      // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
+      mm_uni_[w] = same ? (smooth ? 2 : 1) : 0;
+    }
+  }
+  std::copy(mm_kmin_.begin(), mm_kmin_.end(), kmin);
+  if (uniform) std::copy(mm_uni_.begin(), mm_uni_.end(), uniform);
+}
+
+namespace {
+// 1/k per cell and principal axis (n x 3), for the path means.
+void reciprocals(const double* k, std::int64_t n, std::vector<double>& rk) {
+  rk.resize(n * 3);
+#pragma omp parallel for schedule(static) if(n > kParallelMin)
+  for (std::int64_t q = 0; q < n * 3; ++q) rk[q] = 1.0 / k[q];
+}
+}  // namespace
+
+// The principal components g_a = W'_a kh_a of term t (row i, class c): kh_a the path mean (k_a
+// itself on a flat row), capped where W'_a < 0.
+inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::int64_t i, const double* k,
+                                          const double* rk, const double* kmin, bool flat, double cap,
+                                          double* ga) const {
+  const std::int32_t kk = t_k_[t];
+  const std::int64_t j = t_kind_[t] >= 0 ? i : i + t_dj_[t];
+  const std::int64_t p0 = t_pstart_[t + c], np = t_pstart_[t + c + 1] - p0;
+  // the path means of the three principal conductivities, in one walk over the path's cells
+  // (per axis: exactly k_a where every cell of the path has the same k_a -- the usual case, no
+  // conductivity change along the pair -- else the harmonic mean 1 / sum_c alpha_c / k_a(c),
+  // rk = 1/k computed once per call of apply)
+  double kh[3] = {k[i * 3], k[i * 3 + 1], k[i * 3 + 2]};
+  if (!flat) {
+    const std::int64_t* cells = &t_pcell_[p0];
+    const double* alpha = &t_palpha_[p0];
+    const double* k0 = k + (i + cells[0]) * 3;
+    bool same[3] = {true, true, true};
+    for (std::int64_t q = 1; q < np; ++q) {
+      const double* kq = k + (i + cells[q]) * 3;
+      for (int a = 0; a < 3; ++a) same[a] = same[a] && kq[a] == k0[a];
+    }
+    for (int a = 0; a < 3; ++a) kh[a] = k0[a];
+    if (!(same[0] && same[1] && same[2])) {
+      double R[3] = {0.0, 0.0, 0.0};
+      for (std::int64_t q = 0; q < np; ++q) {
+        const double* r = rk + (i + cells[q]) * 3;
+        for (int a = 0; a < 3; ++a) R[a] += alpha[q] * r[a];
+      }
+      for (int a = 0; a < 3; ++a)
+        if (!same[a]) kh[a] = 1.0 / R[a];
+    }
+  }
+  for (int a = 0; a < 3; ++a) {
+    ga[a] = 0.0;
+    if (!wmask_[kk * 3 + a]) continue;
+    const double wa = w_[kk * 3 + a];
+    double kha = kh[a];
+    if (wa < 0.0) kha = std::min(kha, cap * std::min(kmin[i * 3 + a], kmin[j * 3 + a]));
+    ga[a] = wa * kha;
+  }
+}
+
+// The conductance of term t from its principal components ga (W'_a times the pair's k_a):
+// scale (ga_0 + ga_1 + ga_2); for the two views of a pair that is not mirror symmetric (see the
+// header) the views are summed over their group and, at the group's last term, the larger view
+// is taken per axis. Returns false for a term inside a view group that is still open.
+inline bool LatticeConduction::term_conductance(std::int64_t t, double scale, const double* ga,
+                                                double (&view)[3][3], double& g) const {
+  if (t_view_[t] == 0) {
+    g = scale * (ga[0] + ga[1] + ga[2]);
+    return true;
+  }
+  for (int a = 0; a < 3; ++a) view[t_view_[t]][a] += scale * ga[a];
+  if (!t_gend_[t]) return false;
+  g = 0.0;
+  for (int a = 0; a < 3; ++a) {
+    g += std::max(view[1][a], view[2][a]);
+    view[1][a] = view[2][a] = 0.0;
+  }
+  return true;
+}
+
+// One row of apply (see there).
+inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const double* k, const double* rk,
+                                         const double* kmin,
+                                         const std::uint8_t* uniform, const double* Tface, double* Q,
+                                         double* QD) const {
+  const double cap = 1.0 + cap_;
+  const std::int32_t c = active_[i] ? row_class_[i] : -1;
+  double q = 0.0, qd = 0.0;
+  if (c >= 0) {
+    const double Ti = T[i];
+    const double* ki = k + i * 3;
+    // every cell the row reads has the row's k (the usual case away from a front or a
+    // temperature-dependent k): each path mean is k itself, only the cap can act
+    const bool flat = uniform && uniform[i];
+    if (uniform && uniform[i] == 2) {
+      // no path mean and no cap: K_ij : W = k_i . W' for every term, three weighted sums
+      double s0 = 0.0, s1 = 0.0, s2 = 0.0, d0 = 0.0, d1 = 0.0, d2 = 0.0;
+      if (!cls_dir_[c]) {  // the usual row: pairs with evolving particles only
+        for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
+          const double dT = T[i + t_dj_[t]] - Ti;
+          const double* cw = &t_cw_[t * 3];
+          s0 += cw[0] * dT;
+          s1 += cw[1] * dT;
+          s2 += cw[2] * dT;
+        }
+        Q[i] = ki[0] * s0 + ki[1] * s1 + ki[2] * s2;
+        QD[i] = 0.0;
+        return;
+      }
+      for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
+        const double dT = (t_kind_[t] >= 0 ? Tface[t_kind_[t]] : T[i + t_dj_[t]]) - Ti;
+        const double* cw = &t_cw_[t * 3];
+        s0 += cw[0] * dT;
+        s1 += cw[1] * dT;
+        s2 += cw[2] * dT;
+        if (t_dir_[t]) {
+          d0 += cw[0] * dT;
+          d1 += cw[1] * dT;
+          d2 += cw[2] * dT;
+        }
+      }
+      Q[i] = ki[0] * s0 + ki[1] * s1 + ki[2] * s2;
+      QD[i] = ki[0] * d0 + ki[1] * d1 + ki[2] * d2;
+      return;
+    }
+    double view[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};  // a view group's components
+    for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
+      const bool coupling = t_kind_[t] >= 0;
+      const std::int64_t j = coupling ? i : i + t_dj_[t];
+      double ga[3];
+      components(t, c, i, k, rk, kmin, flat, cap, ga);
+      double g;
+      if (!term_conductance(t, t_scale_[t], ga, view, g)) continue;
+      const double dT = (coupling ? Tface[t_kind_[t]] : T[j]) - Ti;
+      const double e = g * dT;
+      q += e;
+      if (t_dir_[t]) qd += e;
+    }
+  }
+  Q[i] = q;
+  QD[i] = qd;
+}
+
+namespace {
+constexpr std::int64_t kBlock = 8;  // rows per interior block (also blocks of kBlock / 2)
+// apply's interior blocks: B consecutive rows with one term list (nt terms: relative partner
+// dj, weights cw = scale W'_a) and k uniform over each row's reach:
+//     Q_l = k_l . sum_t cw_t (T_{l + dj_t} - T_l)      (three sums, one per principal axis).
+// Rows innermost (consecutive T, vectorised); each row's operations and their order are those
+// of apply_row, so the results are bitwise the same. Compiled for AVX2 and for the baseline,
+// the CPU picks at run time (no FMA contraction either way: -ffp-contract=off).
+template <int B>
+inline __attribute__((always_inline)) void block_kernel(const double* Ti, const std::int64_t* dj, const double* cw,
+                                                        std::int64_t nt, const double* k, double* Q) {
+  double s0[B] = {}, s1[B] = {}, s2[B] = {};
+  for (std::int64_t t = 0; t < nt; ++t) {
+    const double* Tj = Ti + dj[t];
+    const double c0 = cw[t * 3], c1 = cw[t * 3 + 1], c2 = cw[t * 3 + 2];
+    for (int l = 0; l < B; ++l) {
+      const double dT = Tj[l] - Ti[l];
+      s0[l] += c0 * dT;
+      s1[l] += c1 * dT;
+      s2[l] += c2 * dT;
+    }
+  }
+  for (int l = 0; l < B; ++l) Q[l] = k[l * 3] * s0[l] + k[l * 3 + 1] * s1[l] + k[l * 3 + 2] * s2[l];
+}
+__attribute__((target_clones("avx2", "default")))
+void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* cw, std::int64_t nt, const double* k,
+                double* Q) {
+  if (B == kBlock)
+    block_kernel<kBlock>(Ti, dj, cw, nt, k, Q);
+  else
+    block_kernel<kBlock / 2>(Ti, dj, cw, nt, k, Q);
+}
+}  // namespace
+
+// Q_i = sum_j Q_ij (+ couplings), QD_i its part with prescribed temperatures (see the header).
+// Each thread takes a contiguous range of rows; kBlock consecutive rows that share one class
+// with no prescribed temperatures and need no path means (uniform == 2: the interior of a
+// body) go to block_sums, the others to apply_row. Both give every row the same operations in
+// the same order, so the results do not depend on the threads or on which rows were blocked.
+void LatticeConduction::apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
+                              const double* Tface, double* Q, double* QD) const {
+  reciprocals(k, n_, rk_);  // a buffer kept between calls: no allocation per step
+  const std::vector<double>& rk = rk_;
+  auto eligible = [&](std::int64_t i, std::int32_t c) {  // a row of an interior block of class c
+    return active_[i] && row_class_[i] == c && uniform[i] == 2;
+  };
+#pragma omp parallel if(n_ > kParallelMin)
+  {
+    std::int64_t lo = 0, hi = n_;
+#ifdef _OPENMP
+    const std::int64_t nt = omp_get_num_threads(), id = omp_get_thread_num();
+    lo = n_ * id / nt;
+    hi = n_ * (id + 1) / nt;
+#endif
+    for (std::int64_t i = lo; i < hi;) {
+      const std::int32_t c = uniform && active_[i] ? row_class_[i] : -1;
+      std::int64_t B = 0;  // rows of the block starting at i: kBlock, kBlock / 2 or none
+      if (c >= 0 && !cls_dir_[c])
+        while (B < kBlock && i + B < hi && eligible(i + B, c)) ++B;
+      B = B == kBlock ? kBlock : (B >= kBlock / 2 ? kBlock / 2 : 0);
+      if (B == 0) {
+        apply_row(i, T, k, rk.data(), kmin, uniform, Tface, Q, QD);
+        ++i;
+        continue;
+      }
+      block_sums(static_cast<int>(B), T + i, t_dj_.data() + cls_start_[c], t_cw_.data() + cls_start_[c] * 3,
+                 cls_start_[c + 1] - cls_start_[c], k + i * 3, Q + i);
+      for (std::int64_t l = 0; l < B; ++l) QD[i + l] = 0.0;
+      i += B;
+    }
+  }
+}
+
+void LatticeConduction::positive_rate(const double* kmax, double* out) const {
+#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
+  for (std::int64_t i = 0; i < n_; ++i) {
+    const std::int32_t c = row_class_[i];
+    double s = 0.0;
+    if (c >= 0) {
+      double view[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+      for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
+        double ga[3];
+        for (int a = 0; a < 3; ++a) ga[a] = std::abs(t_scale_[t]) * std::max(w_[t_k_[t] * 3 + a], 0.0) * kmax[a];
+        double g;  // ga already holds |scale|
+        if (term_conductance(t, 1.0, ga, view, g)) s += g;
+      }
+      s /= vol_[i];
+    }
+    out[i] = s;
+  }
+}
+
+void LatticeConduction::matrix(const double* k, const double* kmin, std::vector<std::int64_t>& rows,
+                               std::vector<std::int64_t>& cols, std::vector<double>& vals) const {
+  const double cap = 1.0 + cap_;
+  std::vector<double> rk;
+  reciprocals(k, n_, rk);
+  for (std::int64_t i = 0; i < n_; ++i) {
+    const std::int32_t c = row_class_[i];
+    if (c < 0) continue;
+    double diag = 0.0;
+    double view[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+    for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
+      const bool coupling = t_kind_[t] >= 0;
+      const std::int64_t j = coupling ? i : i + t_dj_[t];
+      double ga[3];
+      components(t, c, i, k, rk.data(), kmin, false, cap, ga);
+      double e;
+      if (!term_conductance(t, t_scale_[t], ga, view, e)) continue;
+      diag -= e;
+      if (!coupling) {
+        rows.push_back(i);
+        cols.push_back(j);
+        vals.push_back(e);
+      }
+    }
+    rows.push_back(i);
+    cols.push_back(i);
+    vals.push_back(diag);
+  }
+}
+
+std::vector<std::tuple<std::int64_t, std::int32_t, double, std::vector<std::int64_t>, std::vector<double>>>
+LatticeConduction::debug_terms(std::int64_t i) const {
+  std::vector<std::tuple<std::int64_t, std::int32_t, double, std::vector<std::int64_t>, std::vector<double>>> out;
+  for (const Raw& t : raw_terms(i)) out.emplace_back(t.j, t.k, t.scale, t.cells, t.alpha);
+  return out;
+}
+
+std::size_t LatticeConduction::storage_bytes() const {
+  return t_dj_.size() * (8 + 4 + 1 + 1 + 8 + 8) + t_pcell_.size() * (8 + 8) + row_class_.size() * 4 +
+         assembled_.size() * 2 + fronts_.size() * 4 + dirichlet_.size() + vol_.size() * 8;
+}
+
+}  // namespace msph

@@ -1,0 +1,1 @@
+"""What a run writes and reads back: CSV and VTKHDF outputs, checkpoints, the PNG figures."""
