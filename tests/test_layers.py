@@ -425,3 +425,21 @@ def test_set_reaches_into_layers():
     with pytest.raises(casemod.CaseError) as e:
         casemod.load("coated-cfrp", ["geometry.lengths.0=1"])
     assert "geometry.lengths is [0.004, 0.004, 0.00225], not a table" in e.value.problems[0]
+
+
+def test_a_layers_beyond_tables_stop_is_honoured(tmp_path):
+    """A layer whose material has ``beyond_tables = 'stop'`` stops the run when a temperature
+    leaves the tables, naming the layer."""
+    from msph import driver
+    from msph.solver import BlowUp
+
+    coat = solid("coat", 1000.0, [[250.0, 1000.0], [350.0, 1100.0]], 1.0)
+    coat["beyond_tables"] = "stop"
+    raw = wall(21, [{"thickness": 0.002, "material": coat}, {"thickness": 0.008}],
+               {"type": "flux", "flux": 1e6}, {"type": "adiabatic"}, dt=1e-2, end=1.0)
+    with pytest.raises(BlowUp) as e:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            driver.run(casemod.validate(raw), out=tmp_path / "run", progress="off", log=lambda m: None)
+    assert "the temperature went above 350 K" in str(e.value)
+    assert "layers.0: its material's beyond_tables = 'stop'" in str(e.value)
