@@ -15,6 +15,7 @@ from scipy.special import erfc
 
 from msph import case as casemod
 from msph.solver import Simulation
+from run_cases import ablating_case, differences
 
 
 def solid(name, rho, cp, k, eps=0.0, k_principal=None):
@@ -443,3 +444,28 @@ def test_a_layers_beyond_tables_stop_is_honoured(tmp_path):
             driver.run(casemod.validate(raw), out=tmp_path / "run", progress="off", log=lambda m: None)
     assert "the temperature went above 350 K" in str(e.value)
     assert "layers.0: its material's beyond_tables = 'stop'" in str(e.value)
+
+
+def test_layered_ablating_run_stops_and_restarts_bitwise(tmp_path):
+    """A CFRP coating on a [0/90] GFRP layup with a contact conductance, ablating through the
+    coating: stopped after 60 steps and restarted from its checkpoint, the run is identical to
+    the uninterrupted one (the reactions of every layer are in the checkpoint)."""
+    import filecmp
+
+    import msph
+    from msph import driver
+
+    dz = 0.01 / 11
+    raw = ablating_case("time.end=0.3").model_dump(exclude_none=True)
+    raw["layers"] = [{"thickness": 3 * dz, "material": {"preset": "cfrp_epoxy"}},
+                     {"thickness": 8 * dz, "layup": "[0/90]", "contact_conductance": 2e3}]
+    case = casemod.validate(raw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = msph.run(case, out=tmp_path / "ref", progress="off", log=lambda m: None)
+        with pytest.raises(driver.Interrupted):
+            msph.run(case, out=tmp_path / "run", progress="off", stop_after=60, log=lambda m: None)
+        msph.run(case, restart=tmp_path / "run", progress="off", log=lambda m: None)
+    assert ref.history()["removed_mass_kg"][-1] > 0
+    assert not differences(tmp_path / "ref", tmp_path / "run")
+    assert filecmp.cmp(tmp_path / "ref" / "history.csv", tmp_path / "run" / "history.csv", shallow=False)
