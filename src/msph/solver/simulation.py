@@ -353,9 +353,23 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         return None, q, self.vol[own] * q[own]
 
     # -- the step -------------------------------------------------------------------------------
+    def _kinetics(self, T, dt):
+        """(chi, rho) after dt of the reactions at T from the state's chi."""
+        t0 = _clock()
+        chi = self.body.advance(self.chi, T, dt)
+        rho = self.body.density(chi)
+        self.tick("kinetics", t0)
+        return chi, rho
+
     def _advance_E(self, E_new, chi_new, rho_new, t_new):
         """Take E_new as the state at t_new: prescribed temperatures, ablation fronts held at
         T_abl (their excess banked), T from E everywhere else."""
+        t0 = _clock()
+        out = self._energy_update(E_new, chi_new, rho_new, t_new)
+        self.tick("energy update (T from E)", t0)
+        return out
+
+    def _energy_update(self, E_new, chi_new, rho_new, t_new):
         body = self.body
         b = self.boundary
         T = self.T.copy()
@@ -396,20 +410,18 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         good = (self.T, self.E, self.chi, self.e_abl, self.t, self.step_index,
                 (self.E_in, self.E_lost, self.E_gas, self.E_laser))
         if self.case.time.scheme == "euler":
-            chi1 = m.advance(self.chi, self.T, dt)
-            rho1 = m.density(chi1)
+            chi1, rho1 = self._kinetics(self.T, dt)
             r = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
             E1, T1, e1, dE_D = self._advance_E(self.E + dt * r.dEdt, chi1, rho1, t + dt)
             P = (r.heat_in, r.heat_lost, r.gas, r.laser, r.dirichlet)
             self._rebind_chi(chi1, rho1)
         else:  # Heun (RK2)
-            chi1 = m.advance(self.chi, self.T, dt)
-            rho1 = m.density(chi1)
+            chi1, rho1 = self._kinetics(self.T, dt)
             r1 = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
             _, T_1, _, _ = self._advance_E(self.E + dt * r1.dEdt, chi1, rho1, t + dt)
             self._exchange([T_1])
-            chi2 = m.advance(self.chi, T_1, dt)
-            r2 = self.rates(T_1, rho1, (m.density(chi2) - rho0) / dt, t + dt, chi=chi1)
+            chi2, rho2 = self._kinetics(T_1, dt)
+            r2 = self.rates(T_1, rho1, (rho2 - rho0) / dt, t + dt, chi=chi1)
             chi = 0.5 * (chi1 + chi2)
             rho = m.density(chi)
             E1, T1, e1, dE_D = self._advance_E(self.E + 0.5 * dt * (r1.dEdt + r2.dEdt), chi, rho, t + dt)
@@ -429,7 +441,9 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self.E_gas += dt * P[2]
         self.E_laser += dt * P[3]
         try:
+            t0 = _clock()
             self._check_finite()
+            self.tick("blow-up check", t0)
         except BlowUp:
             self._T, self.E, chi, self.e_abl, self.t, self.step_index, E = good
             self._rebind_chi(chi, rho0)
