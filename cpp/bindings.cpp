@@ -44,7 +44,7 @@ NB_MODULE(_core, m) {
         }
         return to_numpy(p);
       },
-      "Non-overlapping partial sums whose exact sum is that of x (Shewchuk; math.fsum of them "
+      "A few partial sums whose exact sum is that of x (a fixed-point superaccumulator; math.fsum of them "
       "rounds the exact sum once).");
   m.def(
       "reference_pass",

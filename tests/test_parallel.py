@@ -142,6 +142,24 @@ def test_exact_partials_give_the_exactly_rounded_sum():
     assert c.sum(np.array([np.inf, 1.0]))[0] == np.inf
 
 
+def test_exact_partials_over_the_whole_double_range():
+    """The superaccumulator of cpp/exact_sum.hpp against rational arithmetic: subnormals,
+    the largest finite values, cancellation to zero and to a subnormal, a total within a digit
+    of the overflow threshold (the fallback), an overflowing total (inf)."""
+    rng = np.random.default_rng(11)
+    cases = [rng.normal(size=3000) * 10.0 ** rng.integers(-300, 300, 3000),
+             np.array([5e-324, -5e-324, 2.2e-308, 1e308, -1e308, 3e-320]),
+             np.array([1e308, 1e308, -1e308, -1e308, 5e-324]),
+             np.array([1.7e308, 0.09e308, -1e290, 5e300]),
+             np.array([0.0, -0.0]), np.zeros(0)]
+    x = rng.normal(size=2000)
+    cases.append(np.concatenate([x, -x]))
+    for x in cases:
+        exact = float(sum(Fraction(v) for v in x.tolist()))
+        assert math.fsum(_core.exact_partials(x)) == exact
+    assert math.fsum(_core.exact_partials(np.array([1.7e308, 1e307]))) == np.inf
+
+
 def test_halo_rows_are_not_assembled_but_neighbours_are_kept():
     """The operator of a window: own rows equal the whole box's rows bitwise, ghost rows
     apply 0 and are not solved."""
