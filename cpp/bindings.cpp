@@ -47,6 +47,19 @@ NB_MODULE(_core, m) {
       "A few partial sums whose exact sum is that of x (a fixed-point superaccumulator; math.fsum of them "
       "rounds the exact sum once).");
   m.def(
+      "exact_sums",
+      [](std::vector<In1<double>> xs) {
+        std::vector<double> out(xs.size());
+        {
+          nb::gil_scoped_release release;
+          for (std::size_t q = 0; q < xs.size(); ++q)
+            out[q] = exact_sum(xs[q].data(), static_cast<std::int64_t>(xs[q].shape(0)));
+        }
+        return out;
+      },
+      "The exactly rounded sum of each array (bitwise math.fsum of its terms; the plain sum if "
+      "one is NaN or Inf or the total overflows).");
+  m.def(
       "reference_pass",
       [](In1<double> Tpad, std::int64_t n0, std::int64_t n1, std::int64_t n2, int pad, In1<std::int64_t> offsets,
          In2<double> w) {

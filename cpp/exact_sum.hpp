@@ -117,4 +117,39 @@ inline std::vector<double> exact_partials(const double* x, std::int64_t n) {
   return p;
 }
 
+// The exactly rounded sum of x (round-half-even of the exact sum): its partials summed by the
+// final loop of CPython's math.fsum (Shewchuk's msum over the few partials, then from the top
+// with the half-even correction), so the result is bitwise math.fsum(exact_partials(x)). A NaN
+// or Inf among the terms, or an overflowing total: the plain sum (as Comm.sum does).
+inline double exact_sum(const double* x, std::int64_t n) {
+  const std::vector<double> digits = exact_partials(x, n);
+  if (digits.size() == 1 && !std::isfinite(digits[0])) return digits[0];
+  // increasing magnitude (exact_partials lists them from the top)
+  std::vector<double> in(digits.rbegin(), digits.rend());
+  const std::vector<double> p0 = exact_partials_shewchuk(in.data(), static_cast<std::int64_t>(in.size()));
+  std::vector<double> p;
+  for (double v : p0)
+    if (v != 0.0) p.push_back(v);
+  std::size_t n_p = p.size();
+  double hi = 0.0, lo = 0.0;
+  if (n_p > 0) {
+    hi = p[--n_p];
+    while (n_p > 0) {
+      const double xx = hi;
+      const double y = p[--n_p];
+      hi = xx + y;
+      const double yr = hi - xx;
+      lo = y - yr;
+      if (lo != 0.0) break;
+    }
+    if (n_p > 0 && ((lo < 0.0 && p[n_p - 1] < 0.0) || (lo > 0.0 && p[n_p - 1] > 0.0))) {
+      const double y = lo * 2.0;
+      const double xx = hi + y;
+      const double yr = xx - hi;
+      if (y == yr) hi = xx;
+    }
+  }
+  return hi;
+}
+
 }  // namespace msph

@@ -158,6 +158,14 @@ def test_exact_partials_over_the_whole_double_range():
         exact = float(sum(Fraction(v) for v in x.tolist()))
         assert math.fsum(_core.exact_partials(x)) == exact
     assert math.fsum(_core.exact_partials(np.array([1.7e308, 1e307]))) == np.inf
+    # the serial Comm's one-call path (exact_sums) gives math.fsum's bits, ties included
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        n = int(rng.integers(0, 40))
+        x = rng.normal(size=n) * 10.0 ** rng.integers(-300 if trial % 2 else -3, 300 if trial % 2 else 3, n)
+        assert _core.exact_sums([x])[0] == math.fsum(x)
+    for x in ([1e-16, 1.0, 1e16], [1.0, 2**-53, 2**-106], [1.0, -2**-54, -2**-106], [2**53, 1.0, 1e-30]):
+        assert _core.exact_sums([np.array(x)])[0] == math.fsum(x)
 
 
 def test_halo_rows_are_not_assembled_but_neighbours_are_kept():

@@ -288,8 +288,11 @@ class Comm:
         """Exactly rounded sum of each array over all ranks: independent of the number of
         ranks and of how the terms are split between them."""
         t0 = time.perf_counter()
-        parts = self.allgather([_partials(a) for a in arrays])
-        out = [_round_exact([p[q] for p in parts]) for q in range(len(arrays))]
+        if self.size == 1:  # one C++ call: the same bits as math.fsum of the partials
+            out = _core.exact_sums([np.ascontiguousarray(a, dtype=np.float64).ravel() for a in arrays])
+        else:
+            parts = self.allgather([_partials(a) for a in arrays])
+            out = [_round_exact([p[q] for p in parts]) for q in range(len(arrays))]
         self.stats["reduce_s"] += time.perf_counter() - t0
         return out
 

@@ -109,9 +109,9 @@ class Body:
 
     def _mix(self, fn, T, chi, rho, at=None):
         """fn(material, T, rho) per layer; interface particles take the mean of their halves."""
-        T = np.broadcast_to(np.asarray(T, dtype=np.float64), np.shape(rho))
         if self.single:
             return fn(self.first, T, rho)
+        T = np.broadcast_to(np.asarray(T, dtype=np.float64), np.shape(rho))
         out = None
         for g, sel in self._groups(at):
             if g >= 0:

@@ -66,7 +66,10 @@ class Reaction:
         m = 1: W' = W exp(-K); m > 1: W'^(m-1) = W^(m-1) / (1 + (m-1) K W^(m-1));
         m < 1: W'^(1-m) = max(W^(1-m) - (1-m) K, 0); chi' = clip(1 - W', chi, 1)."""
         chi = np.ascontiguousarray(chi, dtype=np.float64)
-        T = np.ascontiguousarray(np.broadcast_to(np.asarray(T, dtype=np.float64), chi.shape))
+        T = np.asarray(T, dtype=np.float64)
+        if T.shape != chi.shape:
+            T = np.broadcast_to(T, chi.shape)
+        T = np.ascontiguousarray(T)
         return _core.advance_reaction(chi.ravel(), T.ravel(), float(dt), self.A, self.E, self.m, self.n,
                                       self.T_onset, R_GAS).reshape(chi.shape)
 
