@@ -220,7 +220,7 @@ D = solid("D", 1000.0, 1000.0, 0.6)
 
 def test_3d_stack_reduces_to_the_1d_stack():
     """A coating C on D (k 0.2 | 0.6, contact 2e3 W/(m^2 K)) under 1e5 W/m^2 for 2 s, as a 1-D
-    wall and as a 3-D box (5 x 5 columns, adiabatic sides): every 3-D column is the same
+    wall, a 2-D strip (5 columns) and a 3-D box (5 x 5 columns, adiabatic sides): every column is the same
     (round-off), and both converge to the independent FV computation, within 1 % of the
     rise at 81 particles through the depth.
 
@@ -234,7 +234,7 @@ def test_3d_stack_reduces_to_the_1d_stack():
     ref[0] = Tfv[0] - (Tfv[1] - Tfv[0]) * x[0] / (x[1] - x[0])
     rise = ref[0] - 300.0
     errs = {}
-    for dim in (1, 3):
+    for dim in (1, 2, 3):
         for n in (41, 81):
             layers = [{"thickness": 0.001, "material": C},
                       {"thickness": 0.009, "material": D, "contact_conductance": 2e3}]
@@ -245,12 +245,12 @@ def test_3d_stack_reduces_to_the_1d_stack():
                        dt=2.0 / round(2.0 / dt), end=2.0, probes=pr, dim=dim)
             sim = run_case(raw)
             errs[dim, n] = np.abs(sim.probe_values() - ref).max()
-            if dim == 3:
-                T = sim.T.reshape(25, n)
-                assert np.abs(T - T[12]).max() < 1e-12 * rise
-    print(f"\ncoating on D, 1-D and 3-D against FV: errors "
+            if dim > 1:  # every column the same
+                T = sim.T.reshape(-1, n)
+                assert np.abs(T - T[0]).max() < 1e-12 * rise
+    print(f"\ncoating on D, 1-D, 2-D and 3-D against FV: errors "
           f"{ {k: round(float(v), 3) for k, v in errs.items()} } K of a {rise:.0f} K rise")
-    for dim in (1, 3):
+    for dim in (1, 2, 3):
         assert errs[dim, 81] < 0.6 * errs[dim, 41]
         assert errs[dim, 81] < 0.01 * rise
 
@@ -469,3 +469,25 @@ def test_layered_ablating_run_stops_and_restarts_bitwise(tmp_path):
     assert ref.history()["removed_mass_kg"][-1] > 0
     assert not differences(tmp_path / "ref", tmp_path / "run")
     assert filecmp.cmp(tmp_path / "ref" / "history.csv", tmp_path / "run" / "history.csv", shallow=False)
+
+
+def test_beer_lambert_through_layers_is_the_cell_integral():
+    """Volume absorption through two layers of extinction 2e3 and 1e4 1/m: the power each
+    particle absorbs equals a I0 (exp(-tau(z_lo)) - exp(-tau(z_hi))) over its cell, tau the
+    optical depth through the layers, to round-off -- the particle on the interface included
+    (its mean extinction over its two half cells is the exact optical depth of its cell)."""
+    opt = lambda m, mu: {**copy.deepcopy(m), "virgin": {**m["virgin"], "absorptance": 0.8, "extinction": mu},  # noqa: E731
+                         "char": {**m["char"], "absorptance": 0.8, "extinction": mu}}
+    raw = wall(41, [{"thickness": 0.002, "material": opt(A, 2e3)}, {"thickness": 0.008, "material": opt(B, 1e4)}],
+               {"type": "flux"}, {"type": "adiabatic"}, dt=1e-3, end=1e-3)
+    raw["material"] = opt(A, 2e3)
+    raw["laser"] = {"profile": "uniform", "peak_intensity": 1e6, "absorption": "volume"}
+    sim = run_case(raw, steps=1)
+    ids, pts, fields = sim.output_fields()
+    z = pts[:, -1]
+    dz = 0.01 / 40
+    lo, hi = np.clip(z - dz / 2, 0, 0.01), np.clip(z + dz / 2, 0, 0.01)
+    tau = lambda x: np.where(x <= 0.002, 2e3 * x, 2e3 * 0.002 + 1e4 * (x - 0.002))  # noqa: E731
+    expect = 0.8 * 1e6 * (np.exp(-tau(lo)) - np.exp(-tau(hi)))  # W/m^2 per cell
+    got = fields["q_laser"] * sim.vol
+    np.testing.assert_allclose(got, expect, rtol=1e-12, atol=1e-9 * expect.max())
