@@ -48,6 +48,25 @@ def _lateral_axes(dim: int) -> list[int]:
     return {1: [], 2: [0], 3: [0, 1]}[dim]
 
 
+def _interfaces(meta) -> list[float]:
+    """Depths (m) of the interfaces between the layers of the run's case (none without
+    [[layers]], or if the case no longer validates)."""
+    if not meta["case"].get("layers"):
+        return []
+    from ..case import CaseError, validate
+
+    def strip(d):
+        if isinstance(d, dict):
+            return {k: strip(v) for k, v in d.items() if v is not None}
+        return [strip(v) for v in d] if isinstance(d, list) else d
+
+    try:
+        plies = validate(strip(meta["case"])).layer_stack()
+    except CaseError:
+        return []
+    return [p.z0 for p in plies[1:]]
+
+
 def plot_run(run_dir, out_dir=None, time: float | None = None) -> list[Path]:
     """Write the figures of ``run_dir``; returns their paths. The figures that need the
     fields file (:data:`FIELD_FIGURES`) are skipped, with a warning saying so, when the run
@@ -147,8 +166,12 @@ def plot_run(run_dir, out_dir=None, time: float | None = None) -> list[Path]:
         d2 = ((p[:, lat] - centre) ** 2).sum(axis=1)
         return np.flatnonzero(d2 <= d2.min() * (1 + 1e-9) + 1e-18)
 
+    interfaces = _interfaces(meta)
+
     # depth profiles
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for zi in interfaces:
+        ax.axvline(1e3 * zi, color="0.6", lw=0.8, ls="--")
     picks = np.unique(np.linspace(0, len(fields) - 1, min(6, len(fields))).round().astype(int))
     for k in picks:
         s = fields.step(k)
@@ -191,6 +214,8 @@ def plot_run(run_dir, out_dir=None, time: float | None = None) -> list[Path]:
         sc = ax.scatter(1e3 * p[sel, 0], 1e3 * p[sel, 2], c=vals, s=12, marker="s", cmap=cmap,
                         linewidths=0, vmin=(0 if key == "tau" else None), vmax=(1 if key == "tau" else None))
         ax.set(xlabel="x (mm)", ylabel="depth z (mm)", title=f"{label}, {where}")
+        for zi in interfaces:  # the layers' interfaces
+            ax.axhline(1e3 * zi, color="0.7", lw=0.6, ls="--")
         ax.invert_yaxis()
         ax.set_aspect("equal")
         fig.colorbar(sc, ax=ax, shrink=0.85)
