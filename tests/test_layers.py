@@ -491,3 +491,13 @@ def test_beer_lambert_through_layers_is_the_cell_integral():
     expect = 0.8 * 1e6 * (np.exp(-tau(lo)) - np.exp(-tau(hi)))  # W/m^2 per cell
     got = fields["q_laser"] * sim.vol
     np.testing.assert_allclose(got, expect, rtol=1e-12, atol=1e-9 * expect.max())
+
+
+def test_a_probe_on_an_interface_is_warned_about():
+    """msph check (and msph run) warn when a probe sits on an interface plane; off it, no
+    warning."""
+    c = casemod.load("coated-cfrp", ["probes.at_iface=[0.0, 0.0, 0.00025]"])
+    w = casemod.probe_interface_warnings(c)
+    assert len(w) == 1 and w[0].startswith("probes.at_iface: at z = 0.00025 m, on the interface in "
+                                           "front of layers.1 (ply 1 of layup '[0/90]s')")
+    assert casemod.probe_interface_warnings(casemod.load("coated-cfrp")) == []

@@ -165,7 +165,8 @@ def _check(args) -> int:
     print(f"  estimate        setup {setup:.1f} s, {per_step * 1e3:.1f} ms/step -> about "
           f"{setup + per_step * steps:.0f} s for the run ({get_max_threads()} thread"
           f"{'' if get_max_threads() == 1 else 's'})")
-    for w in casemod.pulse_sampling_warnings(c):  # valid, but the outputs would not show it
+    # valid, but the outputs would not show what the user wants
+    for w in casemod.pulse_sampling_warnings(c) + casemod.probe_interface_warnings(c):
         print(f"warning: {w}", file=sys.stderr)
     return 0
 

@@ -76,3 +76,26 @@ def pulse_sampling_warnings(case: Case) -> list[str]:
                 f"history.csv; {fix}"]
     return [f"{what}, more than half the pulse length of {beam}: fewer than two rows per pulse, "
             f"so the rows do not resolve the pulses; {fix}"]
+
+
+def probe_interface_warnings(case: Case) -> list[str]:
+    """Warnings for probes on an interface plane between layers: the particle there is half in
+    each layer and reads a value between its two sides (within O(dz) of the interface
+    temperature; a contact conductance puts a jump there), not the temperature of either."""
+    if not case.layers:
+        return []
+    plies = case.layer_stack()
+    nz = case.geometry.particle_counts()[-1]
+    dz = case.geometry.lengths[-1] / (nz - 1)
+    out = []
+    for name, pos in case.probes.items():
+        z = pos[-1]
+        for i, p in enumerate(plies[1:]):
+            if abs(z - p.z0) < 0.25 * dz:
+                out.append(f"probes.{name}: at z = {z:g} m, on the interface in front of {p.key} "
+                           f"(z = {p.z0:g} m): the particle on an interface reads a value between its "
+                           f"two sides, within about a spacing's worth of the gradient; for either "
+                           f"side's temperature put the probe a spacing ({dz:g} m) or more off the plane")
+                break
+    return out
+
