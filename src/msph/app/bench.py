@@ -90,7 +90,13 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
         out["reference_passes_per_step"] = per_step / ref["pass_s"]
         say(f"  reference kernel (benchmarks/reference_kernel.cpp: one scalar pass, 6 weighted sums of the "
             f"{ref['points']}-point stencil over {ref['rows']} rows): {ref['pass_s'] * 1e3:.2f} ms;")
-        say(f"    a step costs {out['reference_passes_per_step']:.2f} reference passes")
+        say(f"    a step costs {out['reference_passes_per_step']:.2f} reference passes (the run's mean step "
+            f"against the best pass)")
+        il = interleaved_ratio(c)
+        out["interleaved"] = il
+        say(f"    interleaved, best of {il['blocks']} blocks of {il['block_steps']} steps against the best "
+            f"pass between them: {il['step_s'] * 1e3:.2f} ms against {il['pass_s'] * 1e3:.2f} ms, "
+            f"{il['ratio']:.2f} passes per step")
     kern = conduction_kernel(c)
     bw = copy_bandwidth()
     out["conduction_kernel"] = kern
@@ -145,6 +151,33 @@ def reference_pass_time(c, repeat: int = 7) -> dict:
         _core.reference_pass(T, int(shape[0]), int(shape[1]), int(shape[2]), pad, flat, w)
         best = min(best, time.perf_counter() - t0)
     return {"pass_s": best, "rows": int(np.prod(shape)), "points": int(flat.size) + 1}
+
+
+def interleaved_ratio(c, blocks: int = 6, block_steps: int = 5) -> dict:
+    """Steps of case ``c`` (the Simulation alone, no outputs) in ``blocks`` blocks, a reference
+    pass before each: the best block's time per step over the best pass. Both are the best of
+    their kind, measured side by side, so a busy moment of the machine does not land on one of
+    them only (the run's mean step against a best pass overstates the ratio when it is noisy)."""
+    from .. import _core
+    from ..solver import Simulation
+
+    T, shape, pad, flat, w = reference_inputs(c)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = Simulation(c, force=True)
+    dt = c.time.dt
+    sim.step(dt)  # warm
+    best_step = best_pass = math.inf
+    for _ in range(blocks):
+        t0 = time.perf_counter()
+        _core.reference_pass(T, int(shape[0]), int(shape[1]), int(shape[2]), pad, flat, w)
+        best_pass = min(best_pass, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for _ in range(block_steps):
+            sim.step(dt)
+        best_step = min(best_step, (time.perf_counter() - t0) / block_steps)
+    return {"blocks": blocks, "block_steps": block_steps, "step_s": best_step, "pass_s": best_pass,
+            "ratio": best_step / best_pass}
 
 
 def copy_bandwidth(mb: int = 128, repeat: int = 5) -> float:
