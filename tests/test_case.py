@@ -245,3 +245,19 @@ def test_gfrp_preset_tables_cover_its_cases(tmp_path):
         warnings.simplefilter("error")
         res = msph.run(c, out=tmp_path / "r", progress="off")
     assert res.history()["T_max"].max() == pytest.approx(1400.0)  # it did get hot
+
+
+def test_very_unequal_spacings_are_refused_before_the_stencil_is_built():
+    """The smoothing length follows the largest spacing: spacings 100 times apart on two axes
+    would make a stencil of a million points (found by the fuzz test at a larger scale: a
+    MemoryError in set-up). Refused naming the key, with the reach and the limit."""
+    raw = {"name": "x", "material": "gfrp_epoxy", "initial_temperature": 300.0,
+           "geometry": {"dim": 3, "lengths": [0.004, 0.004, 0.004], "spacing": [1e-5, 1e-5, 1e-3]},
+           "time": {"dt": 1e-3, "end": 1e-2}}
+    with pytest.raises(casemod.CaseError) as e:
+        casemod.validate(raw)
+    assert e.value.problems[0].startswith("geometry.spacing: spacings [1e-05, 1e-05, 0.001] m (largest "
+                                          "over smallest 100) make the interior MSPH stencil reach "
+                                          "[240, 240, 2] lattice layers per axis, 1156805 points")
+    raw["geometry"]["spacing"] = [1e-4, 1e-3, 1e-3]  # 10 times apart on one axis: accepted
+    casemod.validate(raw)

@@ -96,6 +96,16 @@ def _two_d(raw):
     return raw
 
 
+def _layered(raw):
+    """tacot-tc1 on 21 particles as a stack: a gfrp_epoxy coating (a preset string, 10 mm)
+    on the TACOT (40 mm) behind a contact conductance, at its own initial temperature."""
+    raw = copy.deepcopy(raw)
+    raw["name"] = "tacot-layers"
+    raw["layers"] = [{"thickness": 0.01, "material": "gfrp_epoxy"},
+                     {"thickness": 0.04, "contact_conductance": 1e4, "initial_temperature": 320.0}]
+    return raw
+
+
 BASES = {
     "gfrp-preset": _tiny("gfrp-laser-small", TINY_GFRP),
     "gfrp-inline": _inline_material(_tiny("gfrp-laser-small", TINY_GFRP)),
@@ -104,6 +114,7 @@ BASES = {
     "gfrp-2d": _two_d(_tiny("gfrp-laser-small", TINY_GFRP)),
     "tacot-preset": _tiny("tacot-tc1", TINY_TACOT),
     "tacot-inline": _inline_material(_tiny("tacot-tc1", TINY_TACOT)),
+    "tacot-layers": _layered(_tiny("tacot-tc1", TINY_TACOT)),
 }
 
 
@@ -434,6 +445,14 @@ def expected_unknown(raw, added):
             continue
         if path[:1] == ("material",) and (bad_preset or not isinstance(mat, dict)):
             continue
+        if path[:1] == ("layers",) and len(path) >= 3 and path[2] == "material":
+            try:
+                lm = node_at(raw, path[:3])
+            except (KeyError, IndexError, TypeError):
+                continue
+            if not isinstance(lm, dict) or ("preset" in lm and not (
+                    isinstance(lm["preset"], str) and lm["preset"] in casemod.material_presets())):
+                continue
         out.append(f"{casemod.key_path(path + (key,))}: unknown key")
     return out
 

@@ -64,6 +64,8 @@ RULES: dict[type, list[str]] = {
     casemod.GeometrySpec: [
         "`lengths` has `dim` entries; give exactly one of `spacing` or `counts` (`dim` entries, "
         "each >= 2); each length is a whole multiple of the spacing",
+        "the spacings may differ per axis, but the interior stencil (h = `h_over_dx` times the "
+        "largest spacing) may have at most 20,000 points: keep them within a factor of about 10",
     ],
     casemod.MaterialSpec: [
         "`char.density` <= `virgin.density`; the reactions' `drho` add up to "

@@ -260,6 +260,9 @@ BYTES_PER_PARTICLE = 1500
 BYTES_FIXED = 150e6
 #: Particle spacings accepted, m (beyond them volumes and 1/dx^2 leave the floating-point range).
 MIN_SPACING, MAX_SPACING = 1e-9, 1e3
+#: the most points the interior stencil box may have (the cubic spline at h/dx = 1.2 on equal
+#: spacings: 125 in 3-D; one axis 10 times finer: 1,225, two: 12,005)
+MAX_STENCIL_POINTS = 20_000
 #: Most time steps a run may take (time.end / time.dt).
 MAX_STEPS = 1_000_000_000
 #: Kernel support radius in units of h (as msph.numerics.kernels.support; repeated here so that
@@ -329,6 +332,19 @@ class GeometrySpec(Strict):
         if total > MAX_PARTICLES:
             raise ValueError(f"{via}: {' x '.join(map(str, n))} = {total:.3g} particles, more than "
                              f"the limit of {MAX_PARTICLES:.0e}")
+        # the interior stencil reaches 2 h / dx_a lattice layers along each axis, h = h/dx times
+        # the largest spacing: very unequal spacings make it huge (millions of points)
+        dxs = [L / (k - 1) for L, k in zip(self.lengths, n)]
+        h = self.h_over_dx * max(dxs)
+        reach = [math.floor(KERNEL_SUPPORT[self.kernel] * h / dx + 1e-9) for dx in dxs]
+        points = math.prod(2 * r + 1 for r in reach)
+        if points > MAX_STENCIL_POINTS:
+            raise ValueError(
+                f"{via}: spacings {[float(f'{dx:.4g}') for dx in dxs]} m (largest over smallest "
+                f"{max(dxs) / min(dxs):.3g}) make the interior MSPH stencil reach {reach} lattice "
+                f"layers per axis, {points} points (at most {MAX_STENCIL_POINTS}): the smoothing "
+                f"length follows the largest spacing; keep the spacings within a factor of about "
+                f"10 of each other")
         nsys = 1 + d + d * (d + 1) // 2
         if total < nsys:
             raise ValueError(f"{via}: {' x '.join(map(str, n))} = {total} particles are too few "
