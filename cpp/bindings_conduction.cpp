@@ -61,6 +61,16 @@ void bind_conduction(nb::module_& m) {
              need(mask.shape(0) == static_cast<std::size_t>(c.size()), "set_active: one flag per particle");
              c.set_active(mask.data());
            })
+      .def("use_halves", [](LatticeConduction& c) { c.use_halves(); },
+           "Layered bodies: path means by half cells along z (call before build).")
+      .def("set_halves",
+           [](LatticeConduction& c, In2<double> k_lo, In1<std::uint8_t> split, In1<double> rc) {
+             const auto n = static_cast<std::size_t>(c.size());
+             need(k_lo.shape(0) == n && k_lo.shape(1) == 3 && split.shape(0) == n && rc.shape(0) == n,
+                  "set_halves: k_lo (N, 3), split (N,), Rc (N,)");
+             c.set_halves(k_lo.data(), split.data(), rc.data());
+           },
+           "Per stage: the front halves' conductivities, the split cells, the contact resistances.")
       .def("build", [](LatticeConduction& c) {
         nb::gil_scoped_release release;
         c.build();

@@ -39,8 +39,12 @@ std::uint64_t bits(double x) {
 // num / den: the breakpoints are s = (2m + 1) / (2 |o_a|). Both rows of a pair then compute
 // the same double for the same length (one correctly rounded division of equal rationals),
 // however the segment is split by folds.
+// The segment is also split where it crosses the centre plane of a cell along z (the node
+// planes, s = m / |o_z|), so that each piece lies in the front half of its cell (smaller z,
+// half = -1), in the back half (1), or in the centre plane (0: o_z = 0); the cells and their
+// total lengths are the same as without these breaks.
 void segment_cells(int d, const std::int32_t* o, std::vector<std::array<std::int32_t, 3>>& cells,
-                   std::vector<std::int64_t>& num, std::int64_t& den) {
+                   std::vector<std::int64_t>& num, std::vector<std::int8_t>& half, std::int64_t& den) {
   den = 2;
   for (int a = 0; a < d; ++a)
     if (o[a] != 0) den = std::lcm(den, std::int64_t{2} * std::abs(o[a]));
@@ -49,18 +53,23 @@ void segment_cells(int d, const std::int32_t* o, std::vector<std::array<std::int
     const std::int64_t n = std::abs(o[a]);
     for (std::int64_t m = 0; m < n; ++m) br.push_back((2 * m + 1) * (den / (2 * n)));
   }
+  const std::int64_t nz = std::abs(o[d - 1]);
+  for (std::int64_t m = 1; m < nz; ++m) br.push_back(m * (den / nz));
   std::sort(br.begin(), br.end());
   br.erase(std::unique(br.begin(), br.end()), br.end());
   cells.clear();
   num.clear();
+  half.clear();
   for (std::size_t k = 0; k + 1 < br.size(); ++k) {
     std::array<std::int32_t, 3> c{0, 0, 0};
     for (int a = 0; a < d; ++a) {  // nearest node to the interval's midpoint (never a tie)
       const std::int64_t twice = (br[k] + br[k + 1]) * o[a];  // 2 den x coordinate
       c[a] = static_cast<std::int32_t>(std::floor(static_cast<double>(twice) / (2.0 * den) + 0.5));
     }
+    const std::int64_t twice_z = (br[k] + br[k + 1]) * o[d - 1] - 2 * den * c[d - 1];
     cells.push_back(c);
     num.push_back(br[k + 1] - br[k]);
+    half.push_back(static_cast<std::int8_t>(twice_z < 0 ? -1 : (twice_z > 0 ? 1 : 0)));
   }
 }
 
@@ -104,12 +113,14 @@ LatticeConduction::LatticeConduction(int d, const std::int64_t* gshape, const st
   path_start_.push_back(0);
   std::vector<std::array<std::int32_t, 3>> cells;
   std::vector<std::int64_t> num;
+  std::vector<std::int8_t> half;
   for (int k = 0; k < n_off; ++k) {
     std::int64_t den;
-    segment_cells(d, &off_[k * d], cells, num, den);
+    segment_cells(d, &off_[k * d], cells, num, half, den);
     for (std::size_t s = 0; s < cells.size(); ++s) {
       for (int c = 0; c < d; ++c) path_cell_.push_back(cells[s][c]);
       path_num_.push_back(num[s]);
+      path_half_.push_back(half[s]);
     }
     path_den_.push_back(den);
     path_start_.push_back(static_cast<std::int32_t>(path_num_.size()));
@@ -144,6 +155,21 @@ void LatticeConduction::set_dirichlet(const std::uint8_t* dirichlet) {
 void LatticeConduction::set_volumes(const double* volumes) { std::copy(volumes, volumes + n_, vol_.begin()); }
 void LatticeConduction::set_active(const std::uint8_t* active) { std::copy(active, active + n_, active_.begin()); }
 
+void LatticeConduction::use_halves() {
+  if (!t_dj_.empty()) throw std::logic_error("conduction: use_halves() before build()");
+  halves_ = true;
+  k_lo_.assign(n_ * 3, 0.0);
+  split_.assign(n_, 0);
+  rc_.assign(n_, 0.0);
+}
+
+void LatticeConduction::set_halves(const double* k_lo, const std::uint8_t* split, const double* Rc) {
+  if (!halves_) throw std::logic_error("conduction: set_halves() needs use_halves() before build()");
+  std::copy(k_lo, k_lo + n_ * 3, k_lo_.begin());
+  std::copy(split, split + n_, split_.begin());
+  std::copy(Rc, Rc + n_, rc_.begin());
+}
+
 std::int64_t LatticeConduction::window_index(const std::int64_t* gp) const {
   std::int64_t idx = 0;
   for (int a = 0; a < d_; ++a) {
@@ -175,7 +201,7 @@ bool LatticeConduction::inside(const std::int64_t* q) const {
 // Returns false if the walk cannot be folded into the body.
 bool LatticeConduction::walk(const std::int64_t* g, int k, std::int64_t* image, double* sign,
                              std::vector<std::pair<int, double>>& couplings,
-                             std::vector<std::pair<std::int64_t, std::int64_t>>& cells) const {
+                             std::vector<std::tuple<std::int64_t, std::int64_t, int>>& cells) const {
   const int d = d_, z = d - 1;
   // current mirror map x -> s_a x + t_a per axis
   std::int64_t s[3] = {1, 1, 1}, t[3] = {0, 0, 0};
@@ -248,8 +274,9 @@ bool LatticeConduction::walk(const std::int64_t* g, int k, std::int64_t* image, 
       }
       if (!moved) return false;
     }
-    cells.push_back({window_index(m), path_num_[c]});
-    if (cells.back().first < 0) return false;
+    // the half of the image cell: a fold through a z plane swaps front and back
+    cells.push_back({window_index(m), path_num_[c], path_half_[c] * static_cast<int>(s[z])});
+    if (std::get<0>(cells.back()) < 0) return false;
     for (int a = 0; a < d; ++a) prev[a] = m[a];
   }
   for (int a = 0; a < d; ++a) image[a] = prev[a];
@@ -291,21 +318,27 @@ std::vector<LatticeConduction::Raw> LatticeConduction::raw_terms(std::int64_t i)
   }
   std::vector<Raw> out;
   std::vector<std::pair<int, double>> couplings;
-  std::vector<std::pair<std::int64_t, std::int64_t>> cells;
+  std::vector<std::tuple<std::int64_t, std::int64_t, int>> cells;
   for (int k = 0; k < n_off_; ++k) {
     double sign = 1.0;
     if (!walk(g, k, p, &sign, couplings, cells)) continue;
     const std::int64_t j = window_index(p);
     if (j < 0) throw std::logic_error("conduction: a stencil image outside the window");
     std::sort(cells.begin(), cells.end());
-    Raw t{j, k, {}, {}, vol_[i] * sign};
+    Raw t{j, k, {}, {}, {}, {}, {}, vol_[i] * sign};
     const double den = static_cast<double>(path_den_[k]);
     for (std::size_t s = 0; s < cells.size();) {  // merge repeated cells (folded segments)
-      std::int64_t a = 0;
+      std::int64_t a = 0, part[3] = {0, 0, 0};  // front half, centre plane, back half
       std::size_t e = s;
-      for (; e < cells.size() && cells[e].first == cells[s].first; ++e) a += cells[e].second;
-      t.cells.push_back(cells[s].first);
+      for (; e < cells.size() && std::get<0>(cells[e]) == std::get<0>(cells[s]); ++e) {
+        a += std::get<1>(cells[e]);
+        part[std::get<2>(cells[e]) + 1] += std::get<1>(cells[e]);
+      }
+      t.cells.push_back(std::get<0>(cells[s]));
       t.alpha.push_back(static_cast<double>(a) / den);
+      t.lo.push_back(static_cast<double>(part[0]) / den);
+      t.on.push_back(static_cast<double>(part[1]) / den);
+      t.hi.push_back(static_cast<double>(part[2]) / den);
       s = e;
     }
     if (j != i) out.push_back(t);  // a self image exchanges nothing
@@ -323,16 +356,24 @@ std::vector<LatticeConduction::Raw> LatticeConduction::raw_terms(std::int64_t i)
   std::sort(out.begin(), out.end(), [&](const Raw& x, const Raw& y) {
     if (key(x) != key(y)) return key(x) < key(y);
     if (x.cells != y.cells) return x.cells < y.cells;
-    return std::lexicographical_compare(x.alpha.begin(), x.alpha.end(), y.alpha.begin(), y.alpha.end(),
-                                        [](double u, double v) { return bits(u) < bits(v); });
+    auto less = [](double u, double v) { return bits(u) < bits(v); };
+    if (!halves_ || !std::equal(x.alpha.begin(), x.alpha.end(), y.alpha.begin(), y.alpha.end(),
+                                [](double u, double v) { return bits(u) == bits(v); }))
+      return std::lexicographical_compare(x.alpha.begin(), x.alpha.end(), y.alpha.begin(), y.alpha.end(), less);
+    return std::lexicographical_compare(x.lo.begin(), x.lo.end(), y.lo.begin(), y.lo.end(), less);
   });
+  auto same_halves = [&](const Raw& m, const Raw& t) {
+    auto eq = [](double u, double v) { return bits(u) == bits(v); };
+    return !halves_ || (std::equal(m.lo.begin(), m.lo.end(), t.lo.begin(), t.lo.end(), eq) &&
+                        std::equal(m.hi.begin(), m.hi.end(), t.hi.begin(), t.hi.end(), eq));
+  };
   std::vector<Raw> merged;
   for (const Raw& t : out) {
     if (!merged.empty()) {
       Raw& m = merged.back();
       if (key(m) == key(t) && m.cells == t.cells && m.alpha.size() == t.alpha.size() &&
           std::equal(m.alpha.begin(), m.alpha.end(), t.alpha.begin(),
-                     [](double u, double v) { return bits(u) == bits(v); })) {
+                     [](double u, double v) { return bits(u) == bits(v); }) && same_halves(m, t)) {
         m.scale += t.scale;
         continue;
       }
@@ -361,6 +402,10 @@ std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Raw>& t
     for (std::size_t s = 0; s < t.cells.size(); ++s) {
       key.push_back(t.cells[s]);
       key.push_back(static_cast<std::int64_t>(bits(t.alpha[s])));
+      if (halves_) {
+        key.push_back(static_cast<std::int64_t>(bits(t.lo[s])));
+        key.push_back(static_cast<std::int64_t>(bits(t.hi[s])));
+      }
     }
   }
   auto it = cls_index_.find(key);
@@ -384,6 +429,11 @@ std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Raw>& t
     for (std::size_t s = 0; s < t.cells.size(); ++s) {
       t_pcell_.push_back(t.cells[s]);
       t_palpha_.push_back(t.alpha[s]);
+      if (halves_) {
+        t_plo_.push_back(t.lo[s]);
+        t_phi_.push_back(t.hi[s]);
+        t_pon_.push_back(t.on[s]);
+      }
     }
   }
   // a view group's uniform-field coefficients: each component the larger view's (k_a > 0
@@ -490,7 +540,8 @@ std::vector<LatticeConduction::Raw> LatticeConduction::final_terms(std::int64_t 
   auto mirror = [&](const Raw& a, const Raw& b, std::int64_t dj) {  // b: the partner's term of a
     bool eq = same_w(a, b) && bits(a.scale) == bits(b.scale) && a.cells.size() == b.cells.size();
     for (std::size_t q = 0; q < a.cells.size() && eq; ++q)
-      eq = a.cells[q] == b.cells[q] + dj && bits(a.alpha[q]) == bits(b.alpha[q]);
+      eq = a.cells[q] == b.cells[q] + dj && bits(a.alpha[q]) == bits(b.alpha[q]) &&
+           (!halves_ || (bits(a.lo[q]) == bits(b.lo[q]) && bits(a.hi[q]) == bits(b.hi[q])));
     return eq;
   };
   int group = 0;
@@ -654,6 +705,9 @@ void LatticeConduction::build() {
   t_pstart_.clear();
   t_pcell_.clear();
   t_palpha_.clear();
+  t_plo_.clear();
+  t_phi_.clear();
+  t_pon_.clear();
   cls_index_.clear();
   std::fill(assembled_.begin(), assembled_.end(), 0);
   std::fill(averaged_.begin(), averaged_.end(), 0);

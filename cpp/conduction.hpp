@@ -30,7 +30,8 @@
 // Pair conductances (jumps): for each principal axis a of the material (common rotation R),
 // the harmonic mean of k_a along the pair's segment through the lattice cells it crosses,
 //     kh_a = 1 / sum_c alpha_c / k_a(c),   sum_c alpha_c = 1,
-// so a layered body in steady state (series resistances) is reproduced exactly; then
+// so a layered body in steady state (series resistances) is reproduced exactly (with layers
+// whose interfaces lie on particle planes, by half cells: use_halves below); then
 // K_ij : W = sum_a kh_a W'_a with W'_a = (R^T W R)_aa. MSPH weights are not all positive; a
 // component with W'_a < 0 takes at most (1 + cap) times the smallest k_a in the supports of
 // i and j. Without the cap, thin layers or rough conductivity fields give the assembled
@@ -66,6 +67,16 @@ class LatticeConduction {
   void set_volumes(const double* volumes);
   // The rows apply() computes (default: every assembled row; e.g. a rank's own particles).
   void set_active(const std::uint8_t* active);
+  // Layered bodies (call before build): path means by half cells along z. Then set_halves()
+  // gives, per stage, the conductivities of the front (smaller z) half of each cell k_lo (n x 3;
+  // apply's k is the back half's), which cells are split (their halves differ: a particle on
+  // an interface) and the contact resistance at a split cell's centre plane (m^2 K / W). A
+  // path's part in a split cell counts each half with its own k, a part lying in the centre
+  // plane the mean of the two (side by side), and a path through the front half crosses the
+  // contact plane (its z component adds Rc / L_z): a steady layered wall is then exact at
+  // every particle, the interface particles (their T is that of the back side) included.
+  void use_halves();
+  void set_halves(const double* k_lo, const std::uint8_t* split, const double* Rc);
   // Assembles every row; update() re-assembles the rows whose terms can have changed after
   // the fronts of the listed global columns moved (and their partners), and returns them.
   void build();
@@ -115,6 +126,7 @@ class LatticeConduction {
     std::int32_t k;
     std::vector<std::int64_t> cells;
     std::vector<double> alpha;
+    std::vector<double> lo, hi, on;  // the parts of alpha in the front / back half / the centre plane
     double scale;
     int view = 0;  // 0: a mirror-symmetric pair; 1, 2: the row's / the partner's view of one that is not
     int group = 0;  // views: the row's view group (terms whose components are compared together)
@@ -122,7 +134,7 @@ class LatticeConduction {
   bool inside(const std::int64_t* q) const;  // a global node of the body (not ablated)
   bool walk(const std::int64_t* g, int k, std::int64_t* image, double* sign,
             std::vector<std::pair<int, double>>& couplings,
-            std::vector<std::pair<std::int64_t, std::int64_t>>& cells) const;
+            std::vector<std::tuple<std::int64_t, std::int64_t, int>>& cells) const;
   std::int64_t window_index(const std::int64_t* gp) const;
   bool complete(std::int64_t i) const;
   std::vector<Raw> raw_terms(std::int64_t i) const;
@@ -154,6 +166,11 @@ class LatticeConduction {
   // path of the segment 0 -> o of each offset: cells (relative lattice offsets) and lengths
   std::vector<std::int32_t> path_start_, path_cell_;
   std::vector<std::int64_t> path_num_, path_den_;  // lengths: num / den (den per offset)
+  std::vector<std::int8_t> path_half_;  // -1: in the cell's front half, 1: back half, 0: its centre plane
+  bool halves_ = false;
+  std::vector<double> k_lo_, rc_;
+  std::vector<std::uint8_t> split_;
+  mutable std::vector<double> mm_lo_in_, rk_lo_;
 
   std::vector<std::int32_t> fronts_;  // global columns
   std::vector<std::uint8_t> dirichlet_;
@@ -177,6 +194,7 @@ class LatticeConduction {
   std::vector<std::int64_t> t_pstart_;
   std::vector<std::int64_t> t_pcell_;  // relative cells
   std::vector<double> t_palpha_;
+  std::vector<double> t_plo_, t_phi_, t_pon_;  // halves mode: the parts of t_palpha_
   std::vector<std::int64_t> c_cell_start_{0}, c_cells_;  // per class: the cells it reads
   std::map<std::vector<std::int64_t>, std::int32_t> cls_index_;
   // row_minima's last input (k, inf where removed) and results

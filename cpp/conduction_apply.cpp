@@ -71,6 +71,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     mm_in_.assign(n_ * 3, 0.0);
     mm_kmin_.assign(n_ * 3, 0.0);
     mm_uni_.assign(n_, 0);
+    if (halves_) mm_lo_in_.assign(n_ * 3, 0.0);
   }
   for (std::int64_t i = 0; i < n_; ++i) {
     bool changed = first;
@@ -79,6 +80,11 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       // bitwise comparison (a NaN k is "changed" every time, never equal to itself)
       changed = changed || !(mm_in_[i * 3 + a] == v);
       mm_in_[i * 3 + a] = v;
+      if (halves_) {  // a split cell's front half (the others: their k)
+        const double u = !live_[i] ? inf : (split_[i] ? k_lo_[i * 3 + a] : k[i * 3 + a]);
+        changed = changed || !(mm_lo_in_[i * 3 + a] == u);
+        mm_lo_in_[i * 3 + a] = u;
+      }
     }
     if (!changed) continue;
     std::int64_t g[3] = {0, 0, 0}, rem = i;
@@ -119,6 +125,10 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       for (int a = 0; a < 3; ++a) {
         lo[l * 3 + a] = mm_in_[w * 3 + a];
         hi[l * 3 + a] = live_[w] ? mm_in_[w * 3 + a] : -inf;
+        if (halves_ && live_[w]) {  // both halves of a split cell: never the row's k alone
+          lo[l * 3 + a] = std::min(lo[l * 3 + a], mm_lo_in_[w * 3 + a]);
+          hi[l * 3 + a] = std::max(hi[l * 3 + a], mm_lo_in_[w * 3 + a]);
+        }
       }
     }
     const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
@@ -184,7 +194,32 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
       for (int a = 0; a < 3; ++a) same[a] = same[a] && kq[a] == k0[a];
     }
     for (int a = 0; a < 3; ++a) kh[a] = k0[a];
-    if (!(same[0] && same[1] && same[2])) {
+    bool split = false;  // a particle on an interface among the path's cells (layered bodies)
+    if (halves_)
+      for (std::int64_t q = 0; q < np && !split; ++q) split = split_[i + cells[q]] != 0;
+    if (split) {
+      // by half cells: the front half (lo) with k_lo, the back half with k, a part in the
+      // centre plane with their mean (side by side); through the front half the path crosses
+      // the contact plane, which adds Rc / L_z to the z component (the third principal axis)
+      const double* plo = &t_plo_[p0];
+      const double* phi = &t_phi_[p0];
+      const double* pon = &t_pon_[p0];
+      const double Lz = std::abs(off_[kk * d_ + d_ - 1]) * spacing_[d_ - 1];
+      double R[3] = {0.0, 0.0, 0.0};
+      for (std::int64_t q = 0; q < np; ++q) {
+        const std::int64_t ci = i + cells[q];
+        const double* r = rk + ci * 3;
+        if (!split_[ci]) {
+          for (int a = 0; a < 3; ++a) R[a] += alpha[q] * r[a];
+          continue;
+        }
+        const double* rl = rk_lo_.data() + ci * 3;
+        for (int a = 0; a < 3; ++a)
+          R[a] += plo[q] * rl[a] + phi[q] * r[a] + pon[q] * 2.0 / (k_lo_[ci * 3 + a] + k[ci * 3 + a]);
+        if (plo[q] > 0.0 && Lz > 0.0) R[2] += rc_[ci] / Lz;
+      }
+      for (int a = 0; a < 3; ++a) kh[a] = 1.0 / R[a];
+    } else if (!(same[0] && same[1] && same[2])) {
       double R[3] = {0.0, 0.0, 0.0};
       for (std::int64_t q = 0; q < np; ++q) {
         const double* r = rk + (i + cells[q]) * 3;
@@ -329,6 +364,7 @@ void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* c
 void LatticeConduction::apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
                               const double* Tface, double* Q, double* QD) const {
   reciprocals(k, n_, rk_);  // a buffer kept between calls: no allocation per step
+  if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_);
   const std::vector<double>& rk = rk_;
   auto eligible = [&](std::int64_t i, std::int32_t c) {  // a row of an interior block of class c
     return active_[i] && row_class_[i] == c && uniform[i] == 2;
@@ -384,6 +420,7 @@ void LatticeConduction::matrix(const double* k, const double* kmin, std::vector<
   const double cap = 1.0 + cap_;
   std::vector<double> rk;
   reciprocals(k, n_, rk);
+  if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_);
   for (std::int64_t i = 0; i < n_; ++i) {
     const std::int32_t c = row_class_[i];
     if (c < 0) continue;

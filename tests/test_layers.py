@@ -70,8 +70,10 @@ COLD = {"type": "temperature", "temperature": 300.0}
 @pytest.mark.parametrize("contact", [None, 500.0, 5000.0])
 def test_steady_three_layer_wall_is_series_resistances(contact):
     """T(z) of a steady wall A | B | C between 400 K and 300 K: the series resistances
-    sum t_i / k_i + 1 / h_c, exact (round-off) at every particle off the interfaces; the
-    particle on an interface lies between the temperatures of its two sides."""
+    sum t_i / k_i + 1 / h_c, exact (round-off) at every particle; the particle on an interface
+    carries the temperature of the back side of the contact (with perfect contact, the
+    interface temperature). Before the path means went by half cells (a blended interface
+    cell) it read 384.23 K here where the interface is at 383.87 K."""
     layers = [{"thickness": 0.0025}, {"thickness": 0.005, "material": B},
               {"thickness": 0.0025, "material": C}]
     if contact is not None:
@@ -99,9 +101,7 @@ def test_steady_three_layer_wall_is_series_resistances(contact):
           f"{[round(T2a, 3), round(T2b, 3)]}")
     assert err < 1e-9 * 100
     i1, i2 = np.flatnonzero(~off)
-    # between the particles either side (perfect contact: within the profile's O(dz) bend)
-    assert min(T[i1 - 1], T[i1 + 1]) < T[i1] < max(T[i1 - 1], T[i1 + 1])
-    assert min(T[i2 - 1], T[i2 + 1]) < T[i2] < max(T[i2 - 1], T[i2 + 1])
+    assert abs(T[i1] - T1b) < 1e-9 * 100 and abs(T[i2] - T2b) < 1e-9 * 100
 
 
 def contact_closed_form(z, t, z0, k1, c1, T1, k2, c2, T2):
@@ -127,9 +127,9 @@ def run_case(raw, steps=None):
 def test_contact_of_two_half_spaces_closed_form():
     """A at 500 K against B at 300 K (layer initial temperatures): the closed form for two
     half-spaces while the heat has not reached the ends (0.05 s: erfc of the distance to an
-    end over the diffusion length < 1e-6). Off the interface the error falls at second order;
-    the particle on the interface reads its two half cells' mean, within O(dz) of the contact
-    temperature (first order)."""
+    end over the diffusion length < 1e-6). The error falls at second order off the interface
+    and on it (the interface particle against the contact temperature T_i; with a blended
+    interface cell it was first order, 10.7 -> 5.4 K)."""
     errs, on = [], []
     for n in (81, 161):
         layers = [{"thickness": 0.005, "initial_temperature": 500.0},
@@ -150,7 +150,7 @@ def test_contact_of_two_half_spaces_closed_form():
           f"{np.round(errs, 3).tolist()} K, on it {np.round(on, 3).tolist()} K (81, 161 particles)")
     assert errs[1] < 0.35 * errs[0]  # second order: 0.25
     assert errs[1] < 0.005 * 200
-    assert on[1] < 0.6 * on[0] and on[1] < 0.03 * 200  # first order: 0.5
+    assert on[1] < 0.35 * on[0] and on[1] < 0.001 * 200
 
 
 def fv_two_layer(t_end, q, layers, Rc, T0, cells_per_mm=100, dt=1e-4):
@@ -224,10 +224,8 @@ def test_3d_stack_reduces_to_the_1d_stack():
     (round-off), and both converge to the independent FV computation, within 1 % of the
     rise at 81 particles through the depth.
 
-    At a sharper contrast (C on B: 0.2 | 10) the 3-D operator's cap on negative weights
-    acts at the interface (cpp/conduction.hpp: without it the operator has growing modes
-    there) and the 3-D error falls at first order: measured 10.7, 12.1 K -> 3.7, 6.1 K at the
-    front and mid-coating (41 -> 81 particles) against 7.9, 5.5 -> 1.8, 1.3 K in 1-D."""
+    The sharper contrast C on B (0.2 | 10) is
+    test_sharp_contrast_in_3d_converges_as_in_1d."""
     probes = {"front": [0.0], "coating_mid": [0.0005], "d_2mm": [0.003]}
     x, Tfv = fv_two_layer(2.0, 1e5, [(0.001, 0.2, 1.2e6), (0.009, 0.6, 1e6)], [1 / 2e3], 300.0)
     ref = np.interp([p[0] for p in probes.values()], x, Tfv)
@@ -253,6 +251,29 @@ def test_3d_stack_reduces_to_the_1d_stack():
     for dim in (1, 2, 3):
         assert errs[dim, 81] < 0.6 * errs[dim, 41]
         assert errs[dim, 81] < 0.01 * rise
+
+
+def test_sharp_contrast_in_3d_converges_as_in_1d():
+    """The coating C on B (k 0.2 | 10, a factor 50, with h_c = 2e3) in 3-D against the FV
+    computation: second order as in 1-D. (With a blended interface cell, before the path
+    means went by half cells, the 3-D error fell at first order here: 12.1 -> 6.1 K mid-coating.)"""
+    probes = {"front": [0.0], "coating_mid": [0.0005], "b_2mm": [0.003]}
+    x, Tfv = fv_two_layer(2.0, 1e5, [(0.001, 0.2, 1.2e6), (0.009, 10.0, 1e6)], [1 / 2e3], 300.0)
+    ref = np.interp([p[0] for p in probes.values()], x, Tfv)
+    ref[0] = Tfv[0] - (Tfv[1] - Tfv[0]) * x[0] / (x[1] - x[0])
+    errs = []
+    for n in (41, 81):
+        layers = [{"thickness": 0.001, "material": C},
+                  {"thickness": 0.009, "material": B, "contact_conductance": 2e3}]
+        dz = 0.01 / (n - 1)
+        dt = 0.2 * 1.2e6 * dz**2 / 10.0
+        pr = {k: [2 * dz, 2 * dz] + v for k, v in probes.items()}
+        sim = run_case(wall(n, layers, {"type": "flux", "flux": 1e5}, {"type": "adiabatic"},
+                            dt=2.0 / round(2.0 / dt), end=2.0, probes=pr, dim=3))
+        errs.append(np.abs(sim.probe_values() - ref).max())
+    rise = ref[0] - 300.0
+    print(f"\ncoating on B in 3-D against FV: errors {np.round(errs, 3).tolist()} K of a {rise:.0f} K rise")
+    assert errs[1] < 0.35 * errs[0] and errs[1] < 0.01 * rise
 
 
 ANISO = solid("ply", 1600.0, 900.0, None, k_principal=[6.0, 0.6, 0.5])
@@ -493,11 +514,14 @@ def test_beer_lambert_through_layers_is_the_cell_integral():
     np.testing.assert_allclose(got, expect, rtol=1e-12, atol=1e-9 * expect.max())
 
 
-def test_a_probe_on_an_interface_is_warned_about():
-    """msph check (and msph run) warn when a probe sits on an interface plane; off it, no
-    warning."""
-    c = casemod.load("coated-cfrp", ["probes.at_iface=[0.0, 0.0, 0.00025]"])
+def test_a_probe_on_an_interface_with_contact_is_warned_about():
+    """msph check (and msph run) warn when a probe sits on an interface plane with a contact
+    conductance (it reads the back side of the jump); with perfect contact or off the plane,
+    no warning."""
+    c = casemod.load("coated-cfrp", ["probes.at_iface=[0.0, 0.0, 0.00025]", "layers.1.contact_conductance=5e3"])
     w = casemod.probe_interface_warnings(c)
     assert len(w) == 1 and w[0].startswith("probes.at_iface: at z = 0.00025 m, on the interface in "
-                                           "front of layers.1 (ply 1 of layup '[0/90]s')")
-    assert casemod.probe_interface_warnings(casemod.load("coated-cfrp")) == []
+                                           "front of layers.1 (ply 1 of layup '[0/90]s') "
+                                           "(contact_conductance = 5000 W/(m^2 K)): the probe reads")
+    assert casemod.probe_interface_warnings(casemod.load("coated-cfrp", ["probes.at_iface=[0.0, 0.0, 0.00025]"])) == []
+    assert casemod.probe_interface_warnings(casemod.load("coated-cfrp", ["layers.1.contact_conductance=5e3"])) == []

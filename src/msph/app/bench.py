@@ -204,7 +204,7 @@ def conduction_kernel(c, repeat: int = 10) -> dict:
         warnings.simplefilter("ignore")
         sim = Simulation(c, force=True)
     T = sim.T.copy()
-    kp = sim.body.stage_properties(T, sim.chi, sim.rho)[0]
+    kp = sim.body.stage_properties(T, sim.chi, sim.rho)[0]  # one material: no halves
     Tf = sim.boundary.face_temperatures(0.0)
     sim.cond.apply(T, kp, sim.cond.row_minima(kp), Tf)
     best = np.inf

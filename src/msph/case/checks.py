@@ -79,9 +79,9 @@ def pulse_sampling_warnings(case: Case) -> list[str]:
 
 
 def probe_interface_warnings(case: Case) -> list[str]:
-    """Warnings for probes on an interface plane between layers: the particle there is half in
-    each layer and reads a value between its two sides (within O(dz) of the interface
-    temperature; a contact conductance puts a jump there), not the temperature of either."""
+    """Warnings for probes on an interface plane with a contact conductance: the particle
+    there carries the temperature of the back side of the jump (the layer behind), not that of
+    the front side. (With perfect contact it is the interface temperature: no warning.)"""
     if not case.layers:
         return []
     plies = case.layer_stack()
@@ -90,12 +90,11 @@ def probe_interface_warnings(case: Case) -> list[str]:
     out = []
     for name, pos in case.probes.items():
         z = pos[-1]
-        for i, p in enumerate(plies[1:]):
-            if abs(z - p.z0) < 0.25 * dz:
+        for p in plies[1:]:
+            if p.contact_conductance is not None and abs(z - p.z0) < 0.25 * dz:
                 out.append(f"probes.{name}: at z = {z:g} m, on the interface in front of {p.key} "
-                           f"(z = {p.z0:g} m): the particle on an interface reads a value between its "
-                           f"two sides, within about a spacing's worth of the gradient; for either "
-                           f"side's temperature put the probe a spacing ({dz:g} m) or more off the plane")
+                           f"(contact_conductance = {p.contact_conductance:g} W/(m^2 K)): the probe reads "
+                           f"the temperature of the back side of the jump, {p.key}'s; for the front "
+                           f"side's, put it a spacing ({dz:g} m) in front of the plane")
                 break
     return out
-

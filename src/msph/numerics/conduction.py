@@ -200,6 +200,19 @@ class Conduction:
         self._core.set_dirichlet(np.ascontiguousarray(dirichlet, dtype=np.uint8))
         self._core.set_volumes(np.ascontiguousarray(volumes, dtype=np.float64))
 
+    def use_halves(self) -> None:
+        """Layered bodies (before :meth:`build`): path means by half cells along z, see
+        :meth:`set_halves`."""
+        self._core.use_halves()
+
+    def set_halves(self, k_lo: np.ndarray, split: np.ndarray, Rc: np.ndarray) -> None:
+        """Per stage, before :meth:`row_minima`: the principal conductivities of the front half
+        of every cell (N, 3; :meth:`apply`'s k is the back half's), the cells whose halves differ
+        (the particles on interfaces) and the contact resistance at their centre planes
+        (m^2 K/W). See cpp/conduction.hpp."""
+        self._core.set_halves(np.ascontiguousarray(k_lo, dtype=np.float64),
+                              np.ascontiguousarray(split, dtype=np.uint8), np.ascontiguousarray(Rc, dtype=np.float64))
+
     def set_active(self, rows: np.ndarray) -> None:
         """The rows :meth:`apply` computes (e.g. a rank's own particles; default all)."""
         self._core.set_active(np.ascontiguousarray(rows, dtype=np.uint8))

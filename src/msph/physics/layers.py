@@ -9,16 +9,15 @@ volume mixture: with A, B the two layers,
 
 each half with its own reactions (``chi`` holds the reactions of every layer, layer after
 layer; a particle advances the reactions of the layers it is in, the others stay 0). Its
-conductivity, read by the conduction operator's path means (msph.numerics.conduction): in the plane the
-arithmetic mean of the halves (they conduct side by side), through the thickness the series
-value of the two half cells and the interface's contact resistance 1/h_c,
-
-    k_z = dz / (dz / (2 k_z,A) + 1/h_c + dz / (2 k_z,B)),
-
-with which a steady multi-layer wall is exact at every particle off the interfaces (the one on
-an interface reads a value between its two sides, within O(dz) of either;
-``tests/test_layers.py``). Emissivity, absorptance, extinction, tau and h_g of an interface
-particle are the halves' means.
+conductivity, read by the conduction operator's path means (msph.numerics.conduction): the
+path means count each half of its cell with its own layer's conductivity, a part of a path in
+the cell's centre plane (the interface) with the mean of the two (side by side), and a path
+through the front half crosses the contact plane and adds the contact resistance 1/h_c to its
+through-thickness resistance (cpp/conduction.hpp, ``use_halves``): the interface particle
+carries the temperature of the back side of the contact, and a steady multi-layer wall is
+exact at every particle, the interface particles included (``tests/test_layers.py``).
+Emissivity, absorptance, extinction, tau and h_g of an interface particle are the halves'
+means.
 
 The principal conductivities of all layers are given in one frame, the first layer's (the
 conduction operator has one); a layer whose axes are the first's turned by a quarter turn about
@@ -184,14 +183,23 @@ class Body:
             out[idx] = 0.5 * (rv[j] + rv[j + 1])
         return out
 
+    @property
+    def has_interfaces(self) -> bool:
+        return any(idx.size for idx in self.interfaces)
+
     def stage_properties(self, T, chi, rho):
-        """(principal conductivities (N, 3) in the first layer's frame, h_g (N,)) for the
-        energy equation's stage; interface particles as in the module docstring."""
+        """(principal conductivities (N, 3) in the first layer's frame, h_g (N,), halves) for
+        the energy equation's stage. ``halves`` (None for one material): (k_lo, split, Rc) for
+        :meth:`msph.numerics.conduction.Conduction.set_halves`: an interface particle's k is
+        the back layer's, k_lo the front layer's, Rc the interface's contact resistance."""
         if self.single:
             _, _, kp, h_g = self.first.stage_properties(T, rho)
-            return kp, h_g
+            return kp, h_g, None
         n = T.size
         kp, h_g = np.empty((n, 3)), np.empty(n)
+        k_lo = np.empty((n, 3))
+        split = np.zeros(n, dtype=np.uint8)
+        Rc = np.zeros(n)
 
         def props(p, sel, r):
             _, _, k, hg = self.materials[p].stage_properties(T[sel], r)
@@ -200,15 +208,16 @@ class Body:
         for g, sel in self._groups(None):
             if g >= 0:
                 kp[sel], h_g[sel] = props(g, sel, rho[sel])
+                k_lo[sel] = kp[sel]
                 continue
             j = -1 - g
             ra, rb = self._half_densities(j, chi, sel)
             (ka, ga), (kb, gb) = props(j, sel, ra), props(j + 1, sel, rb)
-            kp[sel, :2] = 0.5 * (ka[:, :2] + kb[:, :2])
-            half = 0.5 * self.dz
-            kp[sel, 2] = self.dz / (half / ka[:, 2] + self.contact_resistance[j] + half / kb[:, 2])
+            kp[sel], k_lo[sel] = kb, ka
+            split[sel] = 1
+            Rc[sel] = self.contact_resistance[j]
             h_g[sel] = 0.5 * (ga + gb)
-        return kp, h_g
+        return kp, h_g, (k_lo, split, Rc)
 
     def temperature(self, E, chi, rho, T, skip=None) -> int:
         """T from E in place (``skip``: particles left as they are); the most iterations."""

@@ -193,6 +193,8 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             self.cond = conduction.Conduction(self.lattice.shape, [r[0] for r in self.part.ranges], b.shape,
                                               b.spacing, self.stencil, self.Rd, self.boundary.face_odd)
             self.cond.set_active(self.owned)
+            if not self.body.single:  # layers: path means by half cells (cpp/conduction.hpp)
+                self.cond.use_halves()
         self.cond.set_geometry(self.fronts, self.boundary.dirichlet, self.vol)
         if full or columns is None:
             self.cond.build()
@@ -272,7 +274,9 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             self._build_geometry(full=True)
             tick("operator rebuild (reference)", t0)
         t0 = _clock()
-        kp, h_g = body.stage_properties(T, chi, rho)
+        kp, h_g, halves = body.stage_properties(T, chi, rho)
+        if halves is not None:
+            self.cond.set_halves(*halves)
         t0 = tick("properties", t0)
         Q, QD = self.cond.apply(T, kp, self.cond.row_minima(kp), self.boundary.face_temperatures(t))
         t0 = tick("conduction", t0)
