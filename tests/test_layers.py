@@ -186,15 +186,21 @@ def fv_two_layer(t_end, q, layers, Rc, T0, cells_per_mm=100, dt=1e-4):
     return x, T
 
 
+def fv_probes(probes, layers, Rc, t_end=2.0, q=1e5, T0=300.0):
+    """The FV computation at the probes' depths (the front face: the first two cells
+    extrapolated to z = 0)."""
+    x, Tfv = fv_two_layer(t_end, q, layers, Rc, T0)
+    ref = np.interp([p[-1] for p in probes.values()], x, Tfv)
+    ref[[p[-1] == 0.0 for p in probes.values()]] = Tfv[0] - (Tfv[1] - Tfv[0]) * x[0] / (x[1] - x[0])
+    return ref
+
+
 def test_transient_two_layer_wall_with_contact_against_finite_volumes():
     """A flux of 1e5 W/m^2 into a coating C (1 mm) on B, contact conductance 2e3 W/(m^2 K),
-    for 2 s: msph's probes against the independent FV computation (200 cells per mm), at
+    for 2 s: msph's probes against the independent FV computation (100 cells per mm), at
     41 and 81 particles: the error falls with the spacing, below 1 % of the rise at 81."""
     probes = {"front": [0.0], "coating_mid": [0.0005], "b_2mm": [0.003], "b_5mm": [0.006]}
-    x, Tfv = fv_two_layer(2.0, 1e5, [(0.001, 0.2, 1.2e6), (0.009, 10.0, 1e6)], [1 / 2e3], 300.0)
-    ref = np.interp([p[0] for p in probes.values()], x, Tfv, left=None)
-    # the front face: extrapolate the first two cells to x = 0
-    ref[0] = Tfv[0] - (Tfv[1] - Tfv[0]) * x[0] / (x[1] - x[0])
+    ref = fv_probes(probes, [(0.001, 0.2, 1.2e6), (0.009, 10.0, 1e6)], [1 / 2e3])
     errs = []
     for n in (41, 81):
         layers = [{"thickness": 0.001, "material": C},
@@ -227,9 +233,7 @@ def test_3d_stack_reduces_to_the_1d_stack():
     The sharper contrast C on B (0.2 | 10) is
     test_sharp_contrast_in_3d_converges_as_in_1d."""
     probes = {"front": [0.0], "coating_mid": [0.0005], "d_2mm": [0.003]}
-    x, Tfv = fv_two_layer(2.0, 1e5, [(0.001, 0.2, 1.2e6), (0.009, 0.6, 1e6)], [1 / 2e3], 300.0)
-    ref = np.interp([p[0] for p in probes.values()], x, Tfv)
-    ref[0] = Tfv[0] - (Tfv[1] - Tfv[0]) * x[0] / (x[1] - x[0])
+    ref = fv_probes(probes, [(0.001, 0.2, 1.2e6), (0.009, 0.6, 1e6)], [1 / 2e3])
     rise = ref[0] - 300.0
     errs = {}
     for dim in (1, 2, 3):
@@ -258,9 +262,7 @@ def test_sharp_contrast_in_3d_converges_as_in_1d():
     computation: second order as in 1-D. (With a blended interface cell, before the path
     means went by half cells, the 3-D error fell at first order here: 12.1 -> 6.1 K mid-coating.)"""
     probes = {"front": [0.0], "coating_mid": [0.0005], "b_2mm": [0.003]}
-    x, Tfv = fv_two_layer(2.0, 1e5, [(0.001, 0.2, 1.2e6), (0.009, 10.0, 1e6)], [1 / 2e3], 300.0)
-    ref = np.interp([p[0] for p in probes.values()], x, Tfv)
-    ref[0] = Tfv[0] - (Tfv[1] - Tfv[0]) * x[0] / (x[1] - x[0])
+    ref = fv_probes(probes, [(0.001, 0.2, 1.2e6), (0.009, 10.0, 1e6)], [1 / 2e3])
     errs = []
     for n in (41, 81):
         layers = [{"thickness": 0.001, "material": C},

@@ -49,6 +49,17 @@ def serial_reference(case, out: Path, **kw):
     idle_barrier()
 
 
+def run_against_serial(case, shared_dir):
+    """The case on every rank (1 thread each) against rank 0 alone: bitwise the same outputs."""
+    serial_reference(case, shared_dir / "serial")
+    res = driver.run(case, out=shared_dir / "mpi", progress="off", comm=WORLD, threads=1)
+    assert res.status == "completed"
+    diff = differences(shared_dir / "serial", shared_dir / "mpi") if WORLD.rank == 0 else []
+    diff = WORLD.bcast(diff)
+    assert not diff, f"{N} ranks differ from serial in: {diff}"
+    return res
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 def test_ablating_run_is_bitwise_serial(shared_dir, threads):
     """Pyrolysis, surface laser, ablation with removals near the rank boundaries (the beam
@@ -75,12 +86,7 @@ def test_scanning_tilted_beam_is_bitwise_serial(shared_dir):
     identical to the serial run."""
     case = ablating_case("laser.centre=[0.003, 0.004]", "laser.velocity=[0.01, 0.005]",
                          "laser.incidence=45.0", "laser.azimuth=30.0", "time.end=0.3")
-    serial_reference(case, shared_dir / "serial")
-    res = driver.run(case, out=shared_dir / "mpi", progress="off", comm=WORLD, threads=1)
-    assert res.status == "completed"
-    diff = differences(shared_dir / "serial", shared_dir / "mpi") if WORLD.rank == 0 else []
-    diff = WORLD.bcast(diff)
-    assert not diff, f"{N} ranks differ from serial in: {diff}"
+    res = run_against_serial(case, shared_dir)
     if WORLD.rank == 0:
         assert res.history()["removed_mass_kg"][-1] > 0
     _core.set_num_threads(2)
@@ -97,12 +103,7 @@ def test_layered_run_is_bitwise_serial(shared_dir):
     raw["layers"] = [{"thickness": 3 * dz, "material": {"preset": "cfrp_epoxy"}},
                      {"thickness": 8 * dz, "layup": "[0/90]", "contact_conductance": 2e3}]
     case = casemod.validate(raw)
-    serial_reference(case, shared_dir / "serial")
-    res = driver.run(case, out=shared_dir / "mpi", progress="off", comm=WORLD, threads=1)
-    assert res.status == "completed"
-    diff = differences(shared_dir / "serial", shared_dir / "mpi") if WORLD.rank == 0 else []
-    diff = WORLD.bcast(diff)
-    assert not diff, f"{N} ranks differ from serial in: {diff}"
+    res = run_against_serial(case, shared_dir)
     if WORLD.rank == 0:
         assert res.history()["removed_mass_kg"][-1] > 0
         assert set(np.unique(res.fields().step(-1)["layer"]).tolist()) == {0, 1, 2}

@@ -47,10 +47,9 @@ class Body:
         self.single = len(materials) == 1
         self.dz = float(dz)
         zidx = np.asarray(zidx)
-        self.part = np.searchsorted(np.asarray(plane, dtype=np.int64), zidx, side="left").astype(np.int64)
-        on = np.isin(zidx, plane)
-        self.part[on] = -1
-        self.layer = np.searchsorted(np.asarray(plane, dtype=np.int64), zidx, side="left")  # front layer on a plane
+        #: the layer of every particle (on an interface plane: the layer in front of it)
+        self.layer = np.searchsorted(np.asarray(plane, dtype=np.int64), zidx, side="left").astype(np.int64)
+        self.part = np.where(np.isin(zidx, plane), -1, self.layer)  # -1: on an interface
         self.interfaces = [np.flatnonzero(zidx == p) for p in plane]  # particles of interface j
         self.contact_resistance = [0.0 if h is None else 1.0 / h for h in contact]
         counts = [len(m.reactions) for m in materials]
