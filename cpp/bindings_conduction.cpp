@@ -71,6 +71,14 @@ void bind_conduction(nb::module_& m) {
              c.set_halves(k_lo.data(), split.data(), rc.data());
            },
            "Per stage: the front halves' conductivities, the split cells, the contact resistances.")
+      .def("set_stretch",
+           [](LatticeConduction& c, In2<double> f_lo, In2<double> f_hi) {
+             const auto n = static_cast<std::size_t>(c.size());
+             need(f_lo.shape(0) == n && f_lo.shape(1) == 3 && f_hi.shape(0) == n && f_hi.shape(1) == 3,
+                  "set_stretch: f_lo, f_hi (N, 3)");
+             c.set_stretch(f_lo.data(), f_hi.data());
+           },
+           "Graded layers: the static factors of each half cell's conductivities (the cap acts on k / f).")
       .def("build", [](LatticeConduction& c) {
         nb::gil_scoped_release release;
         c.build();
@@ -119,7 +127,15 @@ void bind_conduction(nb::module_& m) {
              need(kmax.shape(0) == 3, "positive_rate: kmax (3)");
              double* out;
              auto res = empty<double>(c.size(), 0, &out);
-             c.positive_rate(kmax.data(), out);
+             c.positive_rate(kmax.data(), 0, out);
+             return res;
+           })
+      .def("positive_rate_rows",
+           [](const LatticeConduction& c, In2<double> kmax) {
+             need(kmax.shape(0) == c.size() && kmax.shape(1) == 3, "positive_rate_rows: kmax (n, 3)");
+             double* out;
+             auto res = empty<double>(c.size(), 0, &out);
+             c.positive_rate(kmax.data(), 3, out);
              return res;
            })
       .def("matrix",

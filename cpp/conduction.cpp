@@ -170,6 +170,20 @@ void LatticeConduction::set_halves(const double* k_lo, const std::uint8_t* split
   std::copy(Rc, Rc + n_, rc_.begin());
 }
 
+void LatticeConduction::set_stretch(const double* f_lo, const double* f_hi) {
+  if (!halves_) throw std::logic_error("conduction: set_stretch() needs use_halves()");
+  stretch_ = true;
+  f_lo_.assign(f_lo, f_lo + n_ * 3);
+  f_hi_.assign(f_hi, f_hi + n_ * 3);
+  rf_lo_.resize(n_ * 3);
+  rf_hi_.resize(n_ * 3);
+  for (std::int64_t q = 0; q < n_ * 3; ++q) {
+    rf_lo_[q] = 1.0 / f_lo_[q];
+    rf_hi_[q] = 1.0 / f_hi_[q];
+  }
+  mm_in_.clear();  // row_minima starts afresh (its kmin changes meaning)
+}
+
 std::int64_t LatticeConduction::window_index(const std::int64_t* gp) const {
   std::int64_t idx = 0;
   for (int a = 0; a < d_; ++a) {

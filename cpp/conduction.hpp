@@ -77,6 +77,14 @@ class LatticeConduction {
   // every particle, the interface particles (their T is that of the back side) included.
   void use_halves();
   void set_halves(const double* k_lo, const std::uint8_t* split, const double* Rc);
+  // Graded layers, a mapped lattice (msph.numerics.geometry.DepthMap; after use_halves): the
+  // static factors f_lo, f_hi (n x 3) that turned each half cell's physical conductivities
+  // into the k_lo and k given per stage (s on the lateral principal axes, 1/s on the one along
+  // z). The cap then acts on the physical conductivities, as without grading: row_minima's
+  // kmin is the smallest k / f over the support, and a component with W'_a < 0 takes at most
+  // (1 + cap) kmin F_a, F_a the path mean of f_a alone -- what the path mean is for a uniform
+  // physical k, which is then never capped (a grading is not a conductivity contrast).
+  void set_stretch(const double* f_lo, const double* f_hi);
   // Assembles every row; update() re-assembles the rows whose terms can have changed after
   // the fronts of the listed global columns moved (and their partners), and returns them.
   void build();
@@ -99,8 +107,9 @@ class LatticeConduction {
   // uniform (may be null): from row_minima; such rows skip the path means (exactly k).
   void apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform, const double* Tface,
              double* Q, double* QD) const;
-  // Gershgorin-type rate bound per row: sum over terms of |scale| sum_a max(W'_a, 0) kmax_a / V_i.
-  void positive_rate(const double* kmax, double* out) const;
+  // Gershgorin-type rate bound per row: sum over terms of |scale| sum_a max(W'_a, 0) kmax_a / V_i,
+  // kmax of row i at kmax + i * stride (stride 0: one kmax for all rows, 3: one per row).
+  void positive_rate(const double* kmax, std::int64_t stride, double* out) const;
   // The assembled exchange matrix for the given k, kmin: COO triplets (row, col, value) with
   // sum_j L_ij T_j = Q_i for T with zero face temperatures (couplings only on the diagonal).
   void matrix(const double* k, const double* kmin, std::vector<std::int64_t>& rows,
@@ -169,6 +178,8 @@ class LatticeConduction {
   std::vector<std::int8_t> path_half_;  // -1: in the cell's front half, 1: back half, 0: its centre plane
   bool halves_ = false;
   std::vector<double> k_lo_, rc_;
+  bool stretch_ = false;
+  std::vector<double> f_lo_, f_hi_, rf_lo_, rf_hi_;  // set_stretch: the factors and 1/f
   std::vector<std::uint8_t> split_;
   mutable std::vector<double> mm_lo_in_, rk_lo_;
 

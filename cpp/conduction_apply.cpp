@@ -110,6 +110,8 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       region *= shape[a];
     }
     std::vector<double> lo(region * 3), hi(region * 3);
+    std::vector<double> lp;  // graded layers: the physical k (k / f) of both halves, for kmin
+    if (stretch_) lp.resize(region * 3);
     std::int64_t rs[3] = {1, 1, 1};
     for (int a = d_ - 2; a >= 0; --a) rs[a] = rs[a + 1] * shape[a + 1];
     auto window_of = [&](std::int64_t l) {  // region index -> window index
@@ -129,6 +131,10 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
           lo[l * 3 + a] = std::min(lo[l * 3 + a], mm_lo_in_[w * 3 + a]);
           hi[l * 3 + a] = std::max(hi[l * 3 + a], mm_lo_in_[w * 3 + a]);
         }
+        if (stretch_)
+          lp[l * 3 + a] = live_[w] ? std::min(mm_in_[w * 3 + a] * rf_hi_[w * 3 + a],
+                                              mm_lo_in_[w * 3 + a] * rf_lo_[w * 3 + a])
+                                   : inf;
       }
     }
     const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
@@ -136,6 +142,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     std::vector<double> lo2(lo);
     box_filter(hi, shape, r1, -1.0);
     box_filter(lo2, shape, r1, 1.0);  // over twice the reach: the partners' minima
+    if (stretch_) box_filter(lp, shape, r1, 1.0);
     const double cap = 1.0 + cap_;
     for (std::int64_t l = 0; l < region; ++l) {
       std::int64_t rem = l;
@@ -150,7 +157,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       bool same = true, smooth = true;
       for (int a = 0; a < 3; ++a) {
         const double ka = k[w * 3 + a];
-        mm_kmin_[w * 3 + a] = lo[l * 3 + a];
+        mm_kmin_[w * 3 + a] = stretch_ ? lp[l * 3 + a] : lo[l * 3 + a];
         same = same && lo[l * 3 + a] == ka && hi[l * 3 + a] == ka;
         smooth = smooth && cap * lo2[l * 3 + a] >= ka;
       }
@@ -184,6 +191,10 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
   // conductivity change along the pair -- else the harmonic mean 1 / sum_c alpha_c / k_a(c),
   // rk = 1/k computed once per call of apply)
   double kh[3] = {k[i * 3], k[i * 3 + 1], k[i * 3 + 2]};
+  // graded layers: the path mean of the factors f alone (the cap's scale; 1 without grading)
+  double F[3] = {1.0, 1.0, 1.0};
+  if (stretch_)
+    for (int a = 0; a < 3; ++a) F[a] = f_hi_[i * 3 + a];
   if (!flat) {
     const std::int64_t* cells = &t_pcell_[p0];
     const double* alpha = &t_palpha_[p0];
@@ -197,6 +208,8 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
     bool split = false;  // a particle on an interface among the path's cells (layered bodies)
     if (halves_)
       for (std::int64_t q = 0; q < np && !split; ++q) split = split_[i + cells[q]] != 0;
+    if (stretch_ && !split)  // no split cell on the path: one stretch along it, its cells'
+      for (int a = 0; a < 3; ++a) F[a] = f_hi_[(i + cells[0]) * 3 + a];
     if (split) {
       // by half cells: the front half (lo) with k_lo, the back half with k, a part in the
       // centre plane with their mean (side by side); through the front half the path crosses
@@ -205,10 +218,15 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
       const double* phi = &t_phi_[p0];
       const double* pon = &t_pon_[p0];
       const double Lz = std::abs(off_[kk * d_ + d_ - 1]) * spacing_[d_ - 1];
-      double R[3] = {0.0, 0.0, 0.0};
+      double R[3] = {0.0, 0.0, 0.0}, RF[3] = {0.0, 0.0, 0.0};
       for (std::int64_t q = 0; q < np; ++q) {
         const std::int64_t ci = i + cells[q];
         const double* r = rk + ci * 3;
+        if (stretch_)
+          for (int a = 0; a < 3; ++a)
+            RF[a] += split_[ci] ? plo[q] * rf_lo_[ci * 3 + a] + phi[q] * rf_hi_[ci * 3 + a] +
+                                      pon[q] * 2.0 / (f_lo_[ci * 3 + a] + f_hi_[ci * 3 + a])
+                                : alpha[q] * rf_hi_[ci * 3 + a];
         if (!split_[ci]) {
           for (int a = 0; a < 3; ++a) R[a] += alpha[q] * r[a];
           continue;
@@ -219,6 +237,8 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
         if (plo[q] > 0.0 && Lz > 0.0) R[2] += rc_[ci] / Lz;
       }
       for (int a = 0; a < 3; ++a) kh[a] = 1.0 / R[a];
+      if (stretch_)
+        for (int a = 0; a < 3; ++a) F[a] = 1.0 / RF[a];
     } else if (!(same[0] && same[1] && same[2])) {
       double R[3] = {0.0, 0.0, 0.0};
       for (std::int64_t q = 0; q < np; ++q) {
@@ -234,7 +254,7 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
     if (!wmask_[kk * 3 + a]) continue;
     const double wa = w_[kk * 3 + a];
     double kha = kh[a];
-    if (wa < 0.0) kha = std::min(kha, cap * std::min(kmin[i * 3 + a], kmin[j * 3 + a]));
+    if (wa < 0.0) kha = std::min(kha, cap * std::min(kmin[i * 3 + a], kmin[j * 3 + a]) * F[a]);
     ga[a] = wa * kha;
   }
 }
@@ -396,10 +416,11 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
   }
 }
 
-void LatticeConduction::positive_rate(const double* kmax, double* out) const {
+void LatticeConduction::positive_rate(const double* kmax_all, std::int64_t stride, double* out) const {
 #pragma omp parallel for schedule(static) if(n_ > kParallelMin)
   for (std::int64_t i = 0; i < n_; ++i) {
     const std::int32_t c = row_class_[i];
+    const double* kmax = kmax_all + i * stride;
     double s = 0.0;
     if (c >= 0) {
       double view[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};

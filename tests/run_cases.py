@@ -19,6 +19,21 @@ def ablating_case(*extra):
     return msph.load_case("gfrp-laser-small", ABLATING + list(extra))
 
 
+def graded_ablating_case(*extra):
+    """The ablating case with graded layers: half spacings through the front 3 (a plain
+    layer), then 6 spacings growing by 2 through a CFRP layer behind a contact conductance.
+    The beam drills through the interface into the graded layer."""
+    from msph import case as casemod
+
+    c = ablating_case(*extra)
+    dz = c.geometry.lengths[-1] / 11
+    raw = c.model_dump(exclude_none=True)
+    raw["layers"] = [{"thickness": 3 * dz, "spacing": dz / 2},
+                     {"thickness": 8 * dz, "cells": 6, "grading": 2.0, "material": {"preset": "cfrp_epoxy"},
+                      "contact_conductance": 2e3}]
+    return casemod.validate(raw)
+
+
 def set_args(*extra):
     """The same case for the command line: ``gfrp-laser-small --set ...``."""
     args = ["gfrp-laser-small"]

@@ -121,7 +121,7 @@ BASES = {
 def test_bases_are_valid_and_tiny():
     for name, raw in BASES.items():
         c = casemod.validate(raw, name)
-        assert c.geometry.memory_estimate()[0] <= 100 and c.time.end / c.time.dt <= 5
+        assert c.memory_estimate()[0] <= 100 and c.time.end / c.time.dt <= 5
 
 
 def models():
@@ -265,7 +265,7 @@ def raw_of(data: bytes):
 
 def cheap(c: casemod.Case, run: bool = False) -> bool:
     """Small enough to set up (and run) within the bounds of this file."""
-    n = c.geometry.memory_estimate()[0]
+    n = c.memory_estimate()[0]
     steps = c.time.end / c.time.dt
     return n <= 300 and (not run or steps <= 40)
 

@@ -110,6 +110,20 @@ def test_layered_run_is_bitwise_serial(shared_dir):
     _core.set_num_threads(2)
 
 
+def test_graded_run_is_bitwise_serial(shared_dir):
+    """Graded layers (a mapped lattice: half spacings at the front, a grading behind a contact)
+    with the beam drilling into the graded layer: identical to the serial run, the time-step
+    check's limit included (every rank takes the largest of the ranks' rates)."""
+    from run_cases import graded_ablating_case
+
+    case = graded_ablating_case("time.end=0.3")
+    res = run_against_serial(case, shared_dir)
+    if WORLD.rank == 0:
+        assert res.history()["removed_mass_kg"][-1] > 0
+        assert res.history()["ablation_depth_centre_m"][-1] > 4 * 0.01 / 11  # into the graded layer
+    _core.set_num_threads(2)
+
+
 def test_signal_during_setup_stops_every_rank(shared_dir, monkeypatch):
     """SIGTERM on rank 0 alone while the ranks build the Simulation: noted (a rank may be in a
     collective operation), then every rank stops with the set-up message; nothing written."""

@@ -141,6 +141,10 @@ def _check(args) -> int:
     print(f"case {c.name}: valid")
     print(f"  particles       {sim.box.size} ({sim.dim}-D, spacing {np.round(sim.box.spacing * 1e3, 6).tolist()} mm, "
           f"{c.geometry.kernel}, h/dx = {c.geometry.h_over_dx})")
+    if sim.depth is not None:
+        st = sim.depth.stretch * sim.depth.dxi
+        print(f"  graded          {sim.depth.count} planes along z, spacings {st.min() * 1e3:.4g} to "
+              f"{st.max() * 1e3:.4g} mm (a mapped lattice at {sim.depth.dxi * 1e3:.6g} mm, the geometry's)")
     if c.layers is not None:
         body = sim.body
         dz = float(sim.box.spacing[-1])
@@ -152,14 +156,20 @@ def _check(args) -> int:
                 h = ply.contact_conductance
                 inter = (f"; interface in front: {body.interfaces[i - 1].size} particles, "
                          + ("perfect contact" if h is None else f"contact conductance {h:g} W/(m^2 K)"))
+            sp = ply.spacings
+            if sp is None:
+                spacing = f"{ply.thickness / dz:.0f} spacings of {dz * 1e3:.6g} mm"
+            elif max(sp) - min(sp) <= 1e-9 * max(sp):
+                spacing = f"{len(sp)} spacings of {sp[0] * 1e3:.6g} mm"
+            else:
+                spacing = f"{len(sp)} spacings from {sp[0] * 1e3:.4g} to {sp[-1] * 1e3:.4g} mm"
             print(f"  layer {i:<9} z {ply.z0 * 1e3:.6g}-{(ply.z0 + ply.thickness) * 1e3:.6g} mm "
-                  f"({ply.thickness / dz:.0f} spacings of {dz * 1e3:.6g} mm), {m.name!r}{ang}, "
-                  f"{int(np.sum(body.part == i))} particles inside{inter}")
+                  f"({spacing}), {m.name!r}{ang}, {int(np.sum(body.part == i))} particles inside{inter}")
     print(f"  conduction      MSPH stencil of {len(sim.stencil.offsets) + 1} points, flux form; "
           f"{sim.cond.class_count} distinct rows (faces, edges, corners folded)")
     print(f"  time step       dt = {c.time.dt:g} s, {sim.stability.describe()}")
     print(f"  steps           {steps} ({c.time.scheme})")
-    need = c.geometry.memory_estimate()[1]
+    need = c.memory_estimate()[1]
     print(f"  memory          about {need / 1e9:.2g} GB at the peak (estimate); {mem / 1e6:.1f} MB of it "
           f"the conduction operator ({mem / sim.box.size:.0f} B/particle)")
     print(f"  estimate        setup {setup:.1f} s, {per_step * 1e3:.1f} ms/step -> about "

@@ -442,7 +442,7 @@ def _set_up(case: Case, force: bool, rebuild: str, comm: parallel.Comm, out_dir:
     """The Simulation of every rank, after the memory check (MPI: each rank's share);
     CaseError before anything is written, Interrupted on a signal during set-up."""
     if not force:
-        n, need = case.geometry.memory_estimate()
+        n, need = case.memory_estimate()
         have = _checks.physical_memory()
         if have and need / comm.size > have:
             raise CaseError([_checks.memory_problem(case) if comm.size == 1 else

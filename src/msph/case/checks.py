@@ -22,7 +22,7 @@ def memory_problem(case: Case) -> str | None:
     """The refusal of a case too large for this machine's memory (None if it fits or the
     memory is unknown). Not part of :func:`validate`: a case is valid whatever machine it is
     checked on; ``msph check`` and the start of a serial run ask this."""
-    n, need = case.geometry.memory_estimate()
+    n, need = case.memory_estimate()
     have = physical_memory()
     if not have or need <= have:
         return None
@@ -86,11 +86,13 @@ def probe_interface_warnings(case: Case) -> list[str]:
         return []
     plies = case.layer_stack()
     nz = case.geometry.particle_counts()[-1]
-    dz = case.geometry.lengths[-1] / (nz - 1)
+    dz0 = case.geometry.lengths[-1] / (nz - 1)
     out = []
     for name, pos in case.probes.items():
         z = pos[-1]
-        for p in plies[1:]:
+        for k, p in enumerate(plies[1:]):
+            # the spacing in front of the interface (graded layers: the front ply's last one)
+            dz = plies[k].spacings[-1] if plies[k].spacings is not None else dz0
             if p.contact_conductance is not None and abs(z - p.z0) < 0.25 * dz:
                 out.append(f"probes.{name}: at z = {z:g} m, on the interface in front of {p.key} "
                            f"(contact_conductance = {p.contact_conductance:g} W/(m^2 K)): the probe reads "

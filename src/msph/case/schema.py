@@ -252,7 +252,7 @@ class BoundarySpec(Strict):
 #: particles would need over 100 GB of memory.
 MAX_PARTICLES = 100_000_000
 #: Peak resident memory of a run per particle, bytes, and what the process holds whatever the
-#: case (Python, numpy, scipy, msph), for :meth:`GeometrySpec.memory_estimate`. Measured with
+#: case (Python, numpy, scipy, msph), for :meth:`Case.memory_estimate`. Measured with
 #: ``OMP_NUM_THREADS=1 msph bench size --counts 40,80,100`` (gfrp-laser, 2026-12-18): 1645,
 #: 1280 and 1264 B per particle above the baseline at 64,000, 512,000 and 10^6 particles
 #: (the conduction operator is 15-20 B of it: rows share their stencils), rounded up.
@@ -359,10 +359,6 @@ class GeometrySpec(Strict):
         sp = sp * self.dim if len(sp) == 1 else sp
         return [round(L / s) + 1 for L, s in zip(self.lengths, sp)]
 
-    def memory_estimate(self) -> tuple[int, float]:
-        """(particles, estimated peak resident memory of a serial run in bytes)."""
-        total = math.prod(self.particle_counts())
-        return total, total * BYTES_PER_PARTICLE + BYTES_FIXED
 
 
 class TimeSpec(Strict):
@@ -527,6 +523,21 @@ class LayerSpec(Strict):
     initial_temperature: float | None = Field(
         None, gt=0, le=T_MAX, description="initial temperature of the layer, K (default: the "
                                           "case's initial_temperature)")
+    spacing: float | None = Field(
+        None, gt=0, description="graded resolution: the particle spacing along z in this layer (in "
+                                "each ply of a layup), m; it must divide the layer's (ply's) "
+                                "thickness. Default: the geometry's spacing along z. The lateral "
+                                "spacing is the geometry's in every layer")
+    cells: int | None = Field(
+        None, ge=1, le=100_000, description="graded resolution, instead of spacing: the number of "
+                                            "spacings across the layer, in a geometric progression "
+                                            "set by grading")
+    grading: float | None = Field(
+        None, gt=0, description="with cells: the last spacing (at the back of the layer) over the "
+                                "first (at its front); the spacings grow (or shrink) by a constant "
+                                "ratio from one to the next. Default 1: uniform")
+
+    _cells = field_validator("cells", mode="before")(_no_bool)
 
     @model_validator(mode="after")
     def _one_angle(self):
@@ -534,7 +545,22 @@ class LayerSpec(Strict):
             if self.ply_angle_deg is not None:
                 raise ValueError("give layup or ply_angle_deg, not both")
             parse_layup(self.layup)
+            if self.cells is not None:
+                raise ValueError("cells (and grading) with a layup: give spacing, the spacing of "
+                                 "every ply")
+        if self.spacing is not None and self.cells is not None:
+            raise ValueError("give spacing or cells (with grading), not both")
+        if self.grading is not None and self.cells is None:
+            raise ValueError(f"grading = {self.grading:g} needs cells, the number of spacings across "
+                             f"the layer")
+        if self.grading is not None and not (1e-3 <= self.grading <= 1e3):
+            raise ValueError(f"grading: {self.grading:g}; the last spacing over the first must lie "
+                             f"between 1e-3 and 1e3")
         return self
+
+    def graded(self) -> bool:
+        """The layer sets its own spacing along z."""
+        return self.spacing is not None or self.cells is not None
 
 
 def parse_layup(text: str) -> list[float]:
@@ -563,6 +589,25 @@ def parse_layup(text: str) -> list[float]:
     return angles
 
 
+def _ply_spacings(lay: LayerSpec, t: float) -> tuple[float, ...] | None:
+    """The spacings along z across one ply (thickness t) of a layer: ``spacing`` repeated,
+    or ``cells`` in a geometric progression of ratio grading^(1/(cells - 1)); None: the
+    geometry's. A spacing that does not divide the ply gives the nearest count (refused by
+    the case's checks)."""
+    if lay.spacing is not None:
+        n = max(1, round(t / lay.spacing))
+        return (t / n,) * n
+    if lay.cells is None:
+        return None
+    n = lay.cells
+    R = 1.0 if lay.grading is None else float(lay.grading)
+    if n == 1 or R == 1.0:
+        return (t / n,) * n
+    r = R ** (1.0 / (n - 1))
+    first = t * (r - 1.0) / (r**n - 1.0)
+    return tuple(first * r**k for k in range(n))
+
+
 @dataclass(frozen=True)
 class Ply:
     """One layer of the stack (a layup's ply counts as one): front plane z0 and thickness (m),
@@ -575,6 +620,8 @@ class Ply:
     contact_conductance: float | None
     initial_temperature: float | None
     key: str
+    #: the spacings along z across the ply, front to back (m; None: the geometry's)
+    spacings: tuple[float, ...] | None = None
 
 
 def _ply_angle(m: MaterialSpec) -> float | None:
@@ -697,9 +744,45 @@ class Case(Strict):
                 m = mat if a is None else mat.model_copy(update={"ply_angle_deg": float(a), "rotation": None})
                 key = f"layers.{i}" + (f" (ply {n + 1} of layup {lay.layup!r})" if lay.layup is not None else "")
                 out.append(Ply(z, t, m, lay.contact_conductance if n == 0 else None,
-                               lay.initial_temperature, key))
+                               lay.initial_temperature, key, _ply_spacings(lay, t)))
                 z += t
         return out
+
+    def graded(self) -> bool:
+        """Some layer sets its own spacing along z (graded resolution)."""
+        return bool(self.layers) and any(lay.graded() for lay in self.layers)
+
+    def z_planes(self) -> list[float] | None:
+        """The depth z (m) of every particle plane, front to back, when layers set their own
+        spacing (:meth:`graded`); None otherwise (the geometry's uniform lattice). Each ply's
+        planes are its front plus the running sum of its spacings, its last plane its back."""
+        if not self.graded():
+            return None
+        g = self.geometry
+        dz = g.lengths[-1] / (g.particle_counts()[-1] - 1)
+        planes = [0.0]
+        for p in self.layer_stack():
+            sp = p.spacings if p.spacings is not None else (p.thickness / max(1, round(p.thickness / dz)),) * max(
+                1, round(p.thickness / dz))
+            z = p.z0
+            for k, h in enumerate(sp[:-1]):
+                z += h
+                planes.append(z)
+            planes.append(p.z0 + p.thickness)
+        return planes
+
+    def particle_counts(self) -> list[int]:
+        """Particles per axis (along z: the planes of graded layers)."""
+        n = self.geometry.particle_counts()
+        planes = self.z_planes()
+        if planes is not None:
+            n[-1] = len(planes)
+        return n
+
+    def memory_estimate(self) -> tuple[int, float]:
+        """(particles, estimated peak resident memory of a serial run in bytes)."""
+        total = math.prod(self.particle_counts())
+        return total, total * BYTES_PER_PARTICLE + BYTES_FIXED
 
     def _layer_problems(self) -> list[str]:
         if self.layers is None:
@@ -716,7 +799,9 @@ class Case(Strict):
                          f"{depth:.9g} m deep (geometry.lengths[-1])")
             return probs
         plies = self.layer_stack()
-        for p in plies[:-1]:
+        if self.graded():
+            probs += self._grading_problems(plies, dz)
+        for p in plies[:-1] if not self.graded() else []:
             z = p.z0 + p.thickness
             r = z / dz
             if abs(r - round(r)) > 1e-6 or round(r) < 1:
@@ -767,6 +852,37 @@ class Case(Strict):
                 if T0 is not None and self.ablation.temperature <= T0:
                     probs.append(f"ablation.temperature: {self.ablation.temperature} K is not above "
                                  f"layers.{i}.initial_temperature = {T0} K")
+        return probs
+
+    def _grading_problems(self, plies: list[Ply], dz: float) -> list[str]:
+        """Layers with their own spacing along z: each spacing divides its ply, lies within the
+        spacings allowed, and the planes are not too many."""
+        probs = []
+        for p in plies:
+            i = int(p.key.split(".")[1].split(" ")[0])
+            lay = self.layers[i]
+            h = lay.spacing if lay.spacing is not None else (dz if lay.cells is None else None)
+            if h is not None:
+                r = p.thickness / h
+                if abs(r - round(r)) > 1e-6 * max(r, 1.0) or round(r) < 1:
+                    key = f"{p.key}.spacing" if lay.spacing is not None else f"{p.key}.thickness"
+                    probs.append(f"{key}: a thickness of {p.thickness:.9g} m is not a whole number of "
+                                 f"spacings of {h:.6g} m ({r:.6g}); "
+                                 + ("choose a spacing that divides it, or give cells"
+                                    if lay.spacing is not None else
+                                    "give the layer its own spacing (or cells), or make it a whole "
+                                    "number of the geometry's spacings along z thick"))
+                    break
+            sp = p.spacings or (dz,)
+            lo, hi = min(sp), max(sp)
+            if not (MIN_SPACING <= lo and hi <= MAX_SPACING):
+                probs.append(f"layers.{i}: spacings from {lo:.3g} to {hi:.3g} m along z; spacings must "
+                             f"lie between {MIN_SPACING:g} and {MAX_SPACING:g} m")
+                break
+        n = self.particle_counts()
+        if math.prod(n) > MAX_PARTICLES:
+            probs.append(f"layers: {' x '.join(map(str, n))} = {math.prod(n):.3g} particles, more than "
+                         f"the limit of {MAX_PARTICLES:.0e}")
         return probs
 
     def _beam_path_problems(self) -> list[str]:

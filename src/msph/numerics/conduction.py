@@ -213,6 +213,14 @@ class Conduction:
         self._core.set_halves(np.ascontiguousarray(k_lo, dtype=np.float64),
                               np.ascontiguousarray(split, dtype=np.uint8), np.ascontiguousarray(Rc, dtype=np.float64))
 
+    def set_stretch(self, f_lo: np.ndarray, f_hi: np.ndarray) -> None:
+        """Graded layers (after :meth:`use_halves`): the static factors (N, 3) by which the front
+        and back halves' physical conductivities are multiplied on the mapped lattice
+        (msph.numerics.geometry.DepthMap), so that the cap acts on the physical conductivities
+        only. See cpp/conduction.hpp."""
+        self._core.set_stretch(np.ascontiguousarray(f_lo, dtype=np.float64),
+                               np.ascontiguousarray(f_hi, dtype=np.float64))
+
     def set_active(self, rows: np.ndarray) -> None:
         """The rows :meth:`apply` computes (e.g. a rank's own particles; default all)."""
         self._core.set_active(np.ascontiguousarray(rows, dtype=np.uint8))
@@ -242,8 +250,12 @@ class Conduction:
 
     def positive_rate(self, kmax) -> np.ndarray:
         """Per row, sum over its terms of |scale| sum_a max(W'_a, 0) kmax_a / V: half the
-        Gershgorin radius of the positive part of the operator (see Simulation.check_time_step)."""
-        return self._core.positive_rate(np.ascontiguousarray(kmax, dtype=np.float64))
+        Gershgorin radius of the positive part of the operator (see Simulation.check_time_step).
+        ``kmax``: (3,) for every row, or (N, 3) per row (the largest k over the cells it reads)."""
+        kmax = np.ascontiguousarray(kmax, dtype=np.float64)
+        if kmax.ndim == 2:
+            return self._core.positive_rate_rows(kmax)
+        return self._core.positive_rate(kmax)
 
     def matrix(self, k, kmin=None) -> sp.csr_matrix:
         """The assembled exchange matrix L (Q = L T for zero face temperatures)."""

@@ -196,3 +196,55 @@ def box(lengths, counts=None, spacing=None, origin=None, jitter: float = 0.0,
             movable &= (face_mask == 0)[:, None]
         b.points = np.ascontiguousarray(b.points + np.where(movable, shift, 0.0))
     return b
+
+
+class DepthMap:
+    """Graded resolution along z as a mapped lattice (``[[layers]]`` with their own spacing).
+
+    The particles stay on the uniform lattice of the computation, z index k at xi = k dxi, and
+    plane k lies at the physical depth ``planes[k]``; between two planes the map z(xi) is
+    linear, of slope s = (planes[k + 1] - planes[k]) / dxi, the *stretch* of that segment. In
+    xi the heat equation keeps its form with
+
+        k' = (s k_lateral, s k_lateral, k_z / s),   rho cp' = s rho cp,
+
+    (a flux per unit lateral area is the same in both), so the lattice's conduction operator is
+    used as it is: each half of a cell takes the stretch of its own segment (the halves of the
+    path means, cpp/conduction.hpp), the heat Q_ij it returns is the physical heat, and the
+    energy equation divides it by the physical volume V = A (s_front + s_back) dxi / 2.
+    That is the node-centred finite volume of a graded grid in 1-D; docs/numerics.md."""
+
+    def __init__(self, planes, dxi: float):
+        self.planes = np.asarray(planes, dtype=np.float64)
+        self.dxi = float(dxi)
+        if self.planes.size < 2 or not (np.diff(self.planes) > 0).all():
+            raise ValueError("DepthMap: the planes must increase, at least two")
+        #: the stretch of each segment between planes k and k + 1
+        self.stretch = np.diff(self.planes) / self.dxi
+
+    @property
+    def count(self) -> int:
+        return int(self.planes.size)
+
+    def halves(self, zidx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s of the front half, s of the back half) of the cells of planes ``zidx`` (a face
+        cell's missing half takes the other's)."""
+        z = np.asarray(zidx, dtype=np.int64)
+        s = self.stretch
+        front = s[np.clip(z - 1, 0, s.size - 1)]
+        back = s[np.clip(z, 0, s.size - 1)]
+        return front, back
+
+    def depth(self, zidx) -> np.ndarray:
+        """The physical depth of planes ``zidx`` below the front, m."""
+        return self.planes[np.asarray(zidx, dtype=np.int64)]
+
+    def index_of(self, z) -> np.ndarray:
+        """The (fractional) plane index of physical depths z (linear between planes; outside
+        the body: extrapolated with the end segments' stretch)."""
+        z = np.asarray(z, dtype=np.float64)
+        k = np.arange(self.planes.size, dtype=np.float64)
+        u = np.interp(z, self.planes, k)
+        lo, hi = self.planes[0], self.planes[-1]
+        u = np.where(z < lo, (z - lo) / (self.stretch[0] * self.dxi), u)
+        return np.where(z > hi, k[-1] + (z - hi) / (self.stretch[-1] * self.dxi), u)

@@ -80,9 +80,12 @@ class Boundary:
         return any(self.faces[self.face_list[fi]].radiation for fi in self.flux_faces)
 
     # -- slots ---------------------------------------------------------------------------------
-    def set_geometry(self, alive: np.ndarray, is_front: np.ndarray, volumes: np.ndarray) -> None:
+    def set_geometry(self, alive: np.ndarray, is_front: np.ndarray, volumes: np.ndarray,
+                     cross_section: np.ndarray | None = None) -> None:
         """(Re)build the slots of the flux faces for the live particles: the face particles of
-        the lateral faces and the back, and the front of every column for the front face."""
+        the lateral faces and the back, and the front of every column for the front face. A
+        slot's area is its particle's volume over half the spacing normal to the face, or on
+        the z faces ``cross_section`` if given (graded layers, whose z spacing varies)."""
         box, d = self.box, self.dim
         parts, faces, areas, targets = [], [], [], []
         idx = np.stack(np.unravel_index(np.arange(box.size), box.shape), axis=1)
@@ -107,7 +110,8 @@ class Boundary:
                 tg[:, m] = np.where(good, cand, -1)
             parts.append(p)
             faces.append(np.full(p.size, fi))
-            areas.append(volumes[p] / (0.5 * box.spacing[a]))
+            areas.append(cross_section[p] if cross_section is not None and a == d - 1
+                         else volumes[p] / (0.5 * box.spacing[a]))
             targets.append(tg)
         R = max([t.shape[1] for t in targets], default=1)
         self.slots = {

@@ -74,10 +74,14 @@ class Body:
                        for p in range(len(materials))]
 
     @classmethod
-    def from_case(cls, case, zidx: np.ndarray, dz: float) -> Body:
+    def from_case(cls, case, zidx: np.ndarray, dz: float, depth=None) -> Body:
+        """``depth``: the planes of graded layers (:class:`msph.numerics.geometry.DepthMap`)."""
         plies = case.layer_stack()
         mats = [from_spec(p.material) for p in plies]
-        plane = [int(round((p.z0 + p.thickness) / dz)) for p in plies[:-1]]
+        if depth is None:
+            plane = [int(round((p.z0 + p.thickness) / dz)) for p in plies[:-1]]
+        else:
+            plane = [int(np.argmin(np.abs(depth.planes - (p.z0 + p.thickness)))) for p in plies[:-1]]
         return cls(mats, zidx, plane, [p.contact_conductance for p in plies[1:]], dz)
 
     @property

@@ -77,9 +77,9 @@ class Ablation:
         """The volume particles ``ids`` keep once they are their column's front."""
         b = self.box
         z = self._zidx[ids]
-        V = b.volumes[ids]
+        full, back = self._cell_volumes
         inner = (z > 0) & (z < b.shape[-1] - 1)
-        return np.where(inner, 0.5 * V, V)
+        return np.where(inner, back[ids], full[ids])
 
     def _remove(self, gids: np.ndarray):
         """Take the fronts ``gids`` (global ids, the same on every rank) out: book what leaves

@@ -65,6 +65,8 @@ class Diagnostics:
             return
         pos = np.array([self.case.probes[k] for k in names], dtype=float)
         u = (pos - lat.origin) / lat.spacing
+        if self.depth is not None:  # graded layers: the plane index of the physical depth
+            u[:, -1] = self.depth.index_of(pos[:, -1] - lat.origin[-1])
         lo = np.clip(np.floor(u + 1e-9), 0, np.array(lat.shape) - 2).astype(np.int64)
         lo = np.where(np.array(lat.shape) >= 2, lo, 0)
         frac = np.clip(u - lo, 0.0, 1.0)
@@ -92,7 +94,9 @@ class Diagnostics:
         """T at the probes (K; NaN once outside the body). Collective: every rank gets all."""
         here = np.flatnonzero(self.probe_ids >= 0)
         vals = np.full(here.size, np.nan)
-        front_z = self.lattice.origin[-1] + self.lattice.spacing[-1] * self._front_index()
+        fi = self._front_index()
+        front_z = (self.lattice.origin[-1] + self.lattice.spacing[-1] * fi if self.depth is None
+                   else self.lattice.origin[-1] + self.depth.depth(fi))
         tol = 1e-9 * self.lattice.spacing[-1]
         for k, p in enumerate(here):
             c = self._probe_corners[p]
@@ -114,7 +118,7 @@ class Diagnostics:
         a = np.flatnonzero(self.mine)
         rho = self.rho
         exposed = (self._zidx == self._front_index()[self._wcol]) & (self._zidx > 0)
-        mine = (self.gid[a], self.box.points[a], {
+        mine = (self.gid[a], self.points[a], {
             "T": self.T[a], "rho": rho[a], "tau": self.body.tau(self.chi, rho)[a],
             "mdot_g": self._mdot[a], "q_laser": self._q_laser[a],
             "boundary": (self.box.face_mask[a].astype(np.int64) | np.where(exposed, 64, 0)[a]),
@@ -140,7 +144,7 @@ class Diagnostics:
         first = None
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            first = (int(self.gid[i]), self.box.points[i].copy(), float(T[i]))
+            first = (int(self.gid[i]), self.points[i].copy(), float(T[i]))
         if self.comm.size > 1:  # one cheap reduction; the details travel only after a blow-up
             if self.comm.max([-1.0 if first is None else 1.0])[0] > 0:
                 found = [f for f in self.comm.allgather(first) if f is not None]
@@ -179,11 +183,13 @@ class Diagnostics:
         """Recession of the given fronts below the original front face, m: the front plane's
         depth plus the part of the next removal already paid for (the front's account over
         its need, times the spacing), so that it grows smoothly."""
-        z = self.box.points[fronts, -1] - self.z_front0
+        z = self.points[fronts, -1] - self.z_front0
         spec = self.case.ablation
         if spec is None or fronts.size == 0:
             return z
-        dz = self.lattice.spacing[-1]
+        # the spacing behind each front (graded layers: its back half's segment)
+        dz = (self.lattice.spacing[-1] if self.depth is None
+              else self.depth.dxi * self.depth.halves(self._zidx[fronts])[1])
         held = self.front_clamped[fronts]
         prog = np.zeros(fronts.size)
         if held.any():
@@ -205,7 +211,7 @@ class Diagnostics:
         """(deepest recession, centre-column recession, char front, virgin front, centre gas
         flux): maxima over the ranks, the centre column's values from its owner."""
         cols = self.columns
-        full = float(self.box.lengths[-1])
+        full = float(self.box.lengths[-1] if self.depth is None else self.depth.planes[-1])
         f = cols.front[self.owned[cols.front]]
         empty = self._n_owned_columns - f.size
         deepest = full if empty else float(self._recession(f).max(initial=0.0))

@@ -79,6 +79,14 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         g = case.geometry
         self.dim = d = g.dim
         lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
+        planes = case.z_planes()
+        #: graded layers: the physical depth of the lattice's planes (None: uniform)
+        self.depth = None
+        if planes is not None:  # a mapped lattice: its own count of planes at the z spacing
+            dxi = float(lat.spacing[-1])
+            lengths = [*lat.lengths[:-1], (len(planes) - 1) * dxi]
+            lat = geometry.lattice(lengths, counts=[*lat.shape[:-1], len(planes)])
+            self.depth = geometry.DepthMap(planes, float(lat.spacing[-1]))
         self.lattice = lat
         self.n_global = lat.size
         self.h = g.h_over_dx * float(np.max(lat.spacing))
@@ -102,13 +110,14 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         n = b.size
         self._zidx = np.arange(n) % b.shape[-1]
         #: the materials (one per layer) and where they are
-        self.body = Body.from_case(case, self._zidx, float(lat.spacing[-1]))
+        self.body = Body.from_case(case, self._zidx, float(lat.spacing[-1]), self.depth)
         self.material = self.body.first  # the front layer's (the only one without layers)
         self.Rd = self.material.body_rotation(d)
+        self._grading_setup()
         self.fractions = [conduction.face_fractions(self.stencil, a) for a in range(d)]
         beam = case.laser is not None and case.laser.absorption == "surface"
         self.boundary = Boundary(b, case.face_conditions(), case.initial_temperature, self.fractions, beam)
-        self.columns = Columns(b.points, b.spacing[:-1])
+        self.columns = Columns(self.points, b.spacing[:-1])
         self.axes = BODY_AXES[d]
         # lateral area of each particle's column (its cell's cross section)
         on_z = (b.face_mask & (b.face_bit("z-") | b.face_bit("z+"))) != 0
@@ -170,17 +179,49 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
 
     # -- geometry -------------------------------------------------------------------------------
 
-    def _volumes(self) -> np.ndarray:
+    def _grading_setup(self) -> None:
+        """Physical positions and cell volumes, and for graded layers (:attr:`depth`) the
+        factors that turn each half cell's principal conductivities into those of the mapped
+        lattice (:class:`msph.numerics.geometry.DepthMap`): s along the lateral principal
+        axes, 1/s along the one on z."""
+        b = self.box
+        V = b.volumes
+        #: (full cell, back half) volumes of every particle, physical (a front keeps the back half)
+        self._cell_volumes = (V, 0.5 * V)
+        self.points = b.points
+        if self.depth is None:
+            return
+        z = self._zidx
+        nz = b.shape[-1]
+        s_f, s_b = self.depth.halves(z)
+        a_f = np.where(z > 0, 0.5, 0.0)
+        a_b = np.where(z < nz - 1, 0.5, 0.0)
+        self._cell_volumes = (V * (a_f * s_f + a_b * s_b) / (a_f + a_b), 0.5 * V * s_b)
+        pts = b.points.copy()
+        pts[:, -1] = b.origin[-1] + self.depth.depth(z)
+        self.points = np.ascontiguousarray(pts)
+        zc = np.abs(np.asarray(self.Rd)[-1])  # each principal axis's share of z
+        on_z = zc > 1 - 1e-12
+        if not np.all(on_z | (zc < 1e-12)):
+            raise CaseError([f"layers: graded spacing needs principal conductivity axes along z or "
+                             f"in the layers' plane (material {self.material.name!r} has them tilted "
+                             f"out of it: its rotation)"], self.case.name)
+        #: per particle, the factors of the front and back halves' principal conductivities
+        self._k_factor = tuple(np.where(on_z, 1.0 / s[:, None], s[:, None]) for s in (s_f, s_b))
+        self._split = (s_f != s_b).astype(np.uint8)
+
+    def _volumes(self, xi: bool = False) -> np.ndarray:
         """Cell volumes of the window's particles: the box's trapezoidal weights with the z
         half taken from the column's front (a front keeps the half of its cell below its
-        plane), a removed particle 0."""
+        plane), a removed particle 0. Physical volumes, or ``xi``: those of the mapped
+        lattice, the conduction operator's (the same without graded layers)."""
         b = self.box
-        V = b.volumes.copy()
+        full, back = (b.volumes, 0.5 * b.volumes) if xi else self._cell_volumes
         z = self._zidx
         nz = b.shape[-1]
         f = self._front_index()[self._wcol]
         inner = (z > 0) & (z < nz - 1)  # full in z in the box
-        V = np.where((z == f) & inner, 0.5 * V, V)
+        V = np.where((z == f) & inner, back, full)
         return np.where(z < f, 0.0, V)
 
     def _build_geometry(self, full: bool, columns=None):
@@ -193,14 +234,18 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             self.cond = conduction.Conduction(self.lattice.shape, [r[0] for r in self.part.ranges], b.shape,
                                               b.spacing, self.stencil, self.Rd, self.boundary.face_odd)
             self.cond.set_active(self.owned)
-            if not self.body.single:  # layers: path means by half cells (cpp/conduction.hpp)
-                self.cond.use_halves()
-        self.cond.set_geometry(self.fronts, self.boundary.dirichlet, self.vol)
+            if not self.body.single or self.depth is not None:
+                self.cond.use_halves()  # layers: path means by half cells (cpp/conduction.hpp)
+            if self.depth is not None:  # graded: the cap on the physical conductivities
+                self.cond.set_stretch(*self._k_factor)
+        self.cond.set_geometry(self.fronts, self.boundary.dirichlet,
+                               self.vol if self.depth is None else self._volumes(xi=True))
         if full or columns is None:
             self.cond.build()
         else:
             self.cond.update(columns)
-        self.boundary.set_geometry(self.alive, is_front, self.vol)
+        self.boundary.set_geometry(self.alive, is_front, self.vol,
+                                   None if self.depth is None else self.lateral_area)
         self.columns.set_alive(self.alive)
 
     def tick(self, phase: str, t0: float) -> float:
@@ -275,6 +320,8 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             tick("operator rebuild (reference)", t0)
         t0 = _clock()
         kp, h_g, halves = body.stage_properties(T, chi, rho)
+        if self.depth is not None:  # graded: the mapped lattice's conductivities
+            kp, halves = self._mapped_conductivities(kp, halves)
         if halves is not None:
             self.cond.set_halves(*halves)
         t0 = tick("properties", t0)
@@ -321,6 +368,16 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         if q_vol is not None:
             P_in += P_las
         return Rates(dEdt, P_in, P_loss, P_gas - P_eta, P_las, P_D)
+
+    def _mapped_conductivities(self, kp, halves):
+        """Graded layers: (back halves' k, halves) on the mapped lattice (:meth:`_grading_setup`)."""
+        f_lo, f_hi = self._k_factor
+        if halves is None:
+            k_lo, split, Rc = kp, self._split, np.zeros(kp.shape[0])
+        else:
+            k_lo, split, Rc = halves
+            split = split | self._split
+        return kp * f_hi, (k_lo * f_lo, split, Rc)
 
     def _laser(self, T, chi, rho, t):
         """Surface mode: the absorbed flux a I0 of each front slot (W/m^2); volume mode: the

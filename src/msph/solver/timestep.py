@@ -28,12 +28,13 @@ class StabilityReport:
     T_hot: float  # hottest temperature assumed (properties, linearised surface losses), K
     h_lin: float  # largest linearised surface loss coefficient, W/(m^2 K)
     scheme: str
+    source: str = "the conduction stencil's Fourier symbol"  # what gives ``rate``
 
     def describe(self) -> str:
         ks = ", ".join(f"{k:.3g}" for k in self.k_max)
         loss = f", surface losses linearised at {self.h_lin:.3g} W/(m^2 K)" if self.h_lin > 0 else ""
-        return (f"stable dt <= {self.dt_max:.4g} s (fastest decay rate {self.rate:.4g} 1/s: the "
-                f"conduction stencil's Fourier symbol with k = ({ks}) W/(m K) and rho cp >= "
+        return (f"stable dt <= {self.dt_max:.4g} s (fastest decay rate {self.rate:.4g} 1/s: "
+                f"{self.source} with k = ({ks}) W/(m K) and rho cp >= "
                 f"{self.rho_cp_min:.4g} J/(m^3 K) up to {self.T_hot:.0f} K{loss}); for any "
                 f"conductivity field, however rough, dt <= {self.dt_any:.4g} s (Gershgorin bound)")
 
@@ -92,6 +93,84 @@ class TimeStepCheck:
         lam = sla.eigsh(A, k=1, which="SA", tol=1e-6, return_eigenvectors=False, maxiter=20000)[0]
         return abs(float(lam)) * (1 + 1e-5)
 
+    @staticmethod
+    def _layer_extremes(m, p, T):
+        """(largest principal k in the common frame (3,), smallest rho cp) of one layer over T."""
+        k = np.array([max(float(np.max(m.virgin.k[p[a]](T))), float(np.max(m.char.k[p[a]](T)))) for a in range(3)])
+        rc = min(float(np.min(m.virgin.density * m.virgin.cp(T))), float(np.min(m.char.density * m.char.cp(T))))
+        return k, rc
+
+    def _graded_rates(self, mats, T):
+        """Graded layers (:class:`msph.numerics.geometry.DepthMap`): (fastest decay rate for
+        each layer's uniform properties, the rigorous bound per row, problems). On the mapped
+        lattice a segment of stretch s in layer l acts with k' = k_l (s, s, 1/s) (lateral,
+        lateral, z) and rho cp' = s rho cp_l. The rate: up to 200,000 rows the assembled
+        operator's (Lanczos) with every half cell at its layer's extremes, the step's real
+        limit (tests/test_grading.py); beyond, the largest of the stencil symbol's over the
+        segments, which overstates it (the finest spacing is only a few planes thick: by 16 % for
+        the test's 2-D body). The symbols also find growing modes. The bound takes per row the
+        largest k' of the segments its stencil reaches and its own cell's smallest rho cp."""
+        depth, body = self.depth, self.body
+        ext = [self._layer_extremes(m, p, T) for m, p in mats]
+        zc = np.abs(np.asarray(self.Rd)[-1])
+        on_z = zc > 1 - 1e-12
+        nz = self.box.shape[-1]
+        # the layer of each segment (between planes k and k + 1): that of the back half of plane k
+        zidx = np.arange(nz - 1)
+        first = np.searchsorted(self._zidx, zidx)  # a particle on each plane (the window's first column)
+        seg_layer = (body.layer + (body.part < 0))[first]
+        s = depth.stretch
+        kseg = np.array([ext[l][0] for l in seg_layer]) * np.where(on_z, 1.0 / s[:, None], s[:, None])
+        lf = body.layer  # the layers of each particle's front and back halves
+        lb = body.layer + (body.part < 0)
+        kl = np.array([e[0] for e in ext])
+        rc = np.array([e[1] for e in ext])
+        rc_i = np.minimum(rc[lf], rc[lb])
+        problems, symbol = [], 0.0
+        for key in sorted(set(zip(seg_layer.tolist(), np.round(s, 12).tolist()))):
+            l, sk = key
+            k_m = ext[l][0] * np.where(on_z, 1.0 / sk, sk)
+            grow = conduction.symbol_max(self.stencil, k_m, self.Rd)
+            scale = abs(conduction.symbol_max(self.stencil, -k_m, self.Rd))
+            symbol = max(symbol, scale / (ext[l][1] * sk))
+            if grow > 1e-9 * scale and not problems:
+                problems.append(
+                    f"layers: the conduction stencil has a growing mode (symbol {grow:.3g} > 0) in "
+                    f"{mats[l][0].name!r} where its spacing along z is {sk:.3g} times the geometry's "
+                    f"(the mapped lattice's conductivities {k_m.tolist()} W/(m K)), whatever the "
+                    f"time step; keep the layers' spacings closer to the lateral spacing, or change "
+                    f"geometry.kernel or geometry.h_over_dx")
+        # rigorous: per row the largest k' of the segments within the stencil's reach along z
+        R = int(self.stencil.reach[-1]) + 1
+        kz = np.array([kseg[max(0, k - R): min(nz - 1, k + R)].max(axis=0) for k in range(nz)])
+        vxi = self._volumes(xi=True)
+        # positive_rate divides by the operator's (xi) volume; M_i = V_i rho cp_i (physical)
+        live = self.vol > 0
+        bound = np.zeros(self.box.size)
+        bound[live] = (2.0 * self.cond.positive_rate(kz[self._zidx])[live] * vxi[live]
+                       / (self.vol[live] * rc_i[live]))
+        rows = np.flatnonzero(self.mine & ~self.boundary.dirichlet)
+        if 3 <= rows.size <= 200_000:
+            import scipy.sparse.linalg as sla
+
+            f_lo, f_hi = self._k_factor
+            Rc = np.zeros(self.box.size)
+            for j, idx in enumerate(body.interfaces):
+                Rc[idx] = body.contact_resistance[j]
+            self.cond.set_halves(kl[lf] * f_lo, self._split | (body.part < 0).astype(np.uint8), Rc)
+            L = self.cond.matrix(kl[lb] * f_hi)[rows][:, rows]
+            sc = 1.0 / np.sqrt(self.vol[rows] * rc_i[rows])
+            A = (L.multiply(sc[:, None]).multiply(sc[None, :])).tocsr()
+            A = 0.5 * (A + A.T)
+            lam = sla.eigsh(A, k=1, which="SA", tol=1e-6, return_eigenvectors=False, maxiter=20000)[0]
+            symbol = abs(float(lam)) * (1 + 1e-5)
+            source = "the assembled operator of the graded layers (Lanczos)"
+        else:
+            source = "the largest of the graded layers' stencil symbols"
+        # every rank the same limit (under MPI each one's rows, their couplings to ghosts dropped)
+        symbol = float(self.comm.max([symbol])[0])
+        return symbol, bound, problems, source
+
     def check_time_step(self, force: bool) -> StabilityReport:
         """The explicit limit dt <= 2 / (fastest decay rate) (Euler and Heun alike) of the
         linearised step at the worst state the body can reach up to :meth:`hottest_expected`:
@@ -118,12 +197,17 @@ class TimeStepCheck:
                              for m, p in mats) for a in range(3)])
         rho_cp = min(min(float(np.min(m.virgin.density * m.virgin.cp(T))), float(np.min(m.char.density * m.char.cp(T))))
                      for m, _ in mats)
-        # rigorous, any field below kmax: |lambda| <= Gershgorin of the positive part
-        bound = 2.0 * self.cond.positive_rate(kmax) / rho_cp
-        # uniform properties: the folded lattice operator's spectrum lies in the range of the
-        # interior stencil's Fourier symbol (exact for a box)
-        symbol = abs(conduction.symbol_max(self.stencil, -kmax, self.Rd)) / rho_cp
-        if self.cond.averaged.any():
+        problems = []
+        source = "the conduction stencil's Fourier symbol"
+        if self.depth is not None:  # graded layers: the mapped lattice, segment by segment
+            symbol, bound, problems, source = self._graded_rates(mats, T)
+        else:
+            # rigorous, any field below kmax: |lambda| <= Gershgorin of the positive part
+            bound = 2.0 * self.cond.positive_rate(kmax) / rho_cp
+            # uniform properties: the folded lattice operator's spectrum lies in the range of the
+            # interior stencil's Fourier symbol (exact for a box)
+            symbol = abs(conduction.symbol_max(self.stencil, -kmax, self.Rd)) / rho_cp
+        if self.cond.averaged.any() and self.depth is None:
             # rows whose folds are not mirror symmetric (plies whose principal axes are not
             # along a face) take the larger view of each pair: stiffer than the symbol says.
             # Their spectrum, from the assembled operator (Lanczos), or the bound if too big
@@ -153,10 +237,9 @@ class TimeStepCheck:
         dt_max = 2.0 / rate if rate > 0 else math.inf
         dt_any = 2.0 / float(worst_bound) if worst_bound > 0 else math.inf
         report = StabilityReport(dt_max, min(dt_any, dt_max), rate, float(worst_bound), tuple(float(k) for k in kmax),
-                                 rho_cp, T_hot, h_lin, case.time.scheme)
-        problems = []
+                                 rho_cp, T_hot, h_lin, case.time.scheme, source)
         # a growing mode of the stencil for the conductivities of one layer (of each layer)
-        for m, p in mats:
+        for m, p in mats if self.depth is None else []:
             k_m = kmax if len(mats) == 1 else np.array(
                 [max(float(np.max(m.virgin.k[p[a]](T))), float(np.max(m.char.k[p[a]](T)))) for a in range(3)])
             grow = conduction.symbol_max(self.stencil, k_m, self.Rd)
