@@ -77,13 +77,13 @@ class LatticeConduction {
   // every particle, the interface particles (their T is that of the back side) included.
   void use_halves();
   void set_halves(const double* k_lo, const std::uint8_t* split, const double* Rc);
-  // Graded layers, a mapped lattice (msph.numerics.geometry.DepthMap; after use_halves): the
-  // static factors f_lo, f_hi (n x 3) that turned each half cell's physical conductivities
-  // into the k_lo and k given per stage (s on the lateral principal axes, 1/s on the one along
-  // z). The cap then acts on the physical conductivities, as without grading: row_minima's
-  // kmin is the smallest k / f over the support, and a component with W'_a < 0 takes at most
-  // (1 + cap) kmin F_a, F_a the path mean of f_a alone -- what the path mean is for a uniform
-  // physical k, which is then never capped (a grading is not a conductivity contrast).
+  // Layered and graded bodies (after use_halves): static factors f_lo, f_hi (n x 3) of each
+  // half cell's conductivities that the cap is to ignore -- the structure of the body (the
+  // stretch of a mapped lattice, msph.numerics.geometry.DepthMap, and a layer's own in-plane
+  // conductivity), not a roughness of k. row_minima's kmin is then the smallest k / f over
+  // the support, and a component with W'_a < 0 takes at most (1 + cap) kmin F_a, F_a the path
+  // mean of f_a alone: a k that is f times a uniform field is never capped. f = 1 on an axis
+  // keeps the plain cap there (msph.solver.Simulation._cap_factors).
   void set_stretch(const double* f_lo, const double* f_hi);
   // Assembles every row; update() re-assembles the rows whose terms can have changed after
   // the fronts of the listed global columns moved (and their partners), and returns them.

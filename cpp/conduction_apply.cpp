@@ -131,10 +131,15 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
           lo[l * 3 + a] = std::min(lo[l * 3 + a], mm_lo_in_[w * 3 + a]);
           hi[l * 3 + a] = std::max(hi[l * 3 + a], mm_lo_in_[w * 3 + a]);
         }
-        if (stretch_)
+        if (stretch_) {
           lp[l * 3 + a] = live_[w] ? std::min(mm_in_[w * 3 + a] * rf_hi_[w * 3 + a],
                                               mm_lo_in_[w * 3 + a] * rf_lo_[w * 3 + a])
                                    : inf;
+          // a contact plane in the cell: along z it conducts like a cell of k in series with
+          // it over one spacing (the paths that cross it are that weak; the cap must know)
+          if (a == 2 && live_[w] && split_[w] && rc_[w] > 0.0)
+            lp[l * 3 + a] = 1.0 / (1.0 / lp[l * 3 + a] + rc_[w] * f_hi_[w * 3 + a] / spacing_[d_ - 1]);
+        }
       }
     }
     const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};

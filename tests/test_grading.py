@@ -186,36 +186,36 @@ def test_graded_layers_carry_a_lateral_field_exactly(dim):
 
 def test_graded_stack_in_1d_and_3d_against_finite_volumes():
     """The coating of test_layers (C on D, k 0.2 | 0.6, contact 2e3 W/(m^2 K), 1e5 W/m^2 for
-    2 s) graded: 62.5 um through the 1 mm coating, then 16 spacings growing by 8 from 163 um
-    through D: 33 planes instead of 81, in 1-D and as a 3-D box of 5 x 5 columns (adiabatic
+    2 s) graded: 62.5 um through the 1 mm coating, then 20 spacings growing by 10 from 113 um
+    through D: 37 planes instead of 81, in 1-D and as a 3-D box of 5 x 5 columns (adiabatic
     sides, 250 um laterally). Against the independent FV computation (100 cells per mm): within
-    0.1 % of the rise at the probes in both (measured 0.14 K in 1-D, 0.18 K in 3-D, against 1.1
-    to 1.2 K for the uniform 81 planes); every 3-D column is the same (1.3e-9 K), and the 3-D
-    box differs from the 1-D wall by at most 1.4 K (0.44 % of the rise), at the interface: the
-    mapped lattice is anisotropic (k' = k (s, s, 1/s)), and where k'_x jumps between planes
-    the 3-D stencil's lateral weights, whose sums along z vanish only for a uniform k'_x, add a
-    little to the flux along z (docs/numerics.md). Both ledgers close."""
+    0.1 % of the rise at the probes in both (measured 0.13 K in 1-D, 0.094 K in 3-D, against
+    1.1 to 1.2 K for the uniform 81 planes); every 3-D column is the same (2e-13 K), and the
+    3-D box differs from the 1-D wall by at most 0.11 K (0.034 % of the rise), at the
+    interface: the mapped lattice is anisotropic (k' = k (s, s, 1/s)), and where k'_x jumps
+    between planes the 3-D stencil's lateral weights, whose sums along z vanish only for a
+    uniform k'_x, add a little to the flux along z (docs/numerics.md). Both ledgers close."""
     probes = {"front": [0.0], "coating_mid": [0.0005], "d_2mm": [0.003]}
     ref = fv_probes(probes, [(0.001, 0.2, 1.2e6), (0.009, 0.6, 1e6)], [1 / 2e3])
     rise = ref[0] - 300.0
     sims = {}
     for dim in (1, 3):
         layers = [{"thickness": 0.001, "material": C, "spacing": 6.25e-5},
-                  {"thickness": 0.009, "material": D, "contact_conductance": 2e3, "cells": 16, "grading": 8.0}]
+                  {"thickness": 0.009, "material": D, "contact_conductance": 2e3, "cells": 20, "grading": 10.0}]
         pr = {k: [5e-4] * (dim - 1) + v for k, v in probes.items()}
-        raw = wall(33, layers, {"type": "flux", "flux": 1e5}, {"type": "adiabatic"}, dt=2.0 / 320, end=2.0,
+        raw = wall(37, layers, {"type": "flux", "flux": 1e5}, {"type": "adiabatic"}, dt=2.0 / 320, end=2.0,
                    probes=pr, dim=dim)
         raw["geometry"] = {"dim": dim, "lengths": [*[1e-3] * (dim - 1), 0.01], "spacing": 2.5e-4}
         sims[dim] = run_case(raw)
-        assert sims[dim].box.shape[-1] == 33
+        assert sims[dim].box.shape[-1] == 37
     err = {d: float(np.abs(s.probe_values() - ref).max()) for d, s in sims.items()}
-    T3 = sims[3].T.reshape(-1, 33)
+    T3 = sims[3].T.reshape(-1, 37)
     same = float(np.abs(T3 - T3[0]).max())
     diff = float(np.abs(T3[0] - sims[1].T).max())
     print(f"\ngraded coating on D against FV: errors {err} K of a {rise:.0f} K rise; 3-D columns "
           f"equal to {same:.1e} K, 3-D - 1-D {diff:.1e} K")
     assert err[1] < 0.001 * rise and err[3] < 0.001 * rise
-    assert same < 1e-10 * rise and diff < 0.006 * rise
+    assert same < 1e-12 * rise and diff < 0.001 * rise
     for s in sims.values():
         assert abs(s.stored_energy() - s.E0 - s.E_in) < 1e-12 * s.E_in
 
@@ -226,7 +226,7 @@ def test_graded_stable_time_step_is_the_step_that_stays_bounded():
     1.03 dt_max (forced past the check, which refuses it with the largest stable value;
     measured: 0.045 K left of the 1 K noise at 0.97, out of the physical range by step 192 at
     1.03)."""
-    layers = [{"thickness": 0.0005, "cells": 8, "grading": 4.0}, {"thickness": 0.0015, "spacing": 2.5e-4}]
+    layers = [{"thickness": 0.0005, "cells": 8, "grading": 4.0}, {"thickness": 0.0015, "spacing": 1.875e-4}]
     raw = lateral_case(2, layers).model_dump(exclude_none=True)
     raw["boundary"] = {}  # adiabatic: a rough field decays to its mean, or grows
     with warnings.catch_warnings():
@@ -255,13 +255,13 @@ def test_graded_stable_time_step_is_the_step_that_stays_bounded():
 def test_graded_positions_probes_and_outputs_are_physical():
     """The output points and probes are at physical depths: a linear field in z reads, at a
     probe between two graded planes, its value there; the output's z are the planes."""
-    layers = [{"thickness": 0.001, "spacing": 1e-4}, {"thickness": 0.004, "cells": 4, "grading": 3.0}]
+    layers = [{"thickness": 0.001, "spacing": 1e-4}, {"thickness": 0.004, "cells": 16, "grading": 3.0}]
     raw = wall(21, layers, HOT, COLD, probes={"a": [0.0023], "b": [0.00075]})
     raw["geometry"] = {"dim": 1, "lengths": [0.005], "spacing": 2.5e-4}
     sim = Simulation(casemod.validate(raw))
     planes = sim.depth.planes
-    assert planes.size == 15 and planes[10] == 0.001 and abs(planes[-1] - 0.005) < 1e-15
-    np.testing.assert_allclose(np.diff(planes)[10:] / np.diff(planes)[10], [1, 3 ** (1 / 3), 3 ** (2 / 3), 3])
+    assert planes.size == 27 and planes[10] == 0.001 and abs(planes[-1] - 0.005) < 1e-15
+    np.testing.assert_allclose(np.diff(planes)[10:] / np.diff(planes)[10], 3 ** (np.arange(16) / 15), rtol=1e-12)
     sim.T = 400.0 - 2e4 * sim.points[:, -1]
     np.testing.assert_allclose(sim.probe_values(), [400 - 2e4 * 0.0023, 400 - 2e4 * 0.00075], rtol=0, atol=1e-10)
     _, pts, fields = sim.output_fields()
@@ -315,13 +315,26 @@ def test_bad_grading_is_refused_naming_the_key(text, key, what):
 
 
 def test_a_grading_that_makes_the_stencil_grow_is_refused():
-    """In 3-D a layer whose z spacing is 12 times the lateral one makes the mapped lattice's
-    conductivity 144 times stiffer across than along z; the check says whether the stencil
-    then has a growing mode, naming the layers (measured: it does)."""
-    layers = [{"thickness": 0.0005, "spacing": 2.5e-4}, {"thickness": 0.0015, "spacing": 1.5e-3 / 1}]
-    c = lateral_case(3, layers, k_principal=(1.0, 1.0, 1.0))
-    c = casemod.validate({**c.model_dump(exclude_none=True),
-                          "geometry": {"dim": 3, "lengths": [0.004, 0.004, 0.002], "spacing": [2.5e-4, 2.5e-4, 1.25e-4]}})
+    """In 3-D a z spacing far from the lateral one makes the mapped lattice strongly
+    anisotropic, k' = k (s, s, 1/s). At 10 lateral spacings (s = 10 on the lattice of the
+    lateral spacing; the interior stencil's symbol grows beyond about 7) the assembled operator
+    of a 1.1 x 1.1 x 10 mm body has a growing mode (+0.3 % of its fastest decay rate, 0.5 1/s):
+    over a 100 s run the check refuses it, naming the layers (over 1 s, a factor e^0.5 on the
+    round-off, it lets it run); at 5 spacings there is none. Neighbouring spacings that jump by
+    more than 2 are refused before that (layers.1)."""
+    m = {"name": "iso", "virgin": {"density": 1000.0, "cp": 1000.0, "k": 1.0, "emissivity": 0.0}}
+    m["char"] = copy.deepcopy(m["virgin"])
+
+    def case(h, end):
+        return casemod.validate({"name": "g", "initial_temperature": 300.0, "material": m,
+                                 "layers": [{"thickness": 10 * h, "spacing": h}],
+                                 "geometry": {"dim": 3, "lengths": [1e-3, 1e-3, 10 * h], "spacing": 1e-4},
+                                 "time": {"dt": 1e-4, "end": end}})
     with pytest.raises(CaseError) as e:
-        Simulation(c)
+        Simulation(case(1e-3, 100.0))
     assert "layers" in str(e.value) and "growing mode" in str(e.value)
+    Simulation(case(1e-3, 1.0))
+    Simulation(case(5e-4, 100.0))
+    with pytest.raises(CaseError) as e:
+        casemod.load("semi-infinite-flux", ["layers=[{thickness=0.002, spacing=2.5e-5}, {thickness=0.018}]"])
+    assert "layers.1" in str(e.value) and "a factor of 4" in str(e.value) and "at most a factor of 2" in str(e.value)

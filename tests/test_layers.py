@@ -314,6 +314,7 @@ def test_layup_expands_and_rotating_every_ply_rotates_the_field():
     raw_a = field([0, 90, 90, 0])
     raw_b = field([90, 0, 0, 90])
     for raw, centre in ((raw_a, [0.001, 0.002]), (raw_b, [0.002, 0.001])):
+        raw["time"]["end"] = 0.4  # the heat reaches the second ply (0.5 mm deep after ~0.7 s)
         raw["laser"] = {"profile": "gaussian", "radius": 0.001, "power": 2.0, "centre": centre}
         for ph in ("virgin", "char"):
             raw["material"][ph]["absorptance"] = 0.9
@@ -324,10 +325,14 @@ def test_layup_expands_and_rotating_every_ply_rotates_the_field():
           f"(rise {Ta.max() - 300:.1f} K)")
     assert Ta.max() - 300.0 > 1.0
     assert dev < 1e-9 * (Ta.max() - 300.0)
-    # the plies matter: the same load on a unidirectional plate differs
+    # the plies matter: the same load on a unidirectional plate differs (once the heat is in
+    # the second ply; at 0.02 s, in the first ply alone, they differed by 0.02 K of 92 K --
+    # before the cap left the plies' in-plane conductivities alone, by more than 0.1 K)
     raw_u = copy.deepcopy(raw_a)
     raw_u["layers"] = [{"thickness": 0.002}]
-    assert np.abs(run_case(raw_u).T - a.T).max() > 1e-3 * (Ta.max() - 300.0)
+    du = np.abs(run_case(raw_u).T - a.T).max()
+    print(f"[0/90]s against a unidirectional plate: largest difference {du:.3g} K")
+    assert du > 1e-2 * (Ta.max() - 300.0)
 
 
 def test_symmetric_layup_symmetric_load_gives_a_symmetric_field():
@@ -527,3 +532,99 @@ def test_a_probe_on_an_interface_with_contact_is_warned_about():
                                            "(contact_conductance = 5000 W/(m^2 K)): the probe reads")
     assert casemod.probe_interface_warnings(casemod.load("coated-cfrp", ["probes.at_iface=[0.0, 0.0, 0.00025]"])) == []
     assert casemod.probe_interface_warnings(casemod.load("coated-cfrp", ["layers.1.contact_conductance=5e3"])) == []
+
+def small_stack(plies, dx=1e-4, n=7, end=1e-3, contact=None):
+    """A 3-D stack of n x n columns: ``plies`` [(cells, k_principal, ply angle), ...] at the
+    spacing dx, adiabatic all round (``contact``: {ply index: h_c})."""
+    layers = []
+    for i, (cells, kp, ang) in enumerate(plies):
+        lay = {"thickness": cells * dx, "material": solid(f"m{i}", 1000.0, 1000.0, None, k_principal=list(kp)),
+               "ply_angle_deg": ang}
+        if contact and i in contact:
+            lay["contact_conductance"] = contact[i]
+        layers.append(lay)
+    depth = sum(c for c, _, _ in plies) * dx
+    return {"name": "stack", "initial_temperature": 300.0, "material": copy.deepcopy(A),
+            "geometry": {"dim": 3, "lengths": [(n - 1) * dx, (n - 1) * dx, depth], "spacing": dx},
+            "layers": layers, "time": {"dt": 1e-9, "end": end}}
+
+
+def largest_eigenvalue(sim):
+    """max and min eigenvalue of M^-1/2 L M^-1/2 (dense), L the assembled operator at T0."""
+    T = np.full(sim.box.size, 300.0)
+    kp, _, halves = sim.body.stage_properties(T, sim.chi, sim.rho)
+    sim.cond.set_halves(*halves)
+    L = sim.cond.matrix(kp).toarray()
+    s = 1.0 / np.sqrt(sim.vol * 1e6)
+    ev = np.linalg.eigvalsh(0.5 * (L + L.T) * s[:, None] * s[None, :])
+    return ev.max(), ev.min()
+
+
+STACKS = {
+    "cfrp [0/90]2s, 3 planes per ply": [(3, (10, 1, 0.8), 0), (3, (10, 1, 0.8), 90)] * 2,
+    "1-plane plies, in-plane contrast 100": [(1, (100, 1, 1), 0), (1, (100, 1, 1), 90)] * 6,
+    "thin ply of k 100 in k 1": [(5, (1, 1, 1), 0), (1, (100, 100, 100), 0), (6, (1, 1, 1), 0)],
+    "thin ply of k 0.01 in k 1": [(5, (1, 1, 1), 0), (1, (0.01, 0.01, 0.01), 0), (6, (1, 1, 1), 0)],
+    "coating 0.2 on 10": [(3, (0.2, 0.2, 0.2), 0), (9, (10, 10, 10), 0)],
+    "k_z 50 behind a contact": [(4, (1, 1, 50), 0), (2, (50, 50, 50), 0)],
+}
+
+
+@pytest.mark.parametrize("name", list(STACKS))
+def test_no_growing_mode_in_layered_stacks(name):
+    """The conduction operator of layered stacks -- thin plies of contrasts up to 100 in any
+    component, 1-plane cross plies, a contact conductance behind a ply of k_z = 50 -- has no
+    growing mode (dense eigenvalues): the cap leaves the layers' in-plane conductivities alone
+    but still acts on k_z at a jump and at a contact plane (without that, the last stack grew
+    at 0.31 of its fastest decay rate)."""
+    sim = Simulation(casemod.validate(small_stack(STACKS[name], contact={1: 1e3} if "contact" in name else None)))
+    hi, lo = largest_eigenvalue(sim)
+    print(f"\n{name}: largest eigenvalue / |most negative| {hi / abs(lo):.1e}")
+    assert hi <= 1e-12 * abs(lo)
+
+
+def test_a_stack_with_a_growing_mode_is_refused():
+    """A ply of k 50, one plane thick, between one of k 0.02 and a contact conductance: the
+    operator has a growing mode (dense eigenvalues: +0.7 % of the fastest decay rate) and the
+    time-step check refuses the case, naming layers, whatever time.dt; with --force it runs
+    with a warning."""
+    raw = small_stack([(3, (0.02, 0.02, 0.02), 0), (1, (50, 50, 50), 0), (6, (1, 1, 1), 0), (4, (1, 1, 3), 0)],
+                      contact={2: 1e3}, end=1.0)
+    c = casemod.validate(raw)
+    with pytest.raises(casemod.CaseError) as e:
+        Simulation(c)
+    assert "layers" in str(e.value) and "growing mode" in str(e.value)
+    with pytest.warns(UserWarning, match="growing mode"):
+        sim = Simulation(c, force=True)
+    hi, lo = largest_eigenvalue(sim)
+    assert hi > 1e-3 * abs(lo)
+
+
+@pytest.mark.parametrize("layup", ["[0/90]s", "[0/90]2s"])
+def test_laminate_carries_an_in_plane_field(layup):
+    """T linear in x through a [0/90] carbon/epoxy-like laminate (k = 10, 1, 0.8; 4 and 2
+    planes per ply): every free particle's rate is 0 to round-off, and the
+    hot face gives sum_plies k_x t (400 - 300) / Lx within 0.3 % (measured -0.06 % and -0.17 %:
+    a diagonal pair across plies takes the harmonic mean of k_x). When the cap read the plies'
+    in-plane contrast as a rough field it was +15 % and +21 %."""
+    m = solid("cf", 1000.0, 1000.0, None, k_principal=[10.0, 1.0, 0.8])
+    raw = {"name": "lam", "initial_temperature": 300.0, "material": m,
+           "geometry": {"dim": 3, "lengths": [0.004, 0.004, 0.002], "spacing": 1.25e-4},
+           "layers": [{"thickness": 0.002, "layup": layup}],
+           "boundary": {"x_min": {"type": "temperature", "temperature": 400.0},
+                        "x_max": {"type": "temperature", "temperature": 300.0}},
+           "time": {"dt": 1e-4, "end": 1e-3}}
+    sim = Simulation(casemod.validate(raw))
+    x = sim.points[:, 0]
+    T = 400.0 - 100.0 * x / 0.004
+    free = ~sim.boundary.dirichlet
+    r = sim.rates(T, sim.rho, np.zeros(T.size), 0.0)
+    assert np.abs(r.dEdt[free]).max() < 1e-9 * 10.0 * 100 / 0.004 / 1.25e-4
+    kp, _, halves = sim.body.stage_properties(T, sim.chi, sim.rho)
+    sim.cond.set_halves(*halves)
+    _, QD = sim.cond.apply(T, kp, sim.cond.row_minima(kp), sim.boundary.face_temperatures(0.0))
+    kx_t = sum((10.0 if abs(p.material.ply_angle_deg) < 1 else 1.0) * p.thickness for p in sim.case.layer_stack())
+    q = kx_t * 100.0 / 0.004 * 0.004
+    got = QD[free & (x < 0.002)].sum()
+    print(f"\n{layup}: in-plane heat {got / q - 1:+.2%} of sum k_x t")
+    assert abs(got / q - 1) < 3e-3

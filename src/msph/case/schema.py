@@ -260,6 +260,8 @@ BYTES_PER_PARTICLE = 1500
 BYTES_FIXED = 150e6
 #: Particle spacings accepted, m (beyond them volumes and 1/dx^2 leave the floating-point range).
 MIN_SPACING, MAX_SPACING = 1e-9, 1e3
+#: graded layers: the largest ratio of neighbouring spacings along z (docs/numerics.md)
+MAX_SPACING_JUMP = 2.0
 #: the most points the interior stencil box may have (the cubic spline at h/dx = 1.2 on equal
 #: spacings: 125 in 3-D; one axis 10 times finer: 1,225, two: 12,005)
 MAX_STENCIL_POINTS = 20_000
@@ -290,6 +292,9 @@ class GeometrySpec(Strict):
         "cubic_spline", description="smoothing kernel")
 
     _dim = field_validator("dim", mode="before")(_no_bool)
+    # the depth is not a whole multiple of the z spacing: refused by the case unless every
+    # layer sets its own spacing (graded layers; then the z spacing is only the computation's)
+    _z_uneven: bool = PrivateAttr(False)
 
     @model_validator(mode="after")
     def _shape(self):
@@ -311,16 +316,17 @@ class GeometrySpec(Strict):
             if any(not (math.isfinite(s) and s > 0) for s in sp):
                 raise ValueError(f"spacing: must be positive, got {self.spacing}")
             n = []
-            for L, s in zip(self.lengths, sp * d if len(sp) == 1 else sp):
+            for a, (L, s) in enumerate(zip(self.lengths, sp * d if len(sp) == 1 else sp)):
                 r = L / s
                 if not math.isfinite(r) or r > MAX_PARTICLES:
                     raise ValueError(f"spacing: {s} m gives {r:.3g} particles along a length of "
                                      f"{L} m (geometry.lengths), more than the limit of "
                                      f"{MAX_PARTICLES:.0e} particles")
                 if abs(r - round(r)) > 1e-6 * max(r, 1) or round(r) < 1:
-                    raise ValueError(f"spacing: length {L} m is not a whole multiple of spacing "
-                                     f"{s} m")
-                n.append(round(r) + 1)
+                    if a < d - 1 or round(r) < 1:
+                        raise ValueError(self.uneven_message(L, s))
+                    self._z_uneven = True
+                n.append(max(1, round(r)) + 1)
         total = math.prod(n)
         via = "counts" if self.counts is not None else "spacing"
         for a, (L, k) in enumerate(zip(self.lengths, n)):
@@ -350,6 +356,18 @@ class GeometrySpec(Strict):
             raise ValueError(f"{via}: {' x '.join(map(str, n))} = {total} particles are too few "
                              f"for a {d}-D MSPH system ({nsys} unknowns)")
         return self
+
+    @staticmethod
+    def uneven_message(L, s) -> str:
+        return f"spacing: length {L} m is not a whole multiple of spacing {s} m"
+
+    def z_spacing(self) -> float:
+        """The spacing along z (m): of the lattice, or with graded layers of the computation
+        and of the layers that set none."""
+        if self.counts is not None:
+            return self.lengths[-1] / (self.counts[-1] - 1)
+        sp = self.spacing if isinstance(self.spacing, list) else [self.spacing]
+        return float(sp[-1])
 
     def particle_counts(self) -> list[int]:
         """Particles per axis."""
@@ -725,6 +743,10 @@ class Case(Strict):
             if front is not None and front.type == "temperature":
                 probs.append("ablation: the front face has a prescribed temperature; ablation needs "
                              "a flux or adiabatic front")
+        g = self.geometry
+        if g._z_uneven and not (self.layers and all(p.spacings is not None for p in self.layer_stack())):
+            probs.append(f"geometry.{g.uneven_message(g.lengths[-1], g.z_spacing())} (along z it may be "
+                         f"uneven only when every layer sets its own spacing)")
         probs += self._layer_problems()
         if probs:
             raise ValueError("\n".join(probs))
@@ -758,8 +780,7 @@ class Case(Strict):
         planes are its front plus the running sum of its spacings, its last plane its back."""
         if not self.graded():
             return None
-        g = self.geometry
-        dz = g.lengths[-1] / (g.particle_counts()[-1] - 1)
+        dz = self.geometry.z_spacing()
         planes = [0.0]
         for p in self.layer_stack():
             sp = p.spacings if p.spacings is not None else (p.thickness / max(1, round(p.thickness / dz)),) * max(
@@ -791,8 +812,7 @@ class Case(Strict):
             return ["layers: an empty list; leave it out for a body of one material"]
         probs = []
         depth = float(self.geometry.lengths[-1])
-        nz = self.geometry.particle_counts()[-1]
-        dz = depth / (nz - 1)
+        dz = self.geometry.z_spacing()
         total = sum(lay.thickness for lay in self.layers)
         if not abs(total - depth) <= 1e-9 * depth:
             probs.append(f"layers: the thicknesses add up to {total:.9g} m, but the body is "
@@ -879,6 +899,22 @@ class Case(Strict):
                 probs.append(f"layers.{i}: spacings from {lo:.3g} to {hi:.3g} m along z; spacings must "
                              f"lie between {MIN_SPACING:g} and {MAX_SPACING:g} m")
                 break
+        if not probs:  # neighbouring spacings (across plies too) within a factor of MAX_SPACING_JUMP
+            planes = self.z_planes()
+            sp = [b - a for a, b in zip(planes[:-1], planes[1:])]
+            for k in range(len(sp) - 1):
+                r = sp[k + 1] / sp[k]
+                if not 1.0 / MAX_SPACING_JUMP - 1e-9 <= r <= MAX_SPACING_JUMP + 1e-9:
+                    z = planes[k + 1]
+                    zm = 0.5 * (planes[k + 1] + planes[k + 2])  # the segment behind the plane
+                    where = next(p.key for p in plies if p.z0 <= zm <= p.z0 + p.thickness)
+                    probs.append(
+                        f"{where}: at z = {z:.6g} m the spacing along z changes from {sp[k]:.4g} to "
+                        f"{sp[k + 1]:.4g} m, a factor of {max(r, 1 / r):.3g}; neighbouring spacings may "
+                        f"differ by at most a factor of {MAX_SPACING_JUMP:g} (larger jumps can give the "
+                        f"conduction operator growing modes in 3-D): grade a layer from its neighbour's "
+                        f"spacing (cells, grading), or add a layer between")
+                    break
         n = self.particle_counts()
         if math.prod(n) > MAX_PARTICLES:
             probs.append(f"layers: {' x '.join(map(str, n))} = {math.prod(n):.3g} particles, more than "

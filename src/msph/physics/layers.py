@@ -280,6 +280,15 @@ class Body:
             lo, hi = max(lo, a), min(hi, b)
         return lo, hi
 
+    def reference_conductivities(self, temps: list[float]) -> np.ndarray:
+        """(layers, 3): each layer's principal conductivities in the common frame, virgin, at
+        its temperature ``temps[l]``."""
+        out = np.empty((len(self.materials), 3))
+        for p, (m, T) in enumerate(zip(self.materials, temps)):
+            k = m.stage_properties(np.array([float(T)]), np.array([m.virgin.density]))[2][0]
+            out[p] = k if self.perm[p] is None else k[self.perm[p]]
+        return out
+
     def in_common_frame(self):
         """(material, the indices of its principal k in the first layer's frame) per layer."""
         return [(m, np.arange(3) if p is None else p) for m, p in zip(self.materials, self.perm)]

@@ -78,14 +78,15 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self.comm = comm if comm is not None else parallel.Comm()
         g = case.geometry
         self.dim = d = g.dim
-        lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
         planes = case.z_planes()
         #: graded layers: the physical depth of the lattice's planes (None: uniform)
         self.depth = None
-        if planes is not None:  # a mapped lattice: its own count of planes at the z spacing
-            dxi = float(lat.spacing[-1])
-            lengths = [*lat.lengths[:-1], (len(planes) - 1) * dxi]
-            lat = geometry.lattice(lengths, counts=[*lat.shape[:-1], len(planes)])
+        if planes is None:
+            lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
+        else:  # a mapped lattice: its own count of planes at the geometry's z spacing
+            dxi = g.z_spacing()
+            lat = geometry.lattice([*g.lengths[:-1], (len(planes) - 1) * dxi],
+                                   counts=[*g.particle_counts()[:-1], len(planes)])
             self.depth = geometry.DepthMap(planes, float(lat.spacing[-1]))
         self.lattice = lat
         self.n_global = lat.size
@@ -150,12 +151,12 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self.centre_column = int(self.columns.column_of[cl[0]]) if self.centre_owner == self.comm.rank else -1
         self._n_owned_columns = np.unique(self.columns.column_of[self.owned]).size
         self.z_front0 = float(b.origin[-1])
-        self._build_geometry(full=True)
-        # state
-        self.chi = np.zeros((self.body.n_reactions, n))
         plies = case.layer_stack()
         self.initial_temperatures = [case.initial_temperature if p.initial_temperature is None
                                      else p.initial_temperature for p in plies]
+        self._build_geometry(full=True)
+        # state
+        self.chi = np.zeros((self.body.n_reactions, n))
         T0 = (np.full(n, case.initial_temperature) if self.body.single
               else self.body.initial_temperatures(self.initial_temperatures))
         self.boundary.dirichlet_values(0.0, T0)
@@ -210,6 +211,32 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self._k_factor = tuple(np.where(on_z, 1.0 / s[:, None], s[:, None]) for s in (s_f, s_b))
         self._split = (s_f != s_b).astype(np.uint8)
 
+    def _cap_factors(self):
+        """Layered or graded bodies: the factors f (front halves, back halves; N x 3) by which
+        the conduction operator's cap divides each half cell's conductivities before comparing
+        them (``Conduction.set_stretch``), so that it acts on what is rough in k, not on the
+        structure of the body: the mapping of graded layers (s laterally, 1/s along z) and, on
+        the lateral principal axes, the layer's own conductivity (at its initial temperature,
+        virgin). With the cap reading the structure as roughness, a linear lateral field through
+        [0/90] plies carried 15 to 21 % too much heat in 3-D, and one through graded layers
+        4.6 to 7.8 % (the capped z components of the diagonal pairs no longer cancel). The
+        through-thickness component keeps the cap on the layers' own k_z: at a jump of k_z
+        between layers it is what keeps thin plies of high conductivity free of growing modes
+        (measured: docs/numerics.md, tests/test_grading.py); the case limits the jump of the
+        spacing between neighbouring planes to a factor of 2 for the same reason. None for a
+        body of one material on a uniform lattice."""
+        body = self.body
+        if body.single and self.depth is None:
+            return None
+        n = self.box.size
+        f_lo, f_hi = self._k_factor if self.depth is not None else (np.ones((n, 3)), np.ones((n, 3)))
+        if body.single:
+            return f_lo, f_hi
+        zc = np.abs(np.asarray(self.Rd)[-1])
+        lateral = zc < 1e-12  # principal axes in the layers' plane (layered bodies turn about z)
+        ref = np.where(lateral, body.reference_conductivities(self.initial_temperatures), 1.0)
+        return f_lo * ref[body.layer], f_hi * ref[body.layer + (body.part < 0)]
+
     def _volumes(self, xi: bool = False) -> np.ndarray:
         """Cell volumes of the window's particles: the box's trapezoidal weights with the z
         half taken from the column's front (a front keeps the half of its cell below its
@@ -236,8 +263,9 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             self.cond.set_active(self.owned)
             if not self.body.single or self.depth is not None:
                 self.cond.use_halves()  # layers: path means by half cells (cpp/conduction.hpp)
-            if self.depth is not None:  # graded: the cap on the physical conductivities
-                self.cond.set_stretch(*self._k_factor)
+            cap = self._cap_factors()
+            if cap is not None:  # layered or graded: what the cap compares (see there)
+                self.cond.set_stretch(*cap)
         self.cond.set_geometry(self.fronts, self.boundary.dirichlet,
                                self.vol if self.depth is None else self._volumes(xi=True))
         if full or columns is None:

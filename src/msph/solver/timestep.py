@@ -100,7 +100,45 @@ class TimeStepCheck:
         rc = min(float(np.min(m.virgin.density * m.virgin.cp(T))), float(np.min(m.char.density * m.char.cp(T))))
         return k, rc
 
-    def _graded_rates(self, mats, T):
+    def _structure_spectrum(self, mats, T, limit: int = 200_000):
+        """Layered or graded bodies: (most negative, largest) eigenvalue of M^-1/2 L M^-1/2
+        (1/s) with every half cell at its layer's extremes -- largest k, smallest rho cp -- on
+        the mapped lattice of graded layers: Lanczos on this rank's rows (the couplings to
+        ghosts dropped, as if held fixed), the largest over the ranks. None beyond ``limit``
+        rows (on any rank). A largest eigenvalue above 0 is a growing mode of the stack."""
+        import scipy.sparse.linalg as sla
+
+        body = self.body
+        rows = np.flatnonzero(self.mine & ~self.boundary.dirichlet)
+        big = self.comm.max([0.0 if 3 <= rows.size <= limit else 1.0])[0] > 0
+        if big:
+            return None
+        ext = [self._layer_extremes(m, p, T) for m, p in mats]
+        kl = np.array([e[0] for e in ext])
+        rc = np.array([e[1] for e in ext])
+        lf, lb = body.layer, body.layer + (body.part < 0)  # the layers of the two halves
+        n = self.box.size
+        f_lo, f_hi = self._k_factor if self.depth is not None else (np.ones((n, 3)), np.ones((n, 3)))
+        split = (body.part < 0).astype(np.uint8)
+        if self.depth is not None:
+            split |= self._split
+        Rc = np.zeros(n)
+        for j, idx in enumerate(body.interfaces):
+            Rc[idx] = body.contact_resistance[j]
+        self.cond.set_halves(kl[lf] * f_lo, split, Rc)
+        L = self.cond.matrix(kl[lb] * f_hi)[rows][:, rows]
+        sc = 1.0 / np.sqrt(self.vol[rows] * np.minimum(rc[lf], rc[lb])[rows])
+        A = (L.multiply(sc[:, None]).multiply(sc[None, :])).tocsr()
+        A = 0.5 * (A + A.T)
+        lo = float(sla.eigsh(A, k=1, which="SA", tol=1e-6, return_eigenvectors=False, maxiter=20000)[0])
+        try:  # the top of the spectrum clusters near 0: a growing mode stands out fast, else stop
+            hi = float(sla.eigsh(A, k=1, which="LA", tol=1e-8, return_eigenvectors=False, maxiter=3000)[0])
+        except sla.ArpackNoConvergence as exc:
+            hi = float(np.max(exc.eigenvalues, initial=0.0))
+        lo_all, hi_all = self.comm.max([abs(lo), hi])
+        return -float(lo_all), float(hi_all)
+
+    def _graded_rates(self, mats, T, spectrum):
         """Graded layers (:class:`msph.numerics.geometry.DepthMap`): (fastest decay rate for
         each layer's uniform properties, the rigorous bound per row, problems). On the mapped
         lattice a segment of stretch s in layer l acts with k' = k_l (s, s, 1/s) (lateral,
@@ -108,8 +146,10 @@ class TimeStepCheck:
         operator's (Lanczos) with every half cell at its layer's extremes, the step's real
         limit (tests/test_grading.py); beyond, the largest of the stencil symbol's over the
         segments, which overstates it (the finest spacing is only a few planes thick: by 16 % for
-        the test's 2-D body). The symbols also find growing modes. The bound takes per row the
-        largest k' of the segments its stencil reaches and its own cell's smallest rho cp."""
+        the test's 2-D body). Without the assembled operator the symbols also look for growing
+        modes (a segment's uniform lattice; they overstate them for thin layers, which the
+        assembled operator's largest eigenvalue decides). The bound takes per row the largest k'
+        of the segments its stencil reaches and its own cell's smallest rho cp."""
         depth, body = self.depth, self.body
         ext = [self._layer_extremes(m, p, T) for m, p in mats]
         zc = np.abs(np.asarray(self.Rd)[-1])
@@ -133,7 +173,7 @@ class TimeStepCheck:
             grow = conduction.symbol_max(self.stencil, k_m, self.Rd)
             scale = abs(conduction.symbol_max(self.stencil, -k_m, self.Rd))
             symbol = max(symbol, scale / (ext[l][1] * sk))
-            if grow > 1e-9 * scale and not problems:
+            if grow > 1e-9 * scale and not problems and spectrum is None:
                 problems.append(
                     f"layers: the conduction stencil has a growing mode (symbol {grow:.3g} > 0) in "
                     f"{mats[l][0].name!r} where its spacing along z is {sk:.3g} times the geometry's "
@@ -149,26 +189,12 @@ class TimeStepCheck:
         bound = np.zeros(self.box.size)
         bound[live] = (2.0 * self.cond.positive_rate(kz[self._zidx])[live] * vxi[live]
                        / (self.vol[live] * rc_i[live]))
-        rows = np.flatnonzero(self.mine & ~self.boundary.dirichlet)
-        if 3 <= rows.size <= 200_000:
-            import scipy.sparse.linalg as sla
-
-            f_lo, f_hi = self._k_factor
-            Rc = np.zeros(self.box.size)
-            for j, idx in enumerate(body.interfaces):
-                Rc[idx] = body.contact_resistance[j]
-            self.cond.set_halves(kl[lf] * f_lo, self._split | (body.part < 0).astype(np.uint8), Rc)
-            L = self.cond.matrix(kl[lb] * f_hi)[rows][:, rows]
-            sc = 1.0 / np.sqrt(self.vol[rows] * rc_i[rows])
-            A = (L.multiply(sc[:, None]).multiply(sc[None, :])).tocsr()
-            A = 0.5 * (A + A.T)
-            lam = sla.eigsh(A, k=1, which="SA", tol=1e-6, return_eigenvectors=False, maxiter=20000)[0]
-            symbol = abs(float(lam)) * (1 + 1e-5)
+        if spectrum is not None:
+            symbol = abs(spectrum[0]) * (1 + 1e-5)
             source = "the assembled operator of the graded layers (Lanczos)"
         else:
+            symbol = float(self.comm.max([symbol])[0])
             source = "the largest of the graded layers' stencil symbols"
-        # every rank the same limit (under MPI each one's rows, their couplings to ghosts dropped)
-        symbol = float(self.comm.max([symbol])[0])
         return symbol, bound, problems, source
 
     def check_time_step(self, force: bool) -> StabilityReport:
@@ -199,15 +225,30 @@ class TimeStepCheck:
                      for m, _ in mats)
         problems = []
         source = "the conduction stencil's Fourier symbol"
+        # layers: the assembled operator with every layer at its extremes (the rate, and
+        # whether the stack has a growing mode)
+        layered = not self.body.single or self.depth is not None
+        spectrum = self._structure_spectrum(mats, T) if layered else None
         if self.depth is not None:  # graded layers: the mapped lattice, segment by segment
-            symbol, bound, problems, source = self._graded_rates(mats, T)
+            symbol, bound, problems, source = self._graded_rates(mats, T, spectrum)
         else:
             # rigorous, any field below kmax: |lambda| <= Gershgorin of the positive part
             bound = 2.0 * self.cond.positive_rate(kmax) / rho_cp
             # uniform properties: the folded lattice operator's spectrum lies in the range of the
             # interior stencil's Fourier symbol (exact for a box)
             symbol = abs(conduction.symbol_max(self.stencil, -kmax, self.Rd)) / rho_cp
-        if self.cond.averaged.any() and self.depth is None:
+            if spectrum is not None:  # the layers' own extremes, not all of them everywhere
+                symbol = abs(spectrum[0]) * (1 + 1e-5)
+                source = "the assembled operator of the layers (Lanczos)"
+        if spectrum is not None and spectrum[1] > 1e-6 * abs(spectrum[0]) and spectrum[1] * case.time.end > 6.9:
+            problems.append(
+                f"layers: the conduction operator of this stack has a growing mode (rate {spectrum[1]:.3g} "
+                f"1/s, {spectrum[1] / abs(spectrum[0]):.2g} of the fastest decay: a round-off error would "
+                f"grow by a factor e^{spectrum[1] * case.time.end:.3g} by time.end), whatever the time "
+                f"step: the MSPH stencil cannot follow the contrast of conductivities between these "
+                f"layers; give thin layers more planes (their own spacing), or reduce the contrast "
+                f"(docs/numerics.md)")
+        if self.cond.averaged.any() and not layered:
             # rows whose folds are not mirror symmetric (plies whose principal axes are not
             # along a face) take the larger view of each pair: stiffer than the symbol says.
             # Their spectrum, from the assembled operator (Lanczos), or the bound if too big
@@ -239,7 +280,7 @@ class TimeStepCheck:
         report = StabilityReport(dt_max, min(dt_any, dt_max), rate, float(worst_bound), tuple(float(k) for k in kmax),
                                  rho_cp, T_hot, h_lin, case.time.scheme, source)
         # a growing mode of the stencil for the conductivities of one layer (of each layer)
-        for m, p in mats if self.depth is None else []:
+        for m, p in mats if self.depth is None and spectrum is None else []:
             k_m = kmax if len(mats) == 1 else np.array(
                 [max(float(np.max(m.virgin.k[p[a]](T))), float(np.max(m.char.k[p[a]](T)))) for a in range(3)])
             grow = conduction.symbol_max(self.stencil, k_m, self.Rd)
