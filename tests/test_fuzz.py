@@ -106,6 +106,16 @@ def _layered(raw):
     return raw
 
 
+def _graded(raw):
+    """The layered tacot-tc1 with graded spacing: 1.25 mm planes through the coating, then 12
+    spacings growing by 2 through the TACOT behind the contact (21 particles)."""
+    raw = _layered(raw)
+    raw["name"] = "tacot-graded"
+    raw["layers"][0]["spacing"] = 1.25e-3
+    raw["layers"][1].update(cells=12, grading=2.0)
+    return raw
+
+
 BASES = {
     "gfrp-preset": _tiny("gfrp-laser-small", TINY_GFRP),
     "gfrp-inline": _inline_material(_tiny("gfrp-laser-small", TINY_GFRP)),
@@ -115,6 +125,7 @@ BASES = {
     "tacot-preset": _tiny("tacot-tc1", TINY_TACOT),
     "tacot-inline": _inline_material(_tiny("tacot-tc1", TINY_TACOT)),
     "tacot-layers": _layered(_tiny("tacot-tc1", TINY_TACOT)),
+    "tacot-graded": _graded(_tiny("tacot-tc1", TINY_TACOT)),
 }
 
 

@@ -292,6 +292,21 @@ def test_graded_ablating_run_restarts_bitwise(tmp_path):
     assert z.size == 13 and abs(z[-1] - 0.01) < 1e-15
 
 
+def test_depth_need_not_be_a_multiple_of_the_geometry_spacing_when_every_layer_has_its_own():
+    """A 2.05 mm body with the geometry's z spacing of 0.1 mm: valid when every layer sets its
+    own spacing (the geometry's is then only the computation's), refused naming
+    geometry.spacing when a layer relies on it."""
+    base = {"name": "d", "initial_temperature": 300.0, "material": copy.deepcopy(B),
+            "geometry": {"dim": 1, "lengths": [0.00205], "spacing": 1e-4}, "time": {"dt": 1e-4, "end": 1e-3}}
+    good = casemod.validate({**base, "layers": [{"thickness": 0.00105, "spacing": 5e-5},
+                                                {"thickness": 0.001, "spacing": 1e-4}]})
+    assert good.particle_counts() == [32] and Simulation(good).points[-1, -1] == pytest.approx(0.00205, abs=1e-15)
+    for layers in (None, [{"thickness": 0.00105, "spacing": 5e-5}, {"thickness": 0.001}]):
+        with pytest.raises(CaseError) as e:
+            casemod.validate({**base, **({"layers": layers} if layers else {})})
+        assert "geometry.spacing" in str(e.value) and "not a whole multiple" in str(e.value), str(e.value)
+
+
 BAD = [
     ("layers=[{thickness=0.002, spacing=3e-4}, {thickness=0.018}]", "layers.0.spacing",
      "not a whole number of spacings"),

@@ -413,7 +413,8 @@ def test_the_coated_cfrp_case_closes_its_ledger_and_spreads_along_the_fibres():
     """The built-in coated-cfrp at twice its spacing for 0.6 s: the energy ledger closes to
     round-off with pyrolysis in the coating, the quarter plate absorbs a P / 4 with a between
     the glass ply's virgin and char absorptance, and in the first carbon ply (fibres along x)
-    the heat reaches further along x than along y; in the second (90 degrees) the other way."""
+    the heat reaches further along x than along y; in the second (90 degrees) the other way:
+    further along y than along x."""
     import msph
 
     case = msph.load_case("coated-cfrp", ["geometry.spacing=2.5e-4", "time.end=0.6"])
@@ -441,7 +442,9 @@ def test_the_coated_cfrp_case_closes_its_ledger_and_spreads_along_the_fibres():
           f"ply 1: x {rise[6, 0, 2]:.1f} K, y {rise[0, 6, 2]:.1f} K; in ply 2, y/x = {ratio:.3f} "
           f"([0/90]s) against {ratio_ud:.3f} (all plies at 0)")
     assert rise[6, 0, 2] > 1.1 * rise[0, 6, 2]  # ply 1: along its fibres
-    assert ratio > 1.2 * ratio_ud  # ply 2 carries heat along y
+    # ply 2 carries heat along its fibres, y (measured 1.08 against 0.46; when the cap read the
+    # plies' in-plane contrast as roughness, 0.95 against 0.63)
+    assert ratio > 1.0 and ratio > 2 * ratio_ud
 
 
 def test_set_reaches_into_layers():
