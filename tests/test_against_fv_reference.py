@@ -41,17 +41,27 @@ def test_ablating_slab_agrees_with_the_reference_at_50_um():
     pyrolysis mass loss within 2 % (0.5 %), recession within 2 % once established (from 8 s,
     8 spacings and more: 1.3 %) and within 0.2 spacing before (0.18: the first removals
     come a little early); the ledger closes to round-off."""
-    ref = REF["A_ablation_12s"]["values"]
     dx, dt = 5e-5, 2e-3
-    sim = slab(dx, dt, 0.7e6, 12.0, probes={"d05": [0.0005], "d1": [0.001], "d2": [0.002]})
-    worst = {"surface": 0.0, "near": 0.0, "depth": 0.0, "mass": 0.0, "recession_late": 0.0, "recession_abs": 0.0,
-             "ledger": 0.0}
+    sim = slab(dx, dt, 0.7e6, 12.0, probes=ABLATION_PROBES)
+    worst = ablation_errors(sim, dt, dx)
+    print(f"\nagainst the FV reference, 50 um: {worst}")
+    assert_ablation_tolerances(sim, worst)
+
+
+ABLATION_PROBES = {"d05": [0.0005], "d1": [0.001], "d2": [0.002]}
+
+
+def ablation_errors(sim, dt, dx):
+    """The worst differences from the reference case A over its rows: surface, 0.5 mm
+    ("near"), 1 and 2 mm ("depth") in K, mass loss and recession (relative; late: from 8 s),
+    recession in spacings dx, the ledger. ``sim``: the ablating slab with ABLATION_PROBES."""
+    ref = REF["A_ablation_12s"]["values"]
+    worst = dict.fromkeys(["surface", "near", "depth", "mass", "recession_late", "recession_abs", "ledger"], 0.0)
     for i, t in enumerate(ref["time"]):
         advance_to(sim, t, dt)
         h = sim.history()
         p = sim.probe_values()
-        Ts = sim.T[sim.columns.front[0]]
-        worst["surface"] = max(worst["surface"], abs(Ts - ref["T_surface"][i]))
+        worst["surface"] = max(worst["surface"], abs(sim.T[sim.columns.front[0]] - ref["T_surface"][i]))
         for name, k, key in (("T_0.5mm", 0, "near"), ("T_1mm", 1, "depth"), ("T_2mm", 2, "depth")):
             if ref[name][i] is not None:
                 assert np.isfinite(p[k])
@@ -62,13 +72,17 @@ def test_ablating_slab_agrees_with_the_reference_at_50_um():
         if t >= 8.0:
             worst["recession_late"] = max(worst["recession_late"], drec / ref["recession_m"][i])
         worst["ledger"] = max(worst["ledger"], abs(h["energy_error"]))
-    print(f"\nagainst the FV reference, 50 um: {worst}")
+    return worst
+
+
+def assert_ablation_tolerances(sim, worst):
+    """The tolerances of the 50 um test (its docstring says why)."""
     assert worst["surface"] < 15.0 and worst["near"] < 15.0
     assert worst["depth"] < 3.0
     assert worst["mass"] < 0.02
     assert worst["recession_late"] < 0.02 and worst["recession_abs"] < 0.2
     assert worst["ledger"] < 1e-12
-    assert h["ablation_depth_centre_m"] > 0.7e-3  # it did ablate (0.77 mm)
+    assert sim.history()["ablation_depth_centre_m"] > 0.7e-3  # it did ablate (0.77 mm)
 
 
 @pytest.mark.parametrize("dx", [2.5e-4, 1.25e-4, 6.25e-5])

@@ -7,9 +7,7 @@ and the spectrum of the step (the stable time step), with the input checks."""
 from __future__ import annotations
 
 import copy
-import json
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -63,9 +61,6 @@ def test_semi_infinite_flux_graded_matches_the_finest_uniform_spacing():
     assert max(l_u, l_g) < 1e-12
 
 
-REF = json.loads((Path(__file__).parent / "fv1d_reference_gfrp.json").read_text())
-
-
 def test_ablating_laser_slab_graded_agrees_with_the_reference():
     """The ablating gfrp_epoxy slab of test_against_fv_reference (0.7 MW/m^2, 12 s, pyrolysis,
     gas, re-radiation, 0.77 mm of recession) with 50 um over the first 1.5 mm and 20 spacings
@@ -73,7 +68,8 @@ def test_ablating_laser_slab_graded_agrees_with_the_reference():
     of the uniform 50 um test. Measured: surface 1.2 K (uniform 1.1), 0.5 mm 3.8 K (4.2),
     1 and 2 mm 1.6 K (1.6), mass loss 0.5 %, recession 1.2 % (1.3 %) and 0.17 spacing,
     ledger 3e-15."""
-    ref = REF["A_ablation_12s"]["values"]
+    from test_against_fv_reference import ABLATION_PROBES, ablation_errors, assert_ablation_tolerances
+
     dx, dt = 5e-5, 2e-3
     raw = {"name": "slab", "material": "gfrp_epoxy", "initial_temperature": 298.0,
            "geometry": {"dim": 1, "lengths": [0.01], "spacing": dx},
@@ -81,32 +77,12 @@ def test_ablating_laser_slab_graded_agrees_with_the_reference():
            "boundary": {"front": {"type": "flux", "radiation": True}},
            "laser": {"profile": "uniform", "peak_intensity": 0.7e6},
            "ablation": {"temperature": 1400.0, "latent_heat": 1.0e6},
-           "probes": {"d05": [0.0005], "d1": [0.001], "d2": [0.002]},
-           "time": {"dt": dt, "end": 12.0}}
+           "probes": ABLATION_PROBES, "time": {"dt": dt, "end": 12.0}}
     sim = Simulation(casemod.validate(raw))
     assert sim.box.size == 51
-    worst = dict.fromkeys(["surface", "near", "depth", "mass", "recession_late", "recession_abs", "ledger"], 0.0)
-    for i, t in enumerate(ref["time"]):
-        while sim.t < t - 1e-9:
-            sim.step(dt)
-        h, p = sim.history(), sim.probe_values()
-        worst["surface"] = max(worst["surface"], abs(sim.T[sim.columns.front[0]] - ref["T_surface"][i]))
-        for name, k, key in (("T_0.5mm", 0, "near"), ("T_1mm", 1, "depth"), ("T_2mm", 2, "depth")):
-            if ref[name][i] is not None:
-                worst[key] = max(worst[key], abs(p[k] - ref[name][i]))
-        worst["mass"] = max(worst["mass"], abs(h["mass_loss_kg"] / ref["pyrolysis_mass_loss"][i] - 1))
-        drec = abs(h["ablation_depth_centre_m"] - ref["recession_m"][i])
-        worst["recession_abs"] = max(worst["recession_abs"], drec / dx)
-        if t >= 8.0:
-            worst["recession_late"] = max(worst["recession_late"], drec / ref["recession_m"][i])
-        worst["ledger"] = max(worst["ledger"], abs(h["energy_error"]))
+    worst = ablation_errors(sim, dt, dx)
     print(f"\ngraded slab against the FV reference, 51 particles: {worst}")
-    assert worst["surface"] < 15.0 and worst["near"] < 15.0
-    assert worst["depth"] < 3.0
-    assert worst["mass"] < 0.02
-    assert worst["recession_late"] < 0.02 and worst["recession_abs"] < 0.2
-    assert worst["ledger"] < 1e-12
-    assert h["ablation_depth_centre_m"] > 0.7e-3
+    assert_ablation_tolerances(sim, worst)
 
 
 @pytest.mark.parametrize("contact", [None, 500.0])
@@ -189,7 +165,7 @@ def test_graded_stack_in_1d_and_3d_against_finite_volumes():
     2 s) graded: 62.5 um through the 1 mm coating, then 20 spacings growing by 10 from 113 um
     through D: 37 planes instead of 81, in 1-D and as a 3-D box of 5 x 5 columns (adiabatic
     sides, 250 um laterally). Against the independent FV computation (100 cells per mm): within
-    0.1 % of the rise at the probes in both (measured 0.13 K in 1-D, 0.094 K in 3-D, against
+    0.1 % of the rise at the probes in both (measured 0.13 K in 1-D, 0.10 K in 3-D, against
     1.1 to 1.2 K for the uniform 81 planes); every 3-D column is the same (2e-13 K), and the
     3-D box differs from the 1-D wall by at most 0.11 K (0.034 % of the rise), at the
     interface: the mapped lattice is anisotropic (k' = k (s, s, 1/s)), and where k'_x jumps

@@ -502,22 +502,29 @@ def test_layered_ablating_run_stops_and_restarts_bitwise(tmp_path):
     assert filecmp.cmp(tmp_path / "ref" / "history.csv", tmp_path / "run" / "history.csv", shallow=False)
 
 
-def test_beer_lambert_through_layers_is_the_cell_integral():
+@pytest.mark.parametrize("graded", [False, True])
+def test_beer_lambert_through_layers_is_the_cell_integral(graded):
     """Volume absorption through two layers of extinction 2e3 and 1e4 1/m: the power each
     particle absorbs equals a I0 (exp(-tau(z_lo)) - exp(-tau(z_hi))) over its cell, tau the
     optical depth through the layers, to round-off -- the particle on the interface included
-    (its mean extinction over its two half cells is the exact optical depth of its cell)."""
+    (its mean extinction over its two half cells is the exact optical depth of its cell); also
+    on graded planes (100 um, then 20 spacings growing by 4 from 183 um), whose cells reach
+    halfway to their neighbours."""
     opt = lambda m, mu: {**copy.deepcopy(m), "virgin": {**m["virgin"], "absorptance": 0.8, "extinction": mu},  # noqa: E731
                          "char": {**m["char"], "absorptance": 0.8, "extinction": mu}}
-    raw = wall(41, [{"thickness": 0.002, "material": opt(A, 2e3)}, {"thickness": 0.008, "material": opt(B, 1e4)}],
-               {"type": "flux"}, {"type": "adiabatic"}, dt=1e-3, end=1e-3)
+    layers = [{"thickness": 0.002, "material": opt(A, 2e3)}, {"thickness": 0.008, "material": opt(B, 1e4)}]
+    if graded:
+        layers[0]["spacing"] = 1e-4
+        layers[1].update(cells=20, grading=4.0)
+    raw = wall(41, layers, {"type": "flux"}, {"type": "adiabatic"}, dt=1e-3, end=1e-3)
     raw["material"] = opt(A, 2e3)
     raw["laser"] = {"profile": "uniform", "peak_intensity": 1e6, "absorption": "volume"}
     sim = run_case(raw, steps=1)
     ids, pts, fields = sim.output_fields()
     z = pts[:, -1]
-    dz = 0.01 / 40
-    lo, hi = np.clip(z - dz / 2, 0, 0.01), np.clip(z + dz / 2, 0, 0.01)
+    assert z.size == 41 and (np.diff(z).max() / np.diff(z).min() > 5) == graded
+    mid = 0.5 * (z[1:] + z[:-1])
+    lo, hi = np.r_[0.0, mid], np.r_[mid, 0.01]
     tau = lambda x: np.where(x <= 0.002, 2e3 * x, 2e3 * 0.002 + 1e4 * (x - 0.002))  # noqa: E731
     expect = 0.8 * 1e6 * (np.exp(-tau(lo)) - np.exp(-tau(hi)))  # W/m^2 per cell
     got = fields["q_laser"] * sim.vol
@@ -535,6 +542,7 @@ def test_a_probe_on_an_interface_with_contact_is_warned_about():
                                            "(contact_conductance = 5000 W/(m^2 K)): the probe reads")
     assert casemod.probe_interface_warnings(casemod.load("coated-cfrp", ["probes.at_iface=[0.0, 0.0, 0.00025]"])) == []
     assert casemod.probe_interface_warnings(casemod.load("coated-cfrp", ["layers.1.contact_conductance=5e3"])) == []
+
 
 def small_stack(plies, dx=1e-4, n=7, end=1e-3, contact=None):
     """A 3-D stack of n x n columns: ``plies`` [(cells, k_principal, ply angle), ...] at the

@@ -5,7 +5,10 @@ Interfaces lie on particle planes, so the particle on an interface is half in ea
 front half of its cell in the layer in front, the back half in the one behind -- and is their
 volume mixture: with A, B the two layers,
 
-    E = (E_A(T, rho_A) + E_B(T, rho_B)) / 2,     rho = (rho_A + rho_B) / 2,
+    E = w E_A(T, rho_A) + (1 - w) E_B(T, rho_B),     rho = w rho_A + (1 - w) rho_B,
+
+w the front half's share of the cell (1/2; with graded layers whose spacing changes at the
+interface, the front spacing over the two together: :attr:`Body.front_share`),
 
 each half with its own reactions (``chi`` holds the reactions of every layer, layer after
 layer; a particle advances the reactions of the layers it is in, the others stay 0). Its
@@ -17,7 +20,7 @@ through-thickness resistance (cpp/conduction.hpp, ``use_halves``): the interface
 carries the temperature of the back side of the contact, and a steady multi-layer wall is
 exact at every particle, the interface particles included (``tests/test_layers.py``).
 Emissivity, absorptance, extinction, tau and h_g of an interface particle are the halves'
-means.
+means with the same weights (so the extinction gives the exact optical depth of its cell).
 
 The principal conductivities of all layers are given in one frame, the first layer's (the
 conduction operator has one); a layer whose axes are the first's turned by a quarter turn about
@@ -42,8 +45,11 @@ class Body:
     spacing along z."""
 
     def __init__(self, materials: list[Material], zidx: np.ndarray, plane: list[int],
-                 contact: list[float | None], dz: float):
+                 contact: list[float | None], dz: float, front_share: list[float] | None = None):
         self.materials = materials
+        #: per interface, the front half's share of the interface particle's cell (1/2 on a
+        #: uniform lattice; graded layers: its spacing over the two halves' together)
+        self.front_share = [0.5] * len(plane) if front_share is None else [float(w) for w in front_share]
         self.single = len(materials) == 1
         self.dz = float(dz)
         zidx = np.asarray(zidx)
@@ -78,11 +84,13 @@ class Body:
         """``depth``: the planes of graded layers (:class:`msph.numerics.geometry.DepthMap`)."""
         plies = case.layer_stack()
         mats = [from_spec(p.material) for p in plies]
+        share = None
         if depth is None:
             plane = [int(round((p.z0 + p.thickness) / dz)) for p in plies[:-1]]
         else:
             plane = [int(np.argmin(np.abs(depth.planes - (p.z0 + p.thickness)))) for p in plies[:-1]]
-        return cls(mats, zidx, plane, [p.contact_conductance for p in plies[1:]], dz)
+            share = [depth.stretch[k - 1] / (depth.stretch[k - 1] + depth.stretch[k]) for k in plane]
+        return cls(mats, zidx, plane, [p.contact_conductance for p in plies[1:]], dz, share)
 
     @property
     def first(self) -> Material:
@@ -104,6 +112,13 @@ class Body:
                 if sel.size:
                     yield -1 - j, sel
 
+    def _blend(self, j: int, a, b):
+        """The value of interface j's particles from their front (a) and back (b) halves,
+        weighted by the halves' shares of the cell (w a + (1 - w) b; w = 1/2: (a + b) / 2 to
+        the bit)."""
+        w = self.front_share[j]
+        return w * a + (1.0 - w) * b
+
     def _half_densities(self, j: int, chi, cols):
         """The densities of the two halves of interface j's particles ``cols``."""
         a, b = self.materials[j], self.materials[j + 1]
@@ -122,7 +137,7 @@ class Body:
                 j = -1 - g
                 cols = sel if at is None else np.asarray(at)[sel]
                 ra, rb = self._half_densities(j, chi, cols)
-                v = 0.5 * (fn(self.materials[j], T[sel], ra) + fn(self.materials[j + 1], T[sel], rb))
+                v = self._blend(j, fn(self.materials[j], T[sel], ra), fn(self.materials[j + 1], T[sel], rb))
             v = np.asarray(v, dtype=np.float64)
             if v.ndim == 0:
                 v = np.full(sel.size, float(v))
@@ -142,7 +157,7 @@ class Body:
                 rho[sel] = self.materials[g].density(chi[self.rows[g]][:, sel])
             else:
                 ra, rb = self._half_densities(-1 - g, chi, sel)
-                rho[sel] = 0.5 * (ra + rb)
+                rho[sel] = self._blend(-1 - g, ra, rb)
         return rho
 
     def advance(self, chi: np.ndarray, T: np.ndarray, dt: float) -> np.ndarray:
@@ -183,7 +198,7 @@ class Body:
         rv = np.array([m.virgin.density for m in self.materials])
         out = np.where(self.part >= 0, rv[np.maximum(self.part, 0)], 0.0)
         for j, idx in enumerate(self.interfaces):
-            out[idx] = 0.5 * (rv[j] + rv[j + 1])
+            out[idx] = self._blend(j, rv[j], rv[j + 1])
         return out
 
     @property
@@ -219,7 +234,7 @@ class Body:
             kp[sel], k_lo[sel] = kb, ka
             split[sel] = 1
             Rc[sel] = self.contact_resistance[j]
-            h_g[sel] = 0.5 * (ga + gb)
+            h_g[sel] = self._blend(j, ga, gb)
         return kp, h_g, (k_lo, split, Rc)
 
     def temperature(self, E, chi, rho, T, skip=None) -> int:
@@ -243,8 +258,8 @@ class Body:
         a, b = self.materials[j], self.materials[j + 1]
         T = np.array(T, dtype=np.float64)
         for n in range(1, 101):
-            f = 0.5 * (energy.energy_density(a, T, ra) + energy.energy_density(b, T, rb)) - E
-            df = 0.5 * (ra * a.cp(T, ra) + rb * b.cp(T, rb))
+            f = self._blend(j, energy.energy_density(a, T, ra), energy.energy_density(b, T, rb)) - E
+            df = self._blend(j, ra * a.cp(T, ra), rb * b.cp(T, rb))
             step = f / df
             T_new = np.clip(T - step, 0.5 * T, 2.0 * T)
             done = np.abs(T_new - T) <= 1e-13 * T
@@ -263,8 +278,8 @@ class Body:
                 continue
             a, b = self.materials[j], self.materials[j + 1]
             ra, rb = np.full(idx.size, a.virgin.density), np.full(idx.size, b.virgin.density)
-            E = 0.5 * (energy.energy_density(a, np.full(idx.size, temps[j]), ra)
-                       + energy.energy_density(b, np.full(idx.size, temps[j + 1]), rb))
+            E = self._blend(j, energy.energy_density(a, np.full(idx.size, temps[j]), ra),
+                            energy.energy_density(b, np.full(idx.size, temps[j + 1]), rb))
             T[idx] = self._blend_temperature(j, E, ra, rb, np.full(idx.size, 0.5 * (temps[j] + temps[j + 1])))[0]
         return T
 

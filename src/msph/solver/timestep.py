@@ -156,14 +156,12 @@ class TimeStepCheck:
         on_z = zc > 1 - 1e-12
         nz = self.box.shape[-1]
         # the layer of each segment (between planes k and k + 1): that of the back half of plane k
-        zidx = np.arange(nz - 1)
-        first = np.searchsorted(self._zidx, zidx)  # a particle on each plane (the window's first column)
+        first = np.arange(nz - 1)  # the window's first column: particle k is on plane k
         seg_layer = (body.layer + (body.part < 0))[first]
         s = depth.stretch
         kseg = np.array([ext[l][0] for l in seg_layer]) * np.where(on_z, 1.0 / s[:, None], s[:, None])
         lf = body.layer  # the layers of each particle's front and back halves
         lb = body.layer + (body.part < 0)
-        kl = np.array([e[0] for e in ext])
         rc = np.array([e[1] for e in ext])
         rc_i = np.minimum(rc[lf], rc[lb])
         problems, symbol = [], 0.0
