@@ -177,9 +177,11 @@ void LatticeConduction::set_stretch(const double* f_lo, const double* f_hi) {
   f_hi_.assign(f_hi, f_hi + n_ * 3);
   rf_lo_.resize(n_ * 3);
   rf_hi_.resize(n_ * 3);
+  rf_on_.resize(n_ * 3);
   for (std::int64_t q = 0; q < n_ * 3; ++q) {
     rf_lo_[q] = 1.0 / f_lo_[q];
     rf_hi_[q] = 1.0 / f_hi_[q];
+    rf_on_[q] = 2.0 / (f_lo_[q] + f_hi_[q]);  // a part in the centre plane: the mean of the halves
   }
   mm_in_.clear();  // row_minima starts afresh (its kmin changes meaning)
 }

@@ -179,7 +179,7 @@ class LatticeConduction {
   bool halves_ = false;
   std::vector<double> k_lo_, rc_;
   bool stretch_ = false;
-  std::vector<double> f_lo_, f_hi_, rf_lo_, rf_hi_;  // set_stretch: the factors and 1/f
+  std::vector<double> f_lo_, f_hi_, rf_lo_, rf_hi_, rf_on_;  // set_stretch: f, 1/f, 2/(f_lo + f_hi)
   std::vector<std::uint8_t> split_;
   mutable std::vector<double> mm_lo_in_, rk_lo_;
 

@@ -198,7 +198,10 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
   double kh[3] = {k[i * 3], k[i * 3 + 1], k[i * 3 + 2]};
   // graded layers: the path mean of the factors f alone (the cap's scale; 1 without grading)
   double F[3] = {1.0, 1.0, 1.0};
-  if (stretch_)
+  // only a component with W'_a < 0 reads F (the cap): the other terms skip its path mean
+  const bool capped = stretch_ && ((wmask_[kk * 3] && w_[kk * 3] < 0.0) || (wmask_[kk * 3 + 1] && w_[kk * 3 + 1] < 0.0) ||
+                                   (wmask_[kk * 3 + 2] && w_[kk * 3 + 2] < 0.0));
+  if (capped)
     for (int a = 0; a < 3; ++a) F[a] = f_hi_[i * 3 + a];
   if (!flat) {
     const std::int64_t* cells = &t_pcell_[p0];
@@ -213,8 +216,8 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
     bool split = false;  // a particle on an interface among the path's cells (layered bodies)
     if (halves_)
       for (std::int64_t q = 0; q < np && !split; ++q) split = split_[i + cells[q]] != 0;
-    if (stretch_ && !split)  // no split cell on the path: one stretch along it, its cells'
-      for (int a = 0; a < 3; ++a) F[a] = f_hi_[(i + cells[0]) * 3 + a];
+    // (no split cell on the path: its cells, the row's included, have the row's f -- a change
+    // of f, of layer or of stretch, lies at a split cell -- so F stays the row's own)
     if (split) {
       // by half cells: the front half (lo) with k_lo, the back half with k, a part in the
       // centre plane with their mean (side by side); through the front half the path crosses
@@ -227,10 +230,10 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
       for (std::int64_t q = 0; q < np; ++q) {
         const std::int64_t ci = i + cells[q];
         const double* r = rk + ci * 3;
-        if (stretch_)
+        if (capped)
           for (int a = 0; a < 3; ++a)
             RF[a] += split_[ci] ? plo[q] * rf_lo_[ci * 3 + a] + phi[q] * rf_hi_[ci * 3 + a] +
-                                      pon[q] * 2.0 / (f_lo_[ci * 3 + a] + f_hi_[ci * 3 + a])
+                                      pon[q] * rf_on_[ci * 3 + a]
                                 : alpha[q] * rf_hi_[ci * 3 + a];
         if (!split_[ci]) {
           for (int a = 0; a < 3; ++a) R[a] += alpha[q] * r[a];
@@ -242,7 +245,7 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
         if (plo[q] > 0.0 && Lz > 0.0) R[2] += rc_[ci] / Lz;
       }
       for (int a = 0; a < 3; ++a) kh[a] = 1.0 / R[a];
-      if (stretch_)
+      if (capped)
         for (int a = 0; a < 3; ++a) F[a] = 1.0 / RF[a];
     } else if (!(same[0] && same[1] && same[2])) {
       double R[3] = {0.0, 0.0, 0.0};
