@@ -195,6 +195,19 @@ def fv_probes(probes, layers, Rc, t_end=2.0, q=1e5, T0=300.0):
     return ref
 
 
+def coating_on_b(n, probes, dim=1):
+    """The coating C (1 mm) on B behind a contact conductance of 2e3 W/(m^2 K), 1e5 W/m^2 into
+    the front for 2 s, n planes (dt 0.2 of B's explicit scale); in 2-D/3-D the probes 2
+    spacings off the lateral faces."""
+    layers = [{"thickness": 0.001, "material": C},
+              {"thickness": 0.009, "material": B, "contact_conductance": 2e3}]
+    dz = 0.01 / (n - 1)
+    dt = 0.2 * 1.2e6 * dz**2 / 10.0
+    pr = {k: [2 * dz] * (dim - 1) + v for k, v in probes.items()}
+    return run_case(wall(n, layers, {"type": "flux", "flux": 1e5}, {"type": "adiabatic"},
+                         dt=2.0 / round(2.0 / dt), end=2.0, probes=pr, dim=dim))
+
+
 def test_transient_two_layer_wall_with_contact_against_finite_volumes():
     """A flux of 1e5 W/m^2 into a coating C (1 mm) on B, contact conductance 2e3 W/(m^2 K),
     for 2 s: msph's probes against the independent FV computation (100 cells per mm), at
@@ -203,13 +216,7 @@ def test_transient_two_layer_wall_with_contact_against_finite_volumes():
     ref = fv_probes(probes, [(0.001, 0.2, 1.2e6), (0.009, 10.0, 1e6)], [1 / 2e3])
     errs = []
     for n in (41, 81):
-        layers = [{"thickness": 0.001, "material": C},
-                  {"thickness": 0.009, "material": B, "contact_conductance": 2e3}]
-        dz = 0.01 / (n - 1)
-        dt = 0.2 * 1.2e6 * dz**2 / 10.0
-        raw = wall(n, layers, {"type": "flux", "flux": 1e5}, {"type": "adiabatic"}, dt=2.0 / round(2.0 / dt),
-                   end=2.0, probes=probes)
-        sim = run_case(raw)
+        sim = coating_on_b(n, probes)
         got = sim.probe_values()
         errs.append(np.abs(got - ref).max())
         # the ledger: what came in through the front is what is stored
@@ -265,13 +272,7 @@ def test_sharp_contrast_in_3d_converges_as_in_1d():
     ref = fv_probes(probes, [(0.001, 0.2, 1.2e6), (0.009, 10.0, 1e6)], [1 / 2e3])
     errs = []
     for n in (41, 81):
-        layers = [{"thickness": 0.001, "material": C},
-                  {"thickness": 0.009, "material": B, "contact_conductance": 2e3}]
-        dz = 0.01 / (n - 1)
-        dt = 0.2 * 1.2e6 * dz**2 / 10.0
-        pr = {k: [2 * dz, 2 * dz] + v for k, v in probes.items()}
-        sim = run_case(wall(n, layers, {"type": "flux", "flux": 1e5}, {"type": "adiabatic"},
-                            dt=2.0 / round(2.0 / dt), end=2.0, probes=pr, dim=3))
+        sim = coating_on_b(n, probes, dim=3)
         errs.append(np.abs(sim.probe_values() - ref).max())
     rise = ref[0] - 300.0
     print(f"\ncoating on B in 3-D against FV: errors {np.round(errs, 3).tolist()} K of a {rise:.0f} K rise")

@@ -58,6 +58,13 @@ class Body:
         self.part = np.where(np.isin(zidx, plane), -1, self.layer)  # -1: on an interface
         self.interfaces = [np.flatnonzero(zidx == p) for p in plane]  # particles of interface j
         self.contact_resistance = [0.0 if h is None else 1.0 / h for h in contact]
+        #: the layer of every particle's back half (its front half's is :attr:`layer`)
+        self.back_layer = self.layer + (self.part < 0)
+        #: per particle, the contact resistance at its centre plane (m^2 K/W; 0 off interfaces)
+        self.contact_at = np.zeros(zidx.size)
+        for j, idx in enumerate(self.interfaces):
+            self.contact_at[idx] = self.contact_resistance[j]
+        self.contact_at.flags.writeable = False
         counts = [len(m.reactions) for m in materials]
         starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
         self.rows = [slice(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:])]
@@ -217,7 +224,6 @@ class Body:
         kp, h_g = np.empty((n, 3)), np.empty(n)
         k_lo = np.empty((n, 3))
         split = np.zeros(n, dtype=np.uint8)
-        Rc = np.zeros(n)
 
         def props(p, sel, r):
             _, _, k, hg = self.materials[p].stage_properties(T[sel], r)
@@ -233,9 +239,8 @@ class Body:
             (ka, ga), (kb, gb) = props(j, sel, ra), props(j + 1, sel, rb)
             kp[sel], k_lo[sel] = kb, ka
             split[sel] = 1
-            Rc[sel] = self.contact_resistance[j]
             h_g[sel] = self._blend(j, ga, gb)
-        return kp, h_g, (k_lo, split, Rc)
+        return kp, h_g, (k_lo, split, self.contact_at)
 
     def temperature(self, E, chi, rho, T, skip=None) -> int:
         """T from E in place (``skip``: particles left as they are); the most iterations."""

@@ -201,12 +201,9 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         pts = b.points.copy()
         pts[:, -1] = b.origin[-1] + self.depth.depth(z)
         self.points = np.ascontiguousarray(pts)
-        zc = np.abs(np.asarray(self.Rd)[-1])  # each principal axis's share of z
-        on_z = zc > 1 - 1e-12
-        if not np.all(on_z | (zc < 1e-12)):
-            raise CaseError([f"layers: graded spacing needs principal conductivity axes along z or "
-                             f"in the layers' plane (material {self.material.name!r} has them tilted "
-                             f"out of it: its rotation)"], self.case.name)
+        # a principal axis along z or in the layers' plane: graded spacing comes with layers,
+        # whose axes the case allows to turn about z only (Case._layer_problems)
+        on_z = np.abs(np.asarray(self.Rd)[-1]) > 1 - 1e-12
         #: per particle, the factors of the front and back halves' principal conductivities
         self._k_factor = tuple(np.where(on_z, 1.0 / s[:, None], s[:, None]) for s in (s_f, s_b))
         self._split = (s_f != s_b).astype(np.uint8)
@@ -235,7 +232,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         zc = np.abs(np.asarray(self.Rd)[-1])
         lateral = zc < 1e-12  # principal axes in the layers' plane (layered bodies turn about z)
         ref = np.where(lateral, body.reference_conductivities(self.initial_temperatures), 1.0)
-        return f_lo * ref[body.layer], f_hi * ref[body.layer + (body.part < 0)]
+        return f_lo * ref[body.layer], f_hi * ref[body.back_layer]
 
     def _volumes(self, xi: bool = False) -> np.ndarray:
         """Cell volumes of the window's particles: the box's trapezoidal weights with the z

@@ -116,16 +116,13 @@ class TimeStepCheck:
         ext = [self._layer_extremes(m, p, T) for m, p in mats]
         kl = np.array([e[0] for e in ext])
         rc = np.array([e[1] for e in ext])
-        lf, lb = body.layer, body.layer + (body.part < 0)  # the layers of the two halves
+        lf, lb = body.layer, body.back_layer  # the layers of the two halves
         n = self.box.size
         f_lo, f_hi = self._k_factor if self.depth is not None else (np.ones((n, 3)), np.ones((n, 3)))
         split = (body.part < 0).astype(np.uint8)
         if self.depth is not None:
             split |= self._split
-        Rc = np.zeros(n)
-        for j, idx in enumerate(body.interfaces):
-            Rc[idx] = body.contact_resistance[j]
-        self.cond.set_halves(kl[lf] * f_lo, split, Rc)
+        self.cond.set_halves(kl[lf] * f_lo, split, body.contact_at)
         L = self.cond.matrix(kl[lb] * f_hi)[rows][:, rows]
         sc = 1.0 / np.sqrt(self.vol[rows] * np.minimum(rc[lf], rc[lb])[rows])
         A = (L.multiply(sc[:, None]).multiply(sc[None, :])).tocsr()
@@ -157,11 +154,10 @@ class TimeStepCheck:
         nz = self.box.shape[-1]
         # the layer of each segment (between planes k and k + 1): that of the back half of plane k
         first = np.arange(nz - 1)  # the window's first column: particle k is on plane k
-        seg_layer = (body.layer + (body.part < 0))[first]
+        seg_layer = body.back_layer[first]
         s = depth.stretch
         kseg = np.array([ext[l][0] for l in seg_layer]) * np.where(on_z, 1.0 / s[:, None], s[:, None])
-        lf = body.layer  # the layers of each particle's front and back halves
-        lb = body.layer + (body.part < 0)
+        lf, lb = body.layer, body.back_layer  # the layers of each particle's two halves
         rc = np.array([e[1] for e in ext])
         rc_i = np.minimum(rc[lf], rc[lb])
         problems, symbol = [], 0.0
