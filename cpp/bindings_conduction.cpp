@@ -79,6 +79,20 @@ void bind_conduction(nb::module_& m) {
              c.set_stretch(f_lo.data(), f_hi.data());
            },
            "Graded layers: the static factors of each half cell's conductivities (the cap acts on k / f).")
+      .def("use_mixed",
+           [](LatticeConduction& c, In1<double> w12) {
+             need(w12.shape(0) == static_cast<std::size_t>(c.offset_count()), "use_mixed: w12: one weight per offset");
+             c.use_mixed(w12.data());
+           },
+           "Plies at angles other than quarter turns: the offsets' K_12 weights 2 W'_12 (before build).")
+      .def("set_mixed",
+           [](LatticeConduction& c, In1<double> k12, In1<double> k12_lo) {
+             const auto n = static_cast<std::size_t>(c.size());
+             need(k12.shape(0) == n && k12_lo.shape(0) == n, "set_mixed: k12, k12_lo (N,)");
+             c.set_mixed(k12.data(), k12_lo.data());
+           },
+           "Per stage: K_12 of every cell (back half) and of the front halves.")
+      .def_prop_ro("mixed", &LatticeConduction::mixed)
       .def("build", [](LatticeConduction& c) {
         nb::gil_scoped_release release;
         c.build();
@@ -124,7 +138,8 @@ void bind_conduction(nb::module_& m) {
            })
       .def("positive_rate",
            [](const LatticeConduction& c, In1<double> kmax) {
-             need(kmax.shape(0) == 3, "positive_rate: kmax (3)");
+             need(kmax.shape(0) == static_cast<std::size_t>(c.mixed() ? 4 : 3),
+                  "positive_rate: kmax (3; 4 with mixed plies: a bound on |K_12| last)");
              double* out;
              auto res = empty<double>(c.size(), 0, &out);
              c.positive_rate(kmax.data(), 0, out);
@@ -132,10 +147,12 @@ void bind_conduction(nb::module_& m) {
            })
       .def("positive_rate_rows",
            [](const LatticeConduction& c, In2<double> kmax) {
-             need(kmax.shape(0) == c.size() && kmax.shape(1) == 3, "positive_rate_rows: kmax (n, 3)");
+             const std::size_t nc = c.mixed() ? 4 : 3;
+             need(kmax.shape(0) == c.size() && kmax.shape(1) == nc,
+                  "positive_rate_rows: kmax (n, 3; 4 with mixed plies)");
              double* out;
              auto res = empty<double>(c.size(), 0, &out);
-             c.positive_rate(kmax.data(), 3, out);
+             c.positive_rate(kmax.data(), static_cast<std::int64_t>(nc), out);
              return res;
            })
       .def("matrix",

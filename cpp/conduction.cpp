@@ -186,6 +186,26 @@ void LatticeConduction::set_stretch(const double* f_lo, const double* f_hi) {
   mm_in_.clear();  // row_minima starts afresh (its kmin changes meaning)
 }
 
+void LatticeConduction::use_mixed(const double* w12) {
+  if (!t_dj_.empty()) throw std::logic_error("conduction: use_mixed() before build()");
+  mixed_ = true;
+  w12_.assign(w12, w12 + n_off_);
+  k12_.assign(n_, 0.0);
+  k12lo_.assign(n_, 0.0);
+}
+
+void LatticeConduction::set_mixed(const double* k12, const double* k12_lo) {
+  if (!mixed_) throw std::logic_error("conduction: set_mixed() needs use_mixed() before build()");
+  std::copy(k12, k12 + n_, k12_.begin());
+  std::copy(k12_lo, k12_lo + n_, k12lo_.begin());
+}
+
+std::tuple<std::uint64_t, std::uint64_t, std::uint64_t, std::uint64_t> LatticeConduction::wclass_bits(
+    std::int32_t k) const {
+  return std::make_tuple(bits(w_[k * 3]), bits(w_[k * 3 + 1]), bits(w_[k * 3 + 2]),
+                         mixed_ ? bits(w12_[k]) : std::uint64_t{0});
+}
+
 std::int64_t LatticeConduction::window_index(const std::int64_t* gp) const {
   std::int64_t idx = 0;
   for (int a = 0; a < d_; ++a) {
@@ -367,7 +387,7 @@ std::vector<LatticeConduction::Raw> LatticeConduction::raw_terms(std::int64_t i)
   }
   // canonical order and merging of equal terms
   auto key = [&](const Raw& t) {
-    return std::make_tuple(t.j, bits(w_[t.k * 3]), bits(w_[t.k * 3 + 1]), bits(w_[t.k * 3 + 2]));
+    return std::tuple_cat(std::make_tuple(t.j), wclass_bits(t.k));
   };
   std::sort(out.begin(), out.end(), [&](const Raw& x, const Raw& y) {
     if (key(x) != key(y)) return key(x) < key(y);
@@ -441,6 +461,7 @@ std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Raw>& t
     t_view_.push_back(static_cast<std::int8_t>(t.view));
     t_gend_.push_back(t.view != 0 && (u + 1 == terms.size() || terms[u + 1].group != t.group));
     for (int a = 0; a < 3; ++a) t_cw_.push_back(t.scale * w_[t.k * 3 + a]);
+    if (mixed_) t_cw12_.push_back(t.scale * w12_[t.k]);
     t_pstart_.push_back(static_cast<std::int64_t>(t_pcell_.size()));
     for (std::size_t s = 0; s < t.cells.size(); ++s) {
       t_pcell_.push_back(t.cells[s]);
@@ -474,6 +495,9 @@ std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Raw>& t
   // [t_pstart_[t + c], t_pstart_[t + c + 1]) for a term of class c
   cls_start_.push_back(static_cast<std::int64_t>(t_dj_.size()));
   cls_dir_.push_back(dir);
+  bool views = false;
+  for (const Raw& t : terms) views = views || t.view != 0;
+  cls_views_.push_back(views);
   // the cells the class reads (partners and path cells, relative), for the row bounds
   std::vector<std::int64_t> cells{0};
   for (const Raw& t : terms) {
@@ -550,7 +574,7 @@ std::vector<LatticeConduction::Raw> LatticeConduction::final_terms(std::int64_t 
   avg = false;
   // a pair's terms of one weight class (one stencil offset up to the lattice's symmetries)
   auto wclass = [&](const Raw& t) {
-    return std::make_tuple(bits(w_[t.k * 3]), bits(w_[t.k * 3 + 1]), bits(w_[t.k * 3 + 2]));
+    return wclass_bits(t.k);
   };
   auto same_w = [&](const Raw& a, const Raw& b) { return wclass(a) == wclass(b); };
   auto mirror = [&](const Raw& a, const Raw& b, std::int64_t dj) {  // b: the partner's term of a
@@ -716,6 +740,8 @@ void LatticeConduction::build() {
   t_dir_.clear();
   t_scale_.clear();
   t_cw_.clear();
+  t_cw12_.clear();
+  cls_views_.clear();
   t_view_.clear();
   t_gend_.clear();
   t_pstart_.clear();

@@ -32,7 +32,9 @@
 //     kh_a = 1 / sum_c alpha_c / k_a(c),   sum_c alpha_c = 1,
 // so a layered body in steady state (series resistances) is reproduced exactly (with layers
 // whose interfaces lie on particle planes, by half cells: use_halves below); then
-// K_ij : W = sum_a kh_a W'_a with W'_a = (R^T W R)_aa. MSPH weights are not all positive; a
+// K_ij : W = sum_a kh_a W'_a with W'_a = (R^T W R)_aa (plies turned by other than quarter
+// turns add K'_12 w12, w12 = 2 (R^T W R)_12, with its own path mean: use_mixed below). MSPH
+// weights are not all positive; a
 // component with W'_a < 0 takes at most (1 + cap) times the smallest k_a in the supports of
 // i and j. Without the cap, thin layers or rough conductivity fields give the assembled
 // operator growing modes (measured); with it no growing mode was found for any conductivity
@@ -85,6 +87,21 @@ class LatticeConduction {
   // mean of f_a alone: a k that is f times a uniform field is never capped. f = 1 on an axis
   // keeps the plain cap there (msph.solver.Simulation._cap_factors).
   void set_stretch(const double* f_lo, const double* f_hi);
+  // Plies whose angles are not quarter turns of the frame's (call use_mixed before build):
+  // each cell's tensor in the frame of the principal axes has an in-plane off-diagonal
+  // component K_12, and K : W = sum_a K_aa W'_a + K_12 w12 with w12 = 2 W'_12 (per offset,
+  // 1/m^2; W'_12 = (R^T W R)_12). set_mixed() gives, per stage (before row_minima), K_12 of
+  // every cell (its back half) and of the front halves (k12_lo: read at split cells only).
+  // A path's K_12 is its arithmetic mean A_12 (by half cells at split cells) times
+  // sqrt(H_11 H_22 / (A_11 A_22)), H the harmonic and A the arithmetic means of K_11 and K_22
+  // along the path: every pair's in-plane mean tensor [[H_11, K_12], [K_12, H_22]] is then
+  // positive semidefinite like the cells' own (harmonic means alone with the arithmetic K_12
+  // are not: a 0-degree ply of contrast 100 beside a 45-degree one), and where the path's
+  // cells agree it is exactly their K_12. No cap acts on it (see numerics.md).
+  void use_mixed(const double* w12);
+  void set_mixed(const double* k12, const double* k12_lo);
+  bool mixed() const { return mixed_; }
+  int offset_count() const { return n_off_; }
   // Assembles every row; update() re-assembles the rows whose terms can have changed after
   // the fronts of the listed global columns moved (and their partners), and returns them.
   void build();
@@ -96,6 +113,8 @@ class LatticeConduction {
   // its terms (apply: three weighted sums).
   // Incremental: only the rows near cells whose k (or liveness) changed since the last call
   // are recomputed; the results equal a full computation exactly.
+  // Mixed plies (use_mixed): uniform moreover needs K_12 of every cell (both halves) equal
+  // to the row's.
   void row_minima(const double* k, double* kmin, std::uint8_t* uniform) const;
   void box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r, double sign) const;
   void components(std::int64_t t, std::int32_t c, std::int64_t i, const double* k, const double* rk,
@@ -108,7 +127,9 @@ class LatticeConduction {
   void apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform, const double* Tface,
              double* Q, double* QD) const;
   // Gershgorin-type rate bound per row: sum over terms of |scale| sum_a max(W'_a, 0) kmax_a / V_i,
-  // kmax of row i at kmax + i * stride (stride 0: one kmax for all rows, 3: one per row).
+  // kmax of row i at kmax + i * stride (stride 0: one kmax for all rows, 3: one per row); with
+  // mixed plies kmax has a fourth value, a bound on |K_12|, which adds |scale| |w12| kmax_12
+  // (stride 0 or 4).
   void positive_rate(const double* kmax, std::int64_t stride, double* out) const;
   // The assembled exchange matrix for the given k, kmin: COO triplets (row, col, value) with
   // sum_j L_ij T_j = Q_i for T with zero face temperatures (couplings only on the diagonal).
@@ -156,7 +177,12 @@ class LatticeConduction {
   std::vector<Raw> final_terms(std::int64_t i, const RawMemo& memo, bool& avg) const;
   void assemble(const std::vector<std::int64_t>& rows);
   std::int32_t intern(std::int64_t i, const std::vector<Raw>& terms);
-  bool term_conductance(std::int64_t t, double scale, const double* ga, double (&view)[3][3], double& g) const;
+  bool term_conductance(std::int64_t t, double scale, const double* ga, double (&view)[3][4], double& g) const;
+  double mixed_mean(std::int64_t t, std::int32_t c, std::int64_t i, const double* k, const double* rk,
+                    bool flat) const;
+  int ncomp() const { return mixed_ ? 4 : 3; }
+  // the bits of offset k's weights, the key of its weight class (w12 too with mixed plies)
+  std::tuple<std::uint64_t, std::uint64_t, std::uint64_t, std::uint64_t> wclass_bits(std::int32_t k) const;
   void apply_row(std::int64_t i, const double* T, const double* k, const double* rk, const double* kmin,
                  const std::uint8_t* uniform,
                  const double* Tface, double* Q, double* QD) const;
@@ -181,6 +207,12 @@ class LatticeConduction {
   bool stretch_ = false;
   std::vector<double> f_lo_, f_hi_, rf_lo_, rf_hi_, rf_on_;  // set_stretch: f, 1/f, 2/(f_lo + f_hi)
   std::vector<std::uint8_t> split_;
+  bool mixed_ = false;
+  std::vector<double> w12_;  // per offset: 2 W'_12
+  std::vector<double> k12_, k12lo_;  // set_mixed: K_12 of each cell's back and front half
+  std::vector<double> t_cw12_;  // per term: scale * w12
+  std::vector<std::uint8_t> cls_views_;  // the class has view groups (mixed: no fast path)
+  mutable std::vector<double> mm_in12_;  // row_minima's last K_12 (n x 2: back, front half)
   mutable std::vector<double> mm_lo_in_, rk_lo_;
 
   std::vector<std::int32_t> fronts_;  // global columns

@@ -72,6 +72,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     mm_kmin_.assign(n_ * 3, 0.0);
     mm_uni_.assign(n_, 0);
     if (halves_) mm_lo_in_.assign(n_ * 3, 0.0);
+    if (mixed_) mm_in12_.assign(n_ * 2, 0.0);
   }
   for (std::int64_t i = 0; i < n_; ++i) {
     bool changed = first;
@@ -84,6 +85,14 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
         const double u = !live_[i] ? inf : (split_[i] ? k_lo_[i * 3 + a] : k[i * 3 + a]);
         changed = changed || !(mm_lo_in_[i * 3 + a] == u);
         mm_lo_in_[i * 3 + a] = u;
+      }
+    }
+    if (mixed_) {  // K_12 of both halves (a cell that is not split: its own twice)
+      const double u[2] = {live_[i] ? k12_[i] : inf,
+                           !live_[i] ? inf : (halves_ && split_[i] ? k12lo_[i] : k12_[i])};
+      for (int h = 0; h < 2; ++h) {
+        changed = changed || !(mm_in12_[i * 2 + h] == u[h]);
+        mm_in12_[i * 2 + h] = u[h];
       }
     }
     if (!changed) continue;
@@ -112,6 +121,8 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     std::vector<double> lo(region * 3), hi(region * 3);
     std::vector<double> lp;  // graded layers: the physical k (k / f) of both halves, for kmin
     if (stretch_) lp.resize(region * 3);
+    std::vector<double> m12;  // mixed plies: (smallest, -largest, 0) K_12 of both halves
+    if (mixed_) m12.resize(region * 3);
     std::int64_t rs[3] = {1, 1, 1};
     for (int a = d_ - 2; a >= 0; --a) rs[a] = rs[a + 1] * shape[a + 1];
     auto window_of = [&](std::int64_t l) {  // region index -> window index
@@ -141,6 +152,12 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
             lp[l * 3 + a] = 1.0 / (1.0 / lp[l * 3 + a] + rc_[w] * f_hi_[w * 3 + a] / spacing_[d_ - 1]);
         }
       }
+      if (mixed_) {  // removed cells: inf in both (never the smallest, never the largest)
+        const double u = mm_in12_[w * 2], v = mm_in12_[w * 2 + 1];
+        m12[l * 3] = std::min(u, v);
+        m12[l * 3 + 1] = live_[w] ? -std::max(u, v) : inf;
+        m12[l * 3 + 2] = 0.0;
+      }
     }
     const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
     box_filter(lo, shape, r1, 1.0);
@@ -148,6 +165,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     box_filter(hi, shape, r1, -1.0);
     box_filter(lo2, shape, r1, 1.0);  // over twice the reach: the partners' minima
     if (stretch_) box_filter(lp, shape, r1, 1.0);
+    if (mixed_) box_filter(m12, shape, r1, 1.0);
     const double cap = 1.0 + cap_;
     for (std::int64_t l = 0; l < region; ++l) {
       std::int64_t rem = l;
@@ -166,6 +184,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
         same = same && lo[l * 3 + a] == ka && hi[l * 3 + a] == ka;
         smooth = smooth && cap * lo2[l * 3 + a] >= ka;
       }
+      if (mixed_) same = same && m12[l * 3] == k12_[w] && -m12[l * 3 + 1] == k12_[w];
       // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
       mm_uni_[w] = same ? (smooth ? 2 : 1) : 0;
     }
@@ -265,6 +284,44 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
     if (wa < 0.0) kha = std::min(kha, cap * std::min(kmin[i * 3 + a], kmin[j * 3 + a]) * F[a]);
     ga[a] = wa * kha;
   }
+  if (mixed_) ga[3] = w12_[kk] != 0.0 ? w12_[kk] * mixed_mean(t, c, i, k, rk, flat) : 0.0;
+}
+
+// Mixed plies: the path mean of K_12 of term t (see use_mixed in the header): K_12 of the
+// row on a flat row or where every cell of the path has the same (K_11, K_22, K_12) in both
+// halves; else A_12 sqrt(H_11 H_22 / (A_11 A_22)), the means by half cells at split cells
+// (rk = 1/k of apply, rk_lo_ of the front halves).
+double LatticeConduction::mixed_mean(std::int64_t t, std::int32_t c, std::int64_t i, const double* k,
+                                     const double* rk, bool flat) const {
+  if (flat) return k12_[i];
+  const std::int64_t p0 = t_pstart_[t + c], np = t_pstart_[t + c + 1] - p0;
+  const std::int64_t* cells = &t_pcell_[p0];
+  const double* alpha = &t_palpha_[p0];
+  const std::int64_t c0 = i + cells[0];
+  bool same = true;  // every cell (both halves) has the first cell's K_11, K_22, K_12
+  double A12 = 0.0, A[2] = {0.0, 0.0}, R[2] = {0.0, 0.0};
+  for (std::int64_t q = 0; q < np; ++q) {
+    const std::int64_t ci = i + cells[q];
+    same = same && k12_[ci] == k12_[c0] && k[ci * 3] == k[c0 * 3] && k[ci * 3 + 1] == k[c0 * 3 + 1];
+    if (!(halves_ && split_[ci])) {
+      A12 += alpha[q] * k12_[ci];
+      for (int a = 0; a < 2; ++a) {
+        A[a] += alpha[q] * k[ci * 3 + a];
+        R[a] += alpha[q] * rk[ci * 3 + a];
+      }
+      continue;
+    }
+    same = same && k12lo_[ci] == k12_[ci] && k_lo_[ci * 3] == k[ci * 3] && k_lo_[ci * 3 + 1] == k[ci * 3 + 1];
+    const double lo = t_plo_[p0 + q], hi = t_phi_[p0 + q], on = t_pon_[p0 + q];
+    A12 += lo * k12lo_[ci] + hi * k12_[ci] + on * 0.5 * (k12lo_[ci] + k12_[ci]);
+    for (int a = 0; a < 2; ++a) {
+      const double kl = k_lo_[ci * 3 + a], kb = k[ci * 3 + a];
+      A[a] += lo * kl + hi * kb + on * 0.5 * (kl + kb);
+      R[a] += lo * rk_lo_[ci * 3 + a] + hi * rk[ci * 3 + a] + on * 2.0 / (kl + kb);
+    }
+  }
+  if (same) return k12_[c0];
+  return A12 * std::sqrt(1.0 / (R[0] * R[1] * A[0] * A[1]));
 }
 
 // The conductance of term t from its principal components ga (W'_a times the pair's k_a):
@@ -272,15 +329,16 @@ inline void LatticeConduction::components(std::int64_t t, std::int32_t c, std::i
 // header) the views are summed over their group and, at the group's last term, the larger view
 // is taken per axis. Returns false for a term inside a view group that is still open.
 inline bool LatticeConduction::term_conductance(std::int64_t t, double scale, const double* ga,
-                                                double (&view)[3][3], double& g) const {
+                                                double (&view)[3][4], double& g) const {
+  const int nc = ncomp();  // mixed plies: the fourth component K_12 w12 (no change without)
   if (t_view_[t] == 0) {
-    g = scale * (ga[0] + ga[1] + ga[2]);
+    g = mixed_ ? scale * (ga[0] + ga[1] + ga[2] + ga[3]) : scale * (ga[0] + ga[1] + ga[2]);
     return true;
   }
-  for (int a = 0; a < 3; ++a) view[t_view_[t]][a] += scale * ga[a];
+  for (int a = 0; a < nc; ++a) view[t_view_[t]][a] += scale * ga[a];
   if (!t_gend_[t]) return false;
   g = 0.0;
-  for (int a = 0; a < 3; ++a) {
+  for (int a = 0; a < nc; ++a) {
     g += std::max(view[1][a], view[2][a]);
     view[1][a] = view[2][a] = 0.0;
   }
@@ -301,7 +359,28 @@ inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const 
     // every cell the row reads has the row's k (the usual case away from a front or a
     // temperature-dependent k): each path mean is k itself, only the cap can act
     const bool flat = uniform && uniform[i];
-    if (uniform && uniform[i] == 2) {
+    if (mixed_ && uniform && uniform[i] == 2 && !cls_views_[c]) {
+      // mixed plies: the same with a fourth sum, K_12 sum_t scale w12 (T_j - T_i)
+      double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, d0 = 0.0, d1 = 0.0, d2 = 0.0, d3 = 0.0;
+      for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
+        const double dT = (t_kind_[t] >= 0 ? Tface[t_kind_[t]] : T[i + t_dj_[t]]) - Ti;
+        const double* cw = &t_cw_[t * 3];
+        s0 += cw[0] * dT;
+        s1 += cw[1] * dT;
+        s2 += cw[2] * dT;
+        s3 += t_cw12_[t] * dT;
+        if (t_dir_[t]) {
+          d0 += cw[0] * dT;
+          d1 += cw[1] * dT;
+          d2 += cw[2] * dT;
+          d3 += t_cw12_[t] * dT;
+        }
+      }
+      Q[i] = ki[0] * s0 + ki[1] * s1 + ki[2] * s2 + k12_[i] * s3;
+      QD[i] = ki[0] * d0 + ki[1] * d1 + ki[2] * d2 + k12_[i] * d3;
+      return;
+    }
+    if (!mixed_ && uniform && uniform[i] == 2) {
       // no path mean and no cap: K_ij : W = k_i . W' for every term, three weighted sums
       double s0 = 0.0, s1 = 0.0, s2 = 0.0, d0 = 0.0, d1 = 0.0, d2 = 0.0;
       if (!cls_dir_[c]) {  // the usual row: pairs with evolving particles only
@@ -332,11 +411,11 @@ inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const 
       QD[i] = ki[0] * d0 + ki[1] * d1 + ki[2] * d2;
       return;
     }
-    double view[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};  // a view group's components
+    double view[3][4] = {{0, 0, 0, 0}, {0, 0, 0, 0}, {0, 0, 0, 0}};  // a view group's components
     for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
       const bool coupling = t_kind_[t] >= 0;
       const std::int64_t j = coupling ? i : i + t_dj_[t];
-      double ga[3];
+      double ga[4];
       components(t, c, i, k, rk, kmin, flat, cap, ga);
       double g;
       if (!term_conductance(t, t_scale_[t], ga, view, g)) continue;
@@ -408,7 +487,7 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     for (std::int64_t i = lo; i < hi;) {
       const std::int32_t c = uniform && active_[i] ? row_class_[i] : -1;
       std::int64_t B = 0;  // rows of the block starting at i: kBlock, kBlock / 2 or none
-      if (c >= 0 && !cls_dir_[c])
+      if (c >= 0 && !cls_dir_[c] && !mixed_)  // (mixed plies: row by row)
         while (B < kBlock && i + B < hi && eligible(i + B, c)) ++B;
       B = B == kBlock ? kBlock : (B >= kBlock / 2 ? kBlock / 2 : 0);
       if (B == 0) {
@@ -431,10 +510,11 @@ void LatticeConduction::positive_rate(const double* kmax_all, std::int64_t strid
     const double* kmax = kmax_all + i * stride;
     double s = 0.0;
     if (c >= 0) {
-      double view[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+      double view[3][4] = {{0, 0, 0, 0}, {0, 0, 0, 0}, {0, 0, 0, 0}};
       for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
-        double ga[3];
+        double ga[4];
         for (int a = 0; a < 3; ++a) ga[a] = std::abs(t_scale_[t]) * std::max(w_[t_k_[t] * 3 + a], 0.0) * kmax[a];
+        if (mixed_) ga[3] = std::abs(t_scale_[t]) * std::abs(w12_[t_k_[t]]) * kmax[3];
         double g;  // ga already holds |scale|
         if (term_conductance(t, 1.0, ga, view, g)) s += g;
       }
@@ -454,11 +534,11 @@ void LatticeConduction::matrix(const double* k, const double* kmin, std::vector<
     const std::int32_t c = row_class_[i];
     if (c < 0) continue;
     double diag = 0.0;
-    double view[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+    double view[3][4] = {{0, 0, 0, 0}, {0, 0, 0, 0}, {0, 0, 0, 0}};
     for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
       const bool coupling = t_kind_[t] >= 0;
       const std::int64_t j = coupling ? i : i + t_dj_[t];
-      double ga[3];
+      double ga[4];
       components(t, c, i, k, rk.data(), kmin, false, cap, ga);
       double e;
       if (!term_conductance(t, t_scale_[t], ga, view, e)) continue;

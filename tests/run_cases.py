@@ -19,10 +19,11 @@ def ablating_case(*extra):
     return msph.load_case("gfrp-laser-small", ABLATING + list(extra))
 
 
-def graded_ablating_case(*extra):
+def graded_ablating_case(*extra, angle=None):
     """The ablating case with graded layers: half spacings through the front 3 (a plain
     layer), then 6 spacings growing by 2 through a CFRP layer behind a contact conductance.
-    The beam drills through the interface into the graded layer."""
+    The beam drills through the interface into the graded layer. ``angle``: the CFRP layer's
+    ply angle (degrees; 30: turned against the front layer's axes, an off-diagonal K'_12)."""
     from msph import case as casemod
 
     c = ablating_case(*extra)
@@ -31,6 +32,8 @@ def graded_ablating_case(*extra):
     raw["layers"] = [{"thickness": 3 * dz, "spacing": dz / 2},
                      {"thickness": 8 * dz, "cells": 6, "grading": 2.0, "material": {"preset": "cfrp_epoxy"},
                       "contact_conductance": 2e3}]
+    if angle is not None:
+        raw["layers"][1]["ply_angle_deg"] = float(angle)
     return casemod.validate(raw)
 
 

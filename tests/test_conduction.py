@@ -13,12 +13,14 @@ from msph.numerics import geometry, operators
 AXES = {1: [2], 2: [0, 2], 3: [0, 1, 2]}
 
 
-def lattice_op(shape, dx, kernel="cubic_spline", h=1.2, face_odd=None, Rd=None, fronts=None, cap=C.CAP):
+def lattice_op(shape, dx, kernel="cubic_spline", h=1.2, face_odd=None, Rd=None, fronts=None, cap=C.CAP,
+               mixed=False):
     dim = len(shape)
     dx = np.broadcast_to(np.asarray(dx, dtype=float), (dim,)).copy()
     st = C.interior_stencil(kernel, h, dx)
     Rd = np.eye(3)[AXES[dim]] if Rd is None else Rd
-    op = C.Conduction(shape, [0] * dim, shape, dx, st, Rd, face_odd if face_odd is not None else [0] * (2 * dim), cap)
+    op = C.Conduction(shape, [0] * dim, shape, dx, st, Rd, face_odd if face_odd is not None else [0] * (2 * dim), cap,
+                      mixed=mixed)
     idx = np.array(list(itertools.product(*[range(n) for n in shape])))
     ncols = int(np.prod(shape[:-1])) if dim > 1 else 1
     fronts = np.zeros(ncols, dtype=np.int32) if fronts is None else np.asarray(fronts, dtype=np.int32)
@@ -349,6 +351,83 @@ def test_incremental_row_minima_equal_a_full_computation(dim, shape):
     kmin, uni = op.row_minima(k)
     rkmin, runi = lattice_op(shape, 1e-3)[0].row_minima(k)
     assert uni[w] == 1 and np.array_equal(uni, runi) and np.array_equal(kmin, rkmin)
+
+
+def _turn(deg):
+    t = np.radians(deg)
+    return np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_the_off_diagonal_component_is_the_turned_tensor():
+    """Plies turned by other than quarter turns (use_mixed): a tensor K = R diag(k) R^T given
+    in the lattice's frame as (K_xx, K_yy, K_zz) and K_xy gives the same operator as its
+    principal frame R on every row whose pairs have one view (the interior; rows near the faces
+    take the larger of two views per component, which depends on the frame), to round-off;
+    sums of Q vanish (conservative) with views too; the assembled matrix (general path) equals
+    apply (three-plus-one weighted sums); the symbol with k12 is the principal one."""
+    shape = (11, 11, 9)
+    k = np.array([10.0, 1.0, 0.5])
+    R = _turn(30.0)
+    K = R @ np.diag(k) @ R.T
+    op_p, st, idx, x, V, dx = lattice_op(shape, 1e-3, Rd=R)
+    op_m = lattice_op(shape, 1e-3, mixed=True)[0]
+    n = len(V)
+    kp, km, k12 = kfield(n, k), kfield(n, np.diag(K)), np.full(n, K[0, 1])
+    c = x.mean(axis=0)
+    T = 300.0 + 50.0 * np.exp(-((x - c) ** 2).sum(axis=1) / (2 * 2e-3 ** 2))
+    Tf = np.zeros(6)
+    Qp, _ = op_p.apply(T, kp, op_p.row_minima(kp), Tf)
+    op_m.set_mixed(k12)
+    bounds = op_m.row_minima(km)
+    assert (bounds[1] == 2).all()
+    Qm, _ = op_m.apply(T, km, bounds, Tf)
+    one_view = ~op_p.averaged
+    scale = np.abs(Qp).max()
+    assert one_view.sum() > 100 and op_m.averaged.sum() == op_p.averaged.sum()
+    assert np.abs(Qp - Qm)[one_view].max() < 1e-13 * scale
+    assert abs(Qm.sum()) < 1e-13 * scale and abs(Qp.sum()) < 1e-13 * scale
+    L = op_m.matrix(km).toarray()
+    assert np.abs(L @ T - Qm).max() < 1e-12 * scale
+    assert np.abs(L - L.T).max() < 1e-12 * np.abs(L).max()
+    for sign in (1.0, -1.0):
+        a = C.symbol_max(st, sign * k, R)
+        b = C.symbol_max(st, sign * np.diag(K), np.eye(3), k12=sign * K[0, 1])
+        assert abs(a - b) <= 1e-12 * abs(C.symbol_max(st, -k, R))
+    # the rigorous bound with |K_xy| <= sqrt(K_xx K_yy)
+    kb = np.append(np.diag(K), np.sqrt(K[0, 0] * K[1, 1]))
+    _, lo = max_eigs(op_m, V, km)
+    assert abs(lo) <= 2 * op_m.positive_rate(kb).max()
+
+
+def test_off_diagonal_path_means_and_row_bounds():
+    """K_xy enters the row bounds: a change of K_xy alone (a +45 beside a -45 ply: the same
+    diagonal) makes exactly the rows that reach it non-uniform (their path means are then
+    computed), incrementally as a fresh operator does; the pairs stay symmetric, a field
+    linear in y gives 0 in every row away from the change, and there is no growing mode."""
+    shape = (9, 9, 10)
+    op, st, idx, x, V, dx = lattice_op(shape, 1.0, mixed=True)
+    n = len(V)
+    km = kfield(n, [5.5, 5.5, 0.8])
+    k12 = np.where(idx[:, 2] < 5, 4.5, -4.5)
+    op.set_mixed(np.full(n, 4.5))
+    assert (op.row_minima(km)[1] == 2).all()
+    op.set_mixed(k12)
+    kmin, uni = op.row_minima(km)
+    ref = lattice_op(shape, 1.0, mixed=True)[0]
+    ref.set_mixed(k12)
+    assert np.array_equal(uni, ref.row_minima(km)[1]) and np.array_equal(kmin, ref.row_minima(km)[0])
+    r = int(st.reach[2])
+    near = np.abs(idx[:, 2] - 4.5) < r + 0.5
+    assert (uni[near] == 0).all() and (uni[~near] == 2).all()
+    L = op.matrix(km).toarray()
+    assert np.abs(L - L.T).max() < 1e-12 * np.abs(L).max()
+    # a field linear in y: rows away from the change see only their own K_xy and carry
+    # Q_i = V K : Hess T = 0; the exchanges across the change are bounded by the two plies'
+    T = idx[:, 1].astype(float)
+    Q = L @ T
+    assert np.abs(Q[~near & ~op.averaged]).max() < 1e-12
+    hi, lo = max_eigs(op, V, km)
+    assert hi <= 1e-12 * abs(lo)
 
 
 def test_blocked_interior_rows_equal_the_general_rows_and_threads_agree():

@@ -147,8 +147,8 @@ def test_graded_layers_carry_a_lateral_field_exactly(dim):
     scale = 3.0 * 100.0 / 0.004 / 6.25e-5  # one pair's k |grad T| / dz_min, W/m^3
     assert np.abs(r.dEdt[free]).max() < 1e-9 * scale
     # the heat the hot face's particles pass to the free ones, and the cold face's take
-    kp, _, halves = sim.body.stage_properties(T, sim.chi, sim.rho)
-    kb, halves = sim._mapped_conductivities(kp, halves)
+    kp, _, halves, _ = sim.body.stage_properties(T, sim.chi, sim.rho)
+    kb, halves, _ = sim._mapped_conductivities(kp, halves)
     sim.cond.set_halves(*halves)
     _, QD = sim.cond.apply(T, kb, sim.cond.row_minima(kb), sim.boundary.face_temperatures(0.0))
     area = 0.002 * (0.004 if dim == 3 else 1.0)

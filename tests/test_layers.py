@@ -15,6 +15,8 @@ from scipy.special import erfc
 
 from msph import case as casemod
 from msph.solver import Simulation
+
+import laminate_fv_reference as fv3d
 from run_cases import ablating_case, differences
 
 
@@ -336,6 +338,126 @@ def test_layup_expands_and_rotating_every_ply_rotates_the_field():
     assert du > 1e-2 * (Ta.max() - 300.0)
 
 
+def test_rotating_every_turned_ply_rotates_the_field():
+    """A quasi-isotropic [0/45/90/-45] plate under a centred beam against [90/135/180/225]
+    (every ply turned by 90 degrees): the second field is the first turned by 90 degrees about
+    the beam axis, to round-off. The 45-degree plies have an in-plane off-diagonal K'_12 in
+    the first ply's frame (Body.mixed)."""
+    fields = []
+    for angles in ([0, 45, 90, -45], [90, 135, 180, 225]):
+        raw = plate(angles)
+        raw["time"]["end"] = 0.4
+        raw["laser"] = {"profile": "gaussian", "radius": 0.001, "power": 2.0, "centre": [0.0015, 0.0015]}
+        for ph in ("virgin", "char"):
+            raw["material"][ph]["absorptance"] = 0.9
+        sim = run_case(raw)
+        assert sim.body.mixed
+        fields.append(sim.T.reshape(13, 13, 9))
+    Ta, Tb = fields
+    rise = Ta.max() - 300.0
+    dev = np.abs(np.rot90(Ta, 1, axes=(0, 1)) - Tb).max()
+    skew = np.abs(Ta - Ta.transpose(1, 0, 2)).max()  # the 0-degree front ply spreads along x
+    print(f"\n[0/45/90/-45] against every ply turned by 90 degrees: largest difference from the "
+          f"turned field {dev:.2e} K (rise {rise:.1f} K; asymmetry about x = y {skew:.3f} K)")
+    assert rise > 1.0 and skew > 1e-3 * rise
+    assert dev < 1e-9 * rise
+
+
+def test_symmetric_quasi_isotropic_layup_gives_a_symmetric_field():
+    """[0/45/90/-45]s (2 planes per ply) with a hot spot off the centre through the whole
+    depth and both faces heated equally: the field is symmetric about the mid-plane to
+    round-off, and turned (the spot spreads along the 45-degree plies' fibres differently in
+    the two halves of each ply pair, but the same in mirror plies)."""
+    raw = plate(None, both_faces=True, sym_layup="[0/45/90/-45]s")
+    raw["geometry"]["counts"] = [13, 13, 17]
+    raw["time"]["end"] = 0.1
+    c = casemod.validate(raw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = Simulation(c)
+    assert sim.body.mixed
+    x, y = sim.points[:, 0], sim.points[:, 1]
+    sim.T = 300.0 + 50.0 * np.exp(-((x - 0.0012) ** 2 + (y - 0.0017) ** 2) / (2 * 0.0006 ** 2))
+    for _ in range(int(round(c.time.end / c.time.dt))):
+        sim.step(c.time.dt)
+    T = sim.T.reshape(13, 13, 17)
+    dev = np.abs(T - T[:, :, ::-1]).max()
+    print(f"\n[0/45/90/-45]s, both faces heated, an off-centre hot spot: largest asymmetry about the "
+          f"mid-plane {dev:.2e} K (rise {T.max() - 300:.1f} K)")
+    assert np.abs(T[:, :, 2] - T[:, :, 6]).max() > 0.1  # the plies differ
+    assert dev < 1e-9 * (T.max() - 300.0)
+
+
+def _turned_plate(plies, dx=1.25e-4, L=0.004, t_end=0.05, sigma=5e-4):
+    """A hot spot (100 K, sigma 0.5 mm, through the whole depth) in the middle of an adiabatic
+    plate of carbon/epoxy-like plies (k = 10, 1, 0.8; rho cp = 1.5e6) [(planes, angle), ...]:
+    (msph's T at t_end on its lattice, the FV reference's on a lattice twice as fine, taken
+    at msph's nodes)."""
+    m = solid("cf", 1500.0, 1000.0, None, k_principal=[10.0, 1.0, 0.8])
+    raw = {"name": "turned", "initial_temperature": 300.0, "material": m,
+           "geometry": {"dim": 3, "lengths": [L, L, sum(c for c, _ in plies) * dx], "spacing": dx},
+           "layers": [{"thickness": c * dx, "ply_angle_deg": a} for c, a in plies],
+           "time": {"dt": t_end / 100, "end": t_end}}
+    spot = lambda x, y: 300.0 + 100.0 * np.exp(-((x - L / 2) ** 2 + (y - L / 2) ** 2) / (2 * sigma ** 2))
+    c = casemod.validate(raw)
+    sim = Simulation(c)
+    assert sim.body.mixed and c.time.dt < 0.35 * sim.stability.dt_max
+    sim.T = spot(sim.points[:, 0], sim.points[:, 1])
+    for _ in range(100):
+        sim.step(c.time.dt)
+    n = int(round(L / dx))
+    g = np.arange(2 * n + 1) * dx / 2
+    nz = 2 * sum(cc for cc, _ in plies) + 1
+    T0 = np.broadcast_to(spot(*np.meshgrid(g, g, indexing="ij"))[:, :, None], (g.size, g.size, nz))
+    ref = fv3d.solve((g.size, g.size, nz), dx / 2, [(2 * cc, (10.0, 1.0, 0.8), a) for cc, a in plies],
+                     1.5e6, T0, t_end)
+    return sim.T.reshape(sim.box.shape), ref[::2, ::2, ::2]
+
+
+@pytest.mark.parametrize("plies, plane", [([(4, 45), (4, 0)], 0), ([(2, 0), (2, 45), (2, 90), (2, -45)], -1)])
+def test_turned_plies_against_finite_volumes(plies, plane):
+    """Plies at 45 degrees to each other (an in-plane off-diagonal K'_12 in the first ply's
+    frame: the 45-degree plies spread heat along a diagonal), a hot spot through the depth,
+    against an independent vertex-centred finite-volume solver with the full tensor per ply
+    (tests/laminate_fv_reference.py) on a lattice twice as fine. Measured: largest difference
+    0.64 K ([45/0]) and 0.90 K (quasi-isotropic) of a 46 K peak; the skew of the spot -- T at
+    (+0.3, +0.3) mm from its centre less T at (+0.3, -0.3) mm, on the face whose ply is at 45
+    degrees -- 5.33 K against 5.13 K and -4.53 K against -4.31 K. Halving msph's spacing gave
+    0.32 and 0.38 K against the same reference (second order) and skews of 5.23 and -4.44 K."""
+    T, ref = _turned_plate(plies)
+    c, o = T.shape[0] // 2, 2
+    skew = lambda F: F[c + o, c + o, plane] - F[c + o, c - o, plane]
+    dev = np.abs(T - ref).max()
+    print(f"\n{plies}: largest difference from the FV reference {dev:.3f} K (peak rise "
+          f"{ref.max() - 300:.2f} K); skew {skew(T):.3f} K against {skew(ref):.3f} K")
+    assert abs(skew(ref)) > 4.0  # the turned plies matter: 0 without K'_12
+    assert dev < 1.2
+    assert abs(skew(T) / skew(ref) - 1) < 0.08
+
+
+def test_a_symmetry_plane_with_turned_plies_is_warned_about():
+    """A beam on the corner of a plate (the way to model a quarter) whose plies are turned
+    against its faces: the faces are not symmetry planes for them (a +45 ply mirrors into a
+    -45 one), so msph warns, naming the ply; not for cross plies, a centred beam, or a beam
+    scanning along the middle."""
+    def warned(angles, centre=(0.0, 0.0), path=None):
+        raw = plate(angles)
+        raw["laser"] = {"profile": "gaussian", "radius": 0.001, "power": 2.0, "centre": list(centre)}
+        if path is not None:
+            del raw["laser"]["centre"]
+            raw["laser"]["path"] = path
+        for ph in ("virgin", "char"):
+            raw["material"][ph]["absorptance"] = 0.9
+        return casemod.symmetry_plane_warnings(casemod.validate(raw))
+
+    w = warned([0, 45, 90, -45])
+    assert len(w) == 1 and w[0].startswith("laser: the beam stays on the face x_min (a symmetry plane?), but "
+                                           "layers.1 has its fibres at 45 degrees to it")
+    assert warned([0, 90, 90, 0]) == [] and warned([0, 45], centre=(0.0015, 0.0015)) == []
+    assert len(warned([30], path=[[0.0, 0.001, 0.003], [1.0, 0.002, 0.003]])) == 1  # along y_max
+    assert warned([30], path=[[0.0, 0.001, 0.001], [1.0, 0.002, 0.003]]) == []
+
+
 def test_symmetric_layup_symmetric_load_gives_a_symmetric_field():
     """[0/90]s heated equally on both faces: the field is symmetric about the mid-plane."""
     s = run_case(plate(None, both_faces=True, sym_layup="[0/90]s"))
@@ -377,8 +499,11 @@ def test_bad_layers_name_the_key():
     r["layers"] = []
     assert "layers: an empty list" in _problems(r)
     p = plate([0, 45])
-    assert ("layers.1.ply_angle_deg: 45 degrees beside a ply at 0 degrees (layers.0): plies whose "
-            "angles differ by other than a multiple of 90 degrees") in _problems(p)
+    p["layers"][1]["material"] = copy.deepcopy(ANISO)
+    p["layers"][1]["material"]["rotation"] = [[1, 0, 0], [0, 0, 1], [0, 1, 0]]
+    del p["layers"][1]["ply_angle_deg"]
+    assert "layers.1.material.rotation: in a layered body the principal axes may turn only about z" in _problems(p)
+    casemod.validate(plate([0, 45, 30, -60]))  # plies at any angles
     p = plate(None, sym_layup="[0/90")
     assert "layers.0.layup: '[0/90' is not a layup such as '[0/90]s'" in _problems(p)
     p = plate(None, sym_layup="[0/x]s")
@@ -564,8 +689,10 @@ def small_stack(plies, dx=1e-4, n=7, end=1e-3, contact=None):
 def largest_eigenvalue(sim):
     """max and min eigenvalue of M^-1/2 L M^-1/2 (dense), L the assembled operator at T0."""
     T = np.full(sim.box.size, 300.0)
-    kp, _, halves = sim.body.stage_properties(T, sim.chi, sim.rho)
+    kp, _, halves, mixed = sim.body.stage_properties(T, sim.chi, sim.rho)
     sim.cond.set_halves(*halves)
+    if mixed is not None:
+        sim.cond.set_mixed(*mixed)
     L = sim.cond.matrix(kp).toarray()
     s = 1.0 / np.sqrt(sim.vol * 1e6)
     ev = np.linalg.eigvalsh(0.5 * (L + L.T) * s[:, None] * s[None, :])
@@ -579,16 +706,21 @@ STACKS = {
     "thin ply of k 0.01 in k 1": [(5, (1, 1, 1), 0), (1, (0.01, 0.01, 0.01), 0), (6, (1, 1, 1), 0)],
     "coating 0.2 on 10": [(3, (0.2, 0.2, 0.2), 0), (9, (10, 10, 10), 0)],
     "k_z 50 behind a contact": [(4, (1, 1, 50), 0), (2, (50, 50, 50), 0)],
+    "quasi-isotropic cfrp, 1 plane per ply": [(1, (10, 1, 0.8), a) for a in (0, 45, 90, -45)] * 3,
+    "[0/45/90/-45], in-plane contrast 100, 2 planes per ply": [(2, (100, 1, 1), a) for a in (0, 45, 90, -45)] * 2,
+    "[0/30/60/90/120/150] cfrp": [(2, (10, 1, 0.8), a) for a in (0, 30, 60, 90, 120, 150)],
+    "[0/15] contrast 50, k_z 0.1, 1 plane per ply": [(1, (50, 1, 0.1), a) for a in (0, 15)] * 5,
+    "turned plies behind a contact": [(3, (10, 1, 0.8), 0), (2, (10, 1, 0.8), 45), (3, (10, 1, 5), -30)],
 }
 
 
 @pytest.mark.parametrize("name", list(STACKS))
 def test_no_growing_mode_in_layered_stacks(name):
     """The conduction operator of layered stacks -- thin plies of contrasts up to 100 in any
-    component, 1-plane cross plies, a contact conductance behind a ply of k_z = 50 -- has no
-    growing mode (dense eigenvalues): the cap leaves the layers' in-plane conductivities alone
-    but still acts on k_z at a jump and at a contact plane (without that, the last stack grew
-    at 0.31 of its fastest decay rate)."""
+    component, 1-plane cross plies, a contact conductance behind a ply of k_z = 50, plies
+    turned by 15 to 60 degrees (K'_12) -- has no growing mode (dense eigenvalues): the cap
+    leaves the layers' in-plane conductivities alone but still acts on k_z at a jump and at a
+    contact plane (without that, the k_z-50 stack grew at 0.31 of its fastest decay rate)."""
     sim = Simulation(casemod.validate(small_stack(STACKS[name], contact={1: 1e3} if "contact" in name else None)))
     hi, lo = largest_eigenvalue(sim)
     print(f"\n{name}: largest eigenvalue / |most negative| {hi / abs(lo):.1e}")
@@ -632,7 +764,7 @@ def test_laminate_carries_an_in_plane_field(layup):
     free = ~sim.boundary.dirichlet
     r = sim.rates(T, sim.rho, np.zeros(T.size), 0.0)
     assert np.abs(r.dEdt[free]).max() < 1e-9 * 10.0 * 100 / 0.004 / 1.25e-4
-    kp, _, halves = sim.body.stage_properties(T, sim.chi, sim.rho)
+    kp, _, halves, _ = sim.body.stage_properties(T, sim.chi, sim.rho)
     sim.cond.set_halves(*halves)
     _, QD = sim.cond.apply(T, kp, sim.cond.row_minima(kp), sim.boundary.face_temperatures(0.0))
     kx_t = sum((10.0 if abs(p.material.ply_angle_deg) < 1 else 1.0) * p.thickness for p in sim.case.layer_stack())

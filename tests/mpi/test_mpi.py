@@ -110,13 +110,15 @@ def test_layered_run_is_bitwise_serial(shared_dir):
     _core.set_num_threads(2)
 
 
-def test_graded_run_is_bitwise_serial(shared_dir):
+@pytest.mark.parametrize("angle", [None, 30.0])
+def test_graded_run_is_bitwise_serial(shared_dir, angle):
     """Graded layers (a mapped lattice: half spacings at the front, a grading behind a contact)
     with the beam drilling into the graded layer: identical to the serial run, the time-step
-    check's limit included (every rank takes the largest of the ranks' rates)."""
+    check's limit included (every rank takes the largest of the ranks' rates); also with the
+    graded CFRP layer turned by 30 degrees against the front layer (an off-diagonal K'_12)."""
     from run_cases import graded_ablating_case
 
-    case = graded_ablating_case("time.end=0.3")
+    case = graded_ablating_case("time.end=0.3", angle=angle)
     res = run_against_serial(case, shared_dir)
     if WORLD.rank == 0:
         assert res.history()["removed_mass_kg"][-1] > 0

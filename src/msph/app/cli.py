@@ -176,7 +176,8 @@ def _check(args) -> int:
           f"{setup + per_step * steps:.0f} s for the run ({get_max_threads()} thread"
           f"{'' if get_max_threads() == 1 else 's'})")
     # valid, but the outputs would not show what the user wants
-    for w in casemod.pulse_sampling_warnings(c) + casemod.probe_interface_warnings(c):
+    for w in (casemod.pulse_sampling_warnings(c) + casemod.probe_interface_warnings(c)
+              + casemod.symmetry_plane_warnings(c)):
         print(f"warning: {w}", file=sys.stderr)
     return 0
 

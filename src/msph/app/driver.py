@@ -41,7 +41,8 @@ from ..io import checkpoint, output
 from .._core import get_max_threads, set_num_threads
 from ..numerics.operators import OperatorError
 from ..case import checks as _checks
-from ..case import Case, CaseError, probe_interface_warnings, pulse_sampling_warnings, validate
+from ..case import (Case, CaseError, probe_interface_warnings, pulse_sampling_warnings, symmetry_plane_warnings,
+                    validate)
 from ..solver import HISTORY_COLUMNS, BlowUp, Simulation
 
 
@@ -564,7 +565,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     sim = _set_up(case, force, rebuild, comm, out_dir, kept=restart is not None or out_dir.exists())
     t_setup = _time.perf_counter() - t_setup
     if root:
-        for w in pulse_sampling_warnings(case) + probe_interface_warnings(case):
+        for w in pulse_sampling_warnings(case) + probe_interface_warnings(case) + symmetry_plane_warnings(case):
             warnings.warn(w, stacklevel=2)
     nsteps = _steps_to(end, dt)
     probes_at = Schedule(case.output.interval or end / 200, dt)

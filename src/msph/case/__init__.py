@@ -9,7 +9,8 @@ schema) for every key with its unit and default.
 - :mod:`msph.case.checks`   beyond validity: this machine's memory, pulse sampling warnings
 """
 
-from .checks import memory_problem, physical_memory, probe_interface_warnings, pulse_sampling_warnings
+from .checks import (memory_problem, physical_memory, probe_interface_warnings, pulse_sampling_warnings,
+                     symmetry_plane_warnings)
 from .errors import CaseError, format_errors, key_path
 from .loading import (apply_overrides, builtin_cases, load, load_raw, material_presets, parse_value,
                       validate, verification_cases)
@@ -20,6 +21,7 @@ from .schema import (FACE_OF, KERNEL_SUPPORT, MAX_PARTICLES, MAX_SPACING, MAX_ST
 
 __all__ = [
     "memory_problem", "physical_memory", "probe_interface_warnings", "pulse_sampling_warnings",
+    "symmetry_plane_warnings",
     "CaseError", "format_errors", "key_path",
     "apply_overrides", "builtin_cases", "load", "load_raw", "material_presets", "parse_value", "validate",
     "verification_cases",

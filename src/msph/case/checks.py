@@ -5,6 +5,8 @@ output rows can show a pulsed beam (warnings)."""
 
 from __future__ import annotations
 
+import math
+
 from .schema import BYTES_PER_PARTICLE, Case
 
 
@@ -100,3 +102,41 @@ def probe_interface_warnings(case: Case) -> list[str]:
                            f"side's, put it a spacing ({dz:g} m) in front of the plane")
                 break
     return out
+
+
+def symmetry_plane_warnings(case: Case) -> list[str]:
+    """A warning when the beam (its centre, a moving beam's every position) stays on a lateral
+    face -- the usual way to model half or a quarter of a plate -- while a ply's in-plane
+    principal axes are turned against the faces (an angle that is not a multiple of 90 degrees,
+    k1 != k2): mirroring such a ply turns +phi into -phi, so the adiabatic face is not a
+    symmetry plane for it, and the body is a plate cut there, not part of a larger one."""
+    from .schema import _ply_angle
+
+    las = case.laser
+    g = case.geometry
+    if las is None or g.dim < 2 or las.profile == "uniform":
+        return []
+    if las.path is not None:
+        pts = [row[1:] for row in las.path]
+    elif las.centre is not None and las.velocity is None:
+        pts = [las.centre]
+    elif las.centre is not None:
+        pts = [las.centre, [c + v for c, v in zip(las.centre, las.velocity)]]  # along its velocity
+    else:
+        return []  # the face centre
+    for p in case.layer_stack():
+        m = p.material
+        ang = _ply_angle(m)
+        aniso = any(ph.k is None and ph.k_principal[0] != ph.k_principal[1] for ph in (m.virgin, m.char))
+        if ang is None or not aniso or abs(math.remainder(ang, 90.0)) < 1e-9:
+            continue
+        for a in range(g.dim - 1):
+            L = float(g.lengths[a])
+            for side, x in (("min", 0.0), ("max", L)):
+                if all(abs(q[a] - x) <= 1e-9 * L for q in pts):
+                    face = "xy"[a] + "_" + side
+                    return [f"laser: the beam stays on the face {face} (a symmetry plane?), but {p.key} "
+                            f"has its fibres at {ang:g} degrees to it: mirroring turns a ply at +phi into "
+                            f"one at -phi, so that adiabatic face is the edge of a plate, not a symmetry "
+                            f"plane; model the whole plate for the field of the whole plate"]
+    return []

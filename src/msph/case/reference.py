@@ -55,9 +55,10 @@ RULES: dict[type, list[str]] = {
         "number of spacings along z thick",
         "the first layer has no `contact_conductance` (it applies to the interface in front of a "
         "layer); `layup` or `ply_angle_deg`, not both",
-        "plies with different in-plane conductivities (k1 != k2) need angles equal modulo 90 degrees "
-        "(cross-ply 0/90 or angle-ply +45/-45; not quasi-isotropic 0/45/90/-45); principal axes turn "
-        "only about z; `eta = 0` in every layer of a body of several layers",
+        "principal axes turn only about z, by any angle (a quasi-isotropic `layup = \"[0/45/90/-45]s\"` "
+        "is valid; a beam kept on a lateral face of a body with plies turned against it is warned "
+        "about: such a face is not a symmetry plane); `eta = 0` in every layer of a body of several "
+        "layers",
         "with a `[laser]` each layer's material needs `absorptance` (and `extinction` for volume "
         "absorption); `ablation.temperature` above every layer's `initial_temperature`",
     ],

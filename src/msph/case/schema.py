@@ -652,11 +652,6 @@ def _ply_angle(m: MaterialSpec) -> float | None:
     return math.degrees(math.atan2(R[1][0], R[0][0]))
 
 
-def _in_plane_anisotropic(m: MaterialSpec) -> bool:
-    """k1 != k2 in either phase (then the ply angle matters)."""
-    return any(ph.k is None and ph.k_principal[0] != ph.k_principal[1] for ph in (m.virgin, m.char))
-
-
 class Case(Strict):
     """A run: geometry, material, initial state, boundary conditions, probes, time, output."""
 
@@ -833,29 +828,14 @@ class Case(Strict):
         if self.layers[0].contact_conductance is not None:
             probs.append("layers.0.contact_conductance: the first layer has no interface in front of "
                          "it (its front is the body's front face)")
-        ref = None  # the first in-plane anisotropic ply: (angle, key)
         for p in plies:
             m = p.material
             if len(plies) > 1 and m.eta != 0:
                 probs.append(f"{p.key}.material.eta: {m.eta:g}; eta != 0 is not supported in a body "
                              f"of several layers")
-            ang = _ply_angle(m)
-            if ang is None:
+            if _ply_angle(m) is None:
                 probs.append(f"{p.key}.material.rotation: in a layered body the principal axes may turn "
                              f"only about z (the third axis along z); got {m.rotation}")
-                continue
-            if not _in_plane_anisotropic(m):
-                continue
-            if ref is None:
-                ref = (ang, p.key)
-            elif abs(math.remainder(ang - ref[0], 90.0)) > 1e-9:
-                probs.append(
-                    f"{p.key}.ply_angle_deg: {ang:g} degrees beside a ply at {ref[0]:g} degrees "
-                    f"({ref[1]}): plies whose angles differ by other than a multiple of 90 degrees "
-                    f"need a tensor mean of the conductivity along pair paths that msph's conduction "
-                    f"operator does not have; supported: angles equal modulo 90 degrees (cross-ply "
-                    f"0/90, angle-ply +-45)")
-                break
         if self.laser is not None:
             for i, lay in enumerate(self.layers):
                 if lay.material is None:

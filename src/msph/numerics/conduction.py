@@ -68,6 +68,13 @@ class Stencil:
         Rd = np.asarray(Rd, dtype=np.float64)
         return np.ascontiguousarray(np.einsum("ba,nbc,ca->na", Rd, self.W, Rd))
 
+    def mixed(self, Rd: np.ndarray) -> np.ndarray:
+        """(n,) weights of the in-plane off-diagonal component in the principal frame,
+        w12 = 2 W'_12 = 2 sum_bc Rd_b0 Rd_c1 W_bc: K : W = sum_a K_aa W'_a + K_12 w12 for a
+        tensor K given in that frame with K_13 = K_23 = 0 (plies turned about z)."""
+        Rd = np.asarray(Rd, dtype=np.float64)
+        return np.ascontiguousarray(2.0 * np.einsum("b,nbc,c->n", Rd[:, 0], self.W, Rd[:, 1]))
+
 
 def _symmetries(dim: int, spacing: np.ndarray):
     """The lattice's symmetries (signed permutation matrices): reflections of every axis and
@@ -163,11 +170,13 @@ def face_fractions(stencil: Stencil, axis: int) -> np.ndarray:
     return f
 
 
-def symbol_max(stencil: Stencil, k: np.ndarray, Rd: np.ndarray, samples: int = 17) -> float:
+def symbol_max(stencil: Stencil, k: np.ndarray, Rd: np.ndarray, samples: int = 17, k12: float = 0.0) -> float:
     """Largest value of the Fourier symbol sum_o (K : W(o)) (cos(xi . o) - 1) over the
-    Brillouin zone (1/m^2 x W/(m K)), K = Rd diag(k) Rd^T: positive = a mode that grows
-    whatever the time step (PHYSICS.md §7)."""
+    Brillouin zone (1/m^2 x W/(m K)), K = Rd (diag(k) + k12 (e1 e2^T + e2 e1^T)) Rd^T:
+    positive = a mode that grows whatever the time step (PHYSICS.md §7)."""
     Wp = stencil.principal(Rd) @ np.asarray(k, dtype=np.float64)
+    if k12 != 0.0:
+        Wp = Wp + k12 * stencil.mixed(Rd)
     xs = np.linspace(0.0, np.pi, samples)
     grid = np.stack(np.meshgrid(*[xs] * stencil.dim, indexing="ij"), axis=-1).reshape(-1, stencil.dim)
     S = (np.cos(grid @ stencil.offsets.T) - 1.0) @ Wp
@@ -180,9 +189,12 @@ class Conduction:
     ``gshape`` global nodes per axis, ``wlo``/``wshape`` this window's first global node and
     its nodes, ``spacing`` (m); ``stencil`` (:func:`interior_stencil`); ``Rd`` (d, 3) the
     material's principal axes on the body's axes; ``face_odd`` (2d) True for the faces with a
-    prescribed temperature, in the order x-, x+, (y-, y+,) z-, z+."""
+    prescribed temperature, in the order x-, x+, (y-, y+,) z-, z+. ``mixed``: plies at angles
+    that are not quarter turns of each other, whose tensors in the principal frame have an
+    in-plane off-diagonal component K_12 (:meth:`set_mixed`)."""
 
-    def __init__(self, gshape, wlo, wshape, spacing, stencil: Stencil, Rd, face_odd, cap: float = CAP):
+    def __init__(self, gshape, wlo, wshape, spacing, stencil: Stencil, Rd, face_odd, cap: float = CAP,
+                 mixed: bool = False):
         self.stencil = stencil
         self.Rd = np.ascontiguousarray(Rd, dtype=np.float64)
         self.weights = stencil.principal(self.Rd)
@@ -192,6 +204,9 @@ class Conduction:
             np.ascontiguousarray(stencil.offsets, dtype=np.int32), self.weights,
             np.asarray(face_odd, dtype=np.int8), float(cap))
         self.size = self._core.size
+        self.mixed = bool(mixed)
+        if self.mixed:
+            self._core.use_mixed(stencil.mixed(self.Rd))
 
     def set_geometry(self, fronts: np.ndarray, dirichlet: np.ndarray, volumes: np.ndarray) -> None:
         """The z index of the first live node of every global column, the particles held at a
@@ -220,6 +235,14 @@ class Conduction:
         only. See cpp/conduction.hpp."""
         self._core.set_stretch(np.ascontiguousarray(f_lo, dtype=np.float64),
                                np.ascontiguousarray(f_hi, dtype=np.float64))
+
+    def set_mixed(self, k12: np.ndarray, k12_lo: np.ndarray | None = None) -> None:
+        """Mixed plies, per stage before :meth:`row_minima`: the in-plane off-diagonal component
+        K_12 (W/(m K), principal frame) of every cell (the back half of a split cell) and of the
+        front halves (``k12_lo``, read at split cells; default ``k12``). Its path means are in
+        cpp/conduction.hpp (``use_mixed``)."""
+        k12 = np.ascontiguousarray(k12, dtype=np.float64)
+        self._core.set_mixed(k12, k12 if k12_lo is None else np.ascontiguousarray(k12_lo, dtype=np.float64))
 
     def set_active(self, rows: np.ndarray) -> None:
         """The rows :meth:`apply` computes (e.g. a rank's own particles; default all)."""
@@ -251,7 +274,8 @@ class Conduction:
     def positive_rate(self, kmax) -> np.ndarray:
         """Per row, sum over its terms of |scale| sum_a max(W'_a, 0) kmax_a / V: half the
         Gershgorin radius of the positive part of the operator (see Simulation.check_time_step).
-        ``kmax``: (3,) for every row, or (N, 3) per row (the largest k over the cells it reads)."""
+        ``kmax``: (3,) for every row, or (N, 3) per row (the largest k over the cells it reads);
+        with mixed plies a fourth value, a bound on |K_12|, adds sum |scale| |w12| kmax_12."""
         kmax = np.ascontiguousarray(kmax, dtype=np.float64)
         if kmax.ndim == 2:
             return self._core.positive_rate_rows(kmax)

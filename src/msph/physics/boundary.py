@@ -149,10 +149,11 @@ class Boundary:
         A = s["area"]
         return q_in * A, loss * A
 
-    def deposit(self, net: np.ndarray, kp: np.ndarray, Rd: np.ndarray, n: int) -> np.ndarray:
+    def deposit(self, net: np.ndarray, kp: np.ndarray, Rd: np.ndarray, n: int, k12=None) -> np.ndarray:
         """The net heat of every slot (W) passed to its particles: target m of a slot with
         normal axis a takes F_m = f[m, a] + sum_{b != a} (K_bb / K_aa) f[m, b] of it (K of the
-        slot's particle on the body's axes; the last live target takes the rest)."""
+        slot's particle on the body's axes; the last live target takes the rest). ``k12``:
+        the in-plane off-diagonal component of turned plies in the principal frame (or None)."""
         s = self.slots
         p = s["particle"]
         out = np.zeros(n)
@@ -160,6 +161,8 @@ class Boundary:
             return out
         axis = s["face"] // 2
         Kd = kp[p] @ (Rd.T ** 2)  # (m, d): the diagonal of Rd diag(k) Rd^T
+        if k12 is not None:  # + the diagonal of Rd K_12 (e1 e2^T + e2 e1^T) Rd^T
+            Kd = Kd + np.outer(k12[p], 2.0 * Rd[:, 0] * Rd[:, 1])
         tg = s["targets"]
         given = np.zeros(p.size)
         R = tg.shape[1]

@@ -22,10 +22,14 @@ exact at every particle, the interface particles included (``tests/test_layers.p
 Emissivity, absorptance, extinction, tau and h_g of an interface particle are the halves'
 means with the same weights (so the extinction gives the exact optical depth of its cell).
 
-The principal conductivities of all layers are given in one frame, the first layer's (the
-conduction operator has one); a layer whose axes are the first's turned by a quarter turn about
-z (0/90, +45/-45) has k1 and k2 swapped in it (:attr:`Body.perm`). The case refuses other
-combinations (``Case._layer_problems``).
+The conductivities of all layers are given in one frame, the first layer's principal axes (the
+conduction operator has one). A layer whose axes are the first's turned by a quarter turn about
+z (0/90, +45/-45), or whose k1 = k2 (in-plane isotropic), has diagonal principal k in it, k1 and
+k2 swapped for a quarter turn (:attr:`Body.perm`). A ply turned by any other angle phi about z
+(a quasi-isotropic [0/45/90/-45] layup) has the tensor K' = M diag(k1, k2, k3) M^T in it, M the
+rotation by phi: K'_11 = c^2 k1 + s^2 k2, K'_22 = s^2 k1 + c^2 k2, K'_33 = k3 and an in-plane
+off-diagonal K'_12 = c s (k1 - k2) (c, s: cos and sin of phi), which the conduction operator
+takes as a fourth component (:attr:`Body.mixed`; ``Conduction.set_mixed``).
 """
 
 from __future__ import annotations
@@ -69,17 +73,31 @@ class Body:
         starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
         self.rows = [slice(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:])]
         self.n_reactions = int(starts[-1])
-        # the layers' principal axes in the first layer's frame (a signed permutation)
+        # the layers' principal axes in the first layer's frame: a signed permutation (perm),
+        # or a rotation about the frame's third axis (turn: the rotation matrix M)
         R0 = materials[0].rotation
         self.perm: list[np.ndarray | None] = []
+        #: per layer, M = R0^T R (its axes in the first layer's frame) where that is not a
+        #: signed permutation and k1 != k2 (else None)
+        self.turn: list[np.ndarray | None] = []
         for m in materials:
-            M = np.abs(R0.T @ m.rotation)
-            p = np.argmax(M, axis=1)
-            if not (np.allclose(np.sort(M, axis=1), [[0, 0, 1]] * 3, atol=1e-9)
-                    and sorted(p) == [0, 1, 2]):
+            M = R0.T @ m.rotation
+            A = np.abs(M)
+            p = np.argmax(A, axis=1)
+            if _in_plane_isotropic(m) and abs(abs(M[2, 2]) - 1.0) <= 1e-9:
+                self.perm.append(None)  # k1 = k2: any turn about z leaves K as it is
+                self.turn.append(None)
+            elif np.allclose(np.sort(A, axis=1), [[0, 0, 1]] * 3, atol=1e-9) and sorted(p) == [0, 1, 2]:
+                self.perm.append(None if (p == [0, 1, 2]).all() else p)
+                self.turn.append(None)
+            elif abs(abs(M[2, 2]) - 1.0) <= 1e-9:
+                self.perm.append(None)
+                self.turn.append(np.where(np.abs(M) < 1e-15, 0.0, M))
+            else:
                 raise ValueError(f"material {m.name!r}: its principal axes are not those of "
-                                 f"{materials[0].name!r} up to quarter turns")
-            self.perm.append(None if (p == [0, 1, 2]).all() else p)
+                                 f"{materials[0].name!r} turned about their third axis")
+        #: some ply has an in-plane off-diagonal K'_12 in the common frame
+        self.mixed = any(M is not None for M in self.turn)
         self._pure = [np.flatnonzero(self.part == p) for p in range(len(materials))]
         # particles in layer p, interfaces included (their reactions advance)
         self._touch = [np.sort(np.concatenate([self._pure[p]] + [self.interfaces[j] for j in (p - 1, p)
@@ -98,6 +116,15 @@ class Body:
             plane = [int(np.argmin(np.abs(depth.planes - (p.z0 + p.thickness)))) for p in plies[:-1]]
             share = [depth.stretch[k - 1] / (depth.stretch[k - 1] + depth.stretch[k]) for k in plane]
         return cls(mats, zidx, plane, [p.contact_conductance for p in plies[1:]], dz, share)
+
+    def common(self, p: int, k: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Layer p's principal conductivities k (..., 3) in the common frame: (the diagonal
+        (..., 3), K'_12 (...) or None where the layer's axes are the frame's up to quarter
+        turns). K'_ab = sum_c M_ac M_bc k_c for a turned ply."""
+        M = self.turn[p]
+        if M is None:
+            return (k if self.perm[p] is None else k[..., self.perm[p]]), None
+        return k @ (M.T ** 2), k @ (M[0] * M[1])
 
     @property
     def first(self) -> Material:
@@ -213,34 +240,43 @@ class Body:
         return any(idx.size for idx in self.interfaces)
 
     def stage_properties(self, T, chi, rho):
-        """(principal conductivities (N, 3) in the first layer's frame, h_g (N,), halves) for
-        the energy equation's stage. ``halves`` (None for one material): (k_lo, split, Rc) for
+        """(conductivities (N, 3) in the first layer's frame -- its principal axes; the diagonal
+        of a turned ply's tensor --, h_g (N,), halves, mixed) for the energy equation's stage.
+        ``halves`` (None for one material): (k_lo, split, Rc) for
         :meth:`msph.numerics.conduction.Conduction.set_halves`: an interface particle's k is
-        the back layer's, k_lo the front layer's, Rc the interface's contact resistance."""
+        the back layer's, k_lo the front layer's, Rc the interface's contact resistance.
+        ``mixed`` (None unless :attr:`mixed`): (K'_12, K'_12 of the front halves) for
+        :meth:`~msph.numerics.conduction.Conduction.set_mixed`."""
         if self.single:
             _, _, kp, h_g = self.first.stage_properties(T, rho)
-            return kp, h_g, None
+            return kp, h_g, None, None
         n = T.size
         kp, h_g = np.empty((n, 3)), np.empty(n)
         k_lo = np.empty((n, 3))
         split = np.zeros(n, dtype=np.uint8)
+        k12, k12_lo = (np.zeros(n), np.zeros(n)) if self.mixed else (None, None)
 
         def props(p, sel, r):
             _, _, k, hg = self.materials[p].stage_properties(T[sel], r)
-            return (k if self.perm[p] is None else k[:, self.perm[p]]), hg
+            kd, off = self.common(p, k)
+            return kd, (0.0 if off is None else off), hg
 
         for g, sel in self._groups(None):
             if g >= 0:
-                kp[sel], h_g[sel] = props(g, sel, rho[sel])
+                kp[sel], off, h_g[sel] = props(g, sel, rho[sel])
                 k_lo[sel] = kp[sel]
+                if self.mixed:
+                    k12[sel] = k12_lo[sel] = off
                 continue
             j = -1 - g
             ra, rb = self._half_densities(j, chi, sel)
-            (ka, ga), (kb, gb) = props(j, sel, ra), props(j + 1, sel, rb)
+            (ka, oa, ga), (kb, ob, gb) = props(j, sel, ra), props(j + 1, sel, rb)
             kp[sel], k_lo[sel] = kb, ka
+            if self.mixed:
+                k12[sel], k12_lo[sel] = ob, oa
             split[sel] = 1
             h_g[sel] = self._blend(j, ga, gb)
-        return kp, h_g, (k_lo, split, self.contact_at)
+        return kp, h_g, (k_lo, split, self.contact_at), (None if k12 is None else (k12, k12_lo))
 
     def temperature(self, E, chi, rho, T, skip=None) -> int:
         """T from E in place (``skip``: particles left as they are); the most iterations."""
@@ -301,14 +337,31 @@ class Body:
         return lo, hi
 
     def reference_conductivities(self, temps: list[float]) -> np.ndarray:
-        """(layers, 3): each layer's principal conductivities in the common frame, virgin, at
-        its temperature ``temps[l]``."""
+        """(layers, 3): each layer's conductivities in the common frame (the diagonal),
+        virgin, at its temperature ``temps[l]``."""
         out = np.empty((len(self.materials), 3))
         for p, (m, T) in enumerate(zip(self.materials, temps)):
             k = m.stage_properties(np.array([float(T)]), np.array([m.virgin.density]))[2][0]
-            out[p] = k if self.perm[p] is None else k[self.perm[p]]
+            out[p] = self.common(p, k)[0]
         return out
 
-    def in_common_frame(self):
-        """(material, the indices of its principal k in the first layer's frame) per layer."""
-        return [(m, np.arange(3) if p is None else p) for m, p in zip(self.materials, self.perm)]
+    def extremes(self, T) -> list[tuple[np.ndarray, float, float]]:
+        """Per layer over the temperatures T, virgin and char: (the common-frame diagonal of
+        M diag(k_max) M^T (3,), its K'_12, the smallest rho cp), k_max the largest principal
+        conductivities. M diag(k_max) M^T - K'(T) = M diag(k_max - k(T)) M^T is positive
+        semidefinite for every state between the phases: the tensor bounds every one of them."""
+        out = []
+        for p, m in enumerate(self.materials):
+            kmax = np.array([max(float(np.max(m.virgin.k[a](T))), float(np.max(m.char.k[a](T)))) for a in range(3)])
+            kd, off = self.common(p, kmax)
+            rc = min(float(np.min(m.virgin.density * m.virgin.cp(T))), float(np.min(m.char.density * m.char.cp(T))))
+            out.append((np.asarray(kd, dtype=np.float64), 0.0 if off is None else float(off), rc))
+        return out
+
+
+def _in_plane_isotropic(m: Material) -> bool:
+    """k1 and k2 the same (constants or tables) in both phases: a turn about z changes nothing."""
+    def same(a, b):
+        return (a.T is None and b.T is None and a.v == b.v) or (
+            a.T is not None and b.T is not None and np.array_equal(a.T, b.T) and np.array_equal(a.v, b.v))
+    return all(same(ph.k[0], ph.k[1]) for ph in (m.virgin, m.char))

@@ -256,7 +256,8 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         is_front = self._zidx == f
         if full:
             self.cond = conduction.Conduction(self.lattice.shape, [r[0] for r in self.part.ranges], b.shape,
-                                              b.spacing, self.stencil, self.Rd, self.boundary.face_odd)
+                                              b.spacing, self.stencil, self.Rd, self.boundary.face_odd,
+                                              mixed=self.body.mixed)
             self.cond.set_active(self.owned)
             if not self.body.single or self.depth is not None:
                 self.cond.use_halves()  # layers: path means by half cells (cpp/conduction.hpp)
@@ -344,11 +345,13 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             self._build_geometry(full=True)
             tick("operator rebuild (reference)", t0)
         t0 = _clock()
-        kp, h_g, halves = body.stage_properties(T, chi, rho)
+        kp, h_g, halves, mixed = body.stage_properties(T, chi, rho)
         if self.depth is not None:  # graded: the mapped lattice's conductivities
-            kp, halves = self._mapped_conductivities(kp, halves)
+            kp, halves, mixed = self._mapped_conductivities(kp, halves, mixed)
         if halves is not None:
             self.cond.set_halves(*halves)
+        if mixed is not None:  # plies turned by other than quarter turns: K'_12
+            self.cond.set_mixed(*mixed)
         t0 = tick("properties", t0)
         Q, QD = self.cond.apply(T, kp, self.cond.row_minima(kp), self.boundary.face_temperatures(t))
         t0 = tick("conduction", t0)
@@ -362,7 +365,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             eps = np.zeros_like(T)
             eps[p] = body.emissivity(T[p], chi, rho[p], at=p)
         h_in, h_loss = self.boundary.slot_heat(t, T, eps, extra)
-        Qb = self.boundary.deposit(h_in - h_loss, kp, self.Rd, T.size)
+        Qb = self.boundary.deposit(h_in - h_loss, kp, self.Rd, T.size, None if mixed is None else mixed[0])
         t0 = tick("boundary heat", t0)
         # the pyrolysis gas along the columns
         Qg, mdot, out = self.columns.gas_flux(rho_dot, self.vol, self.lateral_area, h_g)
@@ -394,15 +397,18 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             P_in += P_las
         return Rates(dEdt, P_in, P_loss, P_gas - P_eta, P_las, P_D)
 
-    def _mapped_conductivities(self, kp, halves):
-        """Graded layers: (back halves' k, halves) on the mapped lattice (:meth:`_grading_setup`)."""
+    def _mapped_conductivities(self, kp, halves, mixed=None):
+        """Graded layers: (back halves' k, halves, mixed) on the mapped lattice
+        (:meth:`_grading_setup`; K'_12 lies in the layers' plane: the lateral factor s)."""
         f_lo, f_hi = self._k_factor
         if halves is None:
             k_lo, split, Rc = kp, self._split, np.zeros(kp.shape[0])
         else:
             k_lo, split, Rc = halves
             split = split | self._split
-        return kp * f_hi, (k_lo * f_lo, split, Rc)
+        if mixed is not None:
+            mixed = (mixed[0] * f_hi[:, 0], mixed[1] * f_lo[:, 0])
+        return kp * f_hi, (k_lo * f_lo, split, Rc), mixed
 
     def _laser(self, T, chi, rho, t):
         """Surface mode: the absorbed flux a I0 of each front slot (W/m^2); volume mode: the

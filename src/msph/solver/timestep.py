@@ -93,16 +93,10 @@ class TimeStepCheck:
         lam = sla.eigsh(A, k=1, which="SA", tol=1e-6, return_eigenvectors=False, maxiter=20000)[0]
         return abs(float(lam)) * (1 + 1e-5)
 
-    @staticmethod
-    def _layer_extremes(m, p, T):
-        """(largest principal k in the common frame (3,), smallest rho cp) of one layer over T."""
-        k = np.array([max(float(np.max(m.virgin.k[p[a]](T))), float(np.max(m.char.k[p[a]](T)))) for a in range(3)])
-        rc = min(float(np.min(m.virgin.density * m.virgin.cp(T))), float(np.min(m.char.density * m.char.cp(T))))
-        return k, rc
-
-    def _structure_spectrum(self, mats, T, limit: int = 200_000):
+    def _structure_spectrum(self, ext, limit: int = 200_000):
         """Layered or graded bodies: (most negative, largest) eigenvalue of M^-1/2 L M^-1/2
-        (1/s) with every half cell at its layer's extremes -- largest k, smallest rho cp -- on
+        (1/s) with every half cell at its layer's extremes (``Body.extremes``: the tensor of
+        its largest principal k, smallest rho cp) on
         the mapped lattice of graded layers: Lanczos on this rank's rows (the couplings to
         ghosts dropped, as if held fixed), the largest over the ranks. None beyond ``limit``
         rows (on any rank). A largest eigenvalue above 0 is a growing mode of the stack."""
@@ -113,9 +107,8 @@ class TimeStepCheck:
         big = self.comm.max([0.0 if 3 <= rows.size <= limit else 1.0])[0] > 0
         if big:
             return None
-        ext = [self._layer_extremes(m, p, T) for m, p in mats]
         kl = np.array([e[0] for e in ext])
-        rc = np.array([e[1] for e in ext])
+        rc = np.array([e[2] for e in ext])
         lf, lb = body.layer, body.back_layer  # the layers of the two halves
         n = self.box.size
         f_lo, f_hi = self._k_factor if self.depth is not None else (np.ones((n, 3)), np.ones((n, 3)))
@@ -123,6 +116,9 @@ class TimeStepCheck:
         if self.depth is not None:
             split |= self._split
         self.cond.set_halves(kl[lf] * f_lo, split, body.contact_at)
+        if body.mixed:  # K'_12 is in-plane: the lateral factor of the mapping
+            k12 = np.array([e[1] for e in ext])
+            self.cond.set_mixed(k12[lb] * f_hi[:, 0], k12[lf] * f_lo[:, 0])
         L = self.cond.matrix(kl[lb] * f_hi)[rows][:, rows]
         sc = 1.0 / np.sqrt(self.vol[rows] * np.minimum(rc[lf], rc[lb])[rows])
         A = (L.multiply(sc[:, None]).multiply(sc[None, :])).tocsr()
@@ -135,7 +131,7 @@ class TimeStepCheck:
         lo_all, hi_all = self.comm.max([abs(lo), hi])
         return -float(lo_all), float(hi_all)
 
-    def _graded_rates(self, mats, T, spectrum):
+    def _graded_rates(self, ext, spectrum):
         """Graded layers (:class:`msph.numerics.geometry.DepthMap`): (fastest decay rate for
         each layer's uniform properties, the rigorous bound per row, problems). On the mapped
         lattice a segment of stretch s in layer l acts with k' = k_l (s, s, 1/s) (lateral,
@@ -148,7 +144,6 @@ class TimeStepCheck:
         assembled operator's largest eigenvalue decides). The bound takes per row the largest k'
         of the segments its stencil reaches and its own cell's smallest rho cp."""
         depth, body = self.depth, self.body
-        ext = [self._layer_extremes(m, p, T) for m, p in mats]
         zc = np.abs(np.asarray(self.Rd)[-1])
         on_z = zc > 1 - 1e-12
         nz = self.box.shape[-1]
@@ -158,24 +153,27 @@ class TimeStepCheck:
         s = depth.stretch
         kseg = np.array([ext[l][0] for l in seg_layer]) * np.where(on_z, 1.0 / s[:, None], s[:, None])
         lf, lb = body.layer, body.back_layer  # the layers of each particle's two halves
-        rc = np.array([e[1] for e in ext])
+        rc = np.array([e[2] for e in ext])
         rc_i = np.minimum(rc[lf], rc[lb])
         problems, symbol = [], 0.0
         for key in sorted(set(zip(seg_layer.tolist(), np.round(s, 12).tolist()))):
             l, sk = key
             k_m = ext[l][0] * np.where(on_z, 1.0 / sk, sk)
-            grow = conduction.symbol_max(self.stencil, k_m, self.Rd)
-            scale = abs(conduction.symbol_max(self.stencil, -k_m, self.Rd))
-            symbol = max(symbol, scale / (ext[l][1] * sk))
+            k12 = ext[l][1] * sk  # in-plane: the lateral factor
+            grow = conduction.symbol_max(self.stencil, k_m, self.Rd, k12=k12)
+            scale = abs(conduction.symbol_max(self.stencil, -k_m, self.Rd, k12=-k12))
+            symbol = max(symbol, scale / (ext[l][2] * sk))
             if grow > 1e-9 * scale and not problems and spectrum is None:
                 problems.append(
                     f"layers: the conduction stencil has a growing mode (symbol {grow:.3g} > 0) in "
-                    f"{mats[l][0].name!r} where its spacing along z is {sk:.3g} times the geometry's "
+                    f"{body.materials[l].name!r} where its spacing along z is {sk:.3g} times the geometry's "
                     f"(the mapped lattice's conductivities {k_m.tolist()} W/(m K)), whatever the "
                     f"time step; keep the layers' spacings closer to the lateral spacing, or change "
                     f"geometry.kernel or geometry.h_over_dx")
         # rigorous: per row the largest k' of the segments within the stencil's reach along z
         R = int(self.stencil.reach[-1]) + 1
+        if body.mixed:  # |K'_12| <= sqrt(K'_11 K'_22) (positive semidefinite): a fourth bound
+            kseg = np.column_stack([kseg, np.sqrt(kseg[:, 0] * kseg[:, 1])])
         kz = np.array([kseg[max(0, k - R): min(nz - 1, k + R)].max(axis=0) for k in range(nz)])
         vxi = self._volumes(xi=True)
         # positive_rate divides by the operator's (xi) volume; M_i = V_i rho cp_i (physical)
@@ -202,32 +200,34 @@ class TimeStepCheck:
         and negative pair weights) with L- positive semidefinite, so |lambda| <= the
         Gershgorin radius of L+, max_i 2 sum_j G+_ij / (V_i rho cp)."""
         case = self.case
-        mats = self.body.in_common_frame()
+        body = self.body
+        mats = body.materials
         T_init = min(self.initial_temperatures)
         T_lo = min(T_init, self.boundary.dirichlet_max() if self.boundary.has_dirichlet else T_init)
         T_hot = max(self.hottest_expected(), T_lo)
         T = np.linspace(T_lo, T_hot, 400)
-        nodes = [p.T for m, _ in mats for p in (m.virgin.cp, m.char.cp, *m.virgin.k, *m.char.k) if p.T is not None]
+        nodes = [p.T for m in mats for p in (m.virgin.cp, m.char.cp, *m.virgin.k, *m.char.k) if p.T is not None]
         if nodes:
             allT = np.concatenate(nodes)
             T = np.unique(np.concatenate([T, allT[(allT >= T_lo) & (allT <= T_hot)]]))
         # the largest conductivities (in the common frame of the layers) and smallest heat
         # capacity of any layer
-        kmax = np.array([max(max(float(np.max(m.virgin.k[p[a]](T))), float(np.max(m.char.k[p[a]](T))))
-                             for m, p in mats) for a in range(3)])
-        rho_cp = min(min(float(np.min(m.virgin.density * m.virgin.cp(T))), float(np.min(m.char.density * m.char.cp(T))))
-                     for m, _ in mats)
+        ext = body.extremes(T)
+        kmax = np.max([e[0] for e in ext], axis=0)
+        rho_cp = min(e[2] for e in ext)
         problems = []
         source = "the conduction stencil's Fourier symbol"
         # layers: the assembled operator with every layer at its extremes (the rate, and
         # whether the stack has a growing mode)
         layered = not self.body.single or self.depth is not None
-        spectrum = self._structure_spectrum(mats, T) if layered else None
+        spectrum = self._structure_spectrum(ext) if layered else None
         if self.depth is not None:  # graded layers: the mapped lattice, segment by segment
-            symbol, bound, problems, source = self._graded_rates(mats, T, spectrum)
+            symbol, bound, problems, source = self._graded_rates(ext, spectrum)
         else:
             # rigorous, any field below kmax: |lambda| <= Gershgorin of the positive part
-            bound = 2.0 * self.cond.positive_rate(kmax) / rho_cp
+            # (turned plies: |K'_12| <= sqrt(K'_11 K'_22), a fourth bound)
+            kb = np.append(kmax, max(math.sqrt(e[0][0] * e[0][1]) for e in ext)) if body.mixed else kmax
+            bound = 2.0 * self.cond.positive_rate(kb) / rho_cp
             # uniform properties: the folded lattice operator's spectrum lies in the range of the
             # interior stencil's Fourier symbol (exact for a box)
             symbol = abs(conduction.symbol_max(self.stencil, -kmax, self.Rd)) / rho_cp
@@ -254,7 +254,7 @@ class TimeStepCheck:
         loss = np.zeros(self.box.size)
         if s["particle"].size:
             eps_max = max(max(float(np.max(np.atleast_1d(m.virgin.emissivity.v))),
-                              float(np.max(np.atleast_1d(m.char.emissivity.v)))) for m, _ in mats)
+                              float(np.max(np.atleast_1d(m.char.emissivity.v)))) for m in mats)
             h = s["h_conv"] + np.where(s["radiation"], 4.0 * eps_max * SIGMA_SB * T_hot**3, 0.0)
             h_lin = float(h.max(initial=0.0))
             tg = s["targets"]
@@ -274,11 +274,10 @@ class TimeStepCheck:
         report = StabilityReport(dt_max, min(dt_any, dt_max), rate, float(worst_bound), tuple(float(k) for k in kmax),
                                  rho_cp, T_hot, h_lin, case.time.scheme, source)
         # a growing mode of the stencil for the conductivities of one layer (of each layer)
-        for m, p in mats if self.depth is None and spectrum is None else []:
-            k_m = kmax if len(mats) == 1 else np.array(
-                [max(float(np.max(m.virgin.k[p[a]](T))), float(np.max(m.char.k[p[a]](T)))) for a in range(3)])
-            grow = conduction.symbol_max(self.stencil, k_m, self.Rd)
-            scale = abs(conduction.symbol_max(self.stencil, -k_m, self.Rd))  # |most negative|
+        for m, (k_l, k12, _) in zip(mats, ext) if self.depth is None and spectrum is None else []:
+            k_m = kmax if len(mats) == 1 else k_l
+            grow = conduction.symbol_max(self.stencil, k_m, self.Rd, k12=k12)
+            scale = abs(conduction.symbol_max(self.stencil, -k_m, self.Rd, k12=-k12))  # |most negative|
             if grow > 1e-9 * scale:
                 problems.append(
                     f"geometry: the conduction stencil has a growing mode (symbol {grow:.3g} > 0) with "
