@@ -727,6 +727,26 @@ def test_no_growing_mode_in_layered_stacks(name):
     assert hi <= 1e-12 * abs(lo)
 
 
+def test_turned_plies_time_step_without_the_assembled_operator(monkeypatch):
+    """Beyond 200,000 rows the time step of a layered body cannot come from the assembled
+    operator. With turned plies each ply's own tensor counts in the symbols (a 45-degree ply
+    of k = 10, 1 has K'_11 = K'_22 = 5.5 but conducts 10 along its fibres), but the rows whose
+    folds are not mirror symmetric (plies turned against a face) are stiffer than the symbols
+    say (a [45/-45] stack on an in-plane isotropic ply: 2033 against 1718 1/s), so such a body
+    takes the rigorous bound (here 8012 against the assembled operator's 2343 1/s): never
+    below the assembled operator's rate."""
+    from msph.solver.timestep import TimeStepCheck
+
+    raw = small_stack([(3, (10, 1, 1), 45), (3, (10, 1, 1), -45), (3, (10, 1, 1), 0)], n=9)
+    rate = Simulation(casemod.validate(raw)).stability.rate
+    monkeypatch.setattr(TimeStepCheck, "_structure_spectrum", lambda self, ext, limit=200_000: None)
+    sim = Simulation(casemod.validate(raw))
+    print(f"\nturned plies: fastest decay rate {sim.stability.rate:.5g} 1/s from the symbols, "
+          f"{rate:.5g} 1/s from the assembled operator")
+    assert sim.body.mixed and rate <= sim.stability.rate <= 4.0 * rate
+    assert sim.stability.source.startswith("the rigorous bound")
+
+
 def test_a_stack_with_a_growing_mode_is_refused():
     """A ply of k 50, one plane thick, between one of k 0.02 and a contact conductance: the
     operator has a growing mode (dense eigenvalues: +0.7 % of the fastest decay rate) and the

@@ -231,6 +231,9 @@ class TimeStepCheck:
             # uniform properties: the folded lattice operator's spectrum lies in the range of the
             # interior stencil's Fourier symbol (exact for a box)
             symbol = abs(conduction.symbol_max(self.stencil, -kmax, self.Rd)) / rho_cp
+            if body.mixed:  # a turned ply's tensor need not lie below diag(kmax): its own symbol
+                symbol = max([symbol] + [abs(conduction.symbol_max(self.stencil, -k_l, self.Rd, k12=-k12)) / rho_cp
+                                         for k_l, k12, _ in ext])
             if spectrum is not None:  # the layers' own extremes, not all of them everywhere
                 symbol = abs(spectrum[0]) * (1 + 1e-5)
                 source = "the assembled operator of the layers (Lanczos)"
@@ -242,11 +245,23 @@ class TimeStepCheck:
                 f"step: the MSPH stencil cannot follow the contrast of conductivities between these "
                 f"layers; give thin layers more planes (their own spacing), or reduce the contrast "
                 f"(docs/numerics.md)")
-        if self.cond.averaged.any() and not layered:
+        # (every rank decides alike: the ranks' rates differ, their largest is the limit)
+        two_views = self.comm.max([float(self.cond.averaged.any())])[0] > 0
+        if two_views and not layered:
             # rows whose folds are not mirror symmetric (plies whose principal axes are not
             # along a face) take the larger view of each pair: stiffer than the symbol says.
             # Their spectrum, from the assembled operator (Lanczos), or the bound if too big
             symbol = max(symbol, self._assembled_rate(kmax, rho_cp, bound))
+        elif two_views and spectrum is None:
+            # layers too many rows for the assembled operator, with such rows: the symbols can
+            # understate the rate (a [45/-45/0] stack: 1718 against 2033 1/s), the rigorous
+            # bound does not
+            own = self.mine & ~self.boundary.dirichlet
+            g = float(self.comm.max([bound[own].max(initial=0.0)])[0])
+            if g > symbol:
+                symbol, source = g, ("the rigorous bound (plies turned against a face, too many rows "
+                                     "for the assembled operator)")
+        symbol = float(self.comm.max([symbol])[0])
         # linearised surface losses: a slot's loss h A (T_slot - T_inf), h = d(loss)/dT, goes to
         # its targets in the face fractions F_m: row i's Gershgorin share sum F_m h A / V_i
         s = self.boundary.slots
