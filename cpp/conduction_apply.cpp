@@ -359,31 +359,12 @@ inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const 
     // every cell the row reads has the row's k (the usual case away from a front or a
     // temperature-dependent k): each path mean is k itself, only the cap can act
     const bool flat = uniform && uniform[i];
-    if (mixed_ && uniform && uniform[i] == 2 && !cls_views_[c]) {
-      // mixed plies: the same with a fourth sum, K_12 sum_t scale w12 (T_j - T_i)
+    if (uniform && uniform[i] == 2 && !(mixed_ && cls_views_[c])) {
+      // no path mean and no cap: K_ij : W = k_i . W' for every term, three weighted sums (and
+      // with turned plies a fourth, K_12 sum_t scale w12 (T_j - T_i); not for a class with two
+      // views, whose larger view depends on the sign of K_12)
       double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, d0 = 0.0, d1 = 0.0, d2 = 0.0, d3 = 0.0;
-      for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
-        const double dT = (t_kind_[t] >= 0 ? Tface[t_kind_[t]] : T[i + t_dj_[t]]) - Ti;
-        const double* cw = &t_cw_[t * 3];
-        s0 += cw[0] * dT;
-        s1 += cw[1] * dT;
-        s2 += cw[2] * dT;
-        s3 += t_cw12_[t] * dT;
-        if (t_dir_[t]) {
-          d0 += cw[0] * dT;
-          d1 += cw[1] * dT;
-          d2 += cw[2] * dT;
-          d3 += t_cw12_[t] * dT;
-        }
-      }
-      Q[i] = ki[0] * s0 + ki[1] * s1 + ki[2] * s2 + k12_[i] * s3;
-      QD[i] = ki[0] * d0 + ki[1] * d1 + ki[2] * d2 + k12_[i] * d3;
-      return;
-    }
-    if (!mixed_ && uniform && uniform[i] == 2) {
-      // no path mean and no cap: K_ij : W = k_i . W' for every term, three weighted sums
-      double s0 = 0.0, s1 = 0.0, s2 = 0.0, d0 = 0.0, d1 = 0.0, d2 = 0.0;
-      if (!cls_dir_[c]) {  // the usual row: pairs with evolving particles only
+      if (!cls_dir_[c] && !mixed_) {  // the usual row: pairs with evolving particles only
         for (std::int64_t t = cls_start_[c]; t < cls_start_[c + 1]; ++t) {
           const double dT = T[i + t_dj_[t]] - Ti;
           const double* cw = &t_cw_[t * 3];
@@ -401,14 +382,20 @@ inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const 
         s0 += cw[0] * dT;
         s1 += cw[1] * dT;
         s2 += cw[2] * dT;
+        if (mixed_) s3 += t_cw12_[t] * dT;
         if (t_dir_[t]) {
           d0 += cw[0] * dT;
           d1 += cw[1] * dT;
           d2 += cw[2] * dT;
+          if (mixed_) d3 += t_cw12_[t] * dT;
         }
       }
       Q[i] = ki[0] * s0 + ki[1] * s1 + ki[2] * s2;
       QD[i] = ki[0] * d0 + ki[1] * d1 + ki[2] * d2;
+      if (mixed_) {
+        Q[i] += k12_[i] * s3;
+        QD[i] += k12_[i] * d3;
+      }
       return;
     }
     double view[3][4] = {{0, 0, 0, 0}, {0, 0, 0, 0}, {0, 0, 0, 0}};  // a view group's components
