@@ -457,8 +457,14 @@ void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* c
 // the same order, so the results do not depend on the threads or on which rows were blocked.
 void LatticeConduction::apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
                               const double* Tface, double* Q, double* QD) const {
-  reciprocals(k, n_, rk_);  // a buffer kept between calls: no allocation per step
-  if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_);
+  // 1/k for the path means (a buffer kept between calls: no allocation per step), only if a
+  // row needs them: one whose reach does not have its own k everywhere (uniform 0)
+  bool means = uniform == nullptr;
+  for (std::int64_t i = 0; i < n_ && !means; ++i) means = active_[i] && row_class_[i] >= 0 && uniform[i] == 0;
+  if (means) {
+    reciprocals(k, n_, rk_);
+    if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_);
+  }
   const std::vector<double>& rk = rk_;
   auto eligible = [&](std::int64_t i, std::int32_t c) {  // a row of an interior block of class c
     return active_[i] && row_class_[i] == c && uniform[i] == 2;

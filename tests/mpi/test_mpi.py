@@ -126,6 +126,20 @@ def test_graded_run_is_bitwise_serial(shared_dir, angle):
     _core.set_num_threads(2)
 
 
+def test_turned_plies_run_is_bitwise_serial_and_ranks_agree_on_the_step(shared_dir):
+    """A single material turned by 30 degrees about z (rows near the faces with two views, whose
+    rate comes from each rank's assembled rows): every rank takes the same stable step (the
+    largest of the ranks' rates; a refusal on one rank alone would leave the others waiting),
+    and the run is bitwise the serial one."""
+    case = ablating_case("material.ply_angle_deg=30", "time.end=0.1")
+    sim = Simulation(case, comm=WORLD)
+    assert sim.cond.averaged.any() or N > 2
+    dts = WORLD.allgather(sim.stability.dt_max)
+    assert len(set(dts)) == 1, dts
+    run_against_serial(case, shared_dir)
+    _core.set_num_threads(2)
+
+
 def test_signal_during_setup_stops_every_rank(shared_dir, monkeypatch):
     """SIGTERM on rank 0 alone while the ranks build the Simulation: noted (a rank may be in a
     collective operation), then every rank stops with the set-up message; nothing written."""
