@@ -454,6 +454,9 @@ def test_a_symmetry_plane_with_turned_plies_is_warned_about():
     assert len(w) == 1 and w[0].startswith("laser: the beam stays on the face x_min (a symmetry plane?), but "
                                            "layers.1 has its fibres at 45 degrees to it")
     assert warned([0, 90, 90, 0]) == [] and warned([0, 45], centre=(0.0015, 0.0015)) == []
+    one = casemod.symmetry_plane_warnings(casemod.load("cfrp-scan", ["material.ply_angle_deg=30"]))
+    assert len(one) == 1 and "face y_min (a symmetry plane?), but the material has its fibres at 30" in one[0]
+    assert casemod.symmetry_plane_warnings(casemod.load("cfrp-scan", [])) == []
     assert len(warned([30], path=[[0.0, 0.001, 0.003], [1.0, 0.002, 0.003]])) == 1  # along y_max
     assert warned([30], path=[[0.0, 0.001, 0.001], [1.0, 0.002, 0.003]]) == []
 

@@ -135,7 +135,8 @@ def symmetry_plane_warnings(case: Case) -> list[str]:
             for side, x in (("min", 0.0), ("max", L)):
                 if all(abs(q[a] - x) <= 1e-9 * L for q in pts):
                     face = "xy"[a] + "_" + side
-                    return [f"laser: the beam stays on the face {face} (a symmetry plane?), but {p.key} "
+                    who = "the material" if p.key == "material" else p.key
+                    return [f"laser: the beam stays on the face {face} (a symmetry plane?), but {who} "
                             f"has its fibres at {ang:g} degrees to it: mirroring turns a ply at +phi into "
                             f"one at -phi, so that adiabatic face is the edge of a plate, not a symmetry "
                             f"plane; model the whole plate for the field of the whole plate"]
