@@ -271,18 +271,25 @@ def test_gershgorin_bound_holds():
     print(f"\nbound {bound:.3f}, uniform field {abs(lo):.3f} (ratio {bound / abs(lo):.2f})")
 
 
-def test_local_update_equals_full_build():
+@pytest.mark.parametrize("mixed", [False, True])
+def test_local_update_equals_full_build(mixed):
     """After fronts move (a crater), re-assembling the rows near the changed columns gives
-    the same operator as a full build, bit for bit."""
+    the same operator as a full build, bit for bit (also with an off-diagonal K_xy that
+    varies from cell to cell: turned plies)."""
     shape = (9, 9, 10)
     rng = np.random.default_rng(4)
     fronts = np.zeros(81, dtype=np.int32)
-    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts, mixed=mixed)
     k = np.exp(rng.normal(0, 0.3, size=(len(V), 3)))
+    k12 = 0.4 * np.sqrt(k[:, 0] * k[:, 1]) * rng.uniform(-1, 1, size=len(V))
+    if mixed:
+        op.set_mixed(k12)
     for step in range(4):
         cols = rng.choice(81, size=3, replace=False)
         fronts[cols] += rng.integers(1, 3, size=3)
-        ref, _, idx, _, V, _ = lattice_op(shape, 1e-3, fronts=fronts)
+        ref, _, idx, _, V, _ = lattice_op(shape, 1e-3, fronts=fronts, mixed=mixed)
+        if mixed:
+            ref.set_mixed(k12)
         op.set_geometry(fronts, np.zeros(len(V), dtype=np.uint8), V)
         op.update(cols.astype(np.int32))
         A, B = op.matrix(k).toarray(), ref.matrix(k).toarray()
