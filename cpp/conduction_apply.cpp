@@ -15,6 +15,25 @@
 #include <vector>
 
 namespace msph {
+namespace {
+constexpr std::int64_t kChunk = 8;
+// out[q] = min (sign > 0) or max over y in [lo, hi] of src[y * stride + q], q < C
+template <int C>
+inline void window_extreme(const double* src, std::int64_t stride, std::int64_t lo, std::int64_t hi, double sign,
+                           double* out) {
+  double acc[C];
+  for (int q = 0; q < C; ++q) acc[q] = src[lo * stride + q];
+  if (sign > 0) {
+    for (std::int64_t y = lo + 1; y <= hi; ++y)
+      for (int q = 0; q < C; ++q) acc[q] = std::min(acc[q], src[y * stride + q]);
+  } else {
+    for (std::int64_t y = lo + 1; y <= hi; ++y)
+      for (int q = 0; q < C; ++q) acc[q] = std::max(acc[q], src[y * stride + q]);
+  }
+  for (int q = 0; q < C; ++q) out[q] = acc[q];
+}
+}  // namespace
+
 // Sliding minimum (sign = 1) or maximum (sign = -1) of f (prod(shape) x 3, a box of lattice
 // nodes, depth last) over [x - r_a, x + r_a] along every axis in turn: the box of half-widths
 // r around each node, cut at the box. Each pass reads f and writes a second buffer (then
@@ -39,19 +58,31 @@ void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* s
         const double* base = src + o * n * inner;
         double* out = dst + (o * n + x) * inner;
         const std::int64_t lo = std::max<std::int64_t>(0, x - ra), hi = std::min<std::int64_t>(n - 1, x + ra);
-        std::copy(base + lo * inner, base + (lo + 1) * inner, out);
-        for (std::int64_t y = lo + 1; y <= hi; ++y) {
-          const double* s = base + y * inner;
-          if (sign > 0)
-            for (std::int64_t q = 0; q < inner; ++q) out[q] = std::min(out[q], s[q]);
-          else
-            for (std::int64_t q = 0; q < inner; ++q) out[q] = std::max(out[q], s[q]);
-        }
+        // chunks of kChunk values accumulated in registers over the window, stored once
+        std::int64_t q0 = 0;
+        for (; q0 + kChunk <= inner; q0 += kChunk) window_extreme<kChunk>(base + q0, inner, lo, hi, sign, out + q0);
+        for (; q0 < inner; ++q0) window_extreme<1>(base + q0, inner, lo, hi, sign, out + q0);
       }
     }
     f.swap(g);
   }
 }
+
+namespace {
+// The coordinates of a walk over a box of d axes in storage order (the last axis fastest),
+// advanced with carries: no division per element.
+struct BoxWalk {
+  int d;
+  std::int64_t shape[3];
+  std::int64_t x[3] = {0, 0, 0};
+  void next() {
+    for (int a = d - 1; a >= 0; --a) {
+      if (++x[a] < shape[a]) return;
+      x[a] = 0;
+    }
+  }
+};
+}  // namespace
 
 void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* uniform) const {
   // kmin: the smallest k of each principal axis over the box of the stencil's reach r around a
@@ -74,7 +105,8 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     if (halves_) mm_lo_in_.assign(n_ * 3, 0.0);
     if (mixed_) mm_in12_.assign(n_ * 2, 0.0);
   }
-  for (std::int64_t i = 0; i < n_; ++i) {
+  BoxWalk cell{d_, {wshape_[0], wshape_[1], wshape_[2]}};  // the coordinates of cell i
+  for (std::int64_t i = 0; i < n_; ++i, cell.next()) {
     bool changed = first;
     for (int a = 0; a < 3; ++a) {
       const double v = live_[i] ? k[i * 3 + a] : inf;
@@ -96,11 +128,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       }
     }
     if (!changed) continue;
-    std::int64_t g[3] = {0, 0, 0}, rem = i;
-    for (int a = d_ - 1; a >= 0; --a) {
-      g[a] = rem % wshape_[a];
-      rem /= wshape_[a];
-    }
+    const std::int64_t* g = cell.x;
     for (int a = 0; a < d_; ++a) {
       lo_c[a] = any ? std::min(lo_c[a], g[a]) : g[a];
       hi_c[a] = any ? std::max(hi_c[a], g[a]) : g[a];
@@ -123,18 +151,14 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     if (stretch_) lp.resize(region * 3);
     std::vector<double> m12;  // mixed plies: (smallest, -largest, 0) K_12 of both halves
     if (mixed_) m12.resize(region * 3);
-    std::int64_t rs[3] = {1, 1, 1};
-    for (int a = d_ - 2; a >= 0; --a) rs[a] = rs[a + 1] * shape[a + 1];
-    auto window_of = [&](std::int64_t l) {  // region index -> window index
+    auto window_of = [&](const std::int64_t* x) {  // region coordinates -> window index
       std::int64_t w = 0;
-      for (int a = 0; a < d_; ++a) {
-        w += (ilo[a] + l / rs[a]) * stride_[a];
-        l %= rs[a];
-      }
+      for (int a = 0; a < d_; ++a) w += (ilo[a] + x[a]) * stride_[a];
       return w;
     };
-    for (std::int64_t l = 0; l < region; ++l) {
-      const std::int64_t w = window_of(l);
+    BoxWalk fill{d_, {shape[0], shape[1], shape[2]}};
+    for (std::int64_t l = 0; l < region; ++l, fill.next()) {
+      const std::int64_t w = window_of(fill.x);
       for (int a = 0; a < 3; ++a) {
         lo[l * 3 + a] = mm_in_[w * 3 + a];
         hi[l * 3 + a] = live_[w] ? mm_in_[w * 3 + a] : -inf;
@@ -167,16 +191,15 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     if (stretch_) box_filter(lp, shape, r1, 1.0);
     if (mixed_) box_filter(m12, shape, r1, 1.0);
     const double cap = 1.0 + cap_;
-    for (std::int64_t l = 0; l < region; ++l) {
-      std::int64_t rem = l;
+    BoxWalk out{d_, {shape[0], shape[1], shape[2]}};
+    for (std::int64_t l = 0; l < region; ++l, out.next()) {
       bool in = true;
       for (int a = 0; a < d_; ++a) {
-        const std::int64_t x = ilo[a] + rem / rs[a];
-        rem %= rs[a];
+        const std::int64_t x = ilo[a] + out.x[a];
         in = in && x >= olo[a] && x <= ohi[a];
       }
       if (!in) continue;
-      const std::int64_t w = window_of(l);
+      const std::int64_t w = window_of(out.x);
       bool same = true, smooth = true;
       for (int a = 0; a < 3; ++a) {
         const double ka = k[w * 3 + a];
