@@ -730,17 +730,22 @@ def test_no_growing_mode_in_layered_stacks(name):
     assert hi <= 1e-12 * abs(lo)
 
 
-def test_turned_plies_time_step_without_the_assembled_operator(monkeypatch):
+@pytest.mark.parametrize("graded", [False, True])
+def test_turned_plies_time_step_without_the_assembled_operator(monkeypatch, graded):
     """Beyond 200,000 rows the time step of a layered body cannot come from the assembled
     operator. With turned plies each ply's own tensor counts in the symbols (a 45-degree ply
     of k = 10, 1 has K'_11 = K'_22 = 5.5 but conducts 10 along its fibres), but the rows whose
     folds are not mirror symmetric (plies turned against a face) are stiffer than the symbols
     say (a [45/-45] stack on an in-plane isotropic ply: 2033 against 1718 1/s), so such a body
     takes the rigorous bound (here 8012 against the assembled operator's 2343 1/s): never
-    below the assembled operator's rate."""
+    below the assembled operator's rate. The same with the last ply graded (the segments'
+    symbols, K'_12 with the lateral stretch)."""
     from msph.solver.timestep import TimeStepCheck
 
     raw = small_stack([(3, (10, 1, 1), 45), (3, (10, 1, 1), -45), (3, (10, 1, 1), 0)], n=9)
+    if graded:
+        lay = raw["layers"][2]
+        lay["cells"], lay["grading"] = 3, 1.5
     rate = Simulation(casemod.validate(raw)).stability.rate
     monkeypatch.setattr(TimeStepCheck, "_structure_spectrum", lambda self, ext, limit=200_000: None)
     sim = Simulation(casemod.validate(raw))

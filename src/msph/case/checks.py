@@ -110,7 +110,7 @@ def symmetry_plane_warnings(case: Case) -> list[str]:
     principal axes are turned against the faces (an angle that is not a multiple of 90 degrees,
     k1 != k2): mirroring such a ply turns +phi into -phi, so the adiabatic face is not a
     symmetry plane for it, and the body is a plate cut there, not part of a larger one."""
-    from .schema import _ply_angle
+    from .schema import _in_plane_anisotropic, _ply_angle
 
     las = case.laser
     g = case.geometry
@@ -127,8 +127,7 @@ def symmetry_plane_warnings(case: Case) -> list[str]:
     for p in case.layer_stack():
         m = p.material
         ang = _ply_angle(m)
-        aniso = any(ph.k is None and ph.k_principal[0] != ph.k_principal[1] for ph in (m.virgin, m.char))
-        if ang is None or not aniso or abs(math.remainder(ang, 90.0)) < 1e-9:
+        if ang is None or not _in_plane_anisotropic(m) or abs(math.remainder(ang, 90.0)) < 1e-9:
             continue
         for a in range(g.dim - 1):
             L = float(g.lengths[a])

@@ -652,6 +652,11 @@ def _ply_angle(m: MaterialSpec) -> float | None:
     return math.degrees(math.atan2(R[1][0], R[0][0]))
 
 
+def _in_plane_anisotropic(m: MaterialSpec) -> bool:
+    """k1 != k2 in either phase (then the ply angle matters)."""
+    return any(ph.k is None and ph.k_principal[0] != ph.k_principal[1] for ph in (m.virgin, m.char))
+
+
 class Case(Strict):
     """A run: geometry, material, initial state, boundary conditions, probes, time, output."""
 

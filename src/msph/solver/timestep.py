@@ -231,7 +231,8 @@ class TimeStepCheck:
             # uniform properties: the folded lattice operator's spectrum lies in the range of the
             # interior stencil's Fourier symbol (exact for a box)
             symbol = abs(conduction.symbol_max(self.stencil, -kmax, self.Rd)) / rho_cp
-            if body.mixed:  # a turned ply's tensor need not lie below diag(kmax): its own symbol
+            if body.mixed and spectrum is None:  # a turned ply's tensor need not lie below
+                # diag(kmax): its own symbol
                 symbol = max([symbol] + [abs(conduction.symbol_max(self.stencil, -k_l, self.Rd, k12=-k12)) / rho_cp
                                          for k_l, k12, _ in ext])
             if spectrum is not None:  # the layers' own extremes, not all of them everywhere
@@ -253,9 +254,9 @@ class TimeStepCheck:
             # Their spectrum, from the assembled operator (Lanczos), or the bound if too big
             symbol = max(symbol, self._assembled_rate(kmax, rho_cp, bound))
         elif two_views and spectrum is None:
-            # layers too many rows for the assembled operator, with such rows: the symbols can
-            # understate the rate (a [45/-45/0] stack: 1718 against 2033 1/s), the rigorous
-            # bound does not
+            # layers with too many rows for the assembled operator, and such rows: the symbols
+            # can understate the rate (a [45/-45] stack on an in-plane isotropic ply: 1718
+            # against 2033 1/s), the rigorous bound does not
             own = self.mine & ~self.boundary.dirichlet
             g = float(self.comm.max([bound[own].max(initial=0.0)])[0])
             if g > symbol:
