@@ -363,6 +363,32 @@ def test_rotating_every_turned_ply_rotates_the_field():
     assert dev < 1e-9 * rise
 
 
+def test_face_shares_read_the_turned_tensor():
+    """The heat of a face slot goes to its particles in shares that read the diagonal of K on
+    the body's axes (Boundary.deposit): a tensor given in a frame turned by 10 degrees as
+    K'_aa and K'_12 (a ply turned by another 20 degrees) gives the shares of the same tensor
+    given by its principal values in its own frame (30 degrees), to round-off. (On a face
+    across z only the trace K_xx + K_yy enters, which K'_12 leaves alone; the test heats a
+    face across x: leaving K'_12 out moves the shares there by 3.3e-4 of the largest.)"""
+    raw = plate([0])
+    raw["boundary"] = {"x_min": {"type": "flux", "flux": 1e5}}
+    sim = Simulation(casemod.validate(raw))
+    b = sim.boundary
+    n = sim.box.size
+    k = np.array([10.0, 1.0, 0.8])
+    turn = lambda deg: np.array([[math.cos(math.radians(deg)), -math.sin(math.radians(deg)), 0.0],  # noqa: E731
+                                 [math.sin(math.radians(deg)), math.cos(math.radians(deg)), 0.0], [0.0, 0.0, 1.0]])
+    M = turn(20.0)
+    Kf = M @ np.diag(k) @ M.T
+    net = np.linspace(1.0, 2.0, b.slots["particle"].size)
+    ref = b.deposit(net, np.tile(k, (n, 1)), turn(30.0), n)
+    got = b.deposit(net, np.tile(np.diag(Kf), (n, 1)), turn(10.0), n, np.full(n, Kf[0, 1]))
+    plain = b.deposit(net, np.tile(np.diag(Kf), (n, 1)), turn(10.0), n)  # K'_12 left out
+    assert np.abs(got - ref).max() < 1e-12 * np.abs(ref).max()
+    assert np.abs(plain - ref).max() > 1e-4 * np.abs(ref).max()  # measured 3.3e-4 of it
+    assert abs(got.sum() - net.sum()) < 1e-12 * net.sum()
+
+
 def test_symmetric_quasi_isotropic_layup_gives_a_symmetric_field():
     """[0/45/90/-45]s (2 planes per ply) with a hot spot off the centre through the whole
     depth and both faces heated equally: the field is symmetric about the mid-plane to
