@@ -11,6 +11,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <vector>
 
@@ -471,13 +472,117 @@ void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* c
   else
     block_kernel<kBlock / 2>(Ti, dj, cw, nt, k, Q);
 }
+
+// apply's general blocks: B consecutive rows with one term list whose reach does not have
+// their own k throughout (uniform < 2: near a change of k, or everywhere a temperature-
+// dependent k has been heated), in a body without layers or turned plies, and a class with no
+// couplings, no prescribed-temperature partners and no view groups. Per term t and row l:
+//     kh_a = k_a(c_0) if every cell c_q of the pair's path has k_a(c_0), else the harmonic mean
+//            1 / sum_q alpha_q / k_a(c_q)   (rk = 1/k; a flat row's cells all have its own k)
+//     kh_a <- min(kh_a, (1 + cap) min(kmin_a(l), kmin_a(l + dj)))   where W'_a < 0
+//     Q_l += scale (W'_0 kh_0 + W'_1 kh_1 + W'_2 kh_2) (T_{l + dj} - T_l).
+// Rows innermost (consecutive cells, vectorised; the term's own quantities -- its path, weights
+// and signs -- are read once for the B rows); k, 1/k and kmin by axis (ks: a-major copies, axis
+// a at ks + a * n), so that consecutive rows read consecutive values; every row's operations and their order are those
+// of apply_row (components, term_conductance), so the results are bitwise the same.
+struct GeneralTerms {
+  std::int64_t nt;               // terms of the class
+  const std::int64_t* dj;        // relative partner
+  const std::int32_t* off;       // offset index (its weights W'_a, mask W'_a != 0)
+  const double* scale;
+  const std::int64_t* pstart;    // path of term u: [pstart[u], pstart[u + 1])
+  const std::int64_t* pcell;     // relative cells
+  const double* palpha;
+  const double* w;
+  const std::uint8_t* wmask;
+};
+// four consecutive rows' values as one vector (GCC vector extensions: element-wise IEEE
+// operations, AVX2 or two SSE2 halves; the same results as four scalar operations)
+typedef double v4d __attribute__((vector_size(32)));
+typedef std::int64_t v4l __attribute__((vector_size(32)));
+// the values of four rows s apart (s = 1: consecutive, one load)
+template <bool Unit>
+inline v4d load4(const double* p, std::int64_t s) {
+  if constexpr (Unit) {
+    v4d v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+  } else {
+    return v4d{p[0], p[s], p[2 * s], p[3 * s]};
+  }
+}
+// B = 4 NV rows, row l at l s from the first (Unit: s = 1)
+template <int NV, bool Unit>
+inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g, const double* T, const double* k,
+                                                          const double* rk, const double* kmin, std::int64_t n,
+                                                          std::int64_t s, double cap, double* Q) {
+  const v4d one = {1.0, 1.0, 1.0, 1.0}, zero = {0.0, 0.0, 0.0, 0.0};
+  v4d acc[NV];
+  for (int v = 0; v < NV; ++v) acc[v] = zero;
+  for (std::int64_t u = 0; u < g.nt; ++u) {
+    const std::int64_t p0 = g.pstart[u], np = g.pstart[u + 1] - p0, dj = g.dj[u];
+    const std::int64_t* cells = g.pcell + p0;
+    const double* alpha = g.palpha + p0;
+    v4d ga[3][NV];
+    for (int a = 0; a < 3; ++a) {
+      const double* ka = k + a * n;
+      const double* rka = rk + a * n;
+      v4d k0[NV], R[NV];
+      v4l same[NV];
+      for (int v = 0; v < NV; ++v) {
+        k0[v] = load4<Unit>(ka + cells[0] + 4 * v * s, s);
+        same[v] = v4l{-1, -1, -1, -1};
+        R[v] = zero;
+      }
+      for (std::int64_t q = 1; q < np; ++q)
+        for (int v = 0; v < NV; ++v) same[v] &= load4<Unit>(ka + cells[q] + 4 * v * s, s) == k0[v];
+      for (std::int64_t q = 0; q < np; ++q)
+        for (int v = 0; v < NV; ++v) R[v] += alpha[q] * load4<Unit>(rka + cells[q] + 4 * v * s, s);
+      const double wa = g.w[g.off[u] * 3 + a];
+      const bool neg = wa < 0.0, on = g.wmask[g.off[u] * 3 + a];
+      for (int v = 0; v < NV; ++v) {
+        v4d kh = same[v] ? k0[v] : one / R[v];
+        if (neg) {  // std::min(kh, cap std::min(kmin_i, kmin_j))
+          const v4d ki = load4<Unit>(kmin + a * n + 4 * v * s, s), kj = load4<Unit>(kmin + a * n + dj + 4 * v * s, s);
+          const v4d lim = cap * (kj < ki ? kj : ki);
+          kh = lim < kh ? lim : kh;
+        }
+        ga[a][v] = on ? wa * kh : zero;
+      }
+    }
+    const double sc = g.scale[u];
+    for (int v = 0; v < NV; ++v)
+      acc[v] += sc * (ga[0][v] + ga[1][v] + ga[2][v]) * (load4<Unit>(T + dj + 4 * v * s, s) - load4<Unit>(T + 4 * v * s, s));
+  }
+  for (int v = 0; v < NV; ++v)
+    for (int m = 0; m < 4; ++m) Q[(4 * v + m) * s] = acc[v][m];
+}
+__attribute__((target_clones("avx2", "default")))
+void general_sums(int B, const GeneralTerms& g, const double* T, const double* k, const double* rk,
+                  const double* kmin, std::int64_t n, std::int64_t s, double cap, double* Q) {
+  static_assert(kBlock == 8);
+  if (s == 1) {
+    if (B == kBlock)
+      general_kernel<2, true>(g, T, k, rk, kmin, n, 1, cap, Q);
+    else
+      general_kernel<1, true>(g, T, k, rk, kmin, n, 1, cap, Q);
+  } else {
+    if (B == kBlock)
+      general_kernel<2, false>(g, T, k, rk, kmin, n, s, cap, Q);
+    else
+      general_kernel<1, false>(g, T, k, rk, kmin, n, s, cap, Q);
+  }
+}
 }  // namespace
 
 // Q_i = sum_j Q_ij (+ couplings), QD_i its part with prescribed temperatures (see the header).
 // Each thread takes a contiguous range of rows; kBlock consecutive rows that share one class
 // with no prescribed temperatures and need no path means (uniform == 2: the interior of a
-// body) go to block_sums, the others to apply_row. Both give every row the same operations in
-// the same order, so the results do not depend on the threads or on which rows were blocked.
+// body) go to block_sums; rows that need path means (uniform < 2) in a body without layers or
+// turned plies go to general_sums, kBlock (or kBlock / 2) consecutive rows of one class, or
+// else as many rows at the same depth in the next columns; the others to apply_row. All give
+// every row the same operations in the same order, so the results do not depend on the
+// threads or on which rows were blocked.
 void LatticeConduction::apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
                               const double* Tface, double* Q, double* QD) const {
   // 1/k for the path means (a buffer kept between calls: no allocation per step), only if a
@@ -492,6 +597,23 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
   auto eligible = [&](std::int64_t i, std::int32_t c) {  // a row of an interior block of class c
     return active_[i] && row_class_[i] == c && uniform[i] == 2;
   };
+  // a row of a general block of class c (path means: only once 1/k is computed)
+  const bool general = means && uniform && !halves_ && !mixed_;
+  auto eligible_general = [&](std::int64_t i, std::int32_t c) {
+    return active_[i] && row_class_[i] == c && uniform[i] < 2;
+  };
+  const double cap = 1.0 + cap_;
+  if (general) {  // the a-major copies the general blocks read
+    ks_.resize(n_ * 9);
+    double* kt = ks_.data();
+#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
+    for (std::int64_t q = 0; q < n_; ++q)
+      for (int a = 0; a < 3; ++a) {
+        kt[a * n_ + q] = k[q * 3 + a];
+        kt[(3 + a) * n_ + q] = rk_[q * 3 + a];
+        kt[(6 + a) * n_ + q] = kmin[q * 3 + a];
+      }
+  }
 #pragma omp parallel if(n_ > kParallelMin)
   {
     std::int64_t lo = 0, hi = n_;
@@ -500,12 +622,55 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     lo = n_ * id / nt;
     hi = n_ * (id + 1) / nt;
 #endif
+    // general blocks across columns (rows s apart: the same depth, the next columns) take rows
+    // ahead of the loop; done marks them
+    const std::int64_t s = d_ >= 2 ? stride_[d_ - 2] : 0;
+    std::vector<std::uint8_t> done(general && s > 0 ? hi - lo : 0, 0);
+    auto free_row = [&](std::int64_t r) { return done.empty() || !done[r - lo]; };
+    auto general_block = [&](std::int64_t i, std::int32_t c, std::int64_t B, std::int64_t step) {
+      const std::int64_t t0 = cls_start_[c];
+      const GeneralTerms g{cls_start_[c + 1] - t0, t_dj_.data() + t0, t_k_.data() + t0, t_scale_.data() + t0,
+                           t_pstart_.data() + t0 + c, t_pcell_.data(), t_palpha_.data(), w_.data(), wmask_.data()};
+      general_sums(static_cast<int>(B), g, T + i, ks_.data() + i, ks_.data() + 3 * n_ + i, ks_.data() + 6 * n_ + i, n_,
+                   step, cap, Q + i);
+      for (std::int64_t l = 0; l < B; ++l) QD[i + l * step] = 0.0;
+    };
     for (std::int64_t i = lo; i < hi;) {
+      if (!free_row(i)) {
+        ++i;
+        continue;
+      }
       const std::int32_t c = uniform && active_[i] ? row_class_[i] : -1;
       std::int64_t B = 0;  // rows of the block starting at i: kBlock, kBlock / 2 or none
-      if (c >= 0 && !cls_dir_[c] && !mixed_)  // (mixed plies: row by row)
-        while (B < kBlock && i + B < hi && eligible(i + B, c)) ++B;
+      bool interior = true;  // an interior block (three sums), else a general block
+      const bool general_class = c >= 0 && general && !cls_dir_[c] && !cls_views_[c];
+      if (c >= 0 && !cls_dir_[c] && !mixed_) {  // (mixed plies: row by row)
+        if (uniform[i] == 2) {
+          while (B < kBlock && i + B < hi && eligible(i + B, c) && free_row(i + B)) ++B;
+        } else if (general_class) {
+          interior = false;
+          while (B < kBlock && i + B < hi && eligible_general(i + B, c) && free_row(i + B)) ++B;
+        }
+      }
       B = B == kBlock ? kBlock : (B >= kBlock / 2 ? kBlock / 2 : 0);
+      if (B > 0 && !interior) {
+        general_block(i, c, B, 1);
+        i += B;
+        continue;
+      }
+      if (B == 0 && general_class && uniform[i] < 2 && s > 0) {
+        // no run along the column (rows near a face across z, whose lists change with depth):
+        // the rows at the same depth in the next columns, if they share the list
+        std::int64_t L = 1;
+        while (L < kBlock && i + L * s < hi && eligible_general(i + L * s, c) && free_row(i + L * s)) ++L;
+        L = L == kBlock ? kBlock : (L >= kBlock / 2 ? kBlock / 2 : 0);
+        if (L > 0) {
+          general_block(i, c, L, s);
+          for (std::int64_t l = 1; l < L; ++l) done[i + l * s - lo] = 1;
+          ++i;
+          continue;
+        }
+      }
       if (B == 0) {
         apply_row(i, T, k, rk.data(), kmin, uniform, Tface, Q, QD);
         ++i;

@@ -44,6 +44,17 @@ def kfield(n, k):
     return np.tile(np.asarray(k, dtype=float), (n, 1))
 
 
+def on_two_threads(f):
+    """f() with the core on two OpenMP threads (then the thread count as it was)."""
+    from msph import _core
+    before = _core.get_max_threads()
+    try:
+        _core.set_num_threads(2)
+        return f()
+    finally:
+        _core.set_num_threads(before)
+
+
 @pytest.mark.parametrize("dim, shape, dx", [(1, (12,), 1e-3), (2, (9, 10), [1e-3, 0.8e-3]),
                                             (3, (7, 8, 9), [0.5e-3, 0.7e-3, 0.4e-3])])
 def test_symmetric_conservative_and_quadratics_exact_with_face_fractions(dim, shape, dx):
@@ -441,7 +452,6 @@ def test_blocked_interior_rows_equal_the_general_rows_and_threads_agree():
     """apply does runs of interior rows (uniform k over their reach) in vectorised blocks; the
     result agrees with the general row path (path means, per-term conductances: the same sums
     in another order) to round-off, and is bitwise the same on 1 and 2 threads."""
-    from msph import _core
     shape = (18, 17, 19)  # > 4096 rows: the OpenMP loop runs in parallel
     op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=np.r_[[0] * 300, [2] * 6])
     n = len(V)
@@ -456,13 +466,45 @@ def test_blocked_interior_rows_equal_the_general_rows_and_threads_agree():
     general = op.apply(T, k, (kmin, np.zeros_like(uni)), Tface)[0]
     scale = np.abs(op.matrix(k).toarray()).sum(axis=1) * 50.0
     assert np.abs(Q1 - general).max() <= 1e-12 * scale.max()
-    before = _core.get_max_threads()
-    try:
-        _core.set_num_threads(2)
-        Q2 = op.apply(T, k, (kmin, uni), Tface)[0]
-    finally:
-        _core.set_num_threads(before)
-    assert np.array_equal(Q1, Q2)
+    assert np.array_equal(Q1, on_two_threads(lambda: op.apply(T, k, (kmin, uni), Tface)[0]))
+
+
+@pytest.mark.parametrize("dim, shape", [(1, (40,)), (3, (18, 17, 19))])
+def test_general_blocks_equal_the_rows_one_by_one_and_threads_agree(dim, shape):
+    """Runs of rows whose reach does not have their own k (a k that differs from cell to
+    cell, as a heated temperature-dependent k gives) go to vectorised general blocks (path
+    means of eight rows at once). Every row keeps the operations and their order of the
+    row-by-row path, so the results are bitwise the same: compared with the same operator
+    applied to every other row only (set_active breaks every run, so each row is done alone),
+    with flat (uniform 1), varying (0) and interior (2) rows, ablated columns and a cap that
+    acts; and bitwise the same on 1 and 2 threads."""
+    fronts = np.r_[[0] * 200, [2] * 6, [1] * 100] if dim == 3 else None
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
+    n = len(V)
+    rng = np.random.default_rng(11)
+    T = 300.0 + 50.0 * rng.random(n)
+    k = kfield(n, [0.9, 0.6, 0.35])
+    depth = idx[:, -1]
+    k[depth < shape[-1] // 5] *= 0.5  # a jump: flat rows near it whose partners' minima let the cap act
+    hot = depth >= 2 * shape[-1] // 3
+    k[hot] *= 1.0 + 0.3 * rng.random((hot.sum(), 3))  # heated: k differs from cell to cell
+    kmin, uni = op.row_minima(k)
+    assert (uni == 0).sum() > n // 3 and (uni == 1).any() and (uni == 2).any()
+    Tface = np.zeros(2 * dim)
+    Q, QD = op.apply(T, k, (kmin, uni), Tface)
+    alone, alone_d = np.zeros(n), np.zeros(n)
+    for parity in (0, 1):
+        rows = (np.arange(n) % 2 == parity)
+        op.set_active(rows)
+        q, qd = op.apply(T, k, (kmin, uni), Tface)
+        alone[rows], alone_d[rows] = q[rows], qd[rows]
+    op.set_active(np.ones(n, dtype=bool))
+    assert np.array_equal(Q, alone) and np.array_equal(QD, alone_d)
+    # and the general rows agree with the assembled matrix (another order of the same sums)
+    L = op.matrix(k, kmin)
+    scale = np.abs(L).sum(axis=1).A1 * 50.0
+    assert np.abs(L @ T - Q).max() <= 1e-12 * scale.max()
+    assert np.array_equal(Q, on_two_threads(lambda: op.apply(T, k, (kmin, uni), Tface)[0]))
 
 
 def test_prescribed_temperature_face_is_an_odd_fold():
