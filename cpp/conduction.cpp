@@ -109,6 +109,7 @@ LatticeConduction::LatticeConduction(int d, const std::int64_t* gshape, const st
     for (int a = 0; a < d; ++a) reach_[a] = std::max(reach_[a], std::abs(off_[k * d + a]));
     for (int a = 0; a < 3; ++a) wmask_[k * 3 + a] = w_[k * 3 + a] != 0.0;
   }
+  rank_classes();
   // paths of the offsets' segments (cells and exact lengths)
   path_start_.push_back(0);
   std::vector<std::array<std::int32_t, 3>> cells;
@@ -190,6 +191,7 @@ void LatticeConduction::use_mixed(const double* w12) {
   if (!t_dj_.empty()) throw std::logic_error("conduction: use_mixed() before build()");
   mixed_ = true;
   w12_.assign(w12, w12 + n_off_);
+  rank_classes();
   k12_.assign(n_, 0.0);
   k12lo_.assign(n_, 0.0);
 }
@@ -204,6 +206,20 @@ std::tuple<std::uint64_t, std::uint64_t, std::uint64_t, std::uint64_t> LatticeCo
     std::int32_t k) const {
   return std::make_tuple(bits(w_[k * 3]), bits(w_[k * 3 + 1]), bits(w_[k * 3 + 2]),
                          mixed_ ? bits(w12_[k]) : std::uint64_t{0});
+}
+
+// Each offset's weight class as its rank among the distinct classes, in the order of
+// wclass_bits (the canonical order of a row's terms): after the weights, and again when
+// use_mixed adds w12.
+void LatticeConduction::rank_classes() {
+  std::vector<std::tuple<std::uint64_t, std::uint64_t, std::uint64_t, std::uint64_t>> classes;
+  for (int k = 0; k < n_off_; ++k) classes.push_back(wclass_bits(k));
+  std::sort(classes.begin(), classes.end());
+  classes.erase(std::unique(classes.begin(), classes.end()), classes.end());
+  wrank_.resize(n_off_);
+  for (int k = 0; k < n_off_; ++k)
+    wrank_[k] = static_cast<std::int32_t>(std::lower_bound(classes.begin(), classes.end(), wclass_bits(k)) -
+                                          classes.begin());
 }
 
 std::int64_t LatticeConduction::window_index(const std::int64_t* gp) const {
@@ -363,6 +379,8 @@ std::vector<LatticeConduction::Raw> LatticeConduction::raw_terms(std::int64_t i)
     std::sort(cells.begin(), cells.end());
     Raw t{j, k, {}, {}, {}, {}, {}, vol_[i] * sign};
     const double den = static_cast<double>(path_den_[k]);
+    t.cells.reserve(cells.size());
+    t.alpha.reserve(cells.size());
     for (std::size_t s = 0; s < cells.size();) {  // merge repeated cells (folded segments)
       std::int64_t a = 0, part[3] = {0, 0, 0};  // front half, centre plane, back half
       std::size_t e = s;
@@ -372,22 +390,28 @@ std::vector<LatticeConduction::Raw> LatticeConduction::raw_terms(std::int64_t i)
       }
       t.cells.push_back(std::get<0>(cells[s]));
       t.alpha.push_back(static_cast<double>(a) / den);
-      t.lo.push_back(static_cast<double>(part[0]) / den);
-      t.on.push_back(static_cast<double>(part[1]) / den);
-      t.hi.push_back(static_cast<double>(part[2]) / den);
+      if (halves_) {  // (read only in halves mode)
+        t.lo.push_back(static_cast<double>(part[0]) / den);
+        t.on.push_back(static_cast<double>(part[1]) / den);
+        t.hi.push_back(static_cast<double>(part[2]) / den);
+      }
       s = e;
     }
-    if (j != i) out.push_back(t);  // a self image exchanges nothing
+    if (couplings.empty()) {
+      if (j != i) out.push_back(std::move(t));  // a self image exchanges nothing
+      continue;
+    }
+    if (j != i) out.push_back(t);
     for (const auto& [face, c] : couplings) {
       Raw u = t;
       u.j = kCoupling - face;
       u.scale = vol_[i] * c;
-      out.push_back(u);
+      out.push_back(std::move(u));
     }
   }
   // canonical order and merging of equal terms
   auto key = [&](const Raw& t) {
-    return std::tuple_cat(std::make_tuple(t.j), wclass_bits(t.k));
+    return std::make_pair(t.j, wrank_[t.k]);
   };
   std::sort(out.begin(), out.end(), [&](const Raw& x, const Raw& y) {
     if (key(x) != key(y)) return key(x) < key(y);
@@ -404,7 +428,8 @@ std::vector<LatticeConduction::Raw> LatticeConduction::raw_terms(std::int64_t i)
                         std::equal(m.hi.begin(), m.hi.end(), t.hi.begin(), t.hi.end(), eq));
   };
   std::vector<Raw> merged;
-  for (const Raw& t : out) {
+  merged.reserve(out.size());
+  for (Raw& t : out) {
     if (!merged.empty()) {
       Raw& m = merged.back();
       if (key(m) == key(t) && m.cells == t.cells && m.alpha.size() == t.alpha.size() &&
@@ -414,9 +439,10 @@ std::vector<LatticeConduction::Raw> LatticeConduction::raw_terms(std::int64_t i)
         continue;
       }
     }
-    merged.push_back(t);
+    merged.push_back(std::move(t));
   }
   std::vector<Raw> kept;
+  kept.reserve(merged.size());
   for (Raw& t : merged)
     if (t.scale != 0.0) kept.push_back(std::move(t));
   return kept;
@@ -574,7 +600,7 @@ std::vector<LatticeConduction::Raw> LatticeConduction::final_terms(std::int64_t 
   avg = false;
   // a pair's terms of one weight class (one stencil offset up to the lattice's symmetries)
   auto wclass = [&](const Raw& t) {
-    return wclass_bits(t.k);
+    return wrank_[t.k];
   };
   auto same_w = [&](const Raw& a, const Raw& b) { return wclass(a) == wclass(b); };
   auto mirror = [&](const Raw& a, const Raw& b, std::int64_t dj) {  // b: the partner's term of a

@@ -183,6 +183,8 @@ class LatticeConduction {
   int ncomp() const { return mixed_ ? 4 : 3; }
   // the bits of offset k's weights, the key of its weight class (w12 too with mixed plies)
   std::tuple<std::uint64_t, std::uint64_t, std::uint64_t, std::uint64_t> wclass_bits(std::int32_t k) const;
+  void rank_classes();
+  std::vector<std::int32_t> wrank_;  // per offset: the rank of its wclass_bits among the distinct ones
   void apply_row(std::int64_t i, const double* T, const double* k, const double* rk, const double* kmin,
                  const std::uint8_t* uniform,
                  const double* Tface, double* Q, double* QD) const;
