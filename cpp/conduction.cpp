@@ -700,7 +700,7 @@ void LatticeConduction::assemble(const std::vector<std::int64_t>& rows) {
 #pragma omp parallel for schedule(static) if(m > kParallelMin)
   for (std::int64_t r = 0; r < m; ++r) keys[r] = local_key(rows[r], 2);
   // one representative row per key (the first in row order)
-  std::map<std::vector<std::int64_t>, std::int64_t> rep_of;
+  std::unordered_map<std::vector<std::int64_t>, std::int64_t, KeyHash> rep_of;
   std::vector<std::int64_t> rep(m), reps;
   for (std::int64_t r = 0; r < m; ++r) {
     auto [it, added] = rep_of.try_emplace(keys[r], static_cast<std::int64_t>(reps.size()));
@@ -712,7 +712,7 @@ void LatticeConduction::assemble(const std::vector<std::int64_t>& rows) {
   RawMemo memo;
   memo.key_of.assign(n_, -1);
   {
-    std::map<std::vector<std::int64_t>, std::int32_t> ids;
+    std::unordered_map<std::vector<std::int64_t>, std::int32_t, KeyHash> ids;
     std::vector<std::int64_t> first;  // a row of each narrow key
     auto note = [&](std::int64_t j) {
       if (memo.key_of[j] >= 0) return;
@@ -720,17 +720,25 @@ void LatticeConduction::assemble(const std::vector<std::int64_t>& rows) {
       if (added) first.push_back(j);
       memo.key_of[j] = it->second;
     };
+    std::vector<std::vector<Raw>> found;  // raw terms already computed, per narrow key
     for (std::int64_t q = 0; q < nr; ++q) {
       const std::int64_t i = rows[reps[q]];
       note(i);
-      for (const Raw& t : raw_terms(i))
+      std::vector<Raw> terms = raw_terms(i);
+      for (const Raw& t : terms)
         if (is_pair(t.j) && !dirichlet_[t.j]) note(t.j);
+      const std::size_t id = static_cast<std::size_t>(memo.key_of[i]);
+      if (first[id] == i) {  // the key's own row: keep its terms for the table
+        if (found.size() <= id) found.resize(id + 1);
+        found[id] = std::move(terms);
+      }
     }
+    found.resize(first.size());
     memo.terms.resize(first.size());
 #pragma omp parallel for schedule(dynamic, 8) if(first.size() > 64)
     for (std::size_t u = 0; u < first.size(); ++u) {
       const std::int64_t i = first[u];
-      memo.terms[u] = raw_terms(i);
+      memo.terms[u] = found[u].empty() ? raw_terms(i) : std::move(found[u]);
       for (Raw& t : memo.terms[u]) {
         if (is_pair(t.j)) t.j -= i;
         for (std::int64_t& c : t.cells) c -= i;

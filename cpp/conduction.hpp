@@ -42,12 +42,25 @@
 #pragma once
 
 #include <cstdint>
-#include <map>
+#include <unordered_map>
 #include <tuple>
 #include <utility>
 #include <vector>
 
 namespace msph {
+
+// A hash of the integer keys of the assembly (term lists, local surroundings): FNV-1a over
+// the values (lookups only; nothing depends on an order of the table).
+struct KeyHash {
+  std::size_t operator()(const std::vector<std::int64_t>& key) const noexcept {
+    std::uint64_t h = 1469598103934665603ull;
+    for (std::int64_t v : key) {
+      h ^= static_cast<std::uint64_t>(v);
+      h *= 1099511628211ull;
+    }
+    return static_cast<std::size_t>(h ^ (h >> 29));
+  }
+};
 
 class LatticeConduction {
  public:
@@ -241,7 +254,7 @@ class LatticeConduction {
   std::vector<double> t_palpha_;
   std::vector<double> t_plo_, t_phi_, t_pon_;  // halves mode: the parts of t_palpha_
   std::vector<std::int64_t> c_cell_start_{0}, c_cells_;  // per class: the cells it reads
-  std::map<std::vector<std::int64_t>, std::int32_t> cls_index_;
+  std::unordered_map<std::vector<std::int64_t>, std::int32_t, KeyHash> cls_index_;
   // row_minima's last input (k, inf where removed) and results
   mutable std::vector<double> mm_in_, mm_kmin_;
   mutable std::vector<std::uint8_t> mm_uni_;
