@@ -441,36 +441,66 @@ inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const 
 }
 
 namespace {
-constexpr std::int64_t kBlock = 8;  // rows per interior block (also blocks of kBlock / 2)
-// apply's interior blocks: B consecutive rows with one term list (nt terms: relative partner
-// dj, weights cw = scale W'_a) and k uniform over each row's reach:
+constexpr std::int64_t kBlock = 8;  // rows per block (also blocks of kBlock / 2)
+// four rows' values as one vector (GCC vector extensions: element-wise IEEE operations, AVX2
+// or two SSE2 halves; the same results as four scalar operations)
+typedef double v4d __attribute__((vector_size(32)));
+typedef std::int64_t v4l __attribute__((vector_size(32)));
+// the values of four rows s apart (s = 1: consecutive, one load)
+template <bool Unit>
+inline v4d load4(const double* p, std::int64_t s) {
+  if constexpr (Unit) {
+    v4d v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+  } else {
+    return v4d{p[0], p[s], p[2 * s], p[3 * s]};
+  }
+}
+// apply's interior blocks: B = 4 NV rows with one term list (nt terms: relative partner dj,
+// weights cw = scale W'_a) and k uniform over each row's reach, row l at l s from the first
+// (consecutive rows, Unit: s = 1, or rows at one depth in consecutive columns):
 //     Q_l = k_l . sum_t cw_t (T_{l + dj_t} - T_l)      (three sums, one per principal axis).
-// Rows innermost (consecutive T, vectorised); each row's operations and their order are those
-// of apply_row, so the results are bitwise the same. Compiled for AVX2 and for the baseline,
-// the CPU picks at run time (no FMA contraction either way: -ffp-contract=off).
-template <int B>
+// Rows innermost (vectorised); each row's operations and their order are those of apply_row,
+// so the results are bitwise the same. Compiled for AVX2 and for the baseline, the CPU picks
+// at run time (no FMA contraction either way: -ffp-contract=off).
+template <int NV, bool Unit>
 inline __attribute__((always_inline)) void block_kernel(const double* Ti, const std::int64_t* dj, const double* cw,
-                                                        std::int64_t nt, const double* k, double* Q) {
-  double s0[B] = {}, s1[B] = {}, s2[B] = {};
+                                                        std::int64_t nt, const double* k, std::int64_t s, double* Q) {
+  const v4d zero = {0.0, 0.0, 0.0, 0.0};
+  v4d s0[NV], s1[NV], s2[NV];
+  for (int v = 0; v < NV; ++v) s0[v] = s1[v] = s2[v] = zero;
   for (std::int64_t t = 0; t < nt; ++t) {
     const double* Tj = Ti + dj[t];
     const double c0 = cw[t * 3], c1 = cw[t * 3 + 1], c2 = cw[t * 3 + 2];
-    for (int l = 0; l < B; ++l) {
-      const double dT = Tj[l] - Ti[l];
-      s0[l] += c0 * dT;
-      s1[l] += c1 * dT;
-      s2[l] += c2 * dT;
+    for (int v = 0; v < NV; ++v) {
+      const v4d dT = load4<Unit>(Tj + 4 * v * s, s) - load4<Unit>(Ti + 4 * v * s, s);
+      s0[v] += c0 * dT;
+      s1[v] += c1 * dT;
+      s2[v] += c2 * dT;
     }
   }
-  for (int l = 0; l < B; ++l) Q[l] = k[l * 3] * s0[l] + k[l * 3 + 1] * s1[l] + k[l * 3 + 2] * s2[l];
+  for (int v = 0; v < NV; ++v)
+    for (int m = 0; m < 4; ++m) {
+      const double* kl = k + (4 * v + m) * s * 3;
+      Q[(4 * v + m) * s] = kl[0] * s0[v][m] + kl[1] * s1[v][m] + kl[2] * s2[v][m];
+    }
 }
 __attribute__((target_clones("avx2", "default")))
 void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* cw, std::int64_t nt, const double* k,
-                double* Q) {
-  if (B == kBlock)
-    block_kernel<kBlock>(Ti, dj, cw, nt, k, Q);
-  else
-    block_kernel<kBlock / 2>(Ti, dj, cw, nt, k, Q);
+                std::int64_t s, double* Q) {
+  static_assert(kBlock == 8);
+  if (s == 1) {
+    if (B == kBlock)
+      block_kernel<2, true>(Ti, dj, cw, nt, k, 1, Q);
+    else
+      block_kernel<1, true>(Ti, dj, cw, nt, k, 1, Q);
+  } else {
+    if (B == kBlock)
+      block_kernel<2, false>(Ti, dj, cw, nt, k, s, Q);
+    else
+      block_kernel<1, false>(Ti, dj, cw, nt, k, s, Q);
+  }
 }
 
 // apply's general blocks: B consecutive rows with one term list whose reach does not have
@@ -496,21 +526,6 @@ struct GeneralTerms {
   const double* w;
   const std::uint8_t* wmask;
 };
-// four consecutive rows' values as one vector (GCC vector extensions: element-wise IEEE
-// operations, AVX2 or two SSE2 halves; the same results as four scalar operations)
-typedef double v4d __attribute__((vector_size(32)));
-typedef std::int64_t v4l __attribute__((vector_size(32)));
-// the values of four rows s apart (s = 1: consecutive, one load)
-template <bool Unit>
-inline v4d load4(const double* p, std::int64_t s) {
-  if constexpr (Unit) {
-    v4d v;
-    std::memcpy(&v, p, sizeof v);
-    return v;
-  } else {
-    return v4d{p[0], p[s], p[2 * s], p[3 * s]};
-  }
-}
 // B = 4 NV rows, row l at l s from the first (Unit: s = 1)
 template <int NV, bool Unit>
 inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g, const double* T, const double* k,
@@ -576,13 +591,13 @@ void general_sums(int B, const GeneralTerms& g, const double* T, const double* k
 }  // namespace
 
 // Q_i = sum_j Q_ij (+ couplings), QD_i its part with prescribed temperatures (see the header).
-// Each thread takes a contiguous range of rows; kBlock consecutive rows that share one class
-// with no prescribed temperatures and need no path means (uniform == 2: the interior of a
-// body) go to block_sums; rows that need path means (uniform < 2) in a body without layers or
-// turned plies go to general_sums, kBlock (or kBlock / 2) consecutive rows of one class, or
-// else as many rows at the same depth in the next columns; the others to apply_row. All give
-// every row the same operations in the same order, so the results do not depend on the
-// threads or on which rows were blocked.
+// Each thread takes a contiguous range of rows. Blocks of kBlock (or kBlock / 2) rows of one
+// class with no prescribed temperatures -- consecutive rows of a column, or else rows at the
+// same depth in the next columns (near a face across z, where the classes change with depth)
+// -- go to block_sums where they need no path means (uniform == 2: the interior of a body) and
+// to general_sums where they do (uniform < 2) in a body without layers or turned plies; the
+// other rows to apply_row. All give every row the same operations in the same order, so the
+// results do not depend on the threads or on which rows were blocked.
 void LatticeConduction::apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
                               const double* Tface, double* Q, double* QD) const {
   // 1/k for the path means (a buffer kept between calls: no allocation per step), only if a
@@ -622,10 +637,10 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     lo = n_ * id / nt;
     hi = n_ * (id + 1) / nt;
 #endif
-    // general blocks across columns (rows s apart: the same depth, the next columns) take rows
-    // ahead of the loop; done marks them
+    // blocks across columns (rows s apart: the same depth, the next columns) take rows ahead
+    // of the loop; done marks them
     const std::int64_t s = d_ >= 2 ? stride_[d_ - 2] : 0;
-    std::vector<std::uint8_t> done(general && s > 0 ? hi - lo : 0, 0);
+    std::vector<std::uint8_t> done(s > 0 ? hi - lo : 0, 0);
     auto free_row = [&](std::int64_t r) { return done.empty() || !done[r - lo]; };
     auto general_block = [&](std::int64_t i, std::int32_t c, std::int64_t B, std::int64_t step) {
       const std::int64_t t0 = cls_start_[c];
@@ -641,34 +656,24 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
         continue;
       }
       const std::int32_t c = uniform && active_[i] ? row_class_[i] : -1;
-      std::int64_t B = 0;  // rows of the block starting at i: kBlock, kBlock / 2 or none
-      bool interior = true;  // an interior block (three sums), else a general block
-      const bool general_class = c >= 0 && general && !cls_dir_[c] && !cls_views_[c];
-      if (c >= 0 && !cls_dir_[c] && !mixed_) {  // (mixed plies: row by row)
-        if (uniform[i] == 2) {
-          while (B < kBlock && i + B < hi && eligible(i + B, c) && free_row(i + B)) ++B;
-        } else if (general_class) {
-          interior = false;
-          while (B < kBlock && i + B < hi && eligible_general(i + B, c) && free_row(i + B)) ++B;
-        }
-      }
-      B = B == kBlock ? kBlock : (B >= kBlock / 2 ? kBlock / 2 : 0);
-      if (B > 0 && !interior) {
-        general_block(i, c, B, 1);
-        i += B;
-        continue;
-      }
-      if (B == 0 && general_class && uniform[i] < 2 && s > 0) {
-        // no run along the column (rows near a face across z, whose lists change with depth):
-        // the rows at the same depth in the next columns, if they share the list
-        std::int64_t L = 1;
-        while (L < kBlock && i + L * s < hi && eligible_general(i + L * s, c) && free_row(i + L * s)) ++L;
-        L = L == kBlock ? kBlock : (L >= kBlock / 2 ? kBlock / 2 : 0);
-        if (L > 0) {
-          general_block(i, c, L, s);
-          for (std::int64_t l = 1; l < L; ++l) done[i + l * s - lo] = 1;
-          ++i;
-          continue;
+      // the kind of block row i can start: interior (three sums), general (path means), none
+      const bool interior = c >= 0 && !cls_dir_[c] && !mixed_ && uniform[i] == 2;  // (mixed plies: row by row)
+      const bool general_row = c >= 0 && general && !cls_dir_[c] && !cls_views_[c] && uniform[i] < 2;
+      auto fits = [&](std::int64_t r) {
+        return r < hi && free_row(r) && (interior ? eligible(r, c) : eligible_general(r, c));
+      };
+      auto size = [](std::int64_t L) { return L == kBlock ? kBlock : (L >= kBlock / 2 ? kBlock / 2 : 0); };
+      std::int64_t B = 0, step = 1;  // the block: B rows, step apart
+      if (interior || general_row) {
+        while (B < kBlock && fits(i + B)) ++B;
+        B = size(B);
+        if (B == 0 && s > 0) {
+          // no run along the column (rows near a face across z, whose lists change with
+          // depth): the rows at the same depth in the next columns, if they share the list
+          B = 1;
+          while (B < kBlock && fits(i + B * s)) ++B;
+          B = size(B);
+          step = s;
         }
       }
       if (B == 0) {
@@ -676,10 +681,19 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
         ++i;
         continue;
       }
-      block_sums(static_cast<int>(B), T + i, t_dj_.data() + cls_start_[c], t_cw_.data() + cls_start_[c] * 3,
-                 cls_start_[c + 1] - cls_start_[c], k + i * 3, Q + i);
-      for (std::int64_t l = 0; l < B; ++l) QD[i + l] = 0.0;
-      i += B;
+      if (interior) {
+        block_sums(static_cast<int>(B), T + i, t_dj_.data() + cls_start_[c], t_cw_.data() + cls_start_[c] * 3,
+                   cls_start_[c + 1] - cls_start_[c], k + i * 3, step, Q + i);
+        for (std::int64_t l = 0; l < B; ++l) QD[i + l * step] = 0.0;
+      } else {
+        general_block(i, c, B, step);
+      }
+      if (step == 1) {
+        i += B;
+        continue;
+      }
+      for (std::int64_t l = 1; l < B; ++l) done[i + l * step - lo] = 1;
+      ++i;
     }
   }
 }

@@ -470,14 +470,17 @@ def test_blocked_interior_rows_equal_the_general_rows_and_threads_agree():
 
 
 @pytest.mark.parametrize("dim, shape", [(1, (40,)), (3, (18, 17, 19))])
-def test_general_blocks_equal_the_rows_one_by_one_and_threads_agree(dim, shape):
-    """Runs of rows whose reach does not have their own k (a k that differs from cell to
-    cell, as a heated temperature-dependent k gives) go to vectorised general blocks (path
-    means of eight rows at once). Every row keeps the operations and their order of the
-    row-by-row path, so the results are bitwise the same: compared with the same operator
-    applied to every other row only (set_active breaks every run, so each row is done alone),
-    with flat (uniform 1), varying (0) and interior (2) rows, ablated columns and a cap that
-    acts; and bitwise the same on 1 and 2 threads."""
+def test_blocks_equal_the_rows_one_by_one_and_threads_agree(dim, shape):
+    """apply does rows in vectorised blocks of eight (or four): consecutive rows of a column
+    that share a term list, or else rows at the same depth in the next columns (near a face
+    across z); interior blocks where a row's reach has its own k (uniform 2: three sums) and
+    general blocks where it does not (a k that differs from cell to cell, as a heated
+    temperature-dependent k gives: path means of eight rows at once). Every row keeps the
+    operations and their order of the row-by-row path, so the results are bitwise the same:
+    compared with the same operator applied to every other row only (set_active breaks every
+    block, so each row is done alone), with flat (uniform 1), varying (0) and interior (2)
+    rows, ablated columns and a cap that acts, and with k uniform; and bitwise the same on 1
+    and 2 threads."""
     fronts = np.r_[[0] * 200, [2] * 6, [1] * 100] if dim == 3 else None
     op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
     n = len(V)
@@ -488,23 +491,27 @@ def test_general_blocks_equal_the_rows_one_by_one_and_threads_agree(dim, shape):
     k[depth < shape[-1] // 5] *= 0.5  # a jump: flat rows near it whose partners' minima let the cap act
     hot = depth >= 2 * shape[-1] // 3
     k[hot] *= 1.0 + 0.3 * rng.random((hot.sum(), 3))  # heated: k differs from cell to cell
-    kmin, uni = op.row_minima(k)
-    assert (uni == 0).sum() > n // 3 and (uni == 1).any() and (uni == 2).any()
     Tface = np.zeros(2 * dim)
-    Q, QD = op.apply(T, k, (kmin, uni), Tface)
-    alone, alone_d = np.zeros(n), np.zeros(n)
-    for parity in (0, 1):
-        rows = (np.arange(n) % 2 == parity)
-        op.set_active(rows)
-        q, qd = op.apply(T, k, (kmin, uni), Tface)
-        alone[rows], alone_d[rows] = q[rows], qd[rows]
-    op.set_active(np.ones(n, dtype=bool))
-    assert np.array_equal(Q, alone) and np.array_equal(QD, alone_d)
-    # and the general rows agree with the assembled matrix (another order of the same sums)
-    L = op.matrix(k, kmin)
-    scale = np.abs(L).sum(axis=1).A1 * 50.0
-    assert np.abs(L @ T - Q).max() <= 1e-12 * scale.max()
-    assert np.array_equal(Q, on_two_threads(lambda: op.apply(T, k, (kmin, uni), Tface)[0]))
+    for field in (k, kfield(n, [0.9, 0.6, 0.35])):
+        kmin, uni = op.row_minima(field)
+        if field is k:
+            assert (uni == 0).sum() > n // 3 and (uni == 1).any() and (uni == 2).any()
+        else:
+            assert (uni == 2).all()
+        Q, QD = op.apply(T, field, (kmin, uni), Tface)
+        alone, alone_d = np.zeros(n), np.zeros(n)
+        for parity in (0, 1):
+            rows = (np.arange(n) % 2 == parity)
+            op.set_active(rows)
+            q, qd = op.apply(T, field, (kmin, uni), Tface)
+            alone[rows], alone_d[rows] = q[rows], qd[rows]
+        op.set_active(np.ones(n, dtype=bool))
+        assert np.array_equal(Q, alone) and np.array_equal(QD, alone_d)
+        # and the rows agree with the assembled matrix (another order of the same sums)
+        L = op.matrix(field, kmin)
+        scale = np.abs(L).sum(axis=1).A1 * 50.0
+        assert np.abs(L @ T - Q).max() <= 1e-12 * scale.max()
+        assert np.array_equal(Q, on_two_threads(lambda: op.apply(T, field, (kmin, uni), Tface)[0]))
 
 
 def test_prescribed_temperature_face_is_an_odd_fold():
