@@ -602,8 +602,14 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
                               const double* Tface, double* Q, double* QD) const {
   // 1/k for the path means (a buffer kept between calls: no allocation per step), only if a
   // row needs them: one whose reach does not have its own k everywhere (uniform 0)
-  bool means = uniform == nullptr;
-  for (std::int64_t i = 0; i < n_ && !means; ++i) means = active_[i] && row_class_[i] >= 0 && uniform[i] == 0;
+  std::int64_t varying = 0, flat = 0;  // rows whose reach does not have their k (0), or does (1)
+  if (uniform)
+    for (std::int64_t i = 0; i < n_; ++i)
+      if (active_[i] && row_class_[i] >= 0) {
+        varying += uniform[i] == 0;
+        flat += uniform[i] == 1;
+      }
+  const bool means = uniform == nullptr || varying > 0;
   if (means) {
     reciprocals(k, n_, rk_);
     if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_);
@@ -612,8 +618,9 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
   auto eligible = [&](std::int64_t i, std::int32_t c) {  // a row of an interior block of class c
     return active_[i] && row_class_[i] == c && uniform[i] == 2;
   };
-  // a row of a general block of class c (path means: only once 1/k is computed)
-  const bool general = means && uniform && !halves_ && !mixed_;
+  // a row of a general block of class c (path means: only once 1/k is computed; not for a
+  // few such rows, which would not repay the copies of k, 1/k and kmin by axis)
+  const bool general = means && uniform && !halves_ && !mixed_ && (varying + flat) * 64 >= n_;
   auto eligible_general = [&](std::int64_t i, std::int32_t c) {
     return active_[i] && row_class_[i] == c && uniform[i] < 2;
   };
