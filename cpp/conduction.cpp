@@ -450,19 +450,20 @@ std::vector<LatticeConduction::Raw> LatticeConduction::raw_terms(std::int64_t i)
 
 // The shared term list of row i, found or added: terms relative to the row (partners and
 // cells as offsets from i).
-std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Raw>& terms) {
+std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Final>& terms) {
   std::vector<std::int64_t> key;
   key.reserve(terms.size() * 12);
-  for (const Raw& t : terms) {
-    key.push_back(t.j);
+  for (const Final& f : terms) {
+    const Raw& t = *f.raw;
+    key.push_back(f.j);
     key.push_back(t.k);
-    key.push_back(is_pair(t.j) && dirichlet_[i + t.j]);
+    key.push_back(is_pair(f.j) && dirichlet_[i + f.j]);
     key.push_back(static_cast<std::int64_t>(bits(t.scale)));
-    key.push_back(t.view);
-    key.push_back(t.group);
+    key.push_back(f.view);
+    key.push_back(f.group);
     key.push_back(static_cast<std::int64_t>(t.cells.size()));
     for (std::size_t s = 0; s < t.cells.size(); ++s) {
-      key.push_back(t.cells[s]);
+      key.push_back(t.cells[s] + f.shift);
       key.push_back(static_cast<std::int64_t>(bits(t.alpha[s])));
       if (halves_) {
         key.push_back(static_cast<std::int64_t>(bits(t.lo[s])));
@@ -476,21 +477,22 @@ std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Raw>& t
   bool dir = false;
   const std::size_t first = t_dj_.size();
   for (std::size_t u = 0; u < terms.size(); ++u) {
-    const Raw& t = terms[u];
-    const bool to_dir = !is_pair(t.j) || dirichlet_[i + t.j];
+    const Final& f = terms[u];
+    const Raw& t = *f.raw;
+    const bool to_dir = !is_pair(f.j) || dirichlet_[i + f.j];
     dir = dir || to_dir;
-    t_dj_.push_back(is_pair(t.j) ? t.j : 0);
+    t_dj_.push_back(is_pair(f.j) ? f.j : 0);
     t_k_.push_back(t.k);
-    t_kind_.push_back(static_cast<std::int8_t>(is_pair(t.j) ? -1 : kCoupling - t.j));
+    t_kind_.push_back(static_cast<std::int8_t>(is_pair(f.j) ? -1 : kCoupling - f.j));
     t_dir_.push_back(to_dir);
     t_scale_.push_back(t.scale);
-    t_view_.push_back(static_cast<std::int8_t>(t.view));
-    t_gend_.push_back(t.view != 0 && (u + 1 == terms.size() || terms[u + 1].group != t.group));
+    t_view_.push_back(static_cast<std::int8_t>(f.view));
+    t_gend_.push_back(f.view != 0 && (u + 1 == terms.size() || terms[u + 1].group != f.group));
     for (int a = 0; a < 3; ++a) t_cw_.push_back(t.scale * w_[t.k * 3 + a]);
     if (mixed_) t_cw12_.push_back(t.scale * w12_[t.k]);
     t_pstart_.push_back(static_cast<std::int64_t>(t_pcell_.size()));
     for (std::size_t s = 0; s < t.cells.size(); ++s) {
-      t_pcell_.push_back(t.cells[s]);
+      t_pcell_.push_back(t.cells[s] + f.shift);
       t_palpha_.push_back(t.alpha[s]);
       if (halves_) {
         t_plo_.push_back(t.lo[s]);
@@ -522,13 +524,13 @@ std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Raw>& t
   cls_start_.push_back(static_cast<std::int64_t>(t_dj_.size()));
   cls_dir_.push_back(dir);
   bool views = false;
-  for (const Raw& t : terms) views = views || t.view != 0;
+  for (const Final& f : terms) views = views || f.view != 0;
   cls_views_.push_back(views);
   // the cells the class reads (partners and path cells, relative), for the row bounds
   std::vector<std::int64_t> cells{0};
-  for (const Raw& t : terms) {
-    if (is_pair(t.j)) cells.push_back(t.j);
-    for (std::int64_t cell : t.cells) cells.push_back(cell);
+  for (const Final& f : terms) {
+    if (is_pair(f.j)) cells.push_back(f.j);
+    for (std::int64_t cell : f.raw->cells) cells.push_back(cell + f.shift);
   }
   std::sort(cells.begin(), cells.end());
   cells.erase(std::unique(cells.begin(), cells.end()), cells.end());
@@ -592,10 +594,10 @@ const std::vector<LatticeConduction::Raw>& LatticeConduction::raw_from(const Raw
 // The final terms of row i relative to it: its raw terms, and where the two rows of a pair
 // see it differently (a fold on one side only) both views, whose principal components apply
 // takes the larger of (per view group). avg: set if some pair has two views.
-std::vector<LatticeConduction::Raw> LatticeConduction::final_terms(std::int64_t i, const RawMemo& memo,
+std::vector<LatticeConduction::Final> LatticeConduction::final_terms(std::int64_t i, const RawMemo& memo,
                                                                    bool& avg) const {
   const std::vector<Raw>& mine = raw_from(memo, i);
-  std::vector<Raw> result;
+  std::vector<Final> result;
   result.reserve(mine.size());
   avg = false;
   // a pair's terms of one weight class (one stencil offset up to the lattice's symmetries)
@@ -646,27 +648,15 @@ std::vector<LatticeConduction::Raw> LatticeConduction::final_terms(std::int64_t 
     auto add_views = [&](const std::vector<std::size_t>& mv, const std::vector<std::size_t>& tv) {
       avg = true;
       ++group;
-      for (std::size_t u : mv) {
-        Raw t = mine[u];
-        t.view = 1;
-        t.group = group;
-        result.push_back(std::move(t));
-      }
-      for (std::size_t u : tv) {
-        Raw t = (*theirs)[back[u]];
-        t.j = dj;
-        for (std::int64_t& cell : t.cells) cell += dj;
-        t.view = 2;
-        t.group = group;
-        result.push_back(std::move(t));
-      }
+      for (std::size_t u : mv) result.push_back({&mine[u], mine[u].j, 0, 1, group});
+      for (std::size_t u : tv) result.push_back({&(*theirs)[back[u]], dj, dj, 2, group});
     };
     for (const auto& [m0, m1] : mine_cls) {
       std::size_t c = 0;
       while (c < their_cls.size() && !same_w(mine[m0], (*theirs)[back[their_cls[c].first]])) ++c;
       if (!theirs || c == their_cls.size()) {
         if (!theirs) {  // a coupling, or a partner that is held or the row itself: one view
-          for (std::size_t u = m0; u < m1; ++u) result.push_back(mine[u]);
+          for (std::size_t u = m0; u < m1; ++u) result.push_back({&mine[u], mine[u].j, 0, 0, 0});
         } else {
           for (std::size_t u = m0; u < m1; ++u) rest_mine.push_back(u);
         }
@@ -677,7 +667,7 @@ std::vector<LatticeConduction::Raw> LatticeConduction::final_terms(std::int64_t 
       bool symmetric = b1 - b0 == m1 - m0;
       for (std::size_t u = 0; u < m1 - m0 && symmetric; ++u) symmetric = mirror(mine[m0 + u], (*theirs)[back[b0 + u]], dj);
       if (symmetric) {
-        for (std::size_t u = m0; u < m1; ++u) result.push_back(mine[u]);
+        for (std::size_t u = m0; u < m1; ++u) result.push_back({&mine[u], mine[u].j, 0, 0, 0});
         continue;
       }
       std::vector<std::size_t> mv, tv;
@@ -745,7 +735,7 @@ void LatticeConduction::assemble(const std::vector<std::int64_t>& rows) {
       }
     }
   }
-  std::vector<std::vector<Raw>> terms(nr);
+  std::vector<std::vector<Final>> terms(nr);
   std::vector<std::uint8_t> avg(nr, 0);
 #pragma omp parallel for schedule(dynamic, 16) if(nr > 64)
   for (std::int64_t q = 0; q < nr; ++q) {

@@ -187,9 +187,16 @@ class LatticeConduction {
   };
   std::vector<std::int64_t> local_key(std::int64_t i, int times) const;
   const std::vector<Raw>& raw_from(const RawMemo& memo, std::int64_t i) const;
-  std::vector<Raw> final_terms(std::int64_t i, const RawMemo& memo, bool& avg) const;
+  // a final term: a raw term of the table (the row's own, or its partner's seen from the row:
+  // its cells shifted by shift), with its partner j and view (group)
+  struct Final {
+    const Raw* raw;
+    std::int64_t j, shift;
+    int view, group;
+  };
+  std::vector<Final> final_terms(std::int64_t i, const RawMemo& memo, bool& avg) const;
   void assemble(const std::vector<std::int64_t>& rows);
-  std::int32_t intern(std::int64_t i, const std::vector<Raw>& terms);
+  std::int32_t intern(std::int64_t i, const std::vector<Final>& terms);
   bool term_conductance(std::int64_t t, double scale, const double* ga, double (&view)[3][4], double& g) const;
   double mixed_mean(std::int64_t t, std::int32_t c, std::int64_t i, const double* k, const double* rk,
                     bool flat) const;
