@@ -265,6 +265,7 @@ class LatticeConduction {
   // row_minima's last input (k, inf where removed) and results
   mutable std::vector<double> mm_in_, mm_kmin_;
   mutable std::vector<std::uint8_t> mm_uni_;
+  mutable std::vector<double> mm_lo_, mm_hi_, mm_lo2_, mm_tmp_;  // row_minima's filter buffers, reused
   mutable std::vector<double> rk_;  // apply's 1/k (n x 3), reused
   mutable std::vector<double> ks_;  // apply's general blocks: k, 1/k, kmin by axis (9 x n), reused
 };

@@ -17,29 +17,19 @@
 
 namespace msph {
 namespace {
-constexpr std::int64_t kChunk = 8;
-// out[q] = min (sign > 0) or max over y in [lo, hi] of src[y * stride + q], q < C
-template <int C>
-inline void window_extreme(const double* src, std::int64_t stride, std::int64_t lo, std::int64_t hi, double sign,
-                           double* out) {
-  double acc[C];
-  for (int q = 0; q < C; ++q) acc[q] = src[lo * stride + q];
-  if (sign > 0) {
-    for (std::int64_t y = lo + 1; y <= hi; ++y)
-      for (int q = 0; q < C; ++q) acc[q] = std::min(acc[q], src[y * stride + q]);
-  } else {
-    for (std::int64_t y = lo + 1; y <= hi; ++y)
-      for (int q = 0; q < C; ++q) acc[q] = std::max(acc[q], src[y * stride + q]);
-  }
-  for (int q = 0; q < C; ++q) out[q] = acc[q];
+// dst[e] = min (Min) or max of dst[e] and src[e], e < m: one vectorised pass
+template <bool Min>
+inline void extreme_into(double* dst, const double* src, std::int64_t m) {
+  for (std::int64_t e = 0; e < m; ++e) dst[e] = Min ? std::min(dst[e], src[e]) : std::max(dst[e], src[e]);
 }
 }  // namespace
 
 // Sliding minimum (sign = 1) or maximum (sign = -1) of f (prod(shape) x 3, a box of lattice
 // nodes, depth last) over [x - r_a, x + r_a] along every axis in turn: the box of half-widths
 // r around each node, cut at the box. Each pass reads f and writes a second buffer (then
-// swapped), over slabs [outer][x][inner] with the inner index contiguous; the (outer, x)
-// lines are independent (exact min/max: the result does not depend on the order).
+// swapped), over slabs [outer][x][inner] with the inner index contiguous: a slab's result is
+// its copy, then the extreme with the slab shifted by dy and by -dy along x for dy = 1..r_a,
+// each one pass over contiguous values (exact min/max: the result does not depend on the order).
 void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r,
                                    double sign) const {
   std::int64_t stride[3] = {1, 1, 1}, total = 1;
@@ -47,22 +37,28 @@ void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* s
     stride[a] = total;
     total *= shape[a];
   }
-  std::vector<double> g(f.size());
+  std::vector<double>& g = mm_tmp_;  // the second buffer (kept between calls: no allocation)
+  g.resize(f.size());
   for (int a = 0; a < d_; ++a) {
     if (r[a] == 0 || shape[a] == 1) continue;
-    const std::int64_t n = shape[a], inner = stride[a] * 3, outer = total / (n * stride[a]), ra = r[a];
+    const std::int64_t n = shape[a], inner = stride[a] * 3, outer = total / (n * stride[a]);
+    const std::int64_t ra = std::min<std::int64_t>(r[a], n - 1);
     const double* src = f.data();
     double* dst = g.data();
-#pragma omp parallel for collapse(2) schedule(static) if(total > kParallelMin)
+#pragma omp parallel for schedule(static) if(total > kParallelMin)
     for (std::int64_t o = 0; o < outer; ++o) {
-      for (std::int64_t x = 0; x < n; ++x) {
-        const double* base = src + o * n * inner;
-        double* out = dst + (o * n + x) * inner;
-        const std::int64_t lo = std::max<std::int64_t>(0, x - ra), hi = std::min<std::int64_t>(n - 1, x + ra);
-        // chunks of kChunk values accumulated in registers over the window, stored once
-        std::int64_t q0 = 0;
-        for (; q0 + kChunk <= inner; q0 += kChunk) window_extreme<kChunk>(base + q0, inner, lo, hi, sign, out + q0);
-        for (; q0 < inner; ++q0) window_extreme<1>(base + q0, inner, lo, hi, sign, out + q0);
+      const double* S = src + o * n * inner;
+      double* D = dst + o * n * inner;
+      std::copy(S, S + n * inner, D);
+      for (std::int64_t dy = 1; dy <= ra; ++dy) {
+        const std::int64_t sh = dy * inner, m = (n - dy) * inner;
+        if (sign > 0) {
+          extreme_into<true>(D, S + sh, m);  // x <- x + dy
+          extreme_into<true>(D + sh, S, m);  // x <- x - dy
+        } else {
+          extreme_into<false>(D, S + sh, m);
+          extreme_into<false>(D + sh, S, m);
+        }
       }
     }
     f.swap(g);
@@ -76,6 +72,12 @@ struct BoxWalk {
   int d;
   std::int64_t shape[3];
   std::int64_t x[3] = {0, 0, 0};
+  void start(std::int64_t i) {  // at element i
+    for (int a = d - 1; a >= 0; --a) {
+      x[a] = i % shape[a];
+      i /= shape[a];
+    }
+  }
   void next() {
     for (int a = d - 1; a >= 0; --a) {
       if (++x[a] < shape[a]) return;
@@ -106,35 +108,56 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     if (halves_) mm_lo_in_.assign(n_ * 3, 0.0);
     if (mixed_) mm_in12_.assign(n_ * 2, 0.0);
   }
-  BoxWalk cell{d_, {wshape_[0], wshape_[1], wshape_[2]}};  // the coordinates of cell i
-  for (std::int64_t i = 0; i < n_; ++i, cell.next()) {
-    bool changed = first;
-    for (int a = 0; a < 3; ++a) {
-      const double v = live_[i] ? k[i * 3 + a] : inf;
-      // bitwise comparison (a NaN k is "changed" every time, never equal to itself)
-      changed = changed || !(mm_in_[i * 3 + a] == v);
-      mm_in_[i * 3 + a] = v;
-      if (halves_) {  // a split cell's front half (the others: their k)
-        const double u = !live_[i] ? inf : (split_[i] ? k_lo_[i * 3 + a] : k[i * 3 + a]);
-        changed = changed || !(mm_lo_in_[i * 3 + a] == u);
-        mm_lo_in_[i * 3 + a] = u;
+  // each thread a contiguous range of cells, its own bounding box; the boxes joined
+#pragma omp parallel if(n_ > kParallelMin)
+  {
+    std::int64_t lo = 0, hi = n_;
+#ifdef _OPENMP
+    const std::int64_t nt = omp_get_num_threads(), id = omp_get_thread_num();
+    lo = n_ * id / nt;
+    hi = n_ * (id + 1) / nt;
+#endif
+    std::int64_t tlo[3] = {0, 0, 0}, thi[3] = {0, 0, 0};
+    bool tany = false;
+    BoxWalk cell{d_, {wshape_[0], wshape_[1], wshape_[2]}};  // the coordinates of cell i
+    cell.start(lo);
+    for (std::int64_t i = lo; i < hi; ++i, cell.next()) {
+      bool changed = first;
+      for (int a = 0; a < 3; ++a) {
+        const double v = live_[i] ? k[i * 3 + a] : inf;
+        // bitwise comparison (a NaN k is "changed" every time, never equal to itself)
+        changed = changed || !(mm_in_[i * 3 + a] == v);
+        mm_in_[i * 3 + a] = v;
+        if (halves_) {  // a split cell's front half (the others: their k)
+          const double u = !live_[i] ? inf : (split_[i] ? k_lo_[i * 3 + a] : k[i * 3 + a]);
+          changed = changed || !(mm_lo_in_[i * 3 + a] == u);
+          mm_lo_in_[i * 3 + a] = u;
+        }
       }
-    }
-    if (mixed_) {  // K_12 of both halves (a cell that is not split: its own twice)
-      const double u[2] = {live_[i] ? k12_[i] : inf,
-                           !live_[i] ? inf : (halves_ && split_[i] ? k12lo_[i] : k12_[i])};
-      for (int h = 0; h < 2; ++h) {
-        changed = changed || !(mm_in12_[i * 2 + h] == u[h]);
-        mm_in12_[i * 2 + h] = u[h];
+      if (mixed_) {  // K_12 of both halves (a cell that is not split: its own twice)
+        const double u[2] = {live_[i] ? k12_[i] : inf,
+                             !live_[i] ? inf : (halves_ && split_[i] ? k12lo_[i] : k12_[i])};
+        for (int h = 0; h < 2; ++h) {
+          changed = changed || !(mm_in12_[i * 2 + h] == u[h]);
+          mm_in12_[i * 2 + h] = u[h];
+        }
       }
+      if (!changed) continue;
+      const std::int64_t* g = cell.x;
+      for (int a = 0; a < d_; ++a) {
+        tlo[a] = tany ? std::min(tlo[a], g[a]) : g[a];
+        thi[a] = tany ? std::max(thi[a], g[a]) : g[a];
+      }
+      tany = true;
     }
-    if (!changed) continue;
-    const std::int64_t* g = cell.x;
-    for (int a = 0; a < d_; ++a) {
-      lo_c[a] = any ? std::min(lo_c[a], g[a]) : g[a];
-      hi_c[a] = any ? std::max(hi_c[a], g[a]) : g[a];
+#pragma omp critical(msph_row_minima_box)
+    if (tany) {
+      for (int a = 0; a < d_; ++a) {
+        lo_c[a] = any ? std::min(lo_c[a], tlo[a]) : tlo[a];
+        hi_c[a] = any ? std::max(hi_c[a], thi[a]) : thi[a];
+      }
+      any = true;
     }
-    any = true;
   }
   if (any) {
     // rows that can change: the changed box grown by 2r; their inputs: grown by 4r
@@ -147,7 +170,11 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       shape[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + 4 * reach_[a]) - ilo[a] + 1;
       region *= shape[a];
     }
-    std::vector<double> lo(region * 3), hi(region * 3);
+    // the filters' buffers, kept between calls (resized, not re-allocated and cleared)
+    std::vector<double>& lo = mm_lo_;
+    std::vector<double>& hi = mm_hi_;
+    lo.resize(region * 3);
+    hi.resize(region * 3);
     std::vector<double> lp;  // graded layers: the physical k (k / f) of both halves, for kmin
     if (stretch_) lp.resize(region * 3);
     std::vector<double> m12;  // mixed plies: (smallest, -largest, 0) K_12 of both halves
@@ -157,8 +184,23 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       for (int a = 0; a < d_; ++a) w += (ilo[a] + x[a]) * stride_[a];
       return w;
     };
+    // (both loops over the region: each thread a contiguous range)
+    auto range = [&](std::int64_t& l0, std::int64_t& l1) {
+      l0 = 0;
+      l1 = region;
+#ifdef _OPENMP
+      const std::int64_t nt = omp_get_num_threads(), id = omp_get_thread_num();
+      l0 = region * id / nt;
+      l1 = region * (id + 1) / nt;
+#endif
+    };
+#pragma omp parallel if(region > kParallelMin)
+    {
+    std::int64_t l0, l1;
+    range(l0, l1);
     BoxWalk fill{d_, {shape[0], shape[1], shape[2]}};
-    for (std::int64_t l = 0; l < region; ++l, fill.next()) {
+    fill.start(l0);
+    for (std::int64_t l = l0; l < l1; ++l, fill.next()) {
       const std::int64_t w = window_of(fill.x);
       for (int a = 0; a < 3; ++a) {
         lo[l * 3 + a] = mm_in_[w * 3 + a];
@@ -184,16 +226,23 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
         m12[l * 3 + 2] = 0.0;
       }
     }
+    }
     const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
     box_filter(lo, shape, r1, 1.0);
-    std::vector<double> lo2(lo);
+    std::vector<double>& lo2 = mm_lo2_;
+    lo2.assign(lo.begin(), lo.end());
     box_filter(hi, shape, r1, -1.0);
     box_filter(lo2, shape, r1, 1.0);  // over twice the reach: the partners' minima
     if (stretch_) box_filter(lp, shape, r1, 1.0);
     if (mixed_) box_filter(m12, shape, r1, 1.0);
     const double cap = 1.0 + cap_;
+#pragma omp parallel if(region > kParallelMin)
+    {
+    std::int64_t l0, l1;
+    range(l0, l1);
     BoxWalk out{d_, {shape[0], shape[1], shape[2]}};
-    for (std::int64_t l = 0; l < region; ++l, out.next()) {
+    out.start(l0);
+    for (std::int64_t l = l0; l < l1; ++l, out.next()) {
       bool in = true;
       for (int a = 0; a < d_; ++a) {
         const std::int64_t x = ilo[a] + out.x[a];
@@ -211,6 +260,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       if (mixed_) same = same && m12[l * 3] == k12_[w] && -m12[l * 3 + 1] == k12_[w];
       // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
       mm_uni_[w] = same ? (smooth ? 2 : 1) : 0;
+    }
     }
   }
   std::copy(mm_kmin_.begin(), mm_kmin_.end(), kmin);
