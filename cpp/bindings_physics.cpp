@@ -57,10 +57,13 @@ void bind_physics(nb::module_& m) {
         if (rho.shape(0) != n || nodes.size() != 9 || values.size() != 9)
           throw std::invalid_argument("mixture_properties: T, rho (n); 9 tables");
         std::vector<Table> tabs(9);
+        std::vector<std::vector<double>> slopes(9);  // (alive for the call)
         for (int k = 0; k < 9; ++k) {
           const std::size_t m = values[k].shape(0);
           if (m < 1 || (m > 1 && nodes[k].shape(0) != m)) throw std::invalid_argument("mixture_properties: table sizes");
           tabs[k] = Table{nodes[k].data(), values[k].data(), static_cast<int>(m)};
+          slopes[k] = table_slopes(tabs[k]);
+          tabs[k].slope = slopes[k].data();
         }
         double *xv, *cp, *kp, *hg;
         auto rx = empty<double>(n, 0, &xv);
@@ -107,14 +110,20 @@ void bind_physics(nb::module_& m) {
       "K_ab = sum_i Rd_ai Rd_bi k_i per particle, (n, d*d).");
   // the enthalpy model of a material: 6 arrays (cp_v nodes, values, cum; cp_c likewise) and
   // 5 scalars (h_ref_v, h_ref_c, T_ref, rho_v, rho_c)
-  auto enthalpy_model = [](const std::vector<In1<double>>& tables, In1<double> sc) {
+  // slopes: the tables' slopes (Table::slope), kept alive by the caller for the call
+  auto enthalpy_model = [](const std::vector<In1<double>>& tables, In1<double> sc,
+                           std::vector<std::vector<double>>& slopes) {
     if (tables.size() != 6 || sc.shape(0) != 5) throw std::invalid_argument("enthalpy model: 6 table arrays, 5 scalars");
+    slopes.assign(2, {});
     auto tab = [&](int k) {
       const int mm = static_cast<int>(tables[k + 1].shape(0));
       if (mm < 1 || (mm > 1 && (tables[k].shape(0) != static_cast<std::size_t>(mm) ||
                                 tables[k + 2].shape(0) != static_cast<std::size_t>(mm))))
         throw std::invalid_argument("enthalpy model: table sizes");
-      return Table{tables[k].data(), tables[k + 1].data(), mm, tables[k + 2].data()};
+      Table t{tables[k].data(), tables[k + 1].data(), mm, tables[k + 2].data()};
+      slopes[k / 3] = table_slopes(t);
+      t.slope = slopes[k / 3].data();
+      return t;
     };
     Decomposition dec{};
     dec.cp_v = tab(0);
@@ -127,7 +136,8 @@ void bind_physics(nb::module_& m) {
       [enthalpy_model](In1<double> T, In1<double> rho, std::vector<In1<double>> tables, In1<double> sc) {
         const std::size_t n = T.shape(0);
         if (rho.shape(0) != n) throw std::invalid_argument("energy_density: T, rho (n)");
-        const Decomposition dec = enthalpy_model(tables, sc);
+        std::vector<std::vector<double>> slopes;
+        const Decomposition dec = enthalpy_model(tables, sc, slopes);
         double* E;
         auto res = empty<double>(n, 0, &E);
         {
@@ -145,7 +155,8 @@ void bind_physics(nb::module_& m) {
         const std::size_t n = E.shape(0);
         if (rho.shape(0) != n || T.shape(0) != n || (skip && skip->shape(0) != n))
           throw std::invalid_argument("temperature_from_energy: E, rho, T (n)");
-        const Decomposition dec = enthalpy_model(tables, sc);
+        std::vector<std::vector<double>> slopes;
+        const Decomposition dec = enthalpy_model(tables, sc, slopes);
         int it;
         {
           nb::gil_scoped_release release;

@@ -21,13 +21,18 @@ inline int segment(const double* Tn, int m, double x) {
   return std::clamp(k, 0, m - 2);
 }
 
+// The slope of segment k (precomputed, or the same division now).
+inline double slope(const Table& t, int k) {
+  return t.slope ? t.slope[k] : (t.v[k + 1] - t.v[k]) / (t.T[k + 1] - t.T[k]);
+}
+
 // P(x) of a Table (table_values): held at the end values beyond the nodes, NaN passed through.
 inline double table_at(const Table& t, double x) {
   if (t.m == 1) [[likely]] return t.v[0];
   if (!(x > t.T[0])) return x == x ? t.v[0] : x;
   if (x >= t.T[t.m - 1]) return t.v[t.m - 1];
   const int k = segment(t.T, t.m, x);
-  const double s = (t.v[k + 1] - t.v[k]) / (t.T[k + 1] - t.T[k]);
+  const double s = slope(t, k);
   return t.v[k] + s * (x - t.T[k]);
 }
 
@@ -36,7 +41,7 @@ inline double primitive_at(const Table& t, double x) {
   if (t.m == 1) return t.v[0] * x;
   const double xc = std::clamp(x, t.T[0], t.T[t.m - 1]);
   const int k = segment(t.T, t.m, xc);
-  const double s = (t.v[k + 1] - t.v[k]) / (t.T[k + 1] - t.T[k]);
+  const double s = slope(t, k);
   const double dt = xc - t.T[k];
   const double inside = t.cum[k] + t.v[k] * dt + 0.5 * s * dt * dt;
   return inside + std::min(x - t.T[0], 0.0) * t.v[0] + std::max(x - t.T[t.m - 1], 0.0) * t.v[t.m - 1];
@@ -95,6 +100,12 @@ void table_values(const double* Tn, const double* v, int m, const double* x, std
   const Table t{Tn, v, m};
 #pragma omp parallel for schedule(static) if(n > kParallelMin)
   for (std::int64_t i = 0; i < n; ++i) out[i] = table_at(t, x[i]);
+}
+
+std::vector<double> table_slopes(const Table& t) {
+  std::vector<double> s;
+  for (int k = 0; k + 1 < t.m; ++k) s.push_back((t.v[k + 1] - t.v[k]) / (t.T[k + 1] - t.T[k]));
+  return s;
 }
 
 void table_primitive(const double* Tn, const double* v, const double* cum, int m, const double* x,

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <cstdint>
+#include <vector>
 
 namespace msph {
 
@@ -30,7 +31,13 @@ struct Table {
   const double* v;
   int m;
   const double* cum = nullptr;  // primitive at the nodes (table_primitive), where needed
+  // the segments' slopes (v_{k+1} - v_k) / (T_{k+1} - T_k), m - 1 values (table_slopes), or
+  // null: computed at each evaluation (the same division, the same values)
+  const double* slope = nullptr;
 };
+
+// The slopes of a table's segments, as Table::slope reads them (empty for a constant).
+std::vector<double> table_slopes(const Table& t);
 
 // The phases' enthalpies and the gas for h-bar of eq. (1).
 struct Decomposition {
