@@ -553,18 +553,26 @@ void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* c
   }
 }
 
-// apply's general blocks: B consecutive rows with one term list whose reach does not have
-// their own k throughout (uniform < 2: near a change of k, or everywhere a temperature-
-// dependent k has been heated), in a body without layers or turned plies, and a class with no
-// couplings, no prescribed-temperature partners and no view groups. Per term t and row l:
+// apply's general blocks: B rows with one term list whose reach does not have their own k
+// throughout (uniform < 2: near a change of k, or everywhere a temperature-dependent k has been
+// heated; in a layered body uniform 0 only), in a body without turned plies, and a class with
+// no couplings and no prescribed-temperature partners. Per term t and row l:
 //     kh_a = k_a(c_0) if every cell c_q of the pair's path has k_a(c_0), else the harmonic mean
-//            1 / sum_q alpha_q / k_a(c_q)   (rk = 1/k; a flat row's cells all have its own k)
-//     kh_a <- min(kh_a, (1 + cap) min(kmin_a(l), kmin_a(l + dj)))   where W'_a < 0
-//     Q_l += scale (W'_0 kh_0 + W'_1 kh_1 + W'_2 kh_2) (T_{l + dj} - T_l).
-// Rows innermost (consecutive cells, vectorised; the term's own quantities -- its path, weights
-// and signs -- are read once for the B rows); k, 1/k and kmin by axis (ks: a-major copies, axis
-// a at ks + a * n), so that consecutive rows read consecutive values; every row's operations and their order are those
-// of apply_row (components, term_conductance), so the results are bitwise the same.
+//            1 / sum_q alpha_q / k_a(c_q)   (rk = 1/k; a flat row's cells all have its own k);
+//            in a layered body, where the path meets a split cell, by half cells (path_sums):
+//            R_a = sum_q [split c_q ? lo_q / k_lo,a + hi_q / k_a + on_q 2 / (k_lo,a + k_a)
+//                  (+ Rc / L_z along z where lo_q > 0) : alpha_q / k_a],  kh_a = 1 / R_a
+//     kh_a <- min(kh_a, (1 + cap) min(kmin_a(l), kmin_a(l + dj)) F_a)   where W'_a < 0
+//            (F_a: 1; graded layers: f_a of the row, or its path mean by half cells)
+//     Q_l += scale (W'_0 kh_0 + W'_1 kh_1 + W'_2 kh_2) (T_{l + dj} - T_l),
+// or, for the two views of a pair that is not mirror symmetric, the larger view per axis of
+// the group's summed components (term_conductance).
+// Rows innermost (vectorised; the term's own quantities -- its path, weights and signs -- are
+// read once for the B rows); k, 1/k and kmin by axis (ks: a-major copies, axis a at ks + a n),
+// so that consecutive rows read consecutive values (the half-cell data: n x 3, read four rows
+// at a time); every row's operations and their order are those of apply_row (path_sums by
+// selects instead of branches, components, term_conductance), so the results are bitwise the
+// same.
 struct GeneralTerms {
   std::int64_t nt;               // terms of the class
   const std::int64_t* dj;        // relative partner
@@ -575,68 +583,168 @@ struct GeneralTerms {
   const double* palpha;
   const double* w;
   const std::uint8_t* wmask;
+  const std::int8_t* view;   // 0, or the view (1, 2) of a pair that is not mirror symmetric
+  const std::uint8_t* gend;  // the last term of a view group
 };
-// B = 4 NV rows, row l at l s from the first (Unit: s = 1)
-template <int NV, bool Unit>
-inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g, const double* T, const double* k,
-                                                          const double* rk, const double* kmin, std::int64_t n,
-                                                          std::int64_t s, double cap, double* Q) {
+struct GeneralHalves {  // layered bodies: the half cells (n x 3 unless noted), from the block's first row
+  const double* k_lo;      // the front halves' k and 1/k
+  const double* rk_lo;
+  const std::uint8_t* split;  // per cell
+  const double* rc;           // per cell: the contact resistance at a split cell's centre plane
+  const double* f_hi;      // graded layers (null without): f of the back halves, 1/f of both, 2 / (f_lo + f_hi)
+  const double* rf_lo;
+  const double* rf_hi;
+  const double* rf_on;
+  const double* plo;       // per path entry (indexed like pcell): the parts of alpha
+  const double* phi;
+  const double* pon;
+  const std::int32_t* offsets;  // the stencil's offsets (n_off x d): L_z = |o_z| dz
+  int d;
+  double dz;
+};
+inline v4l lanes_split(const std::uint8_t* p, std::int64_t s) {  // -1 where the cell is split
+  return v4l{p[0] ? -1 : 0, p[s] ? -1 : 0, p[2 * s] ? -1 : 0, p[3 * s] ? -1 : 0};
+}
+// B = 4 NV rows, row l at l s from the first (Unit: s = 1); Halves: a layered body (h)
+template <int NV, bool Unit, bool Halves>
+inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g, const GeneralHalves* h,
+                                                          const double* T, const double* k, const double* rk,
+                                                          const double* kmin, std::int64_t n, std::int64_t s,
+                                                          double cap, double* Q) {
   const v4d one = {1.0, 1.0, 1.0, 1.0}, zero = {0.0, 0.0, 0.0, 0.0};
-  v4d acc[NV];
-  for (int v = 0; v < NV; ++v) acc[v] = zero;
+  const v4l none = {0, 0, 0, 0};
+  v4d acc[NV], vw[3][3][NV];  // vw: a view group's components per view (1, 2) and axis
+  for (int v = 0; v < NV; ++v) {
+    acc[v] = zero;
+    for (int e = 0; e < 3; ++e)
+      for (int a = 0; a < 3; ++a) vw[e][a][v] = zero;
+  }
   for (std::int64_t u = 0; u < g.nt; ++u) {
     const std::int64_t p0 = g.pstart[u], np = g.pstart[u + 1] - p0, dj = g.dj[u];
     const std::int64_t* cells = g.pcell + p0;
     const double* alpha = g.palpha + p0;
+    const std::int32_t kk = g.off[u];
+    // layered: whether the path meets a split cell (per row), L_z, whether the cap reads F
+    v4l psplit[NV];
+    for (int v = 0; v < NV; ++v) psplit[v] = none;
+    double Lz = 0.0;
+    bool capped = false;
+    if constexpr (Halves) {
+      for (std::int64_t q = 0; q < np; ++q)
+        for (int v = 0; v < NV; ++v) psplit[v] |= lanes_split(h->split + cells[q] + 4 * v * s, s);
+      Lz = std::abs(h->offsets[kk * h->d + h->d - 1]) * h->dz;
+      capped = h->f_hi && ((g.wmask[kk * 3] && g.w[kk * 3] < 0.0) || (g.wmask[kk * 3 + 1] && g.w[kk * 3 + 1] < 0.0) ||
+                           (g.wmask[kk * 3 + 2] && g.w[kk * 3 + 2] < 0.0));
+    }
     v4d ga[3][NV];
     for (int a = 0; a < 3; ++a) {
       const double* ka = k + a * n;
       const double* rka = rk + a * n;
-      v4d k0[NV], R[NV];
+      v4d k0[NV], R[NV], RF[NV];
       v4l same[NV];
       for (int v = 0; v < NV; ++v) {
         k0[v] = load4<Unit>(ka + cells[0] + 4 * v * s, s);
         same[v] = v4l{-1, -1, -1, -1};
-        R[v] = zero;
+        R[v] = RF[v] = zero;
       }
       for (std::int64_t q = 1; q < np; ++q)
         for (int v = 0; v < NV; ++v) same[v] &= load4<Unit>(ka + cells[q] + 4 * v * s, s) == k0[v];
       for (std::int64_t q = 0; q < np; ++q)
-        for (int v = 0; v < NV; ++v) R[v] += alpha[q] * load4<Unit>(rka + cells[q] + 4 * v * s, s);
-      const double wa = g.w[g.off[u] * 3 + a];
-      const bool neg = wa < 0.0, on = g.wmask[g.off[u] * 3 + a];
+        for (int v = 0; v < NV; ++v) {
+          const std::int64_t c = cells[q] + 4 * v * s;
+          const v4d r = load4<Unit>(rka + c, s);
+          if constexpr (Halves) {
+            const v4l sp = lanes_split(h->split + c, s);
+            if (!(sp[0] | sp[1] | sp[2] | sp[3])) {  // no split cell here (the usual case)
+              R[v] += alpha[q] * r;
+              if (capped) RF[v] += alpha[q] * load4<false>(h->rf_hi + c * 3 + a, 3 * s);
+              continue;
+            }
+            const double plo = h->plo[p0 + q], phi = h->phi[p0 + q], pon = h->pon[p0 + q];
+            const v4d rl = load4<false>(h->rk_lo + c * 3 + a, 3 * s), kl = load4<false>(h->k_lo + c * 3 + a, 3 * s);
+            const v4d kb = load4<Unit>(ka + c, s);
+            const v4d halves = plo * rl + phi * r + pon * 2.0 / (kl + kb);
+            R[v] += sp ? halves : alpha[q] * r;
+            if (a == 2 && plo > 0.0 && Lz > 0.0) {  // through the front half: the contact plane
+              const v4d rc = load4<Unit>(h->rc + c, s);
+              R[v] += sp ? rc / Lz : zero;
+            }
+            if (capped) {
+              const v4d fh = load4<false>(h->rf_hi + c * 3 + a, 3 * s);
+              const v4d parts = plo * load4<false>(h->rf_lo + c * 3 + a, 3 * s) + phi * fh +
+                                pon * load4<false>(h->rf_on + c * 3 + a, 3 * s);
+              RF[v] += sp ? parts : alpha[q] * fh;
+            }
+          } else {
+            R[v] += alpha[q] * r;
+          }
+        }
+      const double wa = g.w[kk * 3 + a];
+      const bool neg = wa < 0.0, on = g.wmask[kk * 3 + a];
       for (int v = 0; v < NV; ++v) {
-        v4d kh = same[v] ? k0[v] : one / R[v];
-        if (neg) {  // std::min(kh, cap std::min(kmin_i, kmin_j))
+        // the path mean: k_a itself where the path's cells agree and none is split
+        v4d kh = (same[v] & ~psplit[v]) ? k0[v] : one / R[v];
+        if (neg) {  // std::min(kh, cap std::min(kmin_i, kmin_j) F)
           const v4d ki = load4<Unit>(kmin + a * n + 4 * v * s, s), kj = load4<Unit>(kmin + a * n + dj + 4 * v * s, s);
-          const v4d lim = cap * (kj < ki ? kj : ki);
+          v4d lim = cap * (kj < ki ? kj : ki);
+          if constexpr (Halves) {
+            v4d F = one;
+            if (capped) F = psplit[v] ? one / RF[v] : load4<false>(h->f_hi + 4 * v * s * 3 + a, 3 * s);
+            lim = lim * F;
+          }
           kh = lim < kh ? lim : kh;
         }
         ga[a][v] = on ? wa * kh : zero;
       }
     }
     const double sc = g.scale[u];
-    for (int v = 0; v < NV; ++v)
-      acc[v] += sc * (ga[0][v] + ga[1][v] + ga[2][v]) * (load4<Unit>(T + dj + 4 * v * s, s) - load4<Unit>(T + 4 * v * s, s));
+    const int view = g.view[u];
+    if (view == 0) {
+      for (int v = 0; v < NV; ++v)
+        acc[v] += sc * (ga[0][v] + ga[1][v] + ga[2][v]) * (load4<Unit>(T + dj + 4 * v * s, s) - load4<Unit>(T + 4 * v * s, s));
+      continue;
+    }
+    // two views of a pair (term_conductance): summed over the group, the larger per axis
+    for (int a = 0; a < 3; ++a)
+      for (int v = 0; v < NV; ++v) vw[view][a][v] += sc * ga[a][v];
+    if (!g.gend[u]) continue;
+    for (int v = 0; v < NV; ++v) {
+      v4d gv = zero;
+      for (int a = 0; a < 3; ++a) {
+        gv += vw[1][a][v] < vw[2][a][v] ? vw[2][a][v] : vw[1][a][v];  // std::max(view 1, view 2)
+        vw[1][a][v] = vw[2][a][v] = zero;
+      }
+      acc[v] += gv * (load4<Unit>(T + dj + 4 * v * s, s) - load4<Unit>(T + 4 * v * s, s));
+    }
   }
   for (int v = 0; v < NV; ++v)
     for (int m = 0; m < 4; ++m) Q[(4 * v + m) * s] = acc[v][m];
 }
-__attribute__((target_clones("avx2", "default")))
-void general_sums(int B, const GeneralTerms& g, const double* T, const double* k, const double* rk,
-                  const double* kmin, std::int64_t n, std::int64_t s, double cap, double* Q) {
+template <bool Halves>
+inline __attribute__((always_inline)) void general_dispatch(int B, const GeneralTerms& g, const GeneralHalves* h,
+                                                            const double* T, const double* k, const double* rk,
+                                                            const double* kmin, std::int64_t n, std::int64_t s,
+                                                            double cap, double* Q) {
   static_assert(kBlock == 8);
   if (s == 1) {
     if (B == kBlock)
-      general_kernel<2, true>(g, T, k, rk, kmin, n, 1, cap, Q);
+      general_kernel<2, true, Halves>(g, h, T, k, rk, kmin, n, 1, cap, Q);
     else
-      general_kernel<1, true>(g, T, k, rk, kmin, n, 1, cap, Q);
+      general_kernel<1, true, Halves>(g, h, T, k, rk, kmin, n, 1, cap, Q);
   } else {
     if (B == kBlock)
-      general_kernel<2, false>(g, T, k, rk, kmin, n, s, cap, Q);
+      general_kernel<2, false, Halves>(g, h, T, k, rk, kmin, n, s, cap, Q);
     else
-      general_kernel<1, false>(g, T, k, rk, kmin, n, s, cap, Q);
+      general_kernel<1, false, Halves>(g, h, T, k, rk, kmin, n, s, cap, Q);
   }
+}
+__attribute__((target_clones("avx2", "default")))
+void general_sums(int B, const GeneralTerms& g, const GeneralHalves* h, const double* T, const double* k,
+                  const double* rk, const double* kmin, std::int64_t n, std::int64_t s, double cap, double* Q) {
+  if (h)
+    general_dispatch<true>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
+  else
+    general_dispatch<false>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
 }
 }  // namespace
 
@@ -645,8 +753,8 @@ void general_sums(int B, const GeneralTerms& g, const double* T, const double* k
 // class with no prescribed temperatures -- consecutive rows of a column, or else rows at the
 // same depth in the next columns (near a face across z, where the classes change with depth)
 // -- go to block_sums where they need no path means (uniform == 2: the interior of a body) and
-// to general_sums where they do (uniform < 2) in a body without layers or turned plies; the
-// other rows to apply_row. All give every row the same operations in the same order, so the
+// to general_sums where they do (uniform < 2; in a layered body uniform 0) in a body without
+// turned plies; the other rows to apply_row. All give every row the same operations in the same order, so the
 // results do not depend on the threads or on which rows were blocked.
 void LatticeConduction::apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
                               const double* Tface, double* Q, double* QD) const {
@@ -670,9 +778,12 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
   };
   // a row of a general block of class c (path means: only once 1/k is computed; not for a
   // few such rows, which would not repay the copies of k, 1/k and kmin by axis)
-  const bool general = means && uniform && !halves_ && !mixed_ && (varying + flat) * 64 >= n_;
+  const bool general = means && uniform && !mixed_ && (varying + flat) * 64 >= n_;
+  // (a layered body: rows whose reach varies only; a flat row's path through a split cell
+  // keeps its own k, which the blocks do not read)
+  const std::uint8_t general_below = halves_ ? 1 : 2;
   auto eligible_general = [&](std::int64_t i, std::int32_t c) {
-    return active_[i] && row_class_[i] == c && uniform[i] < 2;
+    return active_[i] && row_class_[i] == c && uniform[i] < general_below;
   };
   const double cap = 1.0 + cap_;
   if (general) {  // the a-major copies the general blocks read
@@ -702,9 +813,17 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     auto general_block = [&](std::int64_t i, std::int32_t c, std::int64_t B, std::int64_t step) {
       const std::int64_t t0 = cls_start_[c];
       const GeneralTerms g{cls_start_[c + 1] - t0, t_dj_.data() + t0, t_k_.data() + t0, t_scale_.data() + t0,
-                           t_pstart_.data() + t0 + c, t_pcell_.data(), t_palpha_.data(), w_.data(), wmask_.data()};
-      general_sums(static_cast<int>(B), g, T + i, ks_.data() + i, ks_.data() + 3 * n_ + i, ks_.data() + 6 * n_ + i, n_,
-                   step, cap, Q + i);
+                           t_pstart_.data() + t0 + c, t_pcell_.data(), t_palpha_.data(), w_.data(), wmask_.data(),
+                           t_view_.data() + t0, t_gend_.data() + t0};
+      GeneralHalves hv{};
+      if (halves_) {
+        hv = GeneralHalves{k_lo_.data() + i * 3, rk_lo_.data() + i * 3, split_.data() + i, rc_.data() + i,
+                           stretch_ ? f_hi_.data() + i * 3 : nullptr, stretch_ ? rf_lo_.data() + i * 3 : nullptr,
+                           stretch_ ? rf_hi_.data() + i * 3 : nullptr, stretch_ ? rf_on_.data() + i * 3 : nullptr,
+                           t_plo_.data(), t_phi_.data(), t_pon_.data(), off_.data(), d_, spacing_[d_ - 1]};
+      }
+      general_sums(static_cast<int>(B), g, halves_ ? &hv : nullptr, T + i, ks_.data() + i, ks_.data() + 3 * n_ + i,
+                   ks_.data() + 6 * n_ + i, n_, step, cap, Q + i);
       for (std::int64_t l = 0; l < B; ++l) QD[i + l * step] = 0.0;
     };
     for (std::int64_t i = lo; i < hi;) {
@@ -715,7 +834,7 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       const std::int32_t c = uniform && active_[i] ? row_class_[i] : -1;
       // the kind of block row i can start: interior (three sums), general (path means), none
       const bool interior = c >= 0 && !cls_dir_[c] && !mixed_ && uniform[i] == 2;  // (mixed plies: row by row)
-      const bool general_row = c >= 0 && general && !cls_dir_[c] && !cls_views_[c] && uniform[i] < 2;
+      const bool general_row = c >= 0 && general && !cls_dir_[c] && uniform[i] < general_below;
       auto fits = [&](std::int64_t r) {
         return r < hi && free_row(r) && (interior ? eligible(r, c) : eligible_general(r, c));
       };

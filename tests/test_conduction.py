@@ -10,6 +10,8 @@ from scipy.special import erfc
 from msph.numerics import conduction as C
 from msph.numerics import geometry, operators
 
+from operator_checks import on_two_threads, rows_one_at_a_time
+
 AXES = {1: [2], 2: [0, 2], 3: [0, 1, 2]}
 
 
@@ -44,15 +46,6 @@ def kfield(n, k):
     return np.tile(np.asarray(k, dtype=float), (n, 1))
 
 
-def on_two_threads(f):
-    """f() with the core on two OpenMP threads (then the thread count as it was)."""
-    from msph import _core
-    before = _core.get_max_threads()
-    try:
-        _core.set_num_threads(2)
-        return f()
-    finally:
-        _core.set_num_threads(before)
 
 
 @pytest.mark.parametrize("dim, shape, dx", [(1, (12,), 1e-3), (2, (9, 10), [1e-3, 0.8e-3]),
@@ -499,13 +492,7 @@ def test_blocks_equal_the_rows_one_by_one_and_threads_agree(dim, shape):
         else:
             assert (uni == 2).all()
         Q, QD = op.apply(T, field, (kmin, uni), Tface)
-        alone, alone_d = np.zeros(n), np.zeros(n)
-        for parity in (0, 1):
-            rows = (np.arange(n) % 2 == parity)
-            op.set_active(rows)
-            q, qd = op.apply(T, field, (kmin, uni), Tface)
-            alone[rows], alone_d[rows] = q[rows], qd[rows]
-        op.set_active(np.ones(n, dtype=bool))
+        alone, alone_d = rows_one_at_a_time(op, T, field, (kmin, uni), Tface)
         assert np.array_equal(Q, alone) and np.array_equal(QD, alone_d)
         # and the rows agree with the assembled matrix (another order of the same sums)
         L = op.matrix(field, kmin)

@@ -17,6 +17,7 @@ from msph import case as casemod
 from msph.solver import Simulation
 
 import laminate_fv_reference as fv3d
+from operator_checks import on_two_threads, rows_one_at_a_time
 from run_cases import ablating_case, differences
 
 
@@ -796,6 +797,38 @@ def test_a_stack_with_a_growing_mode_is_refused():
         sim = Simulation(c, force=True)
     hi, lo = largest_eigenvalue(sim)
     assert hi > 1e-3 * abs(lo)
+
+
+def test_layered_general_blocks_equal_the_rows_one_by_one():
+    """In a layered, graded body (coated-cfrp: a glass coating on [0/90]s CFRP, here with a
+    contact conductance behind the coating and the coating on a finer spacing: 21 graded
+    planes) with k varying from cell to cell in both halves of every cell, the rows that need
+    path means go to vectorised general blocks -- by half cells where a path meets a split
+    cell, the contact plane, the cap's graded factors and the two views of pairs whose folds
+    differ -- and give bitwise what the same rows give one at a time
+    (tests/operator_checks.py), on 1 and 2 threads."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = Simulation(casemod.load("coated-cfrp", ["layers.1.contact_conductance=5e3",
+                                                      "layers.0.spacing=6.25e-5"]), force=True)
+    assert sim.depth is not None  # graded
+    T = sim.T.copy()
+    kp, _, halves, mixed = sim.body.stage_properties(T, sim.chi, sim.rho)
+    kp, halves, mixed = sim._mapped_conductivities(kp, halves, mixed)
+    rng = np.random.default_rng(7)
+    kp = kp * (1.0 + 0.05 * rng.random(kp.shape))
+    k_lo, split, Rc = halves
+    k_lo = k_lo * (1.0 + 0.05 * rng.random(k_lo.shape))
+    sim.cond.set_halves(k_lo, split, Rc)
+    T += 30.0 * rng.random(T.shape)
+    bounds = sim.cond.row_minima(kp)
+    Tface = sim.boundary.face_temperatures(0.0)
+    assert split.sum() > 1000 and (Rc > 0).any() and (bounds[1] == 0).all() and sim.cond.averaged.any()
+    assert sim.box.shape[-1] % 2 == 1  # (the premise of rows_one_at_a_time)
+    Q, QD = sim.cond.apply(T, kp, bounds, Tface)
+    alone, alone_d = rows_one_at_a_time(sim.cond, T, kp, bounds, Tface)
+    assert np.array_equal(Q, alone) and np.array_equal(QD, alone_d)
+    assert np.array_equal(Q, on_two_threads(lambda: sim.cond.apply(T, kp, bounds, Tface)[0]))
 
 
 @pytest.mark.parametrize("layup", ["[0/90]s", "[0/90]2s"])
