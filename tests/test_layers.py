@@ -812,23 +812,29 @@ def test_layered_general_blocks_equal_the_rows_one_by_one():
         sim = Simulation(casemod.load("coated-cfrp", ["layers.1.contact_conductance=5e3",
                                                       "layers.0.spacing=6.25e-5"]), force=True)
     assert sim.depth is not None  # graded
-    T = sim.T.copy()
-    kp, _, halves, mixed = sim.body.stage_properties(T, sim.chi, sim.rho)
-    kp, halves, mixed = sim._mapped_conductivities(kp, halves, mixed)
+    T0 = sim.T.copy()
+    kp0, _, halves, mixed = sim.body.stage_properties(T0, sim.chi, sim.rho)
+    kp0, (k_lo0, split, Rc), mixed = sim._mapped_conductivities(kp0, halves, mixed)
     rng = np.random.default_rng(7)
-    kp = kp * (1.0 + 0.05 * rng.random(kp.shape))
-    k_lo, split, Rc = halves
-    k_lo = k_lo * (1.0 + 0.05 * rng.random(k_lo.shape))
-    sim.cond.set_halves(k_lo, split, Rc)
-    T += 30.0 * rng.random(T.shape)
-    bounds = sim.cond.row_minima(kp)
+    T = T0 + 30.0 * rng.random(T0.shape)
     Tface = sim.boundary.face_temperatures(0.0)
-    assert split.sum() > 1000 and (Rc > 0).any() and (bounds[1] == 0).all() and sim.cond.averaged.any()
+    assert split.sum() > 1000 and (Rc > 0).any() and sim.cond.averaged.any()
     assert sim.box.shape[-1] % 2 == 1  # (the premise of rows_one_at_a_time)
-    Q, QD = sim.cond.apply(T, kp, bounds, Tface)
-    alone, alone_d = rows_one_at_a_time(sim.cond, T, kp, bounds, Tface)
-    assert np.array_equal(Q, alone) and np.array_equal(QD, alone_d)
-    assert np.array_equal(Q, on_two_threads(lambda: sim.cond.apply(T, kp, bounds, Tface)[0]))
+    # k as the layers have it (flat rows inside the plies: uniform 1), and varied per cell
+    for vary in (False, True):
+        kp, k_lo = kp0, k_lo0
+        if vary:
+            kp = kp0 * (1.0 + 0.05 * rng.random(kp0.shape))
+            k_lo = k_lo0 * (1.0 + 0.05 * rng.random(k_lo0.shape))
+        sim.cond.set_halves(k_lo, split, Rc)
+        bounds = sim.cond.row_minima(kp)
+        # (flat rows of a layered body stay row by row: their paths may cross split cells
+        # whose halves agree, where the row's own k is the mean)
+        assert (bounds[1] == 0).all() if vary else ((bounds[1] == 1).sum() > 1000 and (bounds[1] == 0).any())
+        Q, QD = sim.cond.apply(T, kp, bounds, Tface)
+        alone, alone_d = rows_one_at_a_time(sim.cond, T, kp, bounds, Tface)
+        assert np.array_equal(Q, alone) and np.array_equal(QD, alone_d)
+        assert np.array_equal(Q, on_two_threads(lambda: sim.cond.apply(T, kp, bounds, Tface)[0]))
 
 
 @pytest.mark.parametrize("layup", ["[0/90]s", "[0/90]2s"])
