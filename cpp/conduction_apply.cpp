@@ -628,10 +628,11 @@ inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g,
     v4l psplit[NV];
     for (int v = 0; v < NV; ++v) psplit[v] = none;
     double Lz = 0.0;
-    bool capped = false;
+    bool capped = false, anysplit = false;  // anysplit: some row's path meets a split cell
     if constexpr (Halves) {
       for (std::int64_t q = 0; q < np; ++q)
         for (int v = 0; v < NV; ++v) psplit[v] |= lanes_split(h->split + cells[q] + 4 * v * s, s);
+      for (int v = 0; v < NV; ++v) anysplit = anysplit || (psplit[v][0] | psplit[v][1] | psplit[v][2] | psplit[v][3]);
       Lz = std::abs(h->offsets[kk * h->d + h->d - 1]) * h->dz;
       capped = h->f_hi && ((g.wmask[kk * 3] && g.w[kk * 3] < 0.0) || (g.wmask[kk * 3 + 1] && g.w[kk * 3 + 1] < 0.0) ||
                            (g.wmask[kk * 3 + 2] && g.w[kk * 3 + 2] < 0.0));
@@ -654,16 +655,20 @@ inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g,
           const std::int64_t c = cells[q] + 4 * v * s;
           const v4d r = load4<Unit>(rka + c, s);
           if constexpr (Halves) {
-            const v4l sp = lanes_split(h->split + c, s);
-            if (!(sp[0] | sp[1] | sp[2] | sp[3])) {  // no split cell here (the usual case)
+            // no split cell on these rows' paths (F is then the row's own: RF is not read), or
+            // not at this cell: the plain sum
+            const v4l sp = anysplit ? lanes_split(h->split + c, s) : none;
+            if (!(sp[0] | sp[1] | sp[2] | sp[3])) {
               R[v] += alpha[q] * r;
-              if (capped) RF[v] += alpha[q] * load4<false>(h->rf_hi + c * 3 + a, 3 * s);
+              if (capped && anysplit) RF[v] += alpha[q] * load4<false>(h->rf_hi + c * 3 + a, 3 * s);
               continue;
             }
             const double plo = h->plo[p0 + q], phi = h->phi[p0 + q], pon = h->pon[p0 + q];
             const v4d rl = load4<false>(h->rk_lo + c * 3 + a, 3 * s), kl = load4<false>(h->k_lo + c * 3 + a, 3 * s);
             const v4d kb = load4<Unit>(ka + c, s);
-            const v4d halves = plo * rl + phi * r + pon * 2.0 / (kl + kb);
+            // (no part in the centre plane, pon = 0: its term 0 / (k_lo + k) = +0 adds nothing
+            // to the non-negative sum, and its division is skipped)
+            const v4d halves = pon != 0.0 ? plo * rl + phi * r + pon * 2.0 / (kl + kb) : plo * rl + phi * r;
             R[v] += sp ? halves : alpha[q] * r;
             if (a == 2 && plo > 0.0 && Lz > 0.0) {  // through the front half: the contact plane
               const v4d rc = load4<Unit>(h->rc + c, s);
