@@ -17,6 +17,18 @@
 
 namespace msph {
 namespace {
+// This thread's contiguous share [lo, hi) of n items (inside a parallel region; all of them
+// outside one or without OpenMP).
+inline void thread_range(std::int64_t n, std::int64_t& lo, std::int64_t& hi) {
+  lo = 0;
+  hi = n;
+#ifdef _OPENMP
+  const std::int64_t nt = omp_get_num_threads(), id = omp_get_thread_num();
+  lo = n * id / nt;
+  hi = n * (id + 1) / nt;
+#endif
+}
+
 // dst[e] = min (Min) or max of dst[e] and src[e], e < m: one vectorised pass
 template <bool Min>
 inline void extreme_into(double* dst, const double* src, std::int64_t m) {
@@ -111,12 +123,8 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
   // each thread a contiguous range of cells, its own bounding box; the boxes joined
 #pragma omp parallel if(n_ > kParallelMin)
   {
-    std::int64_t lo = 0, hi = n_;
-#ifdef _OPENMP
-    const std::int64_t nt = omp_get_num_threads(), id = omp_get_thread_num();
-    lo = n_ * id / nt;
-    hi = n_ * (id + 1) / nt;
-#endif
+    std::int64_t lo, hi;
+    thread_range(n_, lo, hi);
     std::int64_t tlo[3] = {0, 0, 0}, thi[3] = {0, 0, 0};
     bool tany = false;
     BoxWalk cell{d_, {wshape_[0], wshape_[1], wshape_[2]}};  // the coordinates of cell i
@@ -185,19 +193,10 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       return w;
     };
     // (both loops over the region: each thread a contiguous range)
-    auto range = [&](std::int64_t& l0, std::int64_t& l1) {
-      l0 = 0;
-      l1 = region;
-#ifdef _OPENMP
-      const std::int64_t nt = omp_get_num_threads(), id = omp_get_thread_num();
-      l0 = region * id / nt;
-      l1 = region * (id + 1) / nt;
-#endif
-    };
 #pragma omp parallel if(region > kParallelMin)
     {
     std::int64_t l0, l1;
-    range(l0, l1);
+    thread_range(region, l0, l1);
     BoxWalk fill{d_, {shape[0], shape[1], shape[2]}};
     fill.start(l0);
     for (std::int64_t l = l0; l < l1; ++l, fill.next()) {
@@ -239,7 +238,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
 #pragma omp parallel if(region > kParallelMin)
     {
     std::int64_t l0, l1;
-    range(l0, l1);
+    thread_range(region, l0, l1);
     BoxWalk out{d_, {shape[0], shape[1], shape[2]}};
     out.start(l0);
     for (std::int64_t l = l0; l < l1; ++l, out.next()) {
@@ -804,12 +803,8 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
   }
 #pragma omp parallel if(n_ > kParallelMin)
   {
-    std::int64_t lo = 0, hi = n_;
-#ifdef _OPENMP
-    const std::int64_t nt = omp_get_num_threads(), id = omp_get_thread_num();
-    lo = n_ * id / nt;
-    hi = n_ * (id + 1) / nt;
-#endif
+    std::int64_t lo, hi;
+    thread_range(n_, lo, hi);
     // blocks across columns (rows s apart: the same depth, the next columns) take rows ahead
     // of the loop; done marks them
     const std::int64_t s = d_ >= 2 ? stride_[d_ - 2] : 0;
