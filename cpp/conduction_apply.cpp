@@ -509,16 +509,18 @@ inline v4d load4(const double* p, std::int64_t s) {
 // apply's interior blocks: B = 4 NV rows with one term list (nt terms: relative partner dj,
 // weights cw = scale W'_a) and k uniform over each row's reach, row l at l s from the first
 // (consecutive rows, Unit: s = 1, or rows at one depth in consecutive columns):
-//     Q_l = k_l . sum_t cw_t (T_{l + dj_t} - T_l)      (three sums, one per principal axis).
+//     Q_l = k_l . sum_t cw_t (T_{l + dj_t} - T_l)      (three sums, one per principal axis),
+// with turned plies (Mixed) + K_12,l sum_t cw12_t (T_{l + dj_t} - T_l), cw12 = scale w12.
 // Rows innermost (vectorised); each row's operations and their order are those of apply_row,
 // so the results are bitwise the same. Compiled for AVX2 and for the baseline, the CPU picks
 // at run time (no FMA contraction either way: -ffp-contract=off).
-template <int NV, bool Unit>
+template <int NV, bool Unit, bool Mixed>
 inline __attribute__((always_inline)) void block_kernel(const double* Ti, const std::int64_t* dj, const double* cw,
-                                                        std::int64_t nt, const double* k, std::int64_t s, double* Q) {
+                                                        const double* cw12, std::int64_t nt, const double* k,
+                                                        const double* k12, std::int64_t s, double* Q) {
   const v4d zero = {0.0, 0.0, 0.0, 0.0};
-  v4d s0[NV], s1[NV], s2[NV];
-  for (int v = 0; v < NV; ++v) s0[v] = s1[v] = s2[v] = zero;
+  v4d s0[NV], s1[NV], s2[NV], s3[NV];
+  for (int v = 0; v < NV; ++v) s0[v] = s1[v] = s2[v] = s3[v] = zero;
   for (std::int64_t t = 0; t < nt; ++t) {
     const double* Tj = Ti + dj[t];
     const double c0 = cw[t * 3], c1 = cw[t * 3 + 1], c2 = cw[t * 3 + 2];
@@ -527,35 +529,49 @@ inline __attribute__((always_inline)) void block_kernel(const double* Ti, const 
       s0[v] += c0 * dT;
       s1[v] += c1 * dT;
       s2[v] += c2 * dT;
+      if constexpr (Mixed) s3[v] += cw12[t] * dT;
     }
   }
   for (int v = 0; v < NV; ++v)
     for (int m = 0; m < 4; ++m) {
       const double* kl = k + (4 * v + m) * s * 3;
-      Q[(4 * v + m) * s] = kl[0] * s0[v][m] + kl[1] * s1[v][m] + kl[2] * s2[v][m];
+      double q = kl[0] * s0[v][m] + kl[1] * s1[v][m] + kl[2] * s2[v][m];
+      if constexpr (Mixed) q += k12[(4 * v + m) * s] * s3[v][m];
+      Q[(4 * v + m) * s] = q;
     }
 }
-__attribute__((target_clones("avx2", "default")))
-void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* cw, std::int64_t nt, const double* k,
-                std::int64_t s, double* Q) {
+template <bool Mixed>
+inline __attribute__((always_inline)) void block_dispatch(int B, const double* Ti, const std::int64_t* dj,
+                                                          const double* cw, const double* cw12, std::int64_t nt,
+                                                          const double* k, const double* k12, std::int64_t s,
+                                                          double* Q) {
   static_assert(kBlock == 8);
   if (s == 1) {
     if (B == kBlock)
-      block_kernel<2, true>(Ti, dj, cw, nt, k, 1, Q);
+      block_kernel<2, true, Mixed>(Ti, dj, cw, cw12, nt, k, k12, 1, Q);
     else
-      block_kernel<1, true>(Ti, dj, cw, nt, k, 1, Q);
+      block_kernel<1, true, Mixed>(Ti, dj, cw, cw12, nt, k, k12, 1, Q);
   } else {
     if (B == kBlock)
-      block_kernel<2, false>(Ti, dj, cw, nt, k, s, Q);
+      block_kernel<2, false, Mixed>(Ti, dj, cw, cw12, nt, k, k12, s, Q);
     else
-      block_kernel<1, false>(Ti, dj, cw, nt, k, s, Q);
+      block_kernel<1, false, Mixed>(Ti, dj, cw, cw12, nt, k, k12, s, Q);
   }
+}
+// cw12, k12: null without turned plies
+__attribute__((target_clones("avx2", "default")))
+void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* cw, const double* cw12,
+                std::int64_t nt, const double* k, const double* k12, std::int64_t s, double* Q) {
+  if (cw12)
+    block_dispatch<true>(B, Ti, dj, cw, cw12, nt, k, k12, s, Q);
+  else
+    block_dispatch<false>(B, Ti, dj, cw, cw12, nt, k, k12, s, Q);
 }
 
 // apply's general blocks: B rows with one term list whose reach does not have their own k
 // throughout (uniform < 2: near a change of k, or everywhere a temperature-dependent k has been
-// heated; in a layered body uniform 0 only), in a body without turned plies, and a class with
-// no couplings and no prescribed-temperature partners. Per term t and row l:
+// heated; in a layered body uniform 0 only), and a class with no couplings and no
+// prescribed-temperature partners. Per term t and row l:
 //     kh_a = k_a(c_0) if every cell c_q of the pair's path has k_a(c_0), else the harmonic mean
 //            1 / sum_q alpha_q / k_a(c_q)   (rk = 1/k; a flat row's cells all have its own k);
 //            in a layered body, where the path meets a split cell, by half cells (path_sums):
@@ -563,7 +579,10 @@ void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* c
 //                  (+ Rc / L_z along z where lo_q > 0) : alpha_q / k_a],  kh_a = 1 / R_a
 //     kh_a <- min(kh_a, (1 + cap) min(kmin_a(l), kmin_a(l + dj)) F_a)   where W'_a < 0
 //            (F_a: 1; graded layers: f_a of the row, or its path mean by half cells)
-//     Q_l += scale (W'_0 kh_0 + W'_1 kh_1 + W'_2 kh_2) (T_{l + dj} - T_l),
+//     turned plies: the fourth component w12 K_12 with K_12's path mean (mixed_mean): the
+//            first cell's K_12 where every cell (both halves) has the same K_11, K_22, K_12,
+//            else A_12 sqrt(1 / (R_11 R_22 A_11 A_22)) (flat rows: row by row)
+//     Q_l += scale (W'_0 kh_0 + W'_1 kh_1 + W'_2 kh_2 [+ w12 K_12]) (T_{l + dj} - T_l),
 // or, for the two views of a pair that is not mirror symmetric, the larger view per axis of
 // the group's summed components (term_conductance).
 // Rows innermost (vectorised; the term's own quantities -- its path, weights and signs -- are
@@ -584,6 +603,11 @@ struct GeneralTerms {
   const std::uint8_t* wmask;
   const std::int8_t* view;   // 0, or the view (1, 2) of a pair that is not mirror symmetric
   const std::uint8_t* gend;  // the last term of a view group
+  // turned plies (null without; they come with layers, whose flat rows the blocks leave out):
+  // per offset 2 W'_12; per cell K_12 of the back and front halves, from the first row
+  const double* w12;
+  const double* k12;
+  const double* k12lo;
 };
 struct GeneralHalves {  // layered bodies: the half cells (n x 3 unless noted), from the block's first row
   const double* k_lo;      // the front halves' k and 1/k
@@ -605,18 +629,19 @@ inline v4l lanes_split(const std::uint8_t* p, std::int64_t s) {  // -1 where the
   return v4l{p[0] ? -1 : 0, p[s] ? -1 : 0, p[2 * s] ? -1 : 0, p[3 * s] ? -1 : 0};
 }
 // B = 4 NV rows, row l at l s from the first (Unit: s = 1); Halves: a layered body (h)
-template <int NV, bool Unit, bool Halves>
+template <int NV, bool Unit, bool Halves, bool Mixed>
 inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g, const GeneralHalves* h,
                                                           const double* T, const double* k, const double* rk,
                                                           const double* kmin, std::int64_t n, std::int64_t s,
                                                           double cap, double* Q) {
   const v4d one = {1.0, 1.0, 1.0, 1.0}, zero = {0.0, 0.0, 0.0, 0.0};
   const v4l none = {0, 0, 0, 0};
-  v4d acc[NV], vw[3][3][NV];  // vw: a view group's components per view (1, 2) and axis
+  constexpr int nc = Mixed ? 4 : 3;  // the components of a term (turned plies: K_12 w12)
+  v4d acc[NV], vw[3][4][NV];  // vw: a view group's components per view (1, 2) and component
   for (int v = 0; v < NV; ++v) {
     acc[v] = zero;
     for (int e = 0; e < 3; ++e)
-      for (int a = 0; a < 3; ++a) vw[e][a][v] = zero;
+      for (int a = 0; a < 4; ++a) vw[e][a][v] = zero;
   }
   for (std::int64_t u = 0; u < g.nt; ++u) {
     const std::int64_t p0 = g.pstart[u], np = g.pstart[u + 1] - p0, dj = g.dj[u];
@@ -636,7 +661,7 @@ inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g,
       capped = h->f_hi && ((g.wmask[kk * 3] && g.w[kk * 3] < 0.0) || (g.wmask[kk * 3 + 1] && g.w[kk * 3 + 1] < 0.0) ||
                            (g.wmask[kk * 3 + 2] && g.w[kk * 3 + 2] < 0.0));
     }
-    v4d ga[3][NV];
+    v4d ga[4][NV], Rxy[2][NV];  // Rxy: the in-plane sums of 1/k (the K_12 path mean reads them)
     for (int a = 0; a < 3; ++a) {
       const double* ka = k + a * n;
       const double* rka = rk + a * n;
@@ -683,6 +708,8 @@ inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g,
             R[v] += alpha[q] * r;
           }
         }
+      if (a < 2)
+        for (int v = 0; v < NV; ++v) Rxy[a][v] = R[v];
       const double wa = g.w[kk * 3 + a];
       const bool neg = wa < 0.0, on = g.wmask[kk * 3 + a];
       for (int v = 0; v < NV; ++v) {
@@ -701,20 +728,65 @@ inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g,
         ga[a][v] = on ? wa * kh : zero;
       }
     }
+    if constexpr (Mixed) {  // ga_3 = w12 times the path mean of K_12 (mixed_mean)
+      const double w12 = g.w12[kk];
+      for (int v = 0; v < NV; ++v) {
+        if (w12 == 0.0) {
+          ga[3][v] = zero;
+          continue;
+        }
+        const double* kx = k;
+        const double* ky = k + n;
+        const std::int64_t c0 = cells[0] + 4 * v * s;
+        const v4d m0 = load4<Unit>(g.k12 + c0, s), x0 = load4<Unit>(kx + c0, s), y0 = load4<Unit>(ky + c0, s);
+        v4l msame = v4l{-1, -1, -1, -1};  // every cell (both halves) has the first's K_11, K_22, K_12
+        v4d A12 = zero, Ax = zero, Ay = zero;
+        for (std::int64_t q = 0; q < np; ++q) {
+          const std::int64_t c = cells[q] + 4 * v * s;
+          const v4d m = load4<Unit>(g.k12 + c, s), x = load4<Unit>(kx + c, s), y = load4<Unit>(ky + c, s);
+          msame &= (m == m0) & (x == x0) & (y == y0);
+          v4l sp = none;
+          if constexpr (Halves) sp = anysplit ? lanes_split(h->split + c, s) : none;
+          if (!(sp[0] | sp[1] | sp[2] | sp[3])) {
+            A12 += alpha[q] * m;
+            Ax += alpha[q] * x;
+            Ay += alpha[q] * y;
+            continue;
+          }
+          if constexpr (Halves) {  // by half cells (lo: the front half)
+            const double lo = h->plo[p0 + q], hi = h->phi[p0 + q], on = h->pon[p0 + q];
+            const v4d ml = load4<Unit>(g.k12lo + c, s);
+            const v4d xl = load4<false>(h->k_lo + c * 3, 3 * s), yl = load4<false>(h->k_lo + c * 3 + 1, 3 * s);
+            msame &= ~sp | ((ml == m) & (xl == x) & (yl == y));
+            A12 += sp ? lo * ml + hi * m + on * 0.5 * (ml + m) : alpha[q] * m;
+            Ax += sp ? lo * xl + hi * x + on * 0.5 * (xl + x) : alpha[q] * x;
+            Ay += sp ? lo * yl + hi * y + on * 0.5 * (yl + y) : alpha[q] * y;
+          }
+        }
+        // A_12 sqrt(H_11 H_22 / (A_11 A_22)) = A_12 sqrt(1 / (R_11 R_22 A_11 A_22))
+        const v4d prod = Rxy[0][v] * Rxy[1][v] * Ax * Ay;
+        v4d mean;
+        for (int l = 0; l < 4; ++l) mean[l] = A12[l] * std::sqrt(1.0 / prod[l]);
+        mean = msame ? m0 : mean;
+        ga[3][v] = w12 * mean;
+      }
+    }
     const double sc = g.scale[u];
     const int view = g.view[u];
     if (view == 0) {
-      for (int v = 0; v < NV; ++v)
-        acc[v] += sc * (ga[0][v] + ga[1][v] + ga[2][v]) * (load4<Unit>(T + dj + 4 * v * s, s) - load4<Unit>(T + 4 * v * s, s));
+      for (int v = 0; v < NV; ++v) {
+        const v4d gs = Mixed ? ga[0][v] + ga[1][v] + ga[2][v] + ga[3][v] : ga[0][v] + ga[1][v] + ga[2][v];
+        acc[v] += sc * gs * (load4<Unit>(T + dj + 4 * v * s, s) - load4<Unit>(T + 4 * v * s, s));
+      }
       continue;
     }
-    // two views of a pair (term_conductance): summed over the group, the larger per axis
-    for (int a = 0; a < 3; ++a)
+    // two views of a pair (term_conductance): summed over the group, the larger per component
+    for (int a = 0; a < nc; ++a)
       for (int v = 0; v < NV; ++v) vw[view][a][v] += sc * ga[a][v];
     if (!g.gend[u]) continue;
     for (int v = 0; v < NV; ++v) {
       v4d gv = zero;
-      for (int a = 0; a < 3; ++a) {
+      for (int a = 0; a < nc; ++a) {
         gv += vw[1][a][v] < vw[2][a][v] ? vw[2][a][v] : vw[1][a][v];  // std::max(view 1, view 2)
         vw[1][a][v] = vw[2][a][v] = zero;
       }
@@ -724,7 +796,7 @@ inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g,
   for (int v = 0; v < NV; ++v)
     for (int m = 0; m < 4; ++m) Q[(4 * v + m) * s] = acc[v][m];
 }
-template <bool Halves>
+template <bool Halves, bool Mixed>
 inline __attribute__((always_inline)) void general_dispatch(int B, const GeneralTerms& g, const GeneralHalves* h,
                                                             const double* T, const double* k, const double* rk,
                                                             const double* kmin, std::int64_t n, std::int64_t s,
@@ -732,23 +804,31 @@ inline __attribute__((always_inline)) void general_dispatch(int B, const General
   static_assert(kBlock == 8);
   if (s == 1) {
     if (B == kBlock)
-      general_kernel<2, true, Halves>(g, h, T, k, rk, kmin, n, 1, cap, Q);
+      general_kernel<2, true, Halves, Mixed>(g, h, T, k, rk, kmin, n, 1, cap, Q);
     else
-      general_kernel<1, true, Halves>(g, h, T, k, rk, kmin, n, 1, cap, Q);
+      general_kernel<1, true, Halves, Mixed>(g, h, T, k, rk, kmin, n, 1, cap, Q);
   } else {
     if (B == kBlock)
-      general_kernel<2, false, Halves>(g, h, T, k, rk, kmin, n, s, cap, Q);
+      general_kernel<2, false, Halves, Mixed>(g, h, T, k, rk, kmin, n, s, cap, Q);
     else
-      general_kernel<1, false, Halves>(g, h, T, k, rk, kmin, n, s, cap, Q);
+      general_kernel<1, false, Halves, Mixed>(g, h, T, k, rk, kmin, n, s, cap, Q);
   }
 }
+// h: null without layers; g.w12: null without turned plies
 __attribute__((target_clones("avx2", "default")))
 void general_sums(int B, const GeneralTerms& g, const GeneralHalves* h, const double* T, const double* k,
                   const double* rk, const double* kmin, std::int64_t n, std::int64_t s, double cap, double* Q) {
-  if (h)
-    general_dispatch<true>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
-  else
-    general_dispatch<false>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
+  if (h) {
+    if (g.w12)
+      general_dispatch<true, true>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
+    else
+      general_dispatch<true, false>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
+  } else {
+    if (g.w12)
+      general_dispatch<false, true>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
+    else
+      general_dispatch<false, false>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
+  }
 }
 }  // namespace
 
@@ -756,10 +836,11 @@ void general_sums(int B, const GeneralTerms& g, const GeneralHalves* h, const do
 // Each thread takes a contiguous range of rows. Blocks of kBlock (or kBlock / 2) rows of one
 // class with no prescribed temperatures -- consecutive rows of a column, or else rows at the
 // same depth in the next columns (near a face across z, where the classes change with depth)
-// -- go to block_sums where they need no path means (uniform == 2: the interior of a body) and
-// to general_sums where they do (uniform < 2; in a layered body uniform 0) in a body without
-// turned plies; the other rows to apply_row. All give every row the same operations in the same order, so the
-// results do not depend on the threads or on which rows were blocked.
+// -- go to block_sums where they need no path means (uniform == 2: the interior of a body; with
+// turned plies not in a class with two views, whose larger view depends on the sign of K_12) and
+// to general_sums where they do (uniform < 2; in a layered body uniform 0); the other rows to
+// apply_row. All give every row the same operations in the same order, so the results do not
+// depend on the threads or on which rows were blocked.
 void LatticeConduction::apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
                               const double* Tface, double* Q, double* QD) const {
   // 1/k for the path means (a buffer kept between calls: no allocation per step), only if a
@@ -782,7 +863,8 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
   };
   // a row of a general block of class c (path means: only once 1/k is computed; not for a
   // few such rows, which would not repay the copies of k, 1/k and kmin by axis)
-  const bool general = means && uniform && !mixed_ && (varying + flat) * 64 >= n_;
+  // (turned plies only in layered bodies: a flat row's K_12 mean is not in the blocks)
+  const bool general = means && uniform && (!mixed_ || halves_) && (varying + flat) * 64 >= n_;
   // (a layered body: rows whose reach varies only; a flat row's path through a split cell
   // keeps its own k, which the blocks do not read)
   const std::uint8_t general_below = halves_ ? 1 : 2;
@@ -814,7 +896,8 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       const std::int64_t t0 = cls_start_[c];
       const GeneralTerms g{cls_start_[c + 1] - t0, t_dj_.data() + t0, t_k_.data() + t0, t_scale_.data() + t0,
                            t_pstart_.data() + t0 + c, t_pcell_.data(), t_palpha_.data(), w_.data(), wmask_.data(),
-                           t_view_.data() + t0, t_gend_.data() + t0};
+                           t_view_.data() + t0, t_gend_.data() + t0, mixed_ ? w12_.data() : nullptr,
+                           mixed_ ? k12_.data() + i : nullptr, mixed_ ? k12lo_.data() + i : nullptr};
       GeneralHalves hv{};
       if (halves_) {
         hv = GeneralHalves{k_lo_.data() + i * 3, rk_lo_.data() + i * 3, split_.data() + i, rc_.data() + i,
@@ -833,7 +916,8 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       }
       const std::int32_t c = uniform && active_[i] ? row_class_[i] : -1;
       // the kind of block row i can start: interior (three sums), general (path means), none
-      const bool interior = c >= 0 && !cls_dir_[c] && !mixed_ && uniform[i] == 2;  // (mixed plies: row by row)
+      // (turned plies: not a class with two views, whose larger view depends on the sign of K_12)
+      const bool interior = c >= 0 && !cls_dir_[c] && !(mixed_ && cls_views_[c]) && uniform[i] == 2;
       const bool general_row = c >= 0 && general && !cls_dir_[c] && uniform[i] < general_below;
       auto fits = [&](std::int64_t r) {
         return r < hi && free_row(r) && (interior ? eligible(r, c) : eligible_general(r, c));
@@ -859,7 +943,8 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       }
       if (interior) {
         block_sums(static_cast<int>(B), T + i, t_dj_.data() + cls_start_[c], t_cw_.data() + cls_start_[c] * 3,
-                   cls_start_[c + 1] - cls_start_[c], k + i * 3, step, Q + i);
+                   mixed_ ? t_cw12_.data() + cls_start_[c] : nullptr, cls_start_[c + 1] - cls_start_[c], k + i * 3,
+                   mixed_ ? k12_.data() + i : nullptr, step, Q + i);
         for (std::int64_t l = 0; l < B; ++l) QD[i + l * step] = 0.0;
       } else {
         general_block(i, c, B, step);

@@ -799,38 +799,57 @@ def test_a_stack_with_a_growing_mode_is_refused():
     assert hi > 1e-3 * abs(lo)
 
 
-def test_layered_general_blocks_equal_the_rows_one_by_one():
-    """In a layered, graded body (coated-cfrp: a glass coating on [0/90]s CFRP, here with a
-    contact conductance behind the coating and the coating on a finer spacing: 21 graded
-    planes) with k varying from cell to cell in both halves of every cell, the rows that need
-    path means go to vectorised general blocks -- by half cells where a path meets a split
-    cell, the contact plane, the cap's graded factors and the two views of pairs whose folds
-    differ -- and give bitwise what the same rows give one at a time
-    (tests/operator_checks.py), on 1 and 2 threads."""
+# case, overrides, and the rows (uniform 0, 1, 2) the body has as it is: some of each kind
+BLOCK_CASES = {
+    "graded, a contact": ("coated-cfrp", ["layers.1.contact_conductance=5e3", "layers.0.spacing=6.25e-5"], (1, 1000, 0)),
+    "turned plies": ("coated-cfrp", ["layers.1.layup=[0/45/90/-45]s"], (1000, 0, 0)),
+    "thick turned plies": ("coated-cfrp", ["layers.1.layup='[45/-45]'"], (1000, 1000, 1000)),
+    "one material at 30 degrees": ("cfrp-scan", ["material.ply_angle_deg=30"], (0, 0, 1000)),
+}
+
+
+@pytest.mark.parametrize("name", list(BLOCK_CASES))
+def test_layered_and_turned_blocks_equal_the_rows_one_by_one(name):
+    """Vectorised blocks in layered, graded and turned bodies give bitwise what the same rows
+    give one at a time (tests/operator_checks.py), on 1 and 2 threads: coated-cfrp (a glass
+    coating on CFRP) with a contact conductance behind the coating and the coating on a finer
+    spacing (21 graded planes), coated-cfrp as a quasi-isotropic [0/45/90/-45]s laminate and
+    with two 1 mm plies at +-45 degrees (rows inside them: interior blocks with K'_12), and
+    cfrp-scan's single material turned by 30 degrees (the operator's frame is then its own: no
+    K'_12, but pairs with two views at the faces); each with k (and K'_12) as the bodies have
+    them -- flat rows inside the plies, interior blocks -- and varied from cell
+    to cell in both halves of every cell (general blocks: path means by half cells where a
+    path meets a split cell, the contact plane, the cap's graded factors, K'_12's path mean,
+    the two views of pairs whose folds differ)."""
+    case, sets, as_is = BLOCK_CASES[name]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sim = Simulation(casemod.load("coated-cfrp", ["layers.1.contact_conductance=5e3",
-                                                      "layers.0.spacing=6.25e-5"]), force=True)
-    assert sim.depth is not None  # graded
+        sim = Simulation(casemod.load(case, sets), force=True)
     T0 = sim.T.copy()
-    kp0, _, halves, mixed = sim.body.stage_properties(T0, sim.chi, sim.rho)
-    kp0, (k_lo0, split, Rc), mixed = sim._mapped_conductivities(kp0, halves, mixed)
+    kp0, _, halves0, mixed0 = sim.body.stage_properties(T0, sim.chi, sim.rho)
+    if sim.depth is not None:
+        kp0, halves0, mixed0 = sim._mapped_conductivities(kp0, halves0, mixed0)
     rng = np.random.default_rng(7)
     T = T0 + 30.0 * rng.random(T0.shape)
     Tface = sim.boundary.face_temperatures(0.0)
-    assert split.sum() > 1000 and (Rc > 0).any() and sim.cond.averaged.any()
     assert sim.box.shape[-1] % 2 == 1  # (the premise of rows_one_at_a_time)
-    # k as the layers have it (flat rows inside the plies: uniform 1), and varied per cell
-    for vary in (False, True):
-        kp, k_lo = kp0, k_lo0
-        if vary:
-            kp = kp0 * (1.0 + 0.05 * rng.random(kp0.shape))
-            k_lo = k_lo0 * (1.0 + 0.05 * rng.random(k_lo0.shape))
-        sim.cond.set_halves(k_lo, split, Rc)
+    assert (halves0 is not None) == (case == "coated-cfrp") and (mixed0 is not None) == ("turned plies" in name)
+    if name == "graded, a contact":
+        assert sim.depth is not None and (halves0[2] > 0).any() and sim.cond.averaged.any()
+    vary = lambda a: a * (1.0 + 0.05 * rng.random(a.shape))  # noqa: E731
+    for varied in (False, True):
+        kp = vary(kp0) if varied else kp0
+        if halves0 is not None:
+            k_lo, split, Rc = halves0
+            sim.cond.set_halves(vary(k_lo) if varied else k_lo, split, Rc)
+        if mixed0 is not None:
+            sim.cond.set_mixed(*(tuple(vary(m) for m in mixed0) if varied else mixed0))
         bounds = sim.cond.row_minima(kp)
+        uni = bounds[1]
         # (flat rows of a layered body stay row by row: their paths may cross split cells
         # whose halves agree, where the row's own k is the mean)
-        assert (bounds[1] == 0).all() if vary else ((bounds[1] == 1).sum() > 1000 and (bounds[1] == 0).any())
+        counts = np.bincount(uni, minlength=3)
+        assert (counts[0] == uni.size) if varied else all(counts[u] >= as_is[u] for u in range(3)), counts
         Q, QD = sim.cond.apply(T, kp, bounds, Tface)
         alone, alone_d = rows_one_at_a_time(sim.cond, T, kp, bounds, Tface)
         assert np.array_equal(Q, alone) and np.array_equal(QD, alone_d)
