@@ -171,8 +171,6 @@ class LatticeConduction {
     std::vector<double> alpha;
     std::vector<double> lo, hi, on;  // the parts of alpha in the front / back half / the centre plane
     double scale;
-    int view = 0;  // 0: a mirror-symmetric pair; 1, 2: the row's / the partner's view of one that is not
-    int group = 0;  // views: the row's view group (terms whose components are compared together)
   };
   bool inside(const std::int64_t* q) const;  // a global node of the body (not ablated)
   bool walk(const std::int64_t* g, int k, std::int64_t* image, double* sign,
@@ -188,7 +186,9 @@ class LatticeConduction {
   std::vector<std::int64_t> local_key(std::int64_t i, int times) const;
   const std::vector<Raw>& raw_from(const RawMemo& memo, std::int64_t i) const;
   // a final term: a raw term of the table (the row's own, or its partner's seen from the row:
-  // its cells shifted by shift), with its partner j and view (group)
+  // its cells shifted by shift), with its partner j; view 0: a mirror-symmetric pair, 1, 2: the
+  // row's / the partner's view of one that is not; group: the row's view group (terms whose
+  // components are compared together)
   struct Final {
     const Raw* raw;
     std::int64_t j, shift;
@@ -268,6 +268,7 @@ class LatticeConduction {
   mutable std::vector<double> mm_lo_, mm_hi_, mm_lo2_, mm_tmp_;  // row_minima's filter buffers, reused
   mutable std::vector<double> rk_;  // apply's 1/k (n x 3), reused
   mutable std::vector<double> ks_;  // apply's general blocks: k, 1/k, kmin by axis (9 x n), reused
+  mutable std::vector<std::uint8_t> done_;  // apply: rows already done by a block across columns
 };
 
 }  // namespace msph

@@ -97,6 +97,14 @@ struct BoxWalk {
     }
   }
 };
+// This thread's contiguous share [lo, hi) of a walk over the box (total elements), and the
+// walk started at lo.
+inline BoxWalk box_share(int d, const std::int64_t* shape, std::int64_t total, std::int64_t& lo, std::int64_t& hi) {
+  thread_range(total, lo, hi);
+  BoxWalk w{d, {shape[0], shape[1], shape[2]}};
+  w.start(lo);
+  return w;
+}
 }  // namespace
 
 void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* uniform) const {
@@ -124,11 +132,9 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
 #pragma omp parallel if(n_ > kParallelMin)
   {
     std::int64_t lo, hi;
-    thread_range(n_, lo, hi);
+    BoxWalk cell = box_share(d_, wshape_, n_, lo, hi);  // the coordinates of cell i
     std::int64_t tlo[3] = {0, 0, 0}, thi[3] = {0, 0, 0};
     bool tany = false;
-    BoxWalk cell{d_, {wshape_[0], wshape_[1], wshape_[2]}};  // the coordinates of cell i
-    cell.start(lo);
     for (std::int64_t i = lo; i < hi; ++i, cell.next()) {
       bool changed = first;
       for (int a = 0; a < 3; ++a) {
@@ -196,9 +202,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
 #pragma omp parallel if(region > kParallelMin)
     {
     std::int64_t l0, l1;
-    thread_range(region, l0, l1);
-    BoxWalk fill{d_, {shape[0], shape[1], shape[2]}};
-    fill.start(l0);
+    BoxWalk fill = box_share(d_, shape, region, l0, l1);
     for (std::int64_t l = l0; l < l1; ++l, fill.next()) {
       const std::int64_t w = window_of(fill.x);
       for (int a = 0; a < 3; ++a) {
@@ -238,9 +242,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
 #pragma omp parallel if(region > kParallelMin)
     {
     std::int64_t l0, l1;
-    thread_range(region, l0, l1);
-    BoxWalk out{d_, {shape[0], shape[1], shape[2]}};
-    out.start(l0);
+    BoxWalk out = box_share(d_, shape, region, l0, l1);
     for (std::int64_t l = l0; l < l1; ++l, out.next()) {
       bool in = true;
       for (int a = 0; a < d_; ++a) {
@@ -883,6 +885,7 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
         kt[(6 + a) * n_ + q] = kmin[q * 3 + a];
       }
   }
+  done_.resize(n_);  // the rows that blocks across columns took (kept between calls)
 #pragma omp parallel if(n_ > kParallelMin)
   {
     std::int64_t lo, hi;
@@ -890,8 +893,9 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     // blocks across columns (rows s apart: the same depth, the next columns) take rows ahead
     // of the loop; done marks them
     const std::int64_t s = d_ >= 2 ? stride_[d_ - 2] : 0;
-    std::vector<std::uint8_t> done(s > 0 ? hi - lo : 0, 0);
-    auto free_row = [&](std::int64_t r) { return done.empty() || !done[r - lo]; };
+    std::uint8_t* done = s > 0 ? done_.data() : nullptr;  // (this thread clears its own range)
+    if (done) std::fill(done + lo, done + hi, std::uint8_t{0});
+    auto free_row = [&](std::int64_t r) { return !done || !done[r]; };
     auto general_block = [&](std::int64_t i, std::int32_t c, std::int64_t B, std::int64_t step) {
       const std::int64_t t0 = cls_start_[c];
       const GeneralTerms g{cls_start_[c + 1] - t0, t_dj_.data() + t0, t_k_.data() + t0, t_scale_.data() + t0,
@@ -953,7 +957,7 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
         i += B;
         continue;
       }
-      for (std::int64_t l = 1; l < B; ++l) done[i + l * step - lo] = 1;
+      for (std::int64_t l = 1; l < B; ++l) done[i + l * step] = 1;
       ++i;
     }
   }
