@@ -19,6 +19,7 @@ nanobind_add_module(_core NB_STATIC
   cpp/bindings_conduction.cpp
   cpp/bindings_operators.cpp
   cpp/bindings_physics.cpp
+  cpp/bindings_stage.cpp
   cpp/conduction.cpp
   cpp/conduction_apply.cpp
   cpp/neighbours.cpp
@@ -26,6 +27,7 @@ nanobind_add_module(_core NB_STATIC
   cpp/msph_lattice.cpp
   cpp/msph_apply.cpp
   cpp/physics_terms.cpp
+  cpp/stage.cpp
   benchmarks/reference_kernel.cpp)
 target_include_directories(_core PRIVATE cpp benchmarks)
 target_link_libraries(_core PRIVATE OpenMP::OpenMP_CXX)

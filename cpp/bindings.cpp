@@ -1,7 +1,7 @@
 // The core module: thin nanobind wrappers (shape checks here, meaning in the Python layer),
 // one file per area: bindings_operators.cpp (kernels, neighbours, MSPH operators),
 // bindings_conduction.cpp (the conduction operator), bindings_physics.cpp (the per-particle
-// and per-column physics loops); here threads, exact sums, the reference kernel, build info.
+// and per-column physics loops), bindings_stage.cpp (the whole step in one call); here threads, exact sums, the reference kernel, build info.
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/optional.h>
@@ -25,12 +25,14 @@ using namespace msph_bind;
 void bind_conduction(nb::module_& m);  // bindings_conduction.cpp
 void bind_operators(nb::module_& m);   // bindings_operators.cpp
 void bind_physics(nb::module_& m);     // bindings_physics.cpp
+void bind_stage(nb::module_& m);       // bindings_stage.cpp
 
 NB_MODULE(_core, m) {
   m.doc() = "msph C++ compute core (kernels, neighbour search, MSPH operators, conduction)";
   bind_operators(m);
   bind_conduction(m);
   bind_physics(m);
+  bind_stage(m);
 
   m.def("set_num_threads", [](int n) { omp_set_num_threads(n); });
   m.def("get_max_threads", []() { return omp_get_max_threads(); });

@@ -16,7 +16,7 @@ TIERS = {
              "test_physics_terms", "test_conduction", "test_stability", "test_parallel", "test_case",
              "test_materials", "test_fv1d_reference", "test_bench", "test_structure"],
     "verification": ["test_solver", "test_laser_ablation", "test_beams", "test_against_fv_reference",
-                     "test_ablation_columns", "test_tacot_tc1", "test_verification", "test_layers",
+                     "test_ablation_columns", "test_tacot_tc1", "test_verification", "test_layers", "test_stage",
                      "test_grading"],
     "robustness": ["test_fuzz", "test_restart", "test_outputs", "test_probes", "test_cli", "test_docs",
                    "test_tutorial", "test_mpi_launch"],

@@ -334,6 +334,24 @@ def _steps_to(end: float, dt: float) -> int:
     return max(1, math.ceil(end / dt - 1e-9))
 
 
+#: wall seconds a call of the core's stage may run between the driver's checks (signals, wall clock)
+BATCH_SECONDS = 0.2
+
+
+def _batch(k: int, nsteps: int, every: list[int], stop_at: int | None, step_s: float | None) -> int:
+    """Steps for one call of the core's stage after step k: up to the next step that writes an
+    output or a checkpoint (a multiple of one of ``every``), the step before the last one
+    (which may be shorter), ``stop_at``, and about :data:`BATCH_SECONDS` at ``step_s`` a step."""
+    n = nsteps - 1 - k
+    for e in every:
+        n = min(n, e - k % e)
+    if stop_at is not None:
+        n = min(n, stop_at - k)
+    if step_s is not None and step_s > 0:
+        n = min(n, int(BATCH_SECONDS / step_s))
+    return max(1, n)
+
+
 def _open_restart(case: Case, restart) -> tuple[Path, Path, dict, dict, float, dict]:
     """Rank 0: (run dir, checkpoint path, its meta, its state, the run's current time, the
     run's run.json) of ``msph run --restart``; a :class:`CaseError` if it cannot go on."""
@@ -439,7 +457,8 @@ class _RunFiles:
             self.fh.close()
 
 
-def _set_up(case: Case, force: bool, rebuild: str, comm: parallel.Comm, out_dir: Path, kept: bool) -> Simulation:
+def _set_up(case: Case, force: bool, rebuild: str, comm: parallel.Comm, out_dir: Path, kept: bool,
+            stage: str = "auto") -> Simulation:
     """The Simulation of every rank, after the memory check (MPI: each rank's share);
     CaseError before anything is written, Interrupted on a signal during set-up."""
     if not force:
@@ -453,7 +472,7 @@ def _set_up(case: Case, force: bool, rebuild: str, comm: parallel.Comm, out_dir:
 
     def setup():
         try:
-            return Simulation(case, force=force, rebuild=rebuild, comm=comm)
+            return Simulation(case, force=force, rebuild=rebuild, comm=comm, stage=stage)
         except CaseError as exc:
             exc.source = case.label
             raise
@@ -520,7 +539,7 @@ def _write_run_record(sim: Simulation, comm: parallel.Comm, out_dir: Path, meta:
 def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=None,
         progress: str = "auto", restart=None, stop_after: int | None = None,
         rebuild: str = "local", comm: parallel.Comm | None = None,
-        threads: int | None = None) -> RunResult:
+        threads: int | None = None, stage: str = "auto") -> RunResult:
     """Run a validated case (the Python API of ``msph run``).
 
     ``out``: run directory (default ``output.directory`` or ``runs/<name>``); ``overwrite``
@@ -534,7 +553,9 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     :class:`~msph.solver.Simulation` (``every-step`` is the paper's algorithm, for benchmarks).
     ``comm``: the ranks of an MPI run (default :func:`msph.parallel.world`: all ranks of
     ``mpiexec``, or serial); every rank calls ``run``, rank 0 writes the files. ``threads``:
-    OpenMP threads per rank (default: ``OMP_NUM_THREADS`` or all cores).
+    OpenMP threads per rank (default: ``OMP_NUM_THREADS`` or all cores). ``stage``: see
+    :class:`~msph.solver.Simulation` (``python``: the Python stage even where the core's
+    covers the case; the same results).
     Raises :class:`CaseError` before anything is written, :class:`BlowUp` on a numerical
     blow-up (after writing the last good state), :class:`Interrupted` on a signal -- under
     MPI on every rank alike."""
@@ -562,7 +583,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         out_dir = _collective(comm, lambda: prepare_output(case, out, overwrite), root_only=True)
         ck_state = None
     t_setup = _time.perf_counter()
-    sim = _set_up(case, force, rebuild, comm, out_dir, kept=restart is not None or out_dir.exists())
+    sim = _set_up(case, force, rebuild, comm, out_dir, kept=restart is not None or out_dir.exists(), stage=stage)
     t_setup = _time.perf_counter() - t_setup
     if root:
         for w in pulse_sampling_warnings(case) + probe_interface_warnings(case) + symmetry_plane_warnings(case):
@@ -627,30 +648,41 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
             else:
                 sim.history_row()  # for the progress display
             before_last = None  # (state, output counts) before a shorter last step
-            for k in range(start + 1, nsteps + 1):
+            # the steps a call runs: one (the Python stage), or with the core's stage a run of
+            # steps up to the next output, checkpoint or stop, about BATCH_SECONDS of wall time
+            every = [x for x in (probes_at.every, fields_at.every if fields_at is not None else None, ck_every)
+                     if x is not None]
+            step_s = None  # wall seconds per step of the last batch
+            k = start
+            while k < nsteps:
                 # every step a full dt (the time k * dt, no drift from summing dt), but the
                 # last one when time.end is not a multiple of dt
-                full = k < nsteps or end - sim.t >= dt * (1 - 1e-9)
+                full = k + 1 < nsteps or end - sim.t >= dt * (1 - 1e-9)
                 step_dt = dt if full else end - sim.t
                 if step_dt <= 0:
                     break
                 if not full:  # what a longer run continues from (the final checkpoint)
                     before_last = (sim.state(), dict(counts))
-                try:
-                    sim.step(step_dt, None if full else end)  # the clock: k dt, or time.end
+                n = 1
+                if sim.fused and full:
+                    n = _batch(k, nsteps, every, None if stop_after is None else start + stop_after, step_s)
+                t_batch = _time.perf_counter()
+                try:  # the clock: k dt, or time.end
+                    done, Tmin, Tmax = sim.advance(n, step_dt, None if full else end,
+                                                   None if tables.warned else (tables.lo, tables.hi))
                 except BlowUp:
                     if fields_at is not None:  # the last good state (step() restored it)
                         emit_fields()
                     save_checkpoint()
                     raise
-                # one small collective per step: temperature range, signals, wall clock
-                Tm = sim.T[sim.mine]
+                step_s = (_time.perf_counter() - t_batch) / max(done, 1)
+                k += done
+                # one small collective per call: signals, wall clock (the temperature range:
+                # advance's, collective)
                 wall_due = cp.wall_interval is not None and _time.perf_counter() - last_ck > cp.wall_interval
-                Tmax, negTmin, got_sig, wall_due = comm.max(
-                    [Tm.max(initial=-np.inf), -Tm.min(initial=np.inf),
-                     float(sig.received or 0), float(wall_due)])
+                got_sig, wall_due = comm.max([float(sig.received or 0), float(wall_due)])
                 received = int(got_sig) or None
-                tables.check(k, sim.t, Tmax, -negTmin, save_checkpoint)
+                tables.check(k, sim.t, Tmax, Tmin, save_checkpoint)
                 if probes_at(k):
                     emit_rows()
                 if fields_at is not None and fields_at(k):

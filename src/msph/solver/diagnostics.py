@@ -151,11 +151,15 @@ class Diagnostics:
                 first = min(found, key=lambda f: f[0])
         if first is None:
             return
+        Tm = self.T[self.mine & np.isfinite(self.T)]
+        self._blow_up(first, float(self.comm.max([Tm.max(initial=-np.inf)])[0]), self.step_index, self.t)
+
+    def _blow_up(self, first, hottest: float, step: int, t: float):
+        """Raise :class:`BlowUp` for the particle ``first`` (global id, position, T) of the
+        state of step ``step`` (time t), whose hottest finite temperature is ``hottest``."""
         i, pos, Ti = first
         st = self.stability
         dt = self.case.time.dt
-        Tm = self.T[self.mine & np.isfinite(self.T)]
-        hottest = float(self.comm.max([Tm.max(initial=-np.inf)])[0])
         if dt > st.dt_max:
             cause = (f"time.dt = {dt:g} s is above the stable limit {st.dt_max:.4g} s (the run was "
                      f"forced)")
@@ -169,7 +173,7 @@ class Diagnostics:
                      f"check, so a source term changed T by more than it can follow in one step "
                      f"(an intense beam or a fast reaction); use a smaller time.dt")
         raise BlowUp(
-            f"numerical blow-up at step {self.step_index} (t = {self.t:.6g} s): particle {i} at "
+            f"numerical blow-up at step {step} (t = {t:.6g} s): particle {i} at "
             f"{np.array2string(pos, precision=6)} m would have T = {Ti:.6g} K "
             f"(physical range 0 < T <= 1e5 K). Likely cause: {cause}. The outputs hold the "
             f"last good state, that of the step before.")

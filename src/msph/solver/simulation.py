@@ -34,6 +34,7 @@ from ..physics.boundary import Boundary
 from ..physics.columns import Columns
 from ..physics.layers import Body
 from ..physics.material import BODY_AXES
+from . import stage as _stage
 from .ablation import Ablation
 from .diagnostics import BlowUp, Diagnostics
 from .timestep import TimeStepCheck
@@ -60,7 +61,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
     the ablation of fronts (:mod:`.ablation`) are in their own modules, as mixins."""
 
     def __init__(self, case: Case, force: bool = False, rebuild: str = "local",
-                 comm: parallel.Comm | None = None):
+                 comm: parallel.Comm | None = None, stage: str = "auto"):
         """``rebuild``: after ablation, re-assemble the conduction rows near the columns
         whose front moved (``local``, the default) or the whole operator (``full``);
         ``every-step`` is the paper's algorithm, the reference of the benchmark: the stencil
@@ -69,7 +70,13 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         ``comm``: the communication of an MPI run (:class:`msph.parallel.MPIComm`); this rank
         then holds its window of the box (:attr:`part`; ``box`` is the window, ``gid`` the
         global ids of its particles, ``owned`` those it computes). Serial: the whole box,
-        through the same code (results are bitwise identical for any number of ranks)."""
+        through the same code (results are bitwise identical for any number of ranks).
+
+        ``stage``: ``auto`` runs the steps in the C++ core, a run of steps per call
+        (:mod:`msph.solver.stage`), where it covers the case, else the Python stage of this
+        module; ``python``: always the Python stage. The two give the same bits."""
+        if stage not in ("auto", "python"):
+            raise ValueError(f"stage must be 'auto' or 'python', got {stage!r}")
         if rebuild not in ("local", "full", "every-step"):
             raise ValueError(f"rebuild must be 'local', 'full' or 'every-step', got {rebuild!r}")
         self.timers: dict[str, float] = {}  # wall seconds per phase of the step
@@ -177,6 +184,9 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self._E0_abs = self.comm.sum(self.vol[a] * np.abs(self.E[a]))[0]
         self._probe_setup()
         self.last_history = None
+        #: why the steps take the Python stage (None: the core's, :mod:`msph.solver.stage`)
+        self.stage_reason = "stage = 'python'" if stage == "python" else _stage.unsupported(self)
+        self._fused = _stage.FusedStage(self) if self.stage_reason is None else None
 
     # -- geometry -------------------------------------------------------------------------------
 
@@ -490,17 +500,48 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         body.temperature(E_new, chi_new, rho_new, T, skip)
         return E_new, T, e_abl, dE_D
 
+    @property
+    def fused(self) -> bool:
+        """Whether the steps run in the core's stage (:mod:`msph.solver.stage`)."""
+        return self._fused is not None
+
+    def advance(self, steps: int, dt: float, t_last: float | None = None, range_=None):
+        """Up to ``steps`` steps of dt (the last one ending at ``t_last`` if given), like as
+        many :meth:`step` calls; ``range_``: (lo, hi) to stop after the first step whose
+        temperatures leave it. Returns (steps done, T_min, T_max after the last). The core's
+        stage (:mod:`msph.solver.stage`) runs them in one call where it covers the case. A
+        blow-up raises :class:`BlowUp` with the state of the last good step."""
+        if self._fused is None:
+            for k in range(steps):
+                self.step(dt, t_last if k == steps - 1 else None)
+                lo, hi = self.T_range()  # (collective)
+                if range_ is not None and (hi > range_[1] or lo < range_[0]):
+                    break
+            return k + 1, lo, hi
+        t0 = _clock()
+        done, status, bad, T_bad, hottest, Tmax, Tmin, _, _ = self._fused.run(steps, dt, t_last, range_)
+        self.tick("whole steps (C++ stage)", t0)
+        if status == 1:  # the step after the last good one
+            k = self.step_index
+            t_fail = t_last if done == steps - 1 and t_last is not None else (
+                (k + 1) * dt if self.t == k * dt else self.t + dt)
+            self._blow_up((int(self.gid[bad]), self.points[bad].copy(), float(T_bad)), float(hottest), k + 1, t_fail)
+        return done, Tmin, Tmax
+
     def step(self, dt: float, t_new: float | None = None):
         """Advance by dt; the clock then reads ``t_new`` if given (a run's shorter last step
         ends exactly at time.end), else (k + 1) dt while it reads k dt after k steps (every step
         so far of this dt: no drift from summing dt), else t + dt. On a blow-up the state is
         put back to the start of the step (the last good state) before :class:`BlowUp` is
         raised."""
+        if self._fused is not None:
+            self.advance(1, dt, t_new)
+            return
         m = self.body
         rho0 = self.rho
         t = self.t
         good = (self.T, self.E, self.chi, self.e_abl, self.t, self.step_index,
-                (self.E_in, self.E_lost, self.E_gas, self.E_laser))
+                (self.E_in, self.E_lost, self.E_gas, self.E_laser), self._mdot, self._q_laser.copy())
         if self.case.time.scheme == "euler":
             chi1, rho1 = self._kinetics(self.T, dt)
             r = self.rates(self.T, rho0, (rho1 - rho0) / dt, t)
@@ -537,7 +578,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             self._check_finite()
             self.tick("blow-up check", t0)
         except BlowUp:
-            self._T, self.E, chi, self.e_abl, self.t, self.step_index, E = good
+            self._T, self.E, chi, self.e_abl, self.t, self.step_index, E, self._mdot, self._q_laser = good
             self._rebind_chi(chi, rho0)
             self.E_in, self.E_lost, self.E_gas, self.E_laser = E
             raise

@@ -1,0 +1,137 @@
+// The whole time step in the core: kinetics, mixture properties, conduction, the heat of the
+// flux faces, the gas along the columns, the energy update and T from E, the ledger's exact
+// sums and the blow-up check, for a run of steps in one call (PHYSICS.md §7.1, eq. 1 in
+// conservative form; the same step as msph.solver.Simulation.step).
+//
+// It composes the loops the Python stage calls one by one (physics_terms.hpp, the conduction
+// operator) in the same order, on the same values, with the same elementwise arithmetic
+// (-ffp-contract=off), so its results are those of the Python stage bit for bit
+// (tests/test_stage.py runs both). What it covers -- one material on a uniform lattice whose
+// principal axes lie along the body's, no laser, no ablation, eta = 0, one rank -- is decided
+// by the Python layer (Simulation._fused_reason); everything else takes the Python stage.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "conduction.hpp"
+#include "physics_terms.hpp"
+
+namespace msph {
+
+// A property table the stage owns (nodes, values, primitive at the nodes, slopes): m == 1 a
+// constant (Table's convention).
+struct OwnedTable {
+  std::vector<double> T, v, cum, slope;
+  OwnedTable() = default;
+  OwnedTable(std::vector<double> nodes, std::vector<double> values, std::vector<double> primitive);
+  Table view() const;
+};
+
+// One Arrhenius reaction (PHYSICS.md §3.1) and its share of the density change.
+struct Reaction {
+  double drho, A, E, m, n, T_onset;
+};
+
+// What one call of Stepper::run did.
+struct StepperResult {
+  std::int64_t done = 0;   // steps completed (and committed)
+  int status = 0;          // 0: all steps; 1: the next step blew up (not committed); 2: stopped
+                           // after a step whose temperatures left [lo, hi]
+  std::int64_t bad = -1;   // status 1: the first particle out of 0 < T <= 1e5 K
+  double T_bad = 0.0;      // its temperature
+  double hottest = 0.0;    // the highest finite temperature of that (rejected) state
+  double Tmax = 0.0, Tmin = 0.0;  // of the last committed state (the live particles)
+};
+
+class Stepper {
+ public:
+  // cond: the conduction operator (assembled); n particles, nr reactions; heun: the RK2 scheme
+  // (else forward Euler).
+  Stepper(const LatticeConduction& cond, std::int64_t nr, bool heun);
+
+  // The material: props[9] (cp_v, cp_c, k_v1..3, k_c1..3, h_g: mixture_properties' order),
+  // the enthalpy model (cp_v and cp_c with primitives; h_ref_v, h_ref_c, T_ref, rho_v,
+  // rho_c), the emissivities of the two phases, the reactions, R.
+  void set_material(std::vector<OwnedTable> props, OwnedTable cp_v, OwnedTable cp_c, const double* scalars,
+                    OwnedTable eps_v, OwnedTable eps_c, std::vector<Reaction> reactions, double R_gas);
+  // vol: cell volumes (m^3; per m or m^2 in 2-D/1-D); area: lateral area of each particle's
+  // column; dirichlet: prescribed-temperature particles; the columns (order o, last: o[k]
+  // ends its column, ncols columns) as msph.physics.columns holds them.
+  void set_geometry(const double* vol, const double* area, const std::uint8_t* dirichlet, const std::int64_t* o,
+                    const std::uint8_t* last, std::int64_t m, std::int64_t ncols);
+  // Prescribed temperatures: per face (2d) T_b(t) or none (has 0); per group its particles
+  // and T_b(t) (msph.physics.boundary: a particle on two such faces takes the first's).
+  void set_dirichlet(std::vector<OwnedTable> face_T, std::vector<std::uint8_t> has_face_T,
+                     std::vector<std::vector<std::int64_t>> group_ids, std::vector<OwnedTable> group_T);
+  // The flux faces' slots (msph.physics.boundary.Boundary.slots): particle, face, area,
+  // h_conv, T_inf, radiation, targets (ns x R, -1 past the last); per face (2d) its flux q_in(t)
+  // or none; per axis the face fractions (R_a x d, fraction_rows R_a); sigma: the
+  // Stefan-Boltzmann constant; kaxis[b]: the principal axis along body
+  // axis b (the body's axes are principal axes: K_bb = k_kaxis[b] exactly).
+  void set_slots(std::vector<std::int64_t> particle, std::vector<std::int64_t> face, std::vector<double> area,
+                 std::vector<double> h_conv, std::vector<double> T_inf, std::vector<std::uint8_t> radiation,
+                 std::vector<std::int64_t> targets, int R, std::vector<OwnedTable> flux,
+                 std::vector<std::uint8_t> has_flux, std::vector<std::vector<double>> fractions,
+                 std::vector<int> fraction_rows, std::vector<int> kaxis, double sigma);
+
+  // Up to `steps` steps of dt from the state (T, E, chi (nr x n), updated in place with mdot
+  // and rho of the last committed step), the clock t after step_index steps, the ledger
+  // (E_in, E_lost, E_gas, E_laser) likewise. The last step ends at t_last if t_last is not NaN
+  // (a run's shorter last step), else the clock reads (k + 1) dt after k steps of this dt.
+  // stop: stop after a step whose live temperatures leave [lo, hi].
+  StepperResult run(std::int64_t steps, double dt, double t_last, bool stop, double lo, double hi, double* T,
+                    double* E, double* chi, double* mdot, double* rho, double* ledger, double& t,
+                    std::int64_t& step_index);
+
+ private:
+  struct Powers {  // the surface powers of a stage (W): in, lost, gas, laser, prescribed
+    double in, lost, gas, laser, dirichlet;
+  };
+  void density(const double* chi, double* rho) const;
+  void kinetics(const double* chi, const double* T, double dt, double* chi_out) const;
+  Powers rates(const double* T, const double* rho, const double* rho_dot, double t, double* dEdt);
+  void deposit(const double* kp);
+  double energy_update(const double* E_state, const double* T_state, double* E_new, const double* rho_new,
+                       double t_new, double* T_out);
+
+  const LatticeConduction& cond_;
+  std::int64_t n_, nr_;
+  int d_;
+  bool heun_;
+  // material
+  std::vector<OwnedTable> props_;
+  std::vector<Table> prop_views_;
+  OwnedTable cp_v_, cp_c_, eps_v_, eps_c_;
+  Decomposition dec_{};
+  std::vector<Reaction> reactions_;
+  double R_gas_ = 0.0;
+  // geometry
+  std::vector<double> vol_, area_;
+  std::vector<std::uint8_t> dirichlet_;
+  std::vector<std::int64_t> dir_ids_;  // the prescribed-temperature particles, ascending
+  std::vector<std::int64_t> col_o_;
+  std::vector<std::uint8_t> col_last_;
+  std::int64_t ncols_ = 0;
+  std::vector<OwnedTable> face_T_, group_T_;
+  std::vector<std::uint8_t> has_face_T_;
+  std::vector<std::vector<std::int64_t>> group_ids_;
+  // slots
+  std::vector<std::int64_t> s_particle_, s_face_, s_targets_;
+  std::vector<double> s_area_, s_hconv_, s_Tinf_;
+  std::vector<std::uint8_t> s_rad_;
+  bool any_rad_ = false;
+  double sigma_ = 0.0;  // Stefan-Boltzmann constant, W/(m^2 K^4) (msph.physics.material)
+  int R_ = 1;
+  std::vector<OwnedTable> flux_;
+  std::vector<std::uint8_t> has_flux_;
+  std::vector<std::vector<double>> fractions_;
+  std::vector<int> fraction_rows_, kaxis_;
+  // scratch (kept between calls)
+  std::vector<double> xv_, cp_, kp_, hg_, kmin_, Q_, QD_, Qb_, Qg_, mdot_, total_, cols_out_;
+  std::vector<std::uint8_t> uniform_, mark_;
+  std::vector<double> h_in_, h_loss_, net_, given_, tmp_, terms_, ED_, Tg_, rg_;
+  std::vector<std::int64_t> touched_;
+};
+
+}  // namespace msph

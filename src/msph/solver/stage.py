@@ -1,0 +1,116 @@
+"""The whole time step in one call of the C++ core (cpp/stage.hpp), for runs of steps.
+
+:meth:`msph.solver.Simulation.step` is written in Python as a sequence of the core's loops
+(kinetics, mixture properties, conduction, boundary heat, gas, T from E, exact sums), each
+called with numpy arrays: about 40 calls a step, which for a small body (a 1-D column of a
+few hundred particles) cost far more than the arithmetic. :class:`FusedStage` hands the
+core the same loops in the same order, once, and advances the state there for a run of
+steps, without returning to Python in between: the results are the Python stage's bit for
+bit (``tests/test_stage.py`` runs every case both ways and compares every array).
+
+It covers what the core's step holds (:func:`unsupported`): one material on a uniform
+lattice with its principal axes along the body's, no laser, no ablation, eta = 0, one MPI
+rank, the local operator (not the paper's algorithm). Every other case takes the Python
+stage, which is also the reference the tests compare with.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import _core
+from ..physics.material import R_GAS, SIGMA_SB
+
+
+def unsupported(sim) -> str | None:
+    """Why ``sim``'s steps cannot be run by the core's stage (None: they can)."""
+    case, body = sim.case, sim.body
+    Rd = np.asarray(sim.Rd)
+    reasons = [
+        (sim.comm.size > 1, "MPI ranks (the halo exchanges are Python's)"),
+        (sim.rebuild == "every-step", "the paper's algorithm (rebuild = 'every-step')"),
+        (not body.single, "layers"),
+        (sim.depth is not None, "graded layers"),
+        (body.mixed, "turned plies"),
+        (sim.laser is not None, "a laser"),
+        (case.ablation is not None, "ablation"),
+        (body.first.eta != 0.0, "eta != 0"),
+        (not np.all((Rd == 0.0) | (np.abs(Rd) == 1.0)), "principal axes turned against the body's"),
+    ]
+    why = [w for bad, w in reasons if bad]
+    return ", ".join(why) if why else None
+
+
+def _table(prop) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return tuple(np.ascontiguousarray(a, dtype=np.float64) for a in prop.core_table())
+
+
+class FusedStage:
+    """The core's :class:`Stepper` set up from a Simulation (its operator, material, faces,
+    columns); :meth:`run` advances the Simulation's state in place."""
+
+    def __init__(self, sim):
+        self.sim = sim
+        m = sim.body.first
+        b = sim.boundary
+        heun = sim.case.time.scheme != "euler"
+        self.core = _core.Stepper(sim.cond._core, len(m.reactions), heun)
+        props = [m.virgin.cp, m.char.cp, *m.virgin.k, *m.char.k, m.gas_h,
+                 m.virgin.cp, m.char.cp, m.virgin.emissivity, m.char.emissivity]
+        tabs = [_table(p) for p in props]
+        scalars = np.array([m.virgin.h_ref, m.char.h_ref, m.T_ref, m.virgin.density, m.char.density])
+        reactions = np.array([[r.drho, r.A, r.E, r.m, r.n, r.T_onset] for r in m.reactions],
+                             dtype=np.float64).reshape(len(m.reactions), 6)
+        self.core.set_material([t[0] for t in tabs], [t[1] for t in tabs], [t[2] for t in tabs], scalars,
+                               reactions, R_GAS)
+        cols = sim.columns
+        self.core.set_geometry(np.ascontiguousarray(sim.vol, dtype=np.float64),
+                               np.ascontiguousarray(sim.lateral_area, dtype=np.float64),
+                               b.dirichlet.astype(np.uint8), np.ascontiguousarray(cols._o, dtype=np.int64),
+                               np.ascontiguousarray(cols._last, dtype=np.uint8), int(cols.front.size),
+                               int(sim.box.size))
+        empty = (np.zeros(1), np.zeros(1))
+        face_T = [_table(p)[:2] if p is not None else empty for p in b._face_T]
+        groups = [_table(p)[:2] for _, p in b.dirichlet_groups]
+        self.core.set_dirichlet([f[0] for f in face_T], [f[1] for f in face_T],
+                                [int(p is not None) for p in b._face_T],
+                                [np.ascontiguousarray(ids, dtype=np.int64) for ids, _ in b.dirichlet_groups],
+                                [g[0] for g in groups], [g[1] for g in groups])
+        s = b.slots
+        nf = 2 * sim.dim
+        flux = [_table(b._flux[f])[:2] if f in b._flux else empty for f in range(nf)]
+        # body axis a lies along the principal axis kaxis[a] (|Rd[a]| a unit vector: unsupported())
+        kaxis = [int(np.argmax(np.abs(np.asarray(sim.Rd)[a]))) for a in range(sim.dim)]
+        self.core.set_slots(np.ascontiguousarray(s["particle"], dtype=np.int64),
+                            np.ascontiguousarray(s["face"], dtype=np.int64),
+                            np.ascontiguousarray(s["area"], dtype=np.float64),
+                            np.ascontiguousarray(s["h_conv"], dtype=np.float64),
+                            np.ascontiguousarray(s["T_inf"], dtype=np.float64),
+                            s["radiation"].astype(np.uint8),
+                            np.ascontiguousarray(s["targets"], dtype=np.int64).reshape(s["particle"].size, -1)
+                            if s["particle"].size else np.full((0, 1), -1, dtype=np.int64),
+                            [f[0] for f in flux], [f[1] for f in flux], [int(f in b._flux) for f in range(nf)],
+                            [np.ascontiguousarray(f, dtype=np.float64) for f in b.fractions], kaxis, SIGMA_SB)
+
+    def run(self, steps: int, dt: float, t_last: float | None = None, range_=None):
+        """Up to ``steps`` steps of dt (the last ending at ``t_last`` if given); ``range_``:
+        (lo, hi) to stop after a step whose live temperatures leave it. Returns the core's
+        result: (done, status (0 all done, 1 the next step blew up, 2 left the range), the
+        first bad particle, its T, the hottest finite T of that state, T_max, T_min, t,
+        step index)."""
+        sim = self.sim
+        T = sim.T.copy()
+        E = np.array(sim.E, dtype=np.float64)
+        chi = np.array(sim.chi, dtype=np.float64).reshape(len(sim.body.first.reactions), sim.box.size)
+        mdot = np.array(sim._mdot, dtype=np.float64)
+        rho = np.empty(sim.box.size)
+        ledger = np.array([sim.E_in, sim.E_lost, sim.E_gas, sim.E_laser])
+        lo, hi = range_ if range_ is not None else (-np.inf, np.inf)
+        out = self.core.run(int(steps), float(dt), np.nan if t_last is None else float(t_last), range_ is not None,
+                            float(lo), float(hi), T, E, chi, mdot, rho, ledger, float(sim.t), int(sim.step_index))
+        if out[0] > 0:
+            sim._T, sim.E, sim._mdot = T, E, mdot
+            sim._rebind_chi(chi, rho)
+            sim.E_in, sim.E_lost, sim.E_gas, sim.E_laser = (float(x) for x in ledger)
+            sim.t, sim.step_index = float(out[7]), int(out[8])
+        return out

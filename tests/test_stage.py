@@ -1,0 +1,135 @@
+"""The core's whole-step stage (msph.solver.stage, cpp/stage.cpp) against the Python stage
+(Simulation(stage="python"), the sequence of core loops in msph.solver.simulation): both
+compute the same step from the same loops in the same order, so every array of the state,
+the ledger and the clock must agree to the bit, step by step and over runs of steps."""
+
+import numpy as np
+import pytest
+
+import msph
+from msph import case as casemod
+from msph.app import driver
+from msph.solver import BlowUp, Simulation
+
+from run_cases import differences
+
+
+def box_3d(**over):
+    """CFRP turned by a quarter turn (its principal axes along the body's, permuted), a
+    9 x 8 x 7 box: a front flux rising in time with convection and re-radiation, a radiating
+    back, a prescribed temperature ramp on x-, convection on the other sides; hot enough
+    to pyrolyse the front."""
+    raw = {"name": "box", "material": "cfrp_epoxy", "initial_temperature": 298.0,
+           "geometry": {"dim": 3, "lengths": [4.0e-3, 3.5e-3, 3.0e-3], "counts": [9, 8, 7]},
+           "boundary": {"front": {"type": "flux", "flux": [[0.0, 5.0e6], [0.1, 1.5e7]], "h_conv": 20.0,
+                                  "radiation": True},
+                        "back": {"type": "flux", "radiation": True},
+                        "x_min": {"type": "temperature", "temperature": [[0.0, 298.0], [0.1, 700.0]]},
+                        "sides": {"type": "flux", "h_conv": 15.0, "T_inf": 320.0}},
+           "time": {"dt": 2.0e-3, "end": 0.3}}
+    raw["material"] = {"preset": "cfrp_epoxy", "ply_angle_deg": 90.0}
+    raw.update(over)
+    return casemod.validate(raw)
+
+
+def plate_2d():
+    """GFRP in 2-D, Heun: a constant flux on the front, a prescribed back temperature."""
+    raw = {"name": "plate", "material": "gfrp_epoxy", "initial_temperature": 298.0,
+           "geometry": {"dim": 2, "lengths": [5.0e-3, 2.0e-3], "counts": [11, 9]},
+           "boundary": {"front": {"type": "flux", "flux": 3.0e6, "radiation": True},
+                        "back": {"type": "temperature", "temperature": 350.0}},
+           "time": {"dt": 2.0e-4, "end": 0.1, "scheme": "heun"}}
+    return casemod.validate(raw)
+
+
+CASES = {
+    "tacot-tc1": (lambda: msph.load_case("tacot-tc1", ["geometry.spacing=2.5e-4", "time.dt=0.01"]), 250),
+    "tacot-tc1-heun": (lambda: msph.load_case("tacot-tc1", ["geometry.spacing=2.5e-4", "time.scheme='heun'", "time.dt=0.01"]), 150),
+    "box-3d": (box_3d, 120),
+    "plate-2d": (plate_2d, 150),
+}
+
+STATE = ("T", "E", "chi", "rho", "_mdot", "e_abl")
+SCALARS = ("E_in", "E_lost", "E_gas", "E_laser", "t", "step_index")
+
+
+def same_state(a, b):
+    bad = [k for k in STATE if not np.array_equal(getattr(a, k), getattr(b, k))]
+    return bad + [k for k in SCALARS if getattr(a, k) != getattr(b, k)]
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_core_stage_gives_the_python_stage_bits(name):
+    make, steps = CASES[name]
+    case = make()
+    a, b = Simulation(case, stage="python"), Simulation(case)
+    assert a.stage_reason == "stage = 'python'" and b.fused, b.stage_reason
+    dt = case.time.dt
+    k, chunks = 0, [1, 7, 30, 2]
+    while k < steps:  # single steps and runs of steps
+        n = min(chunks[0], steps - k)
+        chunks = chunks[1:] + chunks[:1]
+        for _ in range(n):
+            a.step(dt)
+        assert b.advance(n, dt)[0] == n
+        k += n
+        assert same_state(a, b) == [], f"after step {k}"
+    assert a.history_row() == b.history_row()
+    # the run did something: heated, (tacot, box) pyrolysed, with heat through the faces
+    assert a.T.max() > 400.0 and a.E_in != 0.0
+    if name != "plate-2d":
+        assert a.chi.max() > 0.0 and np.any(a._mdot != 0.0)
+    # a shorter last step to a given time
+    t_end = b.t + 0.4 * dt
+    a.step(0.4 * dt, t_end)
+    b.advance(1, 0.4 * dt, t_end)
+    assert same_state(a, b) == [] and b.t == t_end
+
+
+def test_a_blow_up_stops_both_stages_at_the_same_step_with_the_last_good_state():
+    case = box_3d(time={"dt": 0.1, "end": 10.0})  # far above the stable step (forced)
+    with pytest.warns(UserWarning):
+        sims = [Simulation(case, force=True, stage="python"), Simulation(case, force=True)]
+    msgs = []
+    for sim in sims:
+        with pytest.raises(BlowUp) as exc:
+            sim.advance(10_000, case.time.dt)
+        msgs.append(str(exc.value))
+    assert msgs[0] == msgs[1] and "numerical blow-up at step" in msgs[0]
+    assert same_state(*sims) == [] and sims[1].step_index > 0
+    assert np.all(np.isfinite(sims[1].T))
+
+
+def test_runs_of_steps_stop_where_the_temperatures_leave_a_range():
+    case = box_3d()
+    a, b = Simulation(case, stage="python"), Simulation(case)
+    dt = case.time.dt
+    ra, rb = a.advance(500, dt, range_=(290.0, 420.0)), b.advance(500, dt, range_=(290.0, 420.0))
+    assert ra == rb and 1 < ra[0] < 500 and ra[2] > 420.0
+    assert same_state(a, b) == []
+
+
+def test_which_cases_take_the_python_stage():
+    assert Simulation(box_3d()).fused  # a quarter turn: principal axes along the body's
+    reasons = {
+        "a laser": msph.load_case("gfrp-laser-small", ["geometry.counts=[6,6,6]"]),
+        "principal axes turned": box_3d(material={"preset": "cfrp_epoxy", "ply_angle_deg": 30.0}),
+        "layers": msph.load_case("two-material-contact"),
+    }
+    for why, case in reasons.items():
+        sim = Simulation(case)
+        assert not sim.fused and why in sim.stage_reason
+    with pytest.raises(ValueError, match="stage"):
+        Simulation(box_3d(), stage="c++")
+
+
+def test_runs_on_the_core_stage_write_the_same_files(tmp_path):
+    """The driver's runs of steps (up to each output) against single Python steps: probes,
+    history and fields identical, and the core's stage really ran."""
+    case = msph.load_case("tacot-tc1", ["geometry.spacing=2.5e-4", "time.end=3", "output.interval=0.25", "time.dt=0.01"])
+    ra = driver.run(case, out=tmp_path / "python", progress="off", stage="python")
+    rb = driver.run(case, out=tmp_path / "core", progress="off")
+    assert differences(ra.out_dir, rb.out_dir) == []
+    meta = driver.open_run(rb.out_dir).meta
+    assert "whole steps (C++ stage)" in meta["phase_s"] and "conduction" not in meta["phase_s"]
+    assert "conduction" in driver.open_run(ra.out_dir).meta["phase_s"]
