@@ -21,6 +21,14 @@ inline int segment(const double* Tn, int m, double x) {
   return std::clamp(k, 0, m - 2);
 }
 
+// The same segment from a guess k (the previous particle's or iteration's): kept if x lies in
+// it as segment() defines it (T_k <= x < T_{k+1}, the first one open below, the last one
+// above), else searched: the same k as segment() for every x.
+inline int segment_near(const double* Tn, int m, double x, int k) {
+  if (k >= 0 && k <= m - 2 && (k == 0 || x >= Tn[k]) && (k == m - 2 || x < Tn[k + 1])) return k;
+  return segment(Tn, m, x);
+}
+
 // The slope of segment k (precomputed, or the same division now).
 inline double slope(const Table& t, int k) {
   return t.slope ? t.slope[k] : (t.v[k + 1] - t.v[k]) / (t.T[k + 1] - t.T[k]);
@@ -36,6 +44,14 @@ inline double table_at(const Table& t, double x) {
   return t.v[k] + s * (x - t.T[k]);
 }
 
+// table_at with the segment of x given (k = segment(t.T, t.m, x) wherever it is read).
+inline double table_at_segment(const Table& t, double x, int k) {
+  if (t.m == 1) [[likely]] return t.v[0];
+  if (!(x > t.T[0])) return x == x ? t.v[0] : x;
+  if (x >= t.T[t.m - 1]) return t.v[t.m - 1];
+  return t.v[k] + slope(t, k) * (x - t.T[k]);
+}
+
 // ∫_{T_0}^{x} of a Table with cum (table_primitive); a constant: v x. NaN propagates.
 inline double primitive_at(const Table& t, double x) {
   if (t.m == 1) return t.v[0] * x;
@@ -45,6 +61,40 @@ inline double primitive_at(const Table& t, double x) {
   const double dt = xc - t.T[k];
   const double inside = t.cum[k] + t.v[k] * dt + 0.5 * s * dt * dt;
   return inside + std::min(x - t.T[0], 0.0) * t.v[0] + std::max(x - t.T[t.m - 1], 0.0) * t.v[t.m - 1];
+}
+
+// primitive_at and table_at of one table at one x, the segment searched once from the guess k
+// (updated): the two functions' expressions, so the same values (inside the nodes the
+// clamped x is x, and both read its segment).
+inline void primitive_and_value(const Table& t, double x, int& k, double& prim, double& value) {
+  if (t.m == 1) {
+    prim = t.v[0] * x;
+    value = t.v[0];
+    return;
+  }
+  const double xc = std::clamp(x, t.T[0], t.T[t.m - 1]);
+  k = segment_near(t.T, t.m, xc, k);
+  const double s = slope(t, k);
+  const double dt = xc - t.T[k];
+  const double inside = t.cum[k] + t.v[k] * dt + 0.5 * s * dt * dt;
+  prim = inside + std::min(x - t.T[0], 0.0) * t.v[0] + std::max(x - t.T[t.m - 1], 0.0) * t.v[t.m - 1];
+  value = !(x > t.T[0]) ? (x == x ? t.v[0] : x) : x >= t.T[t.m - 1] ? t.v[t.m - 1] : t.v[k] + s * (x - t.T[k]);
+}
+
+// Which tables of a set share their nodes (the same m >= 2 nodes, bit for bit): rep[i] the
+// first such table (i itself if none before it), so one segment search serves them all.
+template <int N>
+void shared_nodes(const Table* tab, int* rep) {
+  for (int i = 0; i < N; ++i) {
+    rep[i] = i;
+    if (tab[i].m < 2) continue;
+    for (int j = 0; j < i; ++j)
+      if (tab[j].m == tab[i].m &&
+          (tab[j].T == tab[i].T || std::equal(tab[i].T, tab[i].T + tab[i].m, tab[j].T))) {
+        rep[i] = rep[j];
+        break;
+      }
+  }
 }
 
 // K = R diag(k) R^T on the body's axes: M[a * d + b][i] = Rd_ai Rd_bi once, then per particle
@@ -69,9 +119,18 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
   const double scale = dv == 0.0 ? 0.0 : rho_v / dv;  // x_v = (rho - rho_c) rho_v / (dv rho)
   Table tab[9];
   std::copy(tables, tables + 9, tab);
-#pragma omp parallel for schedule(static) if(n > kParallelMin)
+  int rep[9];  // tables on the same nodes share one segment search (TACOT: all but h_g)
+  shared_nodes<9>(tab, rep);
+#pragma omp parallel if(n > kParallelMin)
+  {
+  int seg[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};  // the last particle's segments: the guesses
+#pragma omp for schedule(static)
   for (std::int64_t p = 0; p < n; ++p) {
     const double Tp = T[p], r = rho[p];
+    for (int i = 0; i < 9; ++i)
+      if (rep[i] == i && tab[i].m >= 2 && Tp > tab[i].T[0] && Tp < tab[i].T[tab[i].m - 1])
+        seg[i] = segment_near(tab[i].T, tab[i].m, Tp, seg[i]);
+    auto P = [&](int i) { return table_at_segment(tab[i], Tp, seg[rep[i]]); };
     // virgin material (the usual): exactly x_v = 1 and no char terms
     const bool virgin = r == rho_v;
     const double x = virgin ? 1.0 : dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
@@ -79,14 +138,15 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
     const double y = 1.0 - x;
     double k[3];
     if (virgin) {
-      cp[p] = table_at(tab[0], Tp);
-      for (int i = 0; i < 3; ++i) k[i] = table_at(tab[2 + i], Tp);
+      cp[p] = P(0);
+      for (int i = 0; i < 3; ++i) k[i] = P(2 + i);
     } else {
-      cp[p] = x * table_at(tab[0], Tp) + y * table_at(tab[1], Tp);
-      for (int i = 0; i < 3; ++i) k[i] = x * table_at(tab[2 + i], Tp) + y * table_at(tab[5 + i], Tp);
+      cp[p] = x * P(0) + y * P(1);
+      for (int i = 0; i < 3; ++i) k[i] = x * P(2 + i) + y * P(5 + i);
     }
     for (int i = 0; i < 3; ++i) kp[p * 3 + i] = k[i];
-    hg[p] = table_at(tab[8], Tp);
+    hg[p] = P(8);
+  }
   }
 }
 }  // namespace
@@ -161,17 +221,21 @@ namespace {
 struct Mixture {  // h and cp of the mixture at one particle (virgin fraction x)
   const Decomposition& m;
   double x, pv_ref, pc_ref;
-  void eval(double T, double& h, double& cp) const {
-    const double hv = m.h_ref_v + (primitive_at(m.cp_v, T) - pv_ref);
-    const double cv = table_at(m.cp_v, T);
+  int kv = 0, kc = 0;  // the segments of the last evaluation (Newton stays in one, mostly)
+  void eval(double T, double& h, double& cp) {
+    double pv, cv;
+    primitive_and_value(m.cp_v, T, kv, pv, cv);
+    const double hv = m.h_ref_v + (pv - pv_ref);
     if (x == 1.0) {
       h = hv;
       cp = cv;
       return;
     }
-    const double hc = m.h_ref_c + (primitive_at(m.cp_c, T) - pc_ref);
+    double pc, cc;
+    primitive_and_value(m.cp_c, T, kc, pc, cc);
+    const double hc = m.h_ref_c + (pc - pc_ref);
     h = x * hv + (1.0 - x) * hc;
-    cp = x * cv + (1.0 - x) * table_at(m.cp_c, T);
+    cp = x * cv + (1.0 - x) * cc;
   }
 };
 inline double virgin_fraction(const Decomposition& m, double r) {
@@ -188,7 +252,7 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
 #pragma omp parallel for schedule(static) reduction(max : worst) if(n > kParallelMin)
   for (std::int64_t p = 0; p < n; ++p) {
     if (skip && skip[p]) continue;
-    const Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref};
+    Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref};
     const double e = E[p] / rho[p];
     double t = T[p], lo = 0.0, hi = std::numeric_limits<double>::infinity();
     int it = 0;
@@ -222,7 +286,7 @@ void energy_density(std::int64_t n, const double* T, const double* rho, const De
   const double pv_ref = primitive_at(dec.cp_v, dec.T_ref), pc_ref = primitive_at(dec.cp_c, dec.T_ref);
 #pragma omp parallel for schedule(static) if(n > kParallelMin)
   for (std::int64_t p = 0; p < n; ++p) {
-    const Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref};
+    Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref};
     double h, cp;
     mix.eval(T[p], h, cp);
     E[p] = rho[p] * h;

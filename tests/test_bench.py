@@ -72,6 +72,24 @@ def test_bench_size_runs_each_size_in_its_own_process():
     assert any("not run" in ln for ln in lines) and len(lines) == 5
 
 
+def test_bench_overhead_times_both_stages_and_fits_the_fixed_cost():
+    """Per column length a timing of each stage, then the line through them; a 3-D case is
+    refused with a message that names it."""
+    from msph import case as casemod
+    from msph.app import bench
+
+    lines = []
+    out = bench.overhead("tacot-tc1", counts=(11, 31, 61), steps=20, say=lines.append)
+    assert [r["particles"] for r in out["rows"]] == [11, 31, 61]
+    assert all(r["fused"] and r["core_us"] > 0 and r["python_us"] > 0 for r in out["rows"])
+    assert np.isfinite(out["core_fixed_us"]) and np.isfinite(out["python_ns_per_particle_step"])
+    assert "fixed cost per step" in lines[-1] and len(lines) == 6
+    with pytest.raises(casemod.CaseError, match="gfrp-laser-small.*3-D"):
+        bench.overhead("gfrp-laser-small", counts=(5, 9), steps=2)
+    r = cli("bench", "overhead", "--counts", "11,21", "--steps", "5")
+    assert r.returncode == 0 and "core stage" in r.stdout, r.stderr
+
+
 def test_reference_kernel_computes_its_six_sums():
     """benchmarks/reference_kernel.cpp against numpy on a small padded lattice: every row's six
     weighted sums of T[i + o] - T[i] (the summation order differs: round-off only)."""

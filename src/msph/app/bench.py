@@ -287,6 +287,59 @@ def size(case_name: str = "gfrp-laser", counts=(20, 40, 60, 80), steps: int = 20
     return rows
 
 
+def overhead(case_name: str = "tacot-tc1", counts=(41, 101, 201, 501), steps: int = 2000,
+             say=print) -> dict:
+    """The cost of a step of a small 1-D case against its particle count, for the core's stage
+    (:mod:`msph.solver.stage`) and the Python stage, in this process: per count, the best of
+    three timings of ``steps`` steps after 50 to warm up (the case's spacing changed to give
+    ``counts`` particles, its dt kept); then a least-squares line through them: the fixed cost
+    of a step (its intercept, microseconds) and the cost per particle-step (its slope, ns)."""
+    import time
+
+    base = casemod.load(case_name)
+    if base.geometry.dim != 1:
+        raise casemod.CaseError([f"msph bench overhead: {case_name!r} is {base.geometry.dim}-D; the "
+                                 f"benchmark changes the spacing of a 1-D case"], case_name)
+    L = base.geometry.lengths[0]
+    say(f"msph bench overhead: {case_name}, {steps} steps per timing (best of 3), 1-D, dt = "
+        f"{base.time.dt:g} s")
+    say(f"  {'particles':>10} {'core stage (us/step)':>22} {'Python stage (us/step)':>24}")
+    rows = []
+    for n in counts:
+        c = casemod.load(case_name, [f"geometry.spacing={L / (int(n) - 1)!r}"])
+        row = {"particles": int(n)}
+        for stage in ("auto", "python"):
+            sim = Simulation(c, stage=stage)
+            dt = c.time.dt
+            sim.advance(50, dt)
+            best = math.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                if stage == "auto":
+                    sim.advance(steps, dt)
+                else:
+                    for _ in range(steps):
+                        sim.step(dt)
+                best = min(best, (time.perf_counter() - t0) / steps)
+            row["core_us" if stage == "auto" else "python_us"] = best * 1e6
+            row["fused" if stage == "auto" else "_"] = sim.fused
+        row.pop("_", None)
+        rows.append(row)
+        say(f"  {row['particles']:>10} {row['core_us']:>22.1f} {row['python_us']:>24.1f}"
+            f"{'' if row['fused'] else '  (the core stage does not cover this case)'}")
+    out = {"case": case_name, "steps": steps, "rows": rows}
+    if len(rows) >= 2:
+        x = np.array([r["particles"] for r in rows], dtype=float)
+        for key in ("core_us", "python_us"):
+            slope, icpt = np.polyfit(x, [r[key] for r in rows], 1)
+            out[key.replace("_us", "_fixed_us")] = float(icpt)
+            out[key.replace("_us", "_ns_per_particle_step")] = float(slope * 1e3)
+        say(f"  fixed cost per step: core stage {out['core_fixed_us']:.1f} us, Python stage "
+            f"{out['python_fixed_us']:.1f} us; per particle-step: {out['core_ns_per_particle_step']:.0f} "
+            f"and {out['python_ns_per_particle_step']:.0f} ns")
+    return out
+
+
 def _mpiexec() -> str | None:
     import shutil
     import sys

@@ -209,19 +209,22 @@ def _bench(args) -> int:
     from . import bench
 
     if args.what == "paper":
-        out = bench.paper(args.case, steps=args.steps, compare_reference=args.compare_reference,
+        out = bench.paper(args.case or DEFAULT_CASE, steps=args.steps or 50, compare_reference=args.compare_reference,
                           reference_steps=args.reference_steps, overrides=args.set)
     elif args.what == "scaling":
-        case = args.scaling_case or args.case
+        case = args.scaling_case or args.case or DEFAULT_CASE
         if args.model:
             out = bench.halo_model(case, ranks=_ints(args.model, "--model"), overrides=args.set)
         else:
             out = bench.scaling(case, ranks=_ints(args.ranks, "--ranks"),
-                                threads=_ints(args.threads, "--threads"), steps=args.steps,
+                                threads=_ints(args.threads, "--threads"), steps=args.steps or 50,
                                 overrides=args.set)
+    elif args.what == "overhead":
+        out = bench.overhead(args.case or "tacot-tc1", counts=_ints(args.counts or "41,101,201,501", "--counts"),
+                             steps=args.steps or 2000)
     else:
-        counts = [int(x) for x in args.counts.split(",")]
-        out = bench.size(args.case, counts=counts, steps=args.steps)
+        counts = _ints(args.counts or "20,40,60,80", "--counts")
+        out = bench.size(args.case or DEFAULT_CASE, counts=counts, steps=args.steps or 50)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2)
@@ -339,9 +342,11 @@ def make_parser() -> argparse.ArgumentParser:
                    help="the mid-plane maps at the field output nearest T seconds (default: the last)")
     s.set_defaults(func=_plot)
     s = sub.add_parser("bench", help="benchmarks: 'paper' (the paper's case, phases, the "
-                                     "paper's algorithm), 'size' (cost vs particle count) or "
-                                     "'scaling' (MPI ranks x threads: the paper's Table 1)")
-    s.add_argument("what", choices=["paper", "size", "scaling"])
+                                     "paper's algorithm), 'size' (cost vs particle count), "
+                                     "'overhead' (a small 1-D case: the fixed cost of a step, "
+                                     "core and Python stages) or 'scaling' (MPI ranks x "
+                                     "threads: the paper's Table 1)")
+    s.add_argument("what", choices=["paper", "size", "overhead", "scaling"])
     s.add_argument("scaling_case", nargs="?", default=None, metavar="CASE",
                    help="'scaling': the case (default: --case)")
     s.add_argument("--ranks", default="1,2", help="'scaling': MPI ranks to run (default 1,2)")
@@ -349,14 +354,16 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--model", metavar="RANKS",
                    help="'scaling': no runs; the halo vs the paper's all-gather per rank for these "
                         "rank counts, from the decomposition plan (e.g. 2,4,8,16,32,64,128)")
-    s.add_argument("--case", default=DEFAULT_CASE, help=f"case (default {DEFAULT_CASE})")
+    s.add_argument("--case", default=None, help=f"case (default {DEFAULT_CASE}; 'overhead': tacot-tc1)")
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case value")
-    s.add_argument("--steps", type=int, default=50, help="steps to run and time (default 50)")
+    s.add_argument("--steps", type=int, default=None,
+                   help="steps to run and time (default 50; 'overhead': 2000 per timing)")
     s.add_argument("--compare-reference", action="store_true",
                    help="also time the paper's algorithm (rebuild every stage) and compare")
     s.add_argument("--reference-steps", type=int, default=3,
                    help="steps of the reference comparison (default 3)")
-    s.add_argument("--counts", default="20,40,60,80", help="'size': lattice counts per axis")
+    s.add_argument("--counts", default=None, help="'size': lattice counts per axis (default 20,40,60,80); "
+                                                  "'overhead': particles of the column (default 41,101,201,501)")
     s.add_argument("--json", help="also write the numbers to this JSON file")
     s.set_defaults(func=_bench)
     s = sub.add_parser("cases", help="list the built-in cases")
