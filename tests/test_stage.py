@@ -130,6 +130,18 @@ def test_runs_on_the_core_stage_write_the_same_files(tmp_path):
     ra = driver.run(case, out=tmp_path / "python", progress="off", stage="python")
     rb = driver.run(case, out=tmp_path / "core", progress="off")
     assert differences(ra.out_dir, rb.out_dir) == []
-    meta = driver.open_run(rb.out_dir).meta
+    meta, meta_py = driver.open_run(rb.out_dir).meta, driver.open_run(ra.out_dir).meta
     assert "whole steps (C++ stage)" in meta["phase_s"] and "conduction" not in meta["phase_s"]
-    assert "conduction" in driver.open_run(ra.out_dir).meta["phase_s"]
+    assert "conduction" in meta_py["phase_s"]
+    assert meta["stage"] == "core" and meta_py["stage"] == "python (stage = 'python')"
+
+
+def test_runs_of_steps_end_at_outputs_checkpoints_and_stops():
+    from msph.app.driver import _batch
+
+    assert _batch(0, 1000, [50], None, None) == 1  # not measured yet: one step
+    assert _batch(3, 1000, [50, 20], None, 1e-5) == 17  # to step 20
+    assert _batch(3, 1000, [50], 10, 1e-5) == 7  # to the stop
+    assert _batch(990, 1000, [50], None, 1e-5) == 9  # not the last step (it may be shorter)
+    assert _batch(0, 1000, [500], None, 0.05) == 4  # about 0.2 s
+    assert _batch(999, 1000, [50], None, 1e-5) == 1

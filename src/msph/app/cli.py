@@ -168,7 +168,9 @@ def _check(args) -> int:
     print(f"  conduction      MSPH stencil of {len(sim.stencil.offsets) + 1} points, flux form; "
           f"{sim.cond.class_count} distinct rows (faces, edges, corners folded)")
     print(f"  time step       dt = {c.time.dt:g} s, {sim.stability.describe()}")
-    print(f"  steps           {steps} ({c.time.scheme})")
+    print(f"  steps           {steps} ({c.time.scheme}), "
+          + ("in the C++ core, a run of steps per call" if sim.fused else
+             f"by the Python stage ({sim.stage_reason}; docs/performance.md)"))
     need = c.memory_estimate()[1]
     print(f"  memory          about {need / 1e9:.2g} GB at the peak (estimate); {mem / 1e6:.1f} MB of it "
           f"the conduction operator ({mem / sim.box.size:.0f} B/particle)")

@@ -341,13 +341,16 @@ BATCH_SECONDS = 0.2
 def _batch(k: int, nsteps: int, every: list[int], stop_at: int | None, step_s: float | None) -> int:
     """Steps for one call of the core's stage after step k: up to the next step that writes an
     output or a checkpoint (a multiple of one of ``every``), the step before the last one
-    (which may be shorter), ``stop_at``, and about :data:`BATCH_SECONDS` at ``step_s`` a step."""
+    (which may be shorter), ``stop_at``, and about :data:`BATCH_SECONDS` at ``step_s`` a step
+    (one step while that is not measured yet)."""
+    if step_s is None:
+        return 1
     n = nsteps - 1 - k
     for e in every:
         n = min(n, e - k % e)
     if stop_at is not None:
         n = min(n, stop_at - k)
-    if step_s is not None and step_s > 0:
+    if step_s > 0:
         n = min(n, int(BATCH_SECONDS / step_s))
     return max(1, n)
 
@@ -609,6 +612,7 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
         "particles": sim.n_global, "dim": sim.dim, "ranks": comm.size,
         "threads": threads_now, "decomposition": list(sim.decomposition.grid),
         "dt_max_s": sim.stability.dt_max,
+        "stage": "core" if sim.fused else f"python ({sim.stage_reason})",
         "stability": sim.stability.describe(), "status": "running",
         "fields": {k: {"unit": u, "description": d} for k, (u, d) in output.FIELDS.items()},
     }
