@@ -2,8 +2,10 @@
 // the material, the geometry, the boundary's slots and the state; shape checks here.
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/vector.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <stdexcept>
@@ -55,15 +57,25 @@ void bind_stage(nb::module_& m) {
              s.set_material(std::move(props), t[9], t[10], scalars.data(), t[11], t[12], std::move(rs), R_gas);
            })
       .def("set_geometry",
-           [](Stepper& s, In1<double> vol, In1<double> area, In1<std::uint8_t> dirichlet, In1<std::int64_t> o,
-              In1<std::uint8_t> last, std::int64_t ncols, std::int64_t n) {
+           [](Stepper& s, In1<double> vol, In1<double> area, In1<std::uint8_t> dirichlet, In1<std::uint8_t> alive,
+              In1<std::int64_t> o, In1<std::uint8_t> last, std::int64_t ncols, std::int64_t n) {
              if (vol.shape(0) != static_cast<std::size_t>(n) || area.shape(0) != vol.shape(0) ||
-                 dirichlet.shape(0) != vol.shape(0) || last.shape(0) != o.shape(0))
-               throw std::invalid_argument("set_geometry: vol, area, dirichlet (n); o, last (m)");
+                 dirichlet.shape(0) != vol.shape(0) || alive.shape(0) != vol.shape(0) || last.shape(0) != o.shape(0))
+               throw std::invalid_argument("set_geometry: vol, area, dirichlet, alive (n); o, last (m)");
              for (std::size_t k = 0; k < o.shape(0); ++k)
                if (o(k) < 0 || o(k) >= n) throw std::invalid_argument("set_geometry: column ids");
-             s.set_geometry(vol.data(), area.data(), dirichlet.data(), o.data(), last.data(),
+             s.set_geometry(vol.data(), area.data(), dirichlet.data(), alive.data(), o.data(), last.data(),
                             static_cast<std::int64_t>(o.shape(0)), ncols);
+           })
+      .def("set_laser",
+           [](Stepper& s, int mode, std::vector<In1<double>> nodes, std::vector<In1<double>> values) {
+             auto t = tables(nodes, values);
+             if (t.size() != 4) throw std::invalid_argument("set_laser: absorptance and extinction, virgin and char");
+             s.set_laser(mode, t[0], t[1], t[2], t[3]);
+           })
+      .def("set_ablation",
+           [](Stepper& s, double T_abl, double tau_max, double L, In1<double> cut, In1<std::uint8_t> has_next) {
+             s.set_ablation(T_abl, tau_max, L, vec(cut), vec(has_next));
            })
       .def("set_dirichlet",
            [](Stepper& s, std::vector<In1<double>> fn, std::vector<In1<double>> fv, std::vector<std::uint8_t> has,
@@ -91,16 +103,22 @@ void bind_stage(nb::module_& m) {
            })
       .def("run",
            [](Stepper& s, std::int64_t steps, double dt, double t_last, bool stop, double lo, double hi, Vec T, Vec E,
-              Mat chi, Vec mdot, Vec rho, Vec ledger, double t, std::int64_t step_index) {
+              Mat chi, Vec mdot, Vec rho, Vec ledger, double t, std::int64_t step_index, std::optional<In2<double>> I0,
+              Vec q_laser, std::optional<In1<std::uint8_t>> clamped, std::optional<Vec> e_abl) {
              const std::size_t n = T.shape(0);
              if (E.shape(0) != n || mdot.shape(0) != n || rho.shape(0) != n || chi.shape(1) != n ||
-                 ledger.shape(0) != 4)
-               throw std::invalid_argument("run: T, E, mdot, rho (n); chi (nr, n); ledger (4)");
+                 ledger.shape(0) != 4 || q_laser.shape(0) != n || (clamped && clamped->shape(0) != n) ||
+                 (e_abl && e_abl->shape(0) != n))
+               throw std::invalid_argument("run: T, E, mdot, rho, q_laser, clamped, e_abl (n); chi (nr, n); ledger (4)");
+             if (I0 && (static_cast<std::int64_t>(I0->shape(1)) != s.front_count() ||
+                        static_cast<std::int64_t>(I0->shape(0)) < steps * (s.heun() ? 2 : 1)))
+               throw std::invalid_argument("run: I0, a row per stage of every step");
              StepperResult r;
              {
                nb::gil_scoped_release release;
                r = s.run(steps, dt, t_last, stop, lo, hi, T.data(), E.data(), chi.data(), mdot.data(), rho.data(),
-                         ledger.data(), t, step_index);
+                         ledger.data(), t, step_index, I0 ? I0->data() : nullptr, q_laser.data(),
+                         clamped ? clamped->data() : nullptr, e_abl ? e_abl->data() : nullptr);
              }
              return nb::make_tuple(r.done, r.status, r.bad, r.T_bad, r.hottest, r.Tmax, r.Tmin, t, step_index);
            },

@@ -60,17 +60,52 @@ void Stepper::set_material(std::vector<OwnedTable> props, OwnedTable cp_v, Owned
 }
 
 void Stepper::set_geometry(const double* vol, const double* area, const std::uint8_t* dirichlet,
-                           const std::int64_t* o, const std::uint8_t* last, std::int64_t m, std::int64_t ncols) {
+                           const std::uint8_t* alive, const std::int64_t* o, const std::uint8_t* last, std::int64_t m,
+                           std::int64_t ncols) {
   vol_.assign(vol, vol + n_);
   area_.assign(area, area + n_);
   dirichlet_.assign(dirichlet, dirichlet + n_);
+  alive_.assign(alive, alive + n_);
+  hold_.resize(n_);
   dir_ids_.clear();
-  for (std::int64_t i = 0; i < n_; ++i)
+  for (std::int64_t i = 0; i < n_; ++i) {
+    hold_[i] = dirichlet_[i] || !alive_[i];
     if (dirichlet_[i]) dir_ids_.push_back(i);
+  }
   col_o_.assign(o, o + m);
   col_last_.assign(last, last + m);
   ncols_ = ncols;
   cols_out_.assign(static_cast<std::size_t>(ncols), 0.0);
+  fronts_.clear();
+  front_pos_.assign(n_, -1);
+  for (std::int64_t k = 0; k < m; ++k)
+    if (k == 0 || col_last_[k - 1]) {
+      front_pos_[col_o_[k]] = static_cast<std::int64_t>(fronts_.size());
+      fronts_.push_back(col_o_[k]);
+    }
+  if (static_cast<std::int64_t>(fronts_.size()) != ncols) throw std::invalid_argument("stage: column fronts");
+  // the loops along the columns write only the live particles: the others read 0
+  std::fill(Qg_.begin(), Qg_.end(), 0.0);
+  std::fill(mdot_.begin(), mdot_.end(), 0.0);
+  q_las_.assign(n_, 0.0);
+  mu_.assign(n_, 0.0);
+  I_front_.assign(fronts_.size(), 0.0);
+  passed_.assign(fronts_.size(), 0.0);
+}
+
+void Stepper::set_laser(int mode, OwnedTable a_v, OwnedTable a_c, OwnedTable mu_v, OwnedTable mu_c) {
+  if (mode < 0 || mode > 2) throw std::invalid_argument("stage: laser mode 0 (none), 1 (surface), 2 (volume)");
+  laser_ = mode;
+  a_v_ = std::move(a_v), a_c_ = std::move(a_c), mu_v_ = std::move(mu_v), mu_c_ = std::move(mu_c);
+}
+
+void Stepper::set_ablation(double T_abl, double tau_max, double L, std::vector<double> cut,
+                           std::vector<std::uint8_t> has_next) {
+  if (cut.size() != static_cast<std::size_t>(n_) || has_next.size() != cut.size())
+    throw std::invalid_argument("stage: cut volumes and has_next (n)");
+  ablation_ = true;
+  T_abl_ = T_abl, tau_max_ = tau_max, L_ = L;
+  cut_ = std::move(cut), has_next_ = std::move(has_next);
 }
 
 void Stepper::set_dirichlet(std::vector<OwnedTable> face_T, std::vector<std::uint8_t> has_face_T,
@@ -160,32 +195,69 @@ void Stepper::deposit(const double* kp) {
   }
 }
 
+// A property of the mixture, x_v P_v(T) + (1 - x_v) P_c(T) with x_v = tau rho_v / rho,
+// tau = (rho - rho_c) / (rho_v - rho_c) (1 if they are equal): Material.mix as the Python
+// stage evaluates emissivity, absorptance and extinction.
+double Stepper::mixed(const OwnedTable& v, const OwnedTable& c, double T, double rho) const {
+  const double rv = dec_.rho_v, rc = dec_.rho_c, dv = rv - rc;
+  const double tau = dv == 0.0 ? 1.0 : (rho - rc) / dv;
+  const double x = tau * rv / rho;
+  return x * value_at(v, T) + (1.0 - x) * value_at(c, T);
+}
+
 // dE/dt of every particle and the surface powers of one stage at (T, rho, drho/dt, t):
-// Simulation.rates, term by term.
-Stepper::Powers Stepper::rates(const double* T, const double* rho, const double* rho_dot, double t, double* dEdt) {
+// Simulation.rates, term by term; I0: the laser's intensity at the column fronts (or null).
+Stepper::Powers Stepper::rates(const double* T, const double* rho, const double* rho_dot, double t,
+                               const double* I0, double* dEdt) {
   mixture_properties(n_, T, rho, dec_.rho_v, dec_.rho_c, prop_views_.data(), xv_.data(), cp_.data(), kp_.data(),
                      hg_.data());
   cond_.row_minima(kp_.data(), kmin_.data(), uniform_.data());
   double Tface[6] = {0, 0, 0, 0, 0, 0};
   for (int f = 0; f < 2 * d_; ++f) Tface[f] = has_face_T_[f] ? value_at(face_T_[f], t) : 0.0;
   cond_.apply(T, kp_.data(), kmin_.data(), uniform_.data(), Tface, Q_.data(), QD_.data());
-  // the flux faces: q_in A and [h_c (T - T_inf) + eps sigma (T^4 - T_inf^4)] A per slot, with
-  // eps = x_v eps_v(T) + (1 - x_v) eps_c(T), x_v = ((rho - rho_c) / (rho_v - rho_c)) rho_v / rho
+  // the laser (Simulation._laser): off unless some front receives a beam
+  const std::size_t nf = fronts_.size();
+  bool beam = false;
+  if (laser_ && I0)
+    for (std::size_t c = 0; c < nf && !beam; ++c) beam = I0[c] != 0.0;
+  std::fill(q_las_.begin(), q_las_.end(), 0.0);
+  double P_las = 0.0;
+  const int front_face = 2 * (d_ - 1);
+  if (beam && laser_ == 2) {  // Beer-Lambert from the fronts' absorbed a I0
+    for (std::int64_t i = 0; i < n_; ++i) mu_[i] = mixed(mu_v_, mu_c_, T[i], rho[i]);
+    for (std::size_t c = 0; c < nf; ++c) {
+      const std::int64_t p = fronts_[c];
+      I_front_[c] = mixed(a_v_, a_c_, T[p], rho[p]) * I0[c];
+    }
+    beer_lambert(static_cast<std::int64_t>(col_o_.size()), col_o_.data(), col_last_.data(), mu_.data(),
+                 vol_.data(), area_.data(), I_front_.data(), q_las_.data(), passed_.data());
+    terms_.clear();
+    for (std::int64_t i = 0; i < n_; ++i)
+      if (alive_[i]) terms_.push_back(vol_[i] * q_las_[i]);
+    P_las = exact_sum(terms_.data(), static_cast<std::int64_t>(terms_.size()));
+  }
+  // the flux faces: q_in A (q_in + a I0 on the front slots in surface mode) and
+  // [h_c (T - T_inf) + eps sigma (T^4 - T_inf^4)] A per slot, eps of the mixture
   const std::size_t ns = s_particle_.size();
-  const double rv = dec_.rho_v, rc = dec_.rho_c, dv = rv - rc;
+  const bool surface = beam && laser_ == 1;
+  if (surface) terms_.resize(ns);
   for (std::size_t s = 0; s < ns; ++s) {
     const std::int64_t p = s_particle_[s];
     const std::int64_t f = s_face_[s];
-    const double q_in = has_flux_[f] ? value_at(flux_[f], t) : 0.0;
+    double q_in = has_flux_[f] ? value_at(flux_[f], t) : 0.0;
     const double Tp = T[p];
+    if (surface) {  // the slot's absorbed flux a I0 (W/m^2): a front slot's, else 0
+      const double extra = f == front_face ? mixed(a_v_, a_c_, Tp, rho[p]) * I0[front_pos_[p]] : 0.0;
+      q_in = q_in + extra;
+      const double power = extra * s_area_[s];
+      terms_[s] = power;
+      q_las_[p] = vol_[p] > 0.0 ? power / vol_[p] : 0.0;
+    }
     double loss = s_hconv_[s] * (Tp - s_Tinf_[s]);
     if (any_rad_) {
       double rad = 0.0;
       if (s_rad_[s]) {
-        const double tau = dv == 0.0 ? 1.0 : (rho[p] - rc) / dv;
-        const double x = tau * rv / rho[p];
-        const double e_v = value_at(eps_v_, Tp), e_c = value_at(eps_c_, Tp);
-        const double eps = x * e_v + (1.0 - x) * e_c;
+        const double eps = mixed(eps_v_, eps_c_, Tp, rho[p]);
         const double T2 = Tp * Tp, Ti2 = s_Tinf_[s] * s_Tinf_[s];
         rad = eps * sigma_ * (T2 * T2 - Ti2 * Ti2);
       }
@@ -195,33 +267,39 @@ Stepper::Powers Stepper::rates(const double* T, const double* rho, const double*
     h_loss_[s] = loss * s_area_[s];
     net_[s] = h_in_[s] - h_loss_[s];
   }
+  if (surface) P_las = exact_sum(terms_.data(), static_cast<std::int64_t>(ns));
   deposit(kp_.data());
   // the pyrolysis gas along the columns (gas_flux, central)
   gas_flux(static_cast<std::int64_t>(col_o_.size()), col_o_.data(), col_last_.data(), rho_dot, vol_.data(),
            area_.data(), hg_.data(), true, Qg_.data(), mdot_.data(), cols_out_.data());
   // dE/dt = (Q + Q_b + Q_g) / V, 0 on prescribed-temperature particles; what they exchange
   // (Q_D of the others, less what the other terms give them) is the prescribed faces' heat
+  // (in volume mode + V q_laser)
+  const bool volume = beam && laser_ == 2;
   terms_.clear();
   for (std::int64_t i = 0; i < n_; ++i) {
-    const double tot = Q_[i] + Qb_[i] + Qg_[i];
+    double tot = Q_[i] + Qb_[i] + Qg_[i];
+    if (volume) tot = tot + vol_[i] * q_las_[i];
     total_[i] = tot;
-    dEdt[i] = dirichlet_[i] ? 0.0 : tot / vol_[i];
-    if (!dirichlet_[i]) terms_.push_back(QD_[i]);
+    dEdt[i] = hold_[i] ? 0.0 : tot / vol_[i];
+    if (alive_[i] && !dirichlet_[i]) terms_.push_back(QD_[i]);
   }
-  for (std::int64_t i : dir_ids_) terms_.push_back(-total_[i]);
+  for (std::int64_t i : dir_ids_)
+    if (alive_[i]) terms_.push_back(-total_[i]);
   Powers P;
   P.in = exact_sum(h_in_.data(), static_cast<std::int64_t>(ns));
   P.lost = exact_sum(h_loss_.data(), static_cast<std::int64_t>(ns));
   P.gas = exact_sum(cols_out_.data(), ncols_) - 0.0;
-  P.laser = 0.0;
+  P.laser = P_las;
   P.dirichlet = exact_sum(terms_.data(), static_cast<std::int64_t>(terms_.size()));
+  if (volume) P.in += P_las;
   return P;
 }
 
 // Simulation._energy_update: T_b(t_new) on the prescribed particles (their E from it, the
 // change booked: returned), T from E (Newton from T_state) everywhere else.
 double Stepper::energy_update(const double* E_state, const double* T_state, double* E_new, const double* rho_new,
-                              double t_new, double* T_out) {
+                              double t_new, const double* e_abl, double* e_abl_new, double* T_out) {
   std::copy(T_state, T_state + n_, T_out);
   for (std::size_t g = 0; g < group_ids_.size(); ++g) {
     const double Tb = value_at(group_T_[g], t_new);
@@ -241,54 +319,104 @@ double Stepper::energy_update(const double* E_state, const double* T_state, doub
     }
     dE_D = exact_sum(terms_.data(), static_cast<std::int64_t>(nd));
   }
-  temperature_from_energy(n_, E_new, rho_new, dirichlet_.data(), dec_, T_out);
+  // ablation fronts held at T_abl: what they receive beyond it goes to their account
+  if (ablation_) std::copy(e_abl, e_abl + n_, e_abl_new);
+  skip_.assign(hold_.begin(), hold_.end());
+  if (ablation_ && clamped_)
+    for (std::int64_t i = 0; i < n_; ++i)
+      if (clamped_[i] && alive_[i]) {
+        double Ec;
+        energy_density(1, &T_abl_, rho_new + i, dec_, &Ec);
+        e_abl_new[i] = e_abl[i] + (E_new[i] - Ec);
+        E_new[i] = Ec;
+        T_out[i] = T_abl_;
+        skip_[i] = 1;
+      }
+  temperature_from_energy(n_, E_new, rho_new, skip_.data(), dec_, T_out);
   return dE_D;
+}
+
+// Whether Simulation.ablate may change anything after this step: a live front (not
+// prescribed) not held at T_abl that meets the criterion (T >= T_abl, tau <= tau_max), a held
+// one whose account went negative, or one whose account may pay for its removal
+// (removal_need; h = E / rho here against the Python stage's h, so within a margin far above
+// their round-off: a false alarm only costs a call of ablate that does nothing).
+bool Stepper::ablation_event(const double* T, const double* rho, const double* e_abl) const {
+  if (!ablation_) return false;
+  const double rv = dec_.rho_v, rc = dec_.rho_c, dv = rv - rc;
+  for (std::int64_t p : fronts_) {
+    if (dirichlet_[p]) continue;
+    if (!clamped_[p]) {
+      const double tau = dv == 0.0 ? 1.0 : (rho[p] - rc) / dv;
+      if (T[p] >= T_abl_ && (std::isnan(tau_max_) || tau <= tau_max_)) return true;
+      continue;
+    }
+    if (e_abl[p] < 0.0) return true;
+    const std::int64_t q = std::min<std::int64_t>(p + 1, n_ - 1);
+    const double V_cut = has_next_[p] ? vol_[q] - cut_[q] : 0.0;
+    double E_abl, E_q;
+    energy_density(1, &T_abl_, rho + q, dec_, &E_abl);
+    energy_density(1, T + q, rho + q, dec_, &E_q);
+    const double h_abl = E_abl / rho[q], h_q = E_q / rho[q];
+    const double need = vol_[p] * rho[p] * L_ + V_cut * rho[q] * (h_abl - h_q + L_);
+    const double scale = std::abs(vol_[p] * rho[p] * L_) + std::abs(V_cut * rho[q]) * (std::abs(h_abl) + std::abs(h_q) + L_);
+    if (e_abl[p] * vol_[p] >= need - 1e-9 * scale) return true;
+  }
+  return false;
 }
 
 StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool stop, double lo, double hi, double* T,
                            double* E, double* chi, double* mdot, double* rho, double* ledger, double& t,
-                           std::int64_t& step_index) {
+                           std::int64_t& step_index, const double* I0, double* q_laser, const std::uint8_t* clamped,
+                           double* e_abl) {
   const std::size_t n = static_cast<std::size_t>(n_), nc = static_cast<std::size_t>(nr_ * n_);
+  const std::size_t nf = fronts_.size();
+  if (ablation_ && (!clamped || !e_abl)) throw std::invalid_argument("stage: ablation needs clamped and e_abl");
+  clamped_ = clamped;
   std::vector<double> rho0(n), rho1(n), rho_dot(n), chi1(nc), chi2(nc), dEdt1(n), dEdt2(n), E1(n), T1(n), T_1(n),
-      rho2(n), mdot1(n);
+      rho2(n), mdot1(n), qlas1(n), e1(ablation_ ? n : 0), e_scratch(ablation_ ? n : 0);
   StepperResult res;
   for (std::int64_t k = 0; k < steps; ++k) {
     const double tk = t;
     const double t_next = tk + dt;
+    // the laser's intensity at the fronts for this step's stages
+    const double* I_1 = laser_ && I0 ? I0 + (heun_ ? 2 * k : k) * nf : nullptr;
+    const double* I_2 = laser_ && I0 && heun_ ? I0 + (2 * k + 1) * nf : nullptr;
     density(chi, rho0.data());  // the state's rho
     kinetics(chi, T, dt, chi1.data());
     density(chi1.data(), rho1.data());
     for (std::size_t i = 0; i < n; ++i) rho_dot[i] = (rho1[i] - rho0[i]) / dt;
-    Powers P = rates(T, rho0.data(), rho_dot.data(), tk, dEdt1.data());
+    Powers P = rates(T, rho0.data(), rho_dot.data(), tk, I_1, dEdt1.data());
     double dE_D;
+    for (std::size_t i = 0; i < n; ++i) E1[i] = E[i] + dt * dEdt1[i];
     if (!heun_) {
-      for (std::size_t i = 0; i < n; ++i) E1[i] = E[i] + dt * dEdt1[i];
-      dE_D = energy_update(E, T, E1.data(), rho1.data(), t_next, T1.data());
-      std::copy(mdot_.begin(), mdot_.end(), mdot1.begin());
+      dE_D = energy_update(E, T, E1.data(), rho1.data(), t_next, e_abl, e1.data(), T1.data());
     } else {
-      for (std::size_t i = 0; i < n; ++i) E1[i] = E[i] + dt * dEdt1[i];
-      energy_update(E, T, E1.data(), rho1.data(), t_next, T_1.data());
+      energy_update(E, T, E1.data(), rho1.data(), t_next, e_abl, e_scratch.data(), T_1.data());
       kinetics(chi, T_1.data(), dt, chi2.data());
       density(chi2.data(), rho2.data());
       for (std::size_t i = 0; i < n; ++i) rho_dot[i] = (rho2[i] - rho0[i]) / dt;
-      const Powers P2 = rates(T_1.data(), rho1.data(), rho_dot.data(), t_next, dEdt2.data());
-      std::copy(mdot_.begin(), mdot_.end(), mdot1.begin());
+      const Powers P2 = rates(T_1.data(), rho1.data(), rho_dot.data(), t_next, I_2, dEdt2.data());
       for (std::size_t q = 0; q < nc; ++q) chi1[q] = 0.5 * (chi1[q] + chi2[q]);
       density(chi1.data(), rho1.data());
       const double hdt = 0.5 * dt;
       for (std::size_t i = 0; i < n; ++i) E1[i] = E[i] + hdt * (dEdt1[i] + dEdt2[i]);
-      dE_D = energy_update(E, T, E1.data(), rho1.data(), t_next, T1.data());
+      dE_D = energy_update(E, T, E1.data(), rho1.data(), t_next, e_abl, e1.data(), T1.data());
       P = Powers{0.5 * (P.in + P2.in), 0.5 * (P.lost + P2.lost), 0.5 * (P.gas + P2.gas), 0.5 * (P.laser + P2.laser),
                  0.5 * (P.dirichlet + P2.dirichlet)};
     }
-    // the blow-up check (diagnostics._check_finite) before the step is taken
+    // the last rates call's gas flux and laser fields (the output fields of this step)
+    std::copy(mdot_.begin(), mdot_.end(), mdot1.begin());
+    std::copy(q_las_.begin(), q_las_.end(), qlas1.begin());
+    // the blow-up check (diagnostics._check_finite) on the live particles, before the step
+    // is taken
     std::int64_t bad = -1;
     for (std::size_t i = 0; i < n && bad < 0; ++i)
-      if (!std::isfinite(T1[i]) || T1[i] <= 0.0 || T1[i] > 1.0e5) bad = static_cast<std::int64_t>(i);
+      if (alive_[i] && (!std::isfinite(T1[i]) || T1[i] <= 0.0 || T1[i] > 1.0e5)) bad = static_cast<std::int64_t>(i);
     if (bad >= 0) {
       double hot = -std::numeric_limits<double>::infinity();
       for (std::size_t i = 0; i < n; ++i)
-        if (std::isfinite(T1[i])) hot = std::max(hot, T1[i]);
+        if (alive_[i] && std::isfinite(T1[i])) hot = std::max(hot, T1[i]);
       res.status = 1, res.bad = bad, res.T_bad = T1[bad], res.hottest = hot;
       return res;
     }
@@ -298,6 +426,8 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
     std::copy(chi1.begin(), chi1.end(), chi);
     std::copy(mdot1.begin(), mdot1.end(), mdot);
     std::copy(rho1.begin(), rho1.end(), rho);
+    if (q_laser) std::copy(qlas1.begin(), qlas1.end(), q_laser);
+    if (ablation_) std::copy(e1.begin(), e1.end(), e_abl);
     const bool last_step = k == steps - 1 && !std::isnan(t_last);
     t = last_step ? t_last : (tk == static_cast<double>(step_index) * dt ? static_cast<double>(step_index + 1) * dt
                                                                          : tk + dt);
@@ -308,8 +438,13 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
     ledger[3] += dt * P.laser;
     ++res.done;
     double tmax = -std::numeric_limits<double>::infinity(), tmin = std::numeric_limits<double>::infinity();
-    for (std::size_t i = 0; i < n; ++i) tmax = std::max(tmax, T[i]), tmin = std::min(tmin, T[i]);
+    for (std::size_t i = 0; i < n; ++i)
+      if (alive_[i]) tmax = std::max(tmax, T[i]), tmin = std::min(tmin, T[i]);
     res.Tmax = tmax, res.Tmin = tmin;
+    if (ablation_event(T, rho, e_abl)) {
+      res.status = 3;
+      return res;
+    }
     if (stop && (tmax > hi || tmin < lo)) {
       res.status = 2;
       return res;

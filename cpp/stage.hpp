@@ -7,8 +7,12 @@
 // operator) in the same order, on the same values, with the same elementwise arithmetic
 // (-ffp-contract=off), so its results are those of the Python stage bit for bit
 // (tests/test_stage.py runs both). What it covers -- one material on a uniform lattice whose
-// principal axes lie along the body's, no laser, no ablation, eta = 0, one rank -- is decided
-// by the Python layer (Simulation._fused_reason); everything else takes the Python stage.
+// principal axes lie along the body's, eta = 0, one rank; the laser (its intensity at the
+// column fronts given per stage by the Python layer) and ablation fronts held at T_abl, but
+// not the ablation criterion's actions: a run of steps stops after a step where a front may
+// reach the criterion, fall back or be removed (Simulation.ablate then acts, in Python) -- is
+// decided by the Python layer (msph.solver.stage.unsupported); everything else takes the
+// Python stage.
 #pragma once
 
 #include <cstdint>
@@ -37,7 +41,8 @@ struct Reaction {
 struct StepperResult {
   std::int64_t done = 0;   // steps completed (and committed)
   int status = 0;          // 0: all steps; 1: the next step blew up (not committed); 2: stopped
-                           // after a step whose temperatures left [lo, hi]
+                           // after a step whose temperatures left [lo, hi]; 3: stopped after a
+                           // step where an ablation front may change (Simulation.ablate to act)
   std::int64_t bad = -1;   // status 1: the first particle out of 0 < T <= 1e5 K
   double T_bad = 0.0;      // its temperature
   double hottest = 0.0;    // the highest finite temperature of that (rejected) state
@@ -58,8 +63,16 @@ class Stepper {
   // vol: cell volumes (m^3; per m or m^2 in 2-D/1-D); area: lateral area of each particle's
   // column; dirichlet: prescribed-temperature particles; the columns (order o, last: o[k]
   // ends its column, ncols columns) as msph.physics.columns holds them.
-  void set_geometry(const double* vol, const double* area, const std::uint8_t* dirichlet, const std::int64_t* o,
-                    const std::uint8_t* last, std::int64_t m, std::int64_t ncols);
+  // alive: the particles not removed by ablation.
+  void set_geometry(const double* vol, const double* area, const std::uint8_t* dirichlet, const std::uint8_t* alive,
+                    const std::int64_t* o, const std::uint8_t* last, std::int64_t m, std::int64_t ncols);
+  // The laser (PHYSICS.md §4): mode 1 surface (the absorbed a I0 through the front slots),
+  // 2 volume (Beer-Lambert down the columns); the absorptance and extinction of the phases.
+  void set_laser(int mode, OwnedTable a_v, OwnedTable a_c, OwnedTable mu_v, OwnedTable mu_c);
+  // Ablation (PHYSICS.md §6): T_abl, tau_max (NaN: none), L; per particle the volume it keeps
+  // as a front (cut) and whether a particle lies behind it in its column (has_next).
+  void set_ablation(double T_abl, double tau_max, double L, std::vector<double> cut,
+                    std::vector<std::uint8_t> has_next);
   // Prescribed temperatures: per face (2d) T_b(t) or none (has 0); per group its particles
   // and T_b(t) (msph.physics.boundary: a particle on two such faces takes the first's).
   void set_dirichlet(std::vector<OwnedTable> face_T, std::vector<std::uint8_t> has_face_T,
@@ -79,10 +92,18 @@ class Stepper {
   // and rho of the last committed step), the clock t after step_index steps, the ledger
   // (E_in, E_lost, E_gas, E_laser) likewise. The last step ends at t_last if t_last is not NaN
   // (a run's shorter last step), else the clock reads (k + 1) dt after k steps of this dt.
-  // stop: stop after a step whose live temperatures leave [lo, hi].
+  // stop: stop after a step whose live temperatures leave [lo, hi]. With a laser, I0 holds
+  // the intensity at the column fronts (in their order) for every stage of every step (Euler
+  // one row per step, Heun two: at t and t + dt), and q_laser (n) the absorbed power density
+  // of the last stage. With ablation: clamped (n) the fronts held at T_abl, e_abl (n) their
+  // accounts (updated).
+  std::int64_t front_count() const { return static_cast<std::int64_t>(fronts_.size()); }
+  bool heun() const { return heun_; }
+
   StepperResult run(std::int64_t steps, double dt, double t_last, bool stop, double lo, double hi, double* T,
                     double* E, double* chi, double* mdot, double* rho, double* ledger, double& t,
-                    std::int64_t& step_index);
+                    std::int64_t& step_index, const double* I0, double* q_laser, const std::uint8_t* clamped,
+                    double* e_abl);
 
  private:
   struct Powers {  // the surface powers of a stage (W): in, lost, gas, laser, prescribed
@@ -90,10 +111,13 @@ class Stepper {
   };
   void density(const double* chi, double* rho) const;
   void kinetics(const double* chi, const double* T, double dt, double* chi_out) const;
-  Powers rates(const double* T, const double* rho, const double* rho_dot, double t, double* dEdt);
+  Powers rates(const double* T, const double* rho, const double* rho_dot, double t, const double* I0,
+               double* dEdt);
   void deposit(const double* kp);
+  double mixed(const OwnedTable& v, const OwnedTable& c, double T, double rho) const;
   double energy_update(const double* E_state, const double* T_state, double* E_new, const double* rho_new,
-                       double t_new, double* T_out);
+                       double t_new, const double* e_abl, double* e_abl_new, double* T_out);
+  bool ablation_event(const double* T, const double* rho, const double* e_abl) const;
 
   const LatticeConduction& cond_;
   std::int64_t n_, nr_;
@@ -108,9 +132,9 @@ class Stepper {
   double R_gas_ = 0.0;
   // geometry
   std::vector<double> vol_, area_;
-  std::vector<std::uint8_t> dirichlet_;
+  std::vector<std::uint8_t> dirichlet_, alive_, hold_;  // hold: not advanced (prescribed, removed)
   std::vector<std::int64_t> dir_ids_;  // the prescribed-temperature particles, ascending
-  std::vector<std::int64_t> col_o_;
+  std::vector<std::int64_t> col_o_, fronts_, front_pos_;  // fronts_ in column order; front_pos_: index or -1
   std::vector<std::uint8_t> col_last_;
   std::int64_t ncols_ = 0;
   std::vector<OwnedTable> face_T_, group_T_;
@@ -127,9 +151,19 @@ class Stepper {
   std::vector<std::uint8_t> has_flux_;
   std::vector<std::vector<double>> fractions_;
   std::vector<int> fraction_rows_, kaxis_;
+  // laser
+  int laser_ = 0;
+  OwnedTable a_v_, a_c_, mu_v_, mu_c_;
+  std::vector<double> q_las_, mu_, I_front_, passed_;
+  // ablation
+  bool ablation_ = false;
+  double T_abl_ = 0.0, tau_max_ = 0.0, L_ = 0.0;
+  std::vector<double> cut_;
+  std::vector<std::uint8_t> has_next_;
+  const std::uint8_t* clamped_ = nullptr;  // of the current run
   // scratch (kept between calls)
   std::vector<double> xv_, cp_, kp_, hg_, kmin_, Q_, QD_, Qb_, Qg_, mdot_, total_, cols_out_;
-  std::vector<std::uint8_t> uniform_, mark_;
+  std::vector<std::uint8_t> uniform_, mark_, skip_;
   std::vector<double> h_in_, h_loss_, net_, given_, tmp_, terms_, ED_, Tg_, rg_;
   std::vector<std::int64_t> touched_;
 };

@@ -14,7 +14,8 @@ def test_reference_mode_equals_cached_operators_through_ablation():
     rebuilding everything every step) against an operator built once and updated locally
     after each removal: the same temperatures, densities and removed particles, bit for bit
     (assembly is deterministic and a local update equals a rebuild), over steps with several
-    removal events."""
+    removal events; the cached operator runs in the core's stage, the reference in the Python
+    stage."""
     c = ablating_case()
     sims = {}
     with warnings.catch_warnings():
@@ -29,7 +30,8 @@ def test_reference_mode_equals_cached_operators_through_ablation():
     np.testing.assert_array_equal(a.alive, b.alive)
     np.testing.assert_array_equal(a.T, b.T)
     np.testing.assert_array_equal(a.rho, b.rho)
-    assert a.timers["conduction"] > 0
+    # the cached operator in the core's stage, the paper's algorithm in the Python stage
+    assert a.fused and a.timers["whole steps (C++ stage)"] > 0 and not b.fused
     assert "operator rebuild (reference)" in b.timers and "operator rebuild (reference)" not in a.timers
 
 
@@ -42,11 +44,16 @@ def test_bench_paper_cli_smoke(tmp_path):
             "--reference-steps", "1", "--json", str(out))
     assert r.returncode == 0, r.stderr
     for text in ("per step", "ns per particle-step", "extrapolated", "conduction operator",
-                 "boundary heat", "laser columns", "gas-flux columns", "properties",
-                 "B/particle", "ratio"):
+                 "whole steps (C++ stage)", "B/particle", "ratio", "the C++ core's stage"):
         assert text in r.stdout, text
     d = json.loads(out.read_text())
-    assert d["particles"] == 8000 and d["steps_run"] == 3
+    assert d["particles"] == 8000 and d["steps_run"] == 3 and d["stage"] == "core"
+    # the Python stage times its phases one by one
+    r = cli("bench", "paper", "--case", "gfrp-laser-small", "--steps", "3", "--stage", "python")
+    assert r.returncode == 0, r.stderr
+    for text in ("boundary heat", "laser columns", "gas-flux columns", "properties", "conduction",
+                 "the Python stage (stage = 'python')"):
+        assert text in r.stdout, text
     assert d["reference"]["max_abs_dT_K"] == 0.0
     assert d["reference_ratio"] > 1.0
     assert "GB/s" in r.stdout and "bound" in r.stdout

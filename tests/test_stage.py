@@ -1,7 +1,9 @@
 """The core's whole-step stage (msph.solver.stage, cpp/stage.cpp) against the Python stage
 (Simulation(stage="python"), the sequence of core loops in msph.solver.simulation): both
 compute the same step from the same loops in the same order, so every array of the state,
-the ledger and the clock must agree to the bit, step by step and over runs of steps."""
+the ledger and the clock must agree to the bit, step by step and over runs of steps --
+with the laser (surface and volume), ablation fronts held, falling back and removed (the
+criterion acting in Python between runs of steps), blow-ups and range stops."""
 
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ from msph import case as casemod
 from msph.app import driver
 from msph.solver import BlowUp, Simulation
 
-from run_cases import differences
+from run_cases import ablating_case, differences
 
 
 def box_3d(**over):
@@ -42,15 +44,29 @@ def plate_2d():
     return casemod.validate(raw)
 
 
+def ablating(*extra):
+    """gfrp-laser-small on 12^3 with a strong beam (surface absorption): fronts held at
+    T_abl and removed within 200 steps."""
+    return msph.load_case("gfrp-laser-small", ["geometry.counts=[12,12,12]", "laser.power=500",
+                                               "time.dt=2e-3", *extra])
+
+
+#: (case, steps, pyrolyses, ablates)
 CASES = {
-    "tacot-tc1": (lambda: msph.load_case("tacot-tc1", ["geometry.spacing=2.5e-4", "time.dt=0.01"]), 250),
-    "tacot-tc1-heun": (lambda: msph.load_case("tacot-tc1", ["geometry.spacing=2.5e-4", "time.scheme='heun'", "time.dt=0.01"]), 150),
-    "box-3d": (box_3d, 120),
-    "plate-2d": (plate_2d, 150),
+    "tacot-tc1": (lambda: msph.load_case("tacot-tc1", ["geometry.spacing=2.5e-4", "time.dt=0.01"]), 250, True, False),
+    "tacot-tc1-heun": (lambda: msph.load_case("tacot-tc1", ["geometry.spacing=2.5e-4", "time.scheme='heun'",
+                                                            "time.dt=0.01"]), 150, True, False),
+    "box-3d": (box_3d, 120, True, False),
+    "plate-2d": (plate_2d, 150, False, False),
+    "laser-ablation-3d": (ablating, 200, True, True),
+    "laser-ablation-3d-heun": (lambda: ablating("geometry.counts=[10,10,10]", "laser.power=300",
+                                                "time.scheme='heun'"), 150, True, True),
+    "beer-lambert-1d": (lambda: msph.load_case("beer-lambert"), 200, False, False),
+    "steady-recession-1d": (lambda: msph.load_case("steady-recession"), 400, False, True),
 }
 
-STATE = ("T", "E", "chi", "rho", "_mdot", "e_abl")
-SCALARS = ("E_in", "E_lost", "E_gas", "E_laser", "t", "step_index")
+STATE = ("T", "E", "chi", "rho", "_mdot", "_q_laser", "e_abl", "front_clamped", "alive", "vol", "fronts")
+SCALARS = ("E_in", "E_lost", "E_gas", "E_laser", "E_removed", "M_removed", "M_removed_pyro", "t", "step_index")
 
 
 def same_state(a, b):
@@ -60,7 +76,7 @@ def same_state(a, b):
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_core_stage_gives_the_python_stage_bits(name):
-    make, steps = CASES[name]
+    make, steps, pyrolyses, ablates = CASES[name]
     case = make()
     a, b = Simulation(case, stage="python"), Simulation(case)
     assert a.stage_reason == "stage = 'python'" and b.fused, b.stage_reason
@@ -75,15 +91,36 @@ def test_core_stage_gives_the_python_stage_bits(name):
         k += n
         assert same_state(a, b) == [], f"after step {k}"
     assert a.history_row() == b.history_row()
-    # the run did something: heated, (tacot, box) pyrolysed, with heat through the faces
-    assert a.T.max() > 400.0 and a.E_in != 0.0
-    if name != "plate-2d":
-        assert a.chi.max() > 0.0 and np.any(a._mdot != 0.0)
+    # the run did what the case is for: heated, pyrolysed, ablated (fronts held and removed)
+    assert a.T.max() > 320.0 and a.E_in != 0.0
+    assert not pyrolyses or (a.chi.max() > 0.0 and np.any(a._mdot != 0.0))
+    assert not ablates or (a.front_clamped.any() and not a.alive.all() and a.E_removed > 0.0)
+    assert case.laser is None or (a.E_laser > 0.0 and a._q_laser.max() > 0.0)
     # a shorter last step to a given time
     t_end = b.t + 0.4 * dt
     a.step(0.4 * dt, t_end)
     b.advance(1, 0.4 * dt, t_end)
     assert same_state(a, b) == [] and b.t == t_end
+
+
+def test_fronts_that_fall_back_below_the_criterion_are_solid_again_in_both_stages():
+    """The beam goes off; the held fronts' accounts (made small here, in both simulations
+    alike) go negative and the fronts are solid again: each such step ends a run of steps."""
+    case = ablating("laser.off=0.06")
+    a, b = Simulation(case, stage="python"), Simulation(case)
+    dt = case.time.dt
+    for _ in range(40):
+        a.step(dt)
+    b.advance(40, dt)
+    assert same_state(a, b) == [] and a.front_clamped.sum() == 4
+    for s in (a, b):
+        e = s.e_abl.copy()
+        e[s.front_clamped] = 1.0e3  # J/m^3: a few steps of losses
+        s.e_abl = e
+    for _ in range(30):
+        a.step(dt)
+    b.advance(30, dt)
+    assert same_state(a, b) == [] and not a.front_clamped.any() and a.alive.all()
 
 
 def test_a_blow_up_stops_both_stages_at_the_same_step_with_the_last_good_state():
@@ -111,22 +148,30 @@ def test_runs_of_steps_stop_where_the_temperatures_leave_a_range():
 
 def test_which_cases_take_the_python_stage():
     assert Simulation(box_3d()).fused  # a quarter turn: principal axes along the body's
+    assert Simulation(msph.load_case("gfrp-laser-small", ["geometry.counts=[6,6,6]"])).fused
     reasons = {
-        "a laser": msph.load_case("gfrp-laser-small", ["geometry.counts=[6,6,6]"]),
-        "principal axes turned": box_3d(material={"preset": "cfrp_epoxy", "ply_angle_deg": 30.0}),
-        "layers": msph.load_case("two-material-contact"),
+        "principal axes turned": (box_3d(material={"preset": "cfrp_epoxy", "ply_angle_deg": 30.0}), {}),
+        "layers": (msph.load_case("two-material-contact"), {}),
+        "graded layers": (msph.load_case("graded-half-space"), {}),
+        "the paper's algorithm": (box_3d(), {"rebuild": "every-step"}),
     }
-    for why, case in reasons.items():
-        sim = Simulation(case)
-        assert not sim.fused and why in sim.stage_reason
+    for why, (case, kw) in reasons.items():
+        sim = Simulation(case, **kw)
+        assert not sim.fused and why in sim.stage_reason, (why, sim.stage_reason)
     with pytest.raises(ValueError, match="stage"):
         Simulation(box_3d(), stage="c++")
 
 
-def test_runs_on_the_core_stage_write_the_same_files(tmp_path):
-    """The driver's runs of steps (up to each output) against single Python steps: probes,
-    history and fields identical, and the core's stage really ran."""
-    case = msph.load_case("tacot-tc1", ["geometry.spacing=2.5e-4", "time.end=3", "output.interval=0.25", "time.dt=0.01"])
+@pytest.mark.parametrize("which", ["tacot-tc1", "ablating"])
+def test_runs_on_the_core_stage_write_the_same_files(tmp_path, which):
+    """The driver's runs of steps (up to each output, with the ablation criterion acting
+    between them) against single Python steps: probes, history and every field of every
+    output identical, and the core's stage really ran."""
+    if which == "tacot-tc1":
+        case = msph.load_case("tacot-tc1", ["geometry.spacing=2.5e-4", "time.end=3", "output.interval=0.25",
+                                            "time.dt=0.01"])
+    else:
+        case = ablating_case()
     ra = driver.run(case, out=tmp_path / "python", progress="off", stage="python")
     rb = driver.run(case, out=tmp_path / "core", progress="off")
     assert differences(ra.out_dir, rb.out_dir) == []

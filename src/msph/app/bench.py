@@ -37,13 +37,13 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
 
 
-def _timed_run(c, steps: int, rebuild: str = "local"):
+def _timed_run(c, steps: int, rebuild: str = "local", stage: str = "auto"):
     """Run ``steps`` steps of case ``c`` through msph.run in a scratch directory; returns
     (run.json meta, seconds of the step loop)."""
     with tempfile.TemporaryDirectory() as d, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            res = run(c, out=Path(d) / "run", progress="off", stop_after=steps, rebuild=rebuild)
+            res = run(c, out=Path(d) / "run", progress="off", stop_after=steps, rebuild=rebuild, stage=stage)
         except Interrupted:
             res = None
         from .driver import open_run
@@ -53,11 +53,11 @@ def _timed_run(c, steps: int, rebuild: str = "local"):
 
 
 def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: bool = False,
-          reference_steps: int = 3, overrides=None, say=print) -> dict:
+          reference_steps: int = 3, overrides=None, say=print, stage: str = "auto") -> dict:
     c = casemod.load(case_name, overrides)
     nsteps = max(1, math.ceil(c.time.end / c.time.dt - 1e-9))
     steps = min(steps, nsteps)
-    meta, _ = _timed_run(c, steps)
+    meta, _ = _timed_run(c, steps, stage=stage)
     n = int(meta["particles"])
     loop = float(meta["wall_s"])
     per_step = loop / steps
@@ -68,7 +68,9 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
            "ns_per_particle_step": per_step / n * 1e9, "full_run_s": full,
            "operator_bytes_per_particle": meta["operator_bytes"] / n,
            "peak_rss_mb": _peak_rss_mb(), "phase_s": meta["phase_s"]}
-    say(f"msph bench paper: {c.name}, {n} particles, {meta['threads']} thread(s)")
+    out["stage"] = meta["stage"]
+    say(f"msph bench paper: {c.name}, {n} particles, {meta['threads']} thread(s), steps by the "
+        + ("C++ core's stage" if meta["stage"] == "core" else "Python stage" + meta["stage"][len("python"):]))
     say(f"  setup (lattice stencil, conduction rows, dt check)  {setup:8.2f} s")
     say(f"  {steps} steps run                                     {loop:8.2f} s")
     say(f"  per step                                           {per_step * 1e3:8.2f} ms "
@@ -92,7 +94,7 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
             f"{ref['points']}-point stencil over {ref['rows']} rows): {ref['pass_s'] * 1e3:.2f} ms;")
         say(f"    a step costs {out['reference_passes_per_step']:.2f} reference passes (the run's mean step "
             f"against the best pass)")
-        il = interleaved_ratio(c)
+        il = interleaved_ratio(c, stage=stage)
         out["interleaved"] = il
         say(f"    interleaved, best of {il['blocks']} blocks of {il['block_steps']} steps against the best "
             f"pass between them: {il['step_s'] * 1e3:.2f} ms against {il['pass_s'] * 1e3:.2f} ms, "
@@ -153,7 +155,7 @@ def reference_pass_time(c, repeat: int = 7) -> dict:
     return {"pass_s": best, "rows": int(np.prod(shape)), "points": int(flat.size) + 1}
 
 
-def interleaved_ratio(c, blocks: int = 6, block_steps: int = 5) -> dict:
+def interleaved_ratio(c, blocks: int = 6, block_steps: int = 5, stage: str = "auto") -> dict:
     """Steps of case ``c`` (the Simulation alone, no outputs) in ``blocks`` blocks, a reference
     pass before each: the best block's time per step over the best pass. Both are the best of
     their kind, measured side by side, so a busy moment of the machine does not land on one of
@@ -164,7 +166,7 @@ def interleaved_ratio(c, blocks: int = 6, block_steps: int = 5) -> dict:
     T, shape, pad, flat, w = reference_inputs(c)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sim = Simulation(c, force=True)
+        sim = Simulation(c, force=True, stage=stage)
     dt = c.time.dt
     sim.step(dt)  # warm
     best_step = best_pass = math.inf
@@ -173,8 +175,7 @@ def interleaved_ratio(c, blocks: int = 6, block_steps: int = 5) -> dict:
         _core.reference_pass(T, int(shape[0]), int(shape[1]), int(shape[2]), pad, flat, w)
         best_pass = min(best_pass, time.perf_counter() - t0)
         t0 = time.perf_counter()
-        for _ in range(block_steps):
-            sim.step(dt)
+        sim.advance(block_steps, dt)
         best_step = min(best_step, (time.perf_counter() - t0) / block_steps)
     return {"blocks": blocks, "block_steps": block_steps, "step_s": best_step, "pass_s": best_pass,
             "ratio": best_step / best_pass}

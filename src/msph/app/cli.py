@@ -67,7 +67,7 @@ def _run(args) -> int:
     try:
         res = run(c, out=args.out, force=args.force, overwrite=args.overwrite, log=log,
                   progress=progress, restart=args.restart, threads=args.threads,
-                  stop_after=args.stop_after)
+                  stop_after=args.stop_after, stage=args.stage)
     except BlowUp as exc:
         _say(f"error: {exc}")
         return 3
@@ -212,7 +212,7 @@ def _bench(args) -> int:
 
     if args.what == "paper":
         out = bench.paper(args.case or DEFAULT_CASE, steps=args.steps or 50, compare_reference=args.compare_reference,
-                          reference_steps=args.reference_steps, overrides=args.set)
+                          reference_steps=args.reference_steps, overrides=args.set, stage=args.stage)
     elif args.what == "scaling":
         case = args.scaling_case or args.case or DEFAULT_CASE
         if args.model:
@@ -325,6 +325,10 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--stop-after", type=int, metavar="STEPS",
                    help="stop after this many steps with a checkpoint, as on SIGTERM (job-length "
                         "control; exit code 4; continue with --restart)")
+    s.add_argument("--stage", choices=["auto", "python"], default="auto",
+                   help="who runs the steps: 'auto' the C++ core where it covers the case (msph "
+                        "check says), 'python' always the Python stage; the same results "
+                        "(docs/performance.md)")
     s.set_defaults(func=_run)
     s = sub.add_parser("check", help="validate a case and report particles, neighbours, "
                                      "conditioning, stable dt, memory and a time estimate")
@@ -364,6 +368,9 @@ def make_parser() -> argparse.ArgumentParser:
                    help="also time the paper's algorithm (rebuild every stage) and compare")
     s.add_argument("--reference-steps", type=int, default=3,
                    help="steps of the reference comparison (default 3)")
+    s.add_argument("--stage", choices=["auto", "python"], default="auto",
+                   help="'paper': who runs the steps ('python': the Python stage, whose phases "
+                        "are timed one by one; default auto: the C++ core where it covers the case)")
     s.add_argument("--counts", default=None, help="'size': lattice counts per axis (default 20,40,60,80); "
                                                   "'overhead': particles of the column (default 41,101,201,501)")
     s.add_argument("--json", help="also write the numbers to this JSON file")

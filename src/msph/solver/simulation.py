@@ -283,6 +283,8 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self.boundary.set_geometry(self.alive, is_front, self.vol,
                                    None if self.depth is None else self.lateral_area)
         self.columns.set_alive(self.alive)
+        if getattr(self, "_fused", None) is not None:  # the core's stage sees the new fronts
+            self._fused.sync()
 
     def tick(self, phase: str, t0: float) -> float:
         """Add the time since t0 to ``phase`` in :attr:`timers`; returns now."""
@@ -518,14 +520,25 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
                 if range_ is not None and (hi > range_[1] or lo < range_[0]):
                     break
             return k + 1, lo, hi
-        t0 = _clock()
-        done, status, bad, T_bad, hottest, Tmax, Tmin, _, _ = self._fused.run(steps, dt, t_last, range_)
-        self.tick("whole steps (C++ stage)", t0)
-        if status == 1:  # the step after the last good one
-            k = self.step_index
-            t_fail = t_last if done == steps - 1 and t_last is not None else (
-                (k + 1) * dt if self.t == k * dt else self.t + dt)
-            self._blow_up((int(self.gid[bad]), self.points[bad].copy(), float(T_bad)), float(hottest), k + 1, t_fail)
+        done = 0
+        while done < steps:
+            t0 = _clock()
+            n = steps - done
+            got, status, bad, T_bad, hottest, Tmax, Tmin, _, _ = self._fused.run(
+                n, dt, t_last, range_)
+            t0 = self.tick("whole steps (C++ stage)", t0)
+            done += got
+            if status == 1:  # the step after the last good one
+                k = self.step_index
+                t_fail = t_last if got == n - 1 and t_last is not None else (
+                    (k + 1) * dt if self.t == k * dt else self.t + dt)
+                self._blow_up((int(self.gid[bad]), self.points[bad].copy(), float(T_bad)), float(hottest), k + 1,
+                              t_fail)
+            if status == 3:  # an ablation front may change: the criterion acts (Python)
+                self._ablation_step(t0)
+                Tmin, Tmax = self.T_range()
+            if status == 2 or (range_ is not None and (Tmax > range_[1] or Tmin < range_[0])):
+                break
         return done, Tmin, Tmax
 
     def step(self, dt: float, t_new: float | None = None):
@@ -583,12 +596,16 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             self.E_in, self.E_lost, self.E_gas, self.E_laser = E
             raise
         if self.case.ablation is not None:
-            t0 = _clock()
-            self.ablate()
-            self.tick("ablation (criterion, removal, local rebuild)", t0)
-            if not self.comm.max([self.mine.any()])[0]:
-                raise BlowUp(f"at step {self.step_index} (t = {self.t:.6g} s) every particle has "
-                             f"ablated: nothing is left of the body to compute")
+            self._ablation_step(_clock())
+
+    def _ablation_step(self, t0: float) -> None:
+        """After a step: the ablation criterion acts (:meth:`ablate`); a body ablated away
+        stops the run."""
+        self.ablate()
+        self.tick("ablation (criterion, removal, local rebuild)", t0)
+        if not self.comm.max([self.mine.any()])[0]:
+            raise BlowUp(f"at step {self.step_index} (t = {self.t:.6g} s) every particle has "
+                         f"ablated: nothing is left of the body to compute")
 
     # -- restart state and output fields --------------------------------------------------------
     _STATE_ARRAYS = ("T", "E", "chi", "e_abl", "front_clamped", "alive", "vol", "_mdot", "_q_laser")

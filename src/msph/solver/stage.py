@@ -9,9 +9,13 @@ steps, without returning to Python in between: the results are the Python stage'
 bit (``tests/test_stage.py`` runs every case both ways and compares every array).
 
 It covers what the core's step holds (:func:`unsupported`): one material on a uniform
-lattice with its principal axes along the body's, no laser, no ablation, eta = 0, one MPI
-rank, the local operator (not the paper's algorithm). Every other case takes the Python
-stage, which is also the reference the tests compare with.
+lattice with its principal axes along the body's, eta = 0, one MPI rank, the local operator
+(not the paper's algorithm); the laser (the beam's intensity at the column fronts computed
+here for every stage of the run, :class:`msph.physics.laser.Laser`) and ablation fronts held at
+T_abl. A run of steps stops after a step where an ablation front may reach the criterion,
+fall back or leave; :meth:`Simulation.ablate` then acts in Python and the run goes on (the
+core sees the new fronts: :meth:`FusedStage.sync`). Every other case takes the Python stage,
+which is also the reference the tests compare with.
 """
 
 from __future__ import annotations
@@ -32,8 +36,6 @@ def unsupported(sim) -> str | None:
         (not body.single, "layers"),
         (sim.depth is not None, "graded layers"),
         (body.mixed, "turned plies"),
-        (sim.laser is not None, "a laser"),
-        (case.ablation is not None, "ablation"),
         (body.first.eta != 0.0, "eta != 0"),
         (not np.all((Rd == 0.0) | (np.abs(Rd) == 1.0)), "principal axes turned against the body's"),
     ]
@@ -63,10 +65,31 @@ class FusedStage:
                              dtype=np.float64).reshape(len(m.reactions), 6)
         self.core.set_material([t[0] for t in tabs], [t[1] for t in tabs], [t[2] for t in tabs], scalars,
                                reactions, R_GAS)
+        self.sync()
+        las = sim.laser
+        if las is not None:
+            opt = [_table(p)[:2] for p in (m.virgin.absorptance, m.char.absorptance,
+                                           m.virgin.extinction or m.virgin.absorptance,
+                                           m.char.extinction or m.char.absorptance)]
+            self.core.set_laser(1 if las.mode == "surface" else 2, [o[0] for o in opt], [o[1] for o in opt])
+        ab = sim.case.ablation
+        if ab is not None:
+            n = sim.box.size
+            self.core.set_ablation(float(ab.temperature), np.nan if ab.tau_max is None else float(ab.tau_max),
+                                   float(ab.latent_heat),
+                                   np.ascontiguousarray(sim._cut_volume(np.arange(n)), dtype=np.float64),
+                                   (sim._zidx < sim.box.shape[-1] - 1).astype(np.uint8))
+
+    def sync(self) -> None:
+        """Give the core the geometry as it is now: volumes, live particles, columns,
+        prescribed temperatures and the flux faces' slots (at set-up and after a removal)."""
+        sim = self.sim
+        b = sim.boundary
         cols = sim.columns
         self.core.set_geometry(np.ascontiguousarray(sim.vol, dtype=np.float64),
                                np.ascontiguousarray(sim.lateral_area, dtype=np.float64),
-                               b.dirichlet.astype(np.uint8), np.ascontiguousarray(cols._o, dtype=np.int64),
+                               b.dirichlet.astype(np.uint8), sim.alive.astype(np.uint8),
+                               np.ascontiguousarray(cols._o, dtype=np.int64),
                                np.ascontiguousarray(cols._last, dtype=np.uint8), int(cols.front.size),
                                int(sim.box.size))
         empty = (np.zeros(1), np.zeros(1))
@@ -92,11 +115,31 @@ class FusedStage:
                             [f[0] for f in flux], [f[1] for f in flux], [int(f in b._flux) for f in range(nf)],
                             [np.ascontiguousarray(f, dtype=np.float64) for f in b.fractions], kaxis, SIGMA_SB)
 
+    def _intensities(self, steps: int, dt: float, t_last):
+        """The laser's intensity at the column fronts for every stage of the next ``steps``
+        steps (rows: Euler one per step at its start, Heun two: at t and t + dt), the clock
+        advanced as :meth:`Simulation.step` advances it; None without a laser."""
+        sim = self.sim
+        las = sim.laser
+        if las is None:
+            return None
+        f, pts = sim.columns.front, sim.box.points
+        heun = sim.case.time.scheme != "euler"
+        rows = []
+        t, k = sim.t, sim.step_index
+        for j in range(steps):
+            rows.append(las.intensity_at(f, pts, t))
+            if heun:
+                rows.append(las.intensity_at(f, pts, t + dt))
+            t = t_last if (j == steps - 1 and t_last is not None) else ((k + 1) * dt if t == k * dt else t + dt)
+            k += 1
+        return np.ascontiguousarray(np.array(rows, dtype=np.float64).reshape(len(rows), f.size))
+
     def run(self, steps: int, dt: float, t_last: float | None = None, range_=None):
         """Up to ``steps`` steps of dt (the last ending at ``t_last`` if given); ``range_``:
         (lo, hi) to stop after a step whose live temperatures leave it. Returns the core's
-        result: (done, status (0 all done, 1 the next step blew up, 2 left the range), the
-        first bad particle, its T, the hottest finite T of that state, T_max, T_min, t,
+        result: (done, status (0 all done, 1 the next step blew up, 2 left the range, 3 an
+        ablation front may change: :meth:`Simulation.ablate` to act), the first bad particle, its T, the hottest finite T of that state, T_max, T_min, t,
         step index)."""
         sim = self.sim
         T = sim.T.copy()
@@ -105,11 +148,18 @@ class FusedStage:
         mdot = np.array(sim._mdot, dtype=np.float64)
         rho = np.empty(sim.box.size)
         ledger = np.array([sim.E_in, sim.E_lost, sim.E_gas, sim.E_laser])
+        q_laser = np.array(sim._q_laser, dtype=np.float64)
+        ablating = sim.case.ablation is not None
+        e_abl = np.array(sim.e_abl, dtype=np.float64) if ablating else None
+        clamped = sim.front_clamped.astype(np.uint8) if ablating else None
         lo, hi = range_ if range_ is not None else (-np.inf, np.inf)
         out = self.core.run(int(steps), float(dt), np.nan if t_last is None else float(t_last), range_ is not None,
-                            float(lo), float(hi), T, E, chi, mdot, rho, ledger, float(sim.t), int(sim.step_index))
+                            float(lo), float(hi), T, E, chi, mdot, rho, ledger, float(sim.t), int(sim.step_index),
+                            self._intensities(int(steps), float(dt), t_last), q_laser, clamped, e_abl)
         if out[0] > 0:
-            sim._T, sim.E, sim._mdot = T, E, mdot
+            sim._T, sim.E, sim._mdot, sim._q_laser = T, E, mdot, q_laser
+            if ablating:
+                sim.e_abl = e_abl
             sim._rebind_chi(chi, rho)
             sim.E_in, sim.E_lost, sim.E_gas, sim.E_laser = (float(x) for x in ledger)
             sim.t, sim.step_index = float(out[7]), int(out[8])
