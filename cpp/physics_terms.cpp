@@ -113,6 +113,27 @@ struct TensorMap {
 }  // namespace
 
 namespace {
+// The mixture rules at particle p of density r, each table's value at its T from P(i).
+template <class Get>
+inline void mixture_one(std::int64_t p, double r, double rho_v, double rho_c, double dv, double scale, Get P,
+                        double* xv, double* cp, double* kp, double* hg) {
+  // virgin material (the usual): exactly x_v = 1 and no char terms
+  const bool virgin = r == rho_v;
+  const double x = virgin ? 1.0 : dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
+  xv[p] = x;
+  const double y = 1.0 - x;
+  double k[3];
+  if (virgin) {
+    cp[p] = P(0);
+    for (int i = 0; i < 3; ++i) k[i] = P(2 + i);
+  } else {
+    cp[p] = x * P(0) + y * P(1);
+    for (int i = 0; i < 3; ++i) k[i] = x * P(2 + i) + y * P(5 + i);
+  }
+  for (int i = 0; i < 3; ++i) kp[p * 3 + i] = k[i];
+  hg[p] = P(8);
+}
+
 void mixture_kernel(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
                     const Table* tables, double* xv, double* cp, double* kp, double* hg) {
   const double dv = rho_v - rho_c;
@@ -121,32 +142,33 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
   std::copy(tables, tables + 9, tab);
   int rep[9];  // tables on the same nodes share one segment search (TACOT: all but h_g)
   shared_nodes<9>(tab, rep);
+  int searched[9], ns = 0;  // the tables whose segment is searched: the representatives, not constants
+  bool shared = false;
+  for (int i = 0; i < 9; ++i) {
+    if (rep[i] == i && tab[i].m >= 2) searched[ns++] = i;
+    shared = shared || rep[i] != i;
+  }
+  if (!shared) {  // every table on its own nodes: each looked up directly
+#pragma omp parallel for schedule(static) if(n > kParallelMin)
+    for (std::int64_t p = 0; p < n; ++p) {
+      const double Tp = T[p];
+      mixture_one(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at(tab[i], Tp); }, xv, cp, kp, hg);
+    }
+    return;
+  }
 #pragma omp parallel if(n > kParallelMin)
   {
-  int seg[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};  // the last particle's segments: the guesses
+    int seg[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};  // the last particle's segments: the guesses
 #pragma omp for schedule(static)
-  for (std::int64_t p = 0; p < n; ++p) {
-    const double Tp = T[p], r = rho[p];
-    for (int i = 0; i < 9; ++i)
-      if (rep[i] == i && tab[i].m >= 2 && Tp > tab[i].T[0] && Tp < tab[i].T[tab[i].m - 1])
-        seg[i] = segment_near(tab[i].T, tab[i].m, Tp, seg[i]);
-    auto P = [&](int i) { return table_at_segment(tab[i], Tp, seg[rep[i]]); };
-    // virgin material (the usual): exactly x_v = 1 and no char terms
-    const bool virgin = r == rho_v;
-    const double x = virgin ? 1.0 : dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
-    xv[p] = x;
-    const double y = 1.0 - x;
-    double k[3];
-    if (virgin) {
-      cp[p] = P(0);
-      for (int i = 0; i < 3; ++i) k[i] = P(2 + i);
-    } else {
-      cp[p] = x * P(0) + y * P(1);
-      for (int i = 0; i < 3; ++i) k[i] = x * P(2 + i) + y * P(5 + i);
+    for (std::int64_t p = 0; p < n; ++p) {
+      const double Tp = T[p];
+      for (int q = 0; q < ns; ++q) {
+        const int i = searched[q];
+        if (Tp > tab[i].T[0] && Tp < tab[i].T[tab[i].m - 1]) seg[i] = segment_near(tab[i].T, tab[i].m, Tp, seg[i]);
+      }
+      mixture_one(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at_segment(tab[i], Tp, seg[rep[i]]); },
+                  xv, cp, kp, hg);
     }
-    for (int i = 0; i < 3; ++i) kp[p * 3 + i] = k[i];
-    hg[p] = P(8);
-  }
   }
 }
 }  // namespace
