@@ -88,6 +88,7 @@ void Stepper::set_geometry(const double* vol, const double* area, const std::uin
   std::fill(Qg_.begin(), Qg_.end(), 0.0);
   std::fill(mdot_.begin(), mdot_.end(), 0.0);
   q_las_.assign(n_, 0.0);
+  mdot_out_ = mdot_.data(), qlas_out_ = q_las_.data();
   mu_.assign(n_, 0.0);
   I_front_.assign(fronts_.size(), 0.0);
   passed_.assign(fronts_.size(), 0.0);
@@ -147,6 +148,17 @@ void Stepper::density(const double* chi, double* rho) const {
     const double dr = reactions_[r].drho;
     const double* c = chi + r * n_;
     for (std::int64_t i = 0; i < n_; ++i) rho[i] = rho[i] - dr * c[i];
+  }
+}
+
+// The same density, and drho/dt = (rho - rho0) / dt from the state's rho0, in one pass.
+void Stepper::density_rate(const double* chi, const double* rho0, double dt, double* rho, double* rho_dot) const {
+  const double rv = dec_.rho_v;
+  for (std::int64_t i = 0; i < n_; ++i) {
+    double r = rv;
+    for (std::int64_t q = 0; q < nr_; ++q) r = r - reactions_[q].drho * chi[q * n_ + i];
+    rho[i] = r;
+    rho_dot[i] = (r - rho0[i]) / dt;
   }
 }
 
@@ -220,7 +232,8 @@ Stepper::Powers Stepper::rates(const double* T, const double* rho, const double*
   bool beam = false;
   if (laser_ && I0)
     for (std::size_t c = 0; c < nf && !beam; ++c) beam = I0[c] != 0.0;
-  std::fill(q_las_.begin(), q_las_.end(), 0.0);
+  double* const q_las = qlas_out_;
+  std::fill(q_las, q_las + n_, 0.0);
   double P_las = 0.0;
   const int front_face = 2 * (d_ - 1);
   if (beam && laser_ == 2) {  // Beer-Lambert from the fronts' absorbed a I0
@@ -230,10 +243,10 @@ Stepper::Powers Stepper::rates(const double* T, const double* rho, const double*
       I_front_[c] = mixed(a_v_, a_c_, T[p], rho[p]) * I0[c];
     }
     beer_lambert(static_cast<std::int64_t>(col_o_.size()), col_o_.data(), col_last_.data(), mu_.data(),
-                 vol_.data(), area_.data(), I_front_.data(), q_las_.data(), passed_.data());
+                 vol_.data(), area_.data(), I_front_.data(), q_las, passed_.data());
     terms_.clear();
     for (std::int64_t i = 0; i < n_; ++i)
-      if (alive_[i]) terms_.push_back(vol_[i] * q_las_[i]);
+      if (alive_[i]) terms_.push_back(vol_[i] * q_las[i]);
     P_las = exact_sum(terms_.data(), static_cast<std::int64_t>(terms_.size()));
   }
   // the flux faces: q_in A (q_in + a I0 on the front slots in surface mode) and
@@ -251,7 +264,7 @@ Stepper::Powers Stepper::rates(const double* T, const double* rho, const double*
       q_in = q_in + extra;
       const double power = extra * s_area_[s];
       terms_[s] = power;
-      q_las_[p] = vol_[p] > 0.0 ? power / vol_[p] : 0.0;
+      q_las[p] = vol_[p] > 0.0 ? power / vol_[p] : 0.0;
     }
     double loss = s_hconv_[s] * (Tp - s_Tinf_[s]);
     if (any_rad_) {
@@ -271,7 +284,7 @@ Stepper::Powers Stepper::rates(const double* T, const double* rho, const double*
   deposit(kp_.data());
   // the pyrolysis gas along the columns (gas_flux, central)
   gas_flux(static_cast<std::int64_t>(col_o_.size()), col_o_.data(), col_last_.data(), rho_dot, vol_.data(),
-           area_.data(), hg_.data(), true, Qg_.data(), mdot_.data(), cols_out_.data());
+           area_.data(), hg_.data(), true, Qg_.data(), mdot_out_, cols_out_.data());
   // dE/dt = (Q + Q_b + Q_g) / V, 0 on prescribed-temperature particles; what they exchange
   // (Q_D of the others, less what the other terms give them) is the prescribed faces' heat
   // (in volume mode + V q_laser)
@@ -279,7 +292,7 @@ Stepper::Powers Stepper::rates(const double* T, const double* rho, const double*
   terms_.clear();
   for (std::int64_t i = 0; i < n_; ++i) {
     double tot = Q_[i] + Qb_[i] + Qg_[i];
-    if (volume) tot = tot + vol_[i] * q_las_[i];
+    if (volume) tot = tot + vol_[i] * q_las[i];
     total_[i] = tot;
     dEdt[i] = hold_[i] ? 0.0 : tot / vol_[i];
     if (alive_[i] && !dirichlet_[i]) terms_.push_back(QD_[i]);
@@ -373,61 +386,83 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
   const std::size_t nf = fronts_.size();
   if (ablation_ && (!clamped || !e_abl)) throw std::invalid_argument("stage: ablation needs clamped and e_abl");
   clamped_ = clamped;
-  std::vector<double> rho0(n), rho1(n), rho_dot(n), chi1(nc), chi2(nc), dEdt1(n), dEdt2(n), E1(n), T1(n), T_1(n),
-      rho2(n), mdot1(n), qlas1(n), e1(ablation_ ? n : 0), e_scratch(ablation_ ? n : 0);
+  // the state in two sets of buffers: a step is computed into the other set and taken by
+  // swapping the two (a rejected step leaves the state as it was); copied back at the end
+  State* cur = &state_[0];
+  State* nxt = &state_[1];
+  for (State* st : {cur, nxt}) {
+    st->T.resize(n), st->E.resize(n), st->chi.resize(nc), st->rho.resize(n), st->mdot.resize(n), st->qlas.resize(n);
+    st->e_abl.resize(ablation_ ? n : 0);
+    for (std::size_t i = 0; i < n; ++i)
+      if (!alive_[i]) st->mdot[i] = 0.0;  // the gas flux writes the live particles only
+  }
+  std::copy(T, T + n, cur->T.begin());
+  std::copy(E, E + n, cur->E.begin());
+  std::copy(chi, chi + nc, cur->chi.begin());
+  if (ablation_) std::copy(e_abl, e_abl + n, cur->e_abl.begin());
+  density(cur->chi.data(), cur->rho.data());  // the state's rho (then each step's)
+  rho_dot_.resize(n), chi2_.resize(nc), dEdt1_.resize(n), dEdt2_.resize(n), T_1_.resize(n), rho2_.resize(n);
+  e_scratch_.resize(ablation_ ? n : 0);
   StepperResult res;
+  auto copy_out = [&]() {  // the committed state into the caller's arrays
+    if (res.done == 0) return;
+    std::copy(cur->T.begin(), cur->T.end(), T);
+    std::copy(cur->E.begin(), cur->E.end(), E);
+    std::copy(cur->chi.begin(), cur->chi.end(), chi);
+    std::copy(cur->mdot.begin(), cur->mdot.end(), mdot);
+    std::copy(cur->rho.begin(), cur->rho.end(), rho);
+    if (q_laser) std::copy(cur->qlas.begin(), cur->qlas.end(), q_laser);
+    if (ablation_) std::copy(cur->e_abl.begin(), cur->e_abl.end(), e_abl);
+  };
   for (std::int64_t k = 0; k < steps; ++k) {
     const double tk = t;
     const double t_next = tk + dt;
+    const double *Tc = cur->T.data(), *Ec = cur->E.data(), *chic = cur->chi.data(), *rho0 = cur->rho.data();
+    const double* ec = ablation_ ? cur->e_abl.data() : nullptr;
+    double *T1 = nxt->T.data(), *E1 = nxt->E.data(), *chi1 = nxt->chi.data(), *rho1 = nxt->rho.data();
+    double* e1 = ablation_ ? nxt->e_abl.data() : nullptr;
+    mdot_out_ = nxt->mdot.data(), qlas_out_ = nxt->qlas.data();  // the last stage's fields
     // the laser's intensity at the fronts for this step's stages
     const double* I_1 = laser_ && I0 ? I0 + (heun_ ? 2 * k : k) * nf : nullptr;
     const double* I_2 = laser_ && I0 && heun_ ? I0 + (2 * k + 1) * nf : nullptr;
-    density(chi, rho0.data());  // the state's rho
-    kinetics(chi, T, dt, chi1.data());
-    density(chi1.data(), rho1.data());
-    for (std::size_t i = 0; i < n; ++i) rho_dot[i] = (rho1[i] - rho0[i]) / dt;
-    Powers P = rates(T, rho0.data(), rho_dot.data(), tk, I_1, dEdt1.data());
+    kinetics(chic, Tc, dt, chi1);
+    density_rate(chi1, rho0, dt, rho1, rho_dot_.data());
+    Powers P = rates(Tc, rho0, rho_dot_.data(), tk, I_1, dEdt1_.data());
     double dE_D;
-    for (std::size_t i = 0; i < n; ++i) E1[i] = E[i] + dt * dEdt1[i];
+    for (std::size_t i = 0; i < n; ++i) E1[i] = Ec[i] + dt * dEdt1_[i];
     if (!heun_) {
-      dE_D = energy_update(E, T, E1.data(), rho1.data(), t_next, e_abl, e1.data(), T1.data());
+      dE_D = energy_update(Ec, Tc, E1, rho1, t_next, ec, e1, T1);
     } else {
-      energy_update(E, T, E1.data(), rho1.data(), t_next, e_abl, e_scratch.data(), T_1.data());
-      kinetics(chi, T_1.data(), dt, chi2.data());
-      density(chi2.data(), rho2.data());
-      for (std::size_t i = 0; i < n; ++i) rho_dot[i] = (rho2[i] - rho0[i]) / dt;
-      const Powers P2 = rates(T_1.data(), rho1.data(), rho_dot.data(), t_next, I_2, dEdt2.data());
-      for (std::size_t q = 0; q < nc; ++q) chi1[q] = 0.5 * (chi1[q] + chi2[q]);
-      density(chi1.data(), rho1.data());
+      energy_update(Ec, Tc, E1, rho1, t_next, ec, e_scratch_.data(), T_1_.data());
+      kinetics(chic, T_1_.data(), dt, chi2_.data());
+      density_rate(chi2_.data(), rho0, dt, rho2_.data(), rho_dot_.data());
+      const Powers P2 = rates(T_1_.data(), rho1, rho_dot_.data(), t_next, I_2, dEdt2_.data());
+      for (std::size_t q = 0; q < nc; ++q) chi1[q] = 0.5 * (chi1[q] + chi2_[q]);
+      density(chi1, rho1);
       const double hdt = 0.5 * dt;
-      for (std::size_t i = 0; i < n; ++i) E1[i] = E[i] + hdt * (dEdt1[i] + dEdt2[i]);
-      dE_D = energy_update(E, T, E1.data(), rho1.data(), t_next, e_abl, e1.data(), T1.data());
+      for (std::size_t i = 0; i < n; ++i) E1[i] = Ec[i] + hdt * (dEdt1_[i] + dEdt2_[i]);
+      dE_D = energy_update(Ec, Tc, E1, rho1, t_next, ec, e1, T1);
       P = Powers{0.5 * (P.in + P2.in), 0.5 * (P.lost + P2.lost), 0.5 * (P.gas + P2.gas), 0.5 * (P.laser + P2.laser),
                  0.5 * (P.dirichlet + P2.dirichlet)};
     }
-    // the last rates call's gas flux and laser fields (the output fields of this step)
-    std::copy(mdot_.begin(), mdot_.end(), mdot1.begin());
-    std::copy(q_las_.begin(), q_las_.end(), qlas1.begin());
     // the blow-up check (diagnostics._check_finite) on the live particles, before the step
-    // is taken
+    // is taken; the range of their temperatures
     std::int64_t bad = -1;
-    for (std::size_t i = 0; i < n && bad < 0; ++i)
-      if (alive_[i] && (!std::isfinite(T1[i]) || T1[i] <= 0.0 || T1[i] > 1.0e5)) bad = static_cast<std::int64_t>(i);
+    double tmax = -std::numeric_limits<double>::infinity(), tmin = std::numeric_limits<double>::infinity();
+    for (std::size_t i = 0; i < n; ++i)
+      if (alive_[i]) {
+        if (bad < 0 && (!std::isfinite(T1[i]) || T1[i] <= 0.0 || T1[i] > 1.0e5)) bad = static_cast<std::int64_t>(i);
+        tmax = std::max(tmax, T1[i]), tmin = std::min(tmin, T1[i]);
+      }
     if (bad >= 0) {
       double hot = -std::numeric_limits<double>::infinity();
       for (std::size_t i = 0; i < n; ++i)
         if (alive_[i] && std::isfinite(T1[i])) hot = std::max(hot, T1[i]);
       res.status = 1, res.bad = bad, res.T_bad = T1[bad], res.hottest = hot;
+      copy_out();
       return res;
     }
-    // commit
-    std::copy(T1.begin(), T1.end(), T);
-    std::copy(E1.begin(), E1.end(), E);
-    std::copy(chi1.begin(), chi1.end(), chi);
-    std::copy(mdot1.begin(), mdot1.end(), mdot);
-    std::copy(rho1.begin(), rho1.end(), rho);
-    if (q_laser) std::copy(qlas1.begin(), qlas1.end(), q_laser);
-    if (ablation_) std::copy(e1.begin(), e1.end(), e_abl);
+    std::swap(cur, nxt);  // commit
     const bool last_step = k == steps - 1 && !std::isnan(t_last);
     t = last_step ? t_last : (tk == static_cast<double>(step_index) * dt ? static_cast<double>(step_index + 1) * dt
                                                                          : tk + dt);
@@ -437,19 +472,17 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
     ledger[2] += dt * P.gas;
     ledger[3] += dt * P.laser;
     ++res.done;
-    double tmax = -std::numeric_limits<double>::infinity(), tmin = std::numeric_limits<double>::infinity();
-    for (std::size_t i = 0; i < n; ++i)
-      if (alive_[i]) tmax = std::max(tmax, T[i]), tmin = std::min(tmin, T[i]);
     res.Tmax = tmax, res.Tmin = tmin;
-    if (ablation_event(T, rho, e_abl)) {
+    if (ablation_event(cur->T.data(), cur->rho.data(), ablation_ ? cur->e_abl.data() : nullptr)) {
       res.status = 3;
-      return res;
+      break;
     }
     if (stop && (tmax > hi || tmin < lo)) {
       res.status = 2;
-      return res;
+      break;
     }
   }
+  copy_out();
   return res;
 }
 

@@ -110,6 +110,7 @@ class Stepper {
     double in, lost, gas, laser, dirichlet;
   };
   void density(const double* chi, double* rho) const;
+  void density_rate(const double* chi, const double* rho0, double dt, double* rho, double* rho_dot) const;
   void kinetics(const double* chi, const double* T, double dt, double* chi_out) const;
   Powers rates(const double* T, const double* rho, const double* rho_dot, double t, const double* I0,
                double* dEdt);
@@ -161,6 +162,14 @@ class Stepper {
   std::vector<double> cut_;
   std::vector<std::uint8_t> has_next_;
   const std::uint8_t* clamped_ = nullptr;  // of the current run
+  // the state of a run of steps, twice (the step computed into one, then swapped)
+  struct State {
+    std::vector<double> T, E, chi, e_abl, rho, mdot, qlas;
+  };
+  State state_[2];
+  double* mdot_out_ = nullptr;  // where rates() writes the gas flux and the laser's power density
+  double* qlas_out_ = nullptr;
+  std::vector<double> rho_dot_, chi2_, dEdt1_, dEdt2_, T_1_, rho2_, e_scratch_;
   // scratch (kept between calls)
   std::vector<double> xv_, cp_, kp_, hg_, kmin_, Q_, QD_, Qb_, Qg_, mdot_, total_, cols_out_;
   std::vector<std::uint8_t> uniform_, mark_, skip_;
