@@ -58,14 +58,15 @@ void bind_stage(nb::module_& m) {
            })
       .def("set_geometry",
            [](Stepper& s, In1<double> vol, In1<double> area, In1<std::uint8_t> dirichlet, In1<std::uint8_t> alive,
-              In1<std::int64_t> o, In1<std::uint8_t> last, std::int64_t ncols, std::int64_t n) {
+              In1<std::uint8_t> owned, In1<std::int64_t> o, In1<std::uint8_t> last, std::int64_t ncols, std::int64_t n) {
              if (vol.shape(0) != static_cast<std::size_t>(n) || area.shape(0) != vol.shape(0) ||
-                 dirichlet.shape(0) != vol.shape(0) || alive.shape(0) != vol.shape(0) || last.shape(0) != o.shape(0))
-               throw std::invalid_argument("set_geometry: vol, area, dirichlet, alive (n); o, last (m)");
+                 dirichlet.shape(0) != vol.shape(0) || alive.shape(0) != vol.shape(0) ||
+                 owned.shape(0) != vol.shape(0) || last.shape(0) != o.shape(0))
+               throw std::invalid_argument("set_geometry: vol, area, dirichlet, alive, owned (n); o, last (m)");
              for (std::size_t k = 0; k < o.shape(0); ++k)
                if (o(k) < 0 || o(k) >= n) throw std::invalid_argument("set_geometry: column ids");
-             s.set_geometry(vol.data(), area.data(), dirichlet.data(), alive.data(), o.data(), last.data(),
-                            static_cast<std::int64_t>(o.shape(0)), ncols);
+             s.set_geometry(vol.data(), area.data(), dirichlet.data(), alive.data(), owned.data(), o.data(),
+                            last.data(), static_cast<std::int64_t>(o.shape(0)), ncols);
            })
       .def("set_laser",
            [](Stepper& s, int mode, std::vector<In1<double>> nodes, std::vector<In1<double>> values) {
@@ -104,7 +105,8 @@ void bind_stage(nb::module_& m) {
       .def("run",
            [](Stepper& s, std::int64_t steps, double dt, double t_last, bool stop, double lo, double hi, Vec T, Vec E,
               Mat chi, Vec mdot, Vec rho, Vec ledger, double t, std::int64_t step_index, std::optional<In2<double>> I0,
-              Vec q_laser, std::optional<In1<std::uint8_t>> clamped, std::optional<Vec> e_abl) {
+              Vec q_laser, std::optional<In1<std::uint8_t>> clamped, std::optional<Vec> e_abl,
+              std::optional<nb::callable> exchange, std::optional<nb::callable> reduce) {
              const std::size_t n = T.shape(0);
              if (E.shape(0) != n || mdot.shape(0) != n || rho.shape(0) != n || chi.shape(1) != n ||
                  ledger.shape(0) != 4 || q_laser.shape(0) != n || (clamped && clamped->shape(0) != n) ||
@@ -113,12 +115,42 @@ void bind_stage(nb::module_& m) {
              if (I0 && (static_cast<std::int64_t>(I0->shape(1)) != s.front_count() ||
                         static_cast<std::int64_t>(I0->shape(0)) < steps * (s.heun() ? 2 : 1)))
                throw std::invalid_argument("run: I0, a row per stage of every step");
+             // an MPI run: the Python layer's exchange(list of arrays) and reduce(list of term
+             // arrays, maxima) -> (sums, maxima), called with the GIL (views of the core's buffers)
+             Collectives col;
+             if (exchange.has_value() != reduce.has_value())
+               throw std::invalid_argument("run: exchange and reduce, both or neither");
+             if (exchange) {
+               col.exchange = [&](std::vector<double*> arrays) {
+                 nb::gil_scoped_acquire gil;
+                 nb::list views;
+                 for (double* a : arrays)  // views, not copies: the exchange writes the ghosts
+                   views.append(nb::cast(Out<double>(a, {n}, nb::handle()), nb::rv_policy::reference));
+                 (*exchange)(views);
+               };
+               col.reduce = [&](const std::vector<const std::vector<double>*>& lists, double* mx, int nmx,
+                                double* sums) {
+                 nb::gil_scoped_acquire gil;
+                 nb::list terms;
+                 for (const auto* v : lists)
+                   terms.append(nb::cast(Out<double>(const_cast<double*>(v->data()), {v->size()}, nb::handle()),
+                                         nb::rv_policy::reference));
+                 nb::tuple r = nb::cast<nb::tuple>((*reduce)(
+                     terms, nb::cast(Out<double>(mx, {static_cast<std::size_t>(nmx)}, nb::handle()),
+                                     nb::rv_policy::reference)));
+                 nb::sequence got = nb::cast<nb::sequence>(r[0]);
+                 for (std::size_t q = 0; q < lists.size(); ++q) sums[q] = nb::cast<double>(got[q]);
+                 nb::sequence m = nb::cast<nb::sequence>(r[1]);
+                 for (int q = 0; q < nmx; ++q) mx[q] = nb::cast<double>(m[q]);
+               };
+             }
              StepperResult r;
              {
                nb::gil_scoped_release release;
                r = s.run(steps, dt, t_last, stop, lo, hi, T.data(), E.data(), chi.data(), mdot.data(), rho.data(),
                          ledger.data(), t, step_index, I0 ? I0->data() : nullptr, q_laser.data(),
-                         clamped ? clamped->data() : nullptr, e_abl ? e_abl->data() : nullptr);
+                         clamped ? clamped->data() : nullptr, e_abl ? e_abl->data() : nullptr,
+                         exchange ? &col : nullptr);
              }
              return nb::make_tuple(r.done, r.status, r.bad, r.T_bad, r.hottest, r.Tmax, r.Tmin, t, step_index);
            },

@@ -60,12 +60,13 @@ void Stepper::set_material(std::vector<OwnedTable> props, OwnedTable cp_v, Owned
 }
 
 void Stepper::set_geometry(const double* vol, const double* area, const std::uint8_t* dirichlet,
-                           const std::uint8_t* alive, const std::int64_t* o, const std::uint8_t* last, std::int64_t m,
-                           std::int64_t ncols) {
+                           const std::uint8_t* alive, const std::uint8_t* owned, const std::int64_t* o,
+                           const std::uint8_t* last, std::int64_t m, std::int64_t ncols) {
   vol_.assign(vol, vol + n_);
   area_.assign(area, area + n_);
   dirichlet_.assign(dirichlet, dirichlet + n_);
   alive_.assign(alive, alive + n_);
+  owned_.assign(owned, owned + n_);
   hold_.resize(n_);
   dir_ids_.clear();
   for (std::int64_t i = 0; i < n_; ++i) {
@@ -219,8 +220,8 @@ double Stepper::mixed(const OwnedTable& v, const OwnedTable& c, double T, double
 
 // dE/dt of every particle and the surface powers of one stage at (T, rho, drho/dt, t):
 // Simulation.rates, term by term; I0: the laser's intensity at the column fronts (or null).
-Stepper::Powers Stepper::rates(const double* T, const double* rho, const double* rho_dot, double t,
-                               const double* I0, double* dEdt) {
+void Stepper::rates(const double* T, const double* rho, const double* rho_dot, double t, const double* I0,
+                    double* dEdt, Terms& out) {
   mixture_properties(n_, T, rho, dec_.rho_v, dec_.rho_c, prop_views_.data(), xv_.data(), cp_.data(), kp_.data(),
                      hg_.data());
   cond_.row_minima(kp_.data(), kmin_.data(), uniform_.data());
@@ -234,7 +235,7 @@ Stepper::Powers Stepper::rates(const double* T, const double* rho, const double*
     for (std::size_t c = 0; c < nf && !beam; ++c) beam = I0[c] != 0.0;
   double* const q_las = qlas_out_;
   std::fill(q_las, q_las + n_, 0.0);
-  double P_las = 0.0;
+  out.laser.clear();
   const int front_face = 2 * (d_ - 1);
   if (beam && laser_ == 2) {  // Beer-Lambert from the fronts' absorbed a I0
     for (std::int64_t i = 0; i < n_; ++i) mu_[i] = mixed(mu_v_, mu_c_, T[i], rho[i]);
@@ -244,16 +245,14 @@ Stepper::Powers Stepper::rates(const double* T, const double* rho, const double*
     }
     beer_lambert(static_cast<std::int64_t>(col_o_.size()), col_o_.data(), col_last_.data(), mu_.data(),
                  vol_.data(), area_.data(), I_front_.data(), q_las, passed_.data());
-    terms_.clear();
     for (std::int64_t i = 0; i < n_; ++i)
-      if (alive_[i]) terms_.push_back(vol_[i] * q_las[i]);
-    P_las = exact_sum(terms_.data(), static_cast<std::int64_t>(terms_.size()));
+      if (alive_[i] && owned_[i]) out.laser.push_back(vol_[i] * q_las[i]);
   }
   // the flux faces: q_in A (q_in + a I0 on the front slots in surface mode) and
   // [h_c (T - T_inf) + eps sigma (T^4 - T_inf^4)] A per slot, eps of the mixture
   const std::size_t ns = s_particle_.size();
   const bool surface = beam && laser_ == 1;
-  if (surface) terms_.resize(ns);
+  out.in.clear(), out.lost.clear();
   for (std::size_t s = 0; s < ns; ++s) {
     const std::int64_t p = s_particle_[s];
     const std::int64_t f = s_face_[s];
@@ -263,7 +262,7 @@ Stepper::Powers Stepper::rates(const double* T, const double* rho, const double*
       const double extra = f == front_face ? mixed(a_v_, a_c_, Tp, rho[p]) * I0[front_pos_[p]] : 0.0;
       q_in = q_in + extra;
       const double power = extra * s_area_[s];
-      terms_[s] = power;
+      if (owned_[p]) out.laser.push_back(power);
       q_las[p] = vol_[p] > 0.0 ? power / vol_[p] : 0.0;
     }
     double loss = s_hconv_[s] * (Tp - s_Tinf_[s]);
@@ -279,8 +278,8 @@ Stepper::Powers Stepper::rates(const double* T, const double* rho, const double*
     h_in_[s] = q_in * s_area_[s];
     h_loss_[s] = loss * s_area_[s];
     net_[s] = h_in_[s] - h_loss_[s];
+    if (owned_[p]) out.in.push_back(h_in_[s]), out.lost.push_back(h_loss_[s]);
   }
-  if (surface) P_las = exact_sum(terms_.data(), static_cast<std::int64_t>(ns));
   deposit(kp_.data());
   // the pyrolysis gas along the columns (gas_flux, central)
   gas_flux(static_cast<std::int64_t>(col_o_.size()), col_o_.data(), col_last_.data(), rho_dot, vol_.data(),
@@ -289,52 +288,56 @@ Stepper::Powers Stepper::rates(const double* T, const double* rho, const double*
   // (Q_D of the others, less what the other terms give them) is the prescribed faces' heat
   // (in volume mode + V q_laser)
   const bool volume = beam && laser_ == 2;
-  terms_.clear();
+  out.volume = volume;
+  out.dir.clear();
   for (std::int64_t i = 0; i < n_; ++i) {
     double tot = Q_[i] + Qb_[i] + Qg_[i];
     if (volume) tot = tot + vol_[i] * q_las[i];
     total_[i] = tot;
     dEdt[i] = hold_[i] ? 0.0 : tot / vol_[i];
-    if (alive_[i] && !dirichlet_[i]) terms_.push_back(QD_[i]);
+    if (alive_[i] && owned_[i] && !dirichlet_[i]) out.dir.push_back(QD_[i]);
   }
   for (std::int64_t i : dir_ids_)
-    if (alive_[i]) terms_.push_back(-total_[i]);
-  Powers P;
-  P.in = exact_sum(h_in_.data(), static_cast<std::int64_t>(ns));
-  P.lost = exact_sum(h_loss_.data(), static_cast<std::int64_t>(ns));
-  P.gas = exact_sum(cols_out_.data(), ncols_) - 0.0;
-  P.laser = P_las;
-  P.dirichlet = exact_sum(terms_.data(), static_cast<std::int64_t>(terms_.size()));
-  if (volume) P.in += P_las;
+    if (alive_[i] && owned_[i]) out.dir.push_back(-total_[i]);
+  out.gas.clear();  // the enthalpy leaving the columns this rank owns
+  for (std::size_t c = 0; c < fronts_.size(); ++c)
+    if (owned_[fronts_[c]]) out.gas.push_back(cols_out_[c]);
+}
+
+// The surface powers of a stage from the exact sums of its terms (in, lost, gas, laser, dir).
+Stepper::Powers Stepper::powers(const double* sums, bool volume) {
+  Powers P{sums[0], sums[1], sums[2] - 0.0, sums[3], sums[4]};
+  if (volume) P.in += P.laser;  // (surface mode: the laser is in the slots' q_in)
   return P;
 }
 
 // Simulation._energy_update: T_b(t_new) on the prescribed particles (their E from it, the
 // change booked: returned), T from E (Newton from T_state) everywhere else.
-double Stepper::energy_update(const double* E_state, const double* T_state, double* E_new, const double* rho_new,
-                              double t_new, const double* e_abl, double* e_abl_new, double* T_out) {
+void Stepper::energy_update(const double* E_state, const double* T_state, double* E_new, const double* rho_new,
+                            double t_new, const double* e_abl, double* e_abl_new, double* T_out,
+                            std::vector<double>& dterms) {
   std::copy(T_state, T_state + n_, T_out);
   for (std::size_t g = 0; g < group_ids_.size(); ++g) {
     const double Tb = value_at(group_T_[g], t_new);
     for (std::int64_t i : group_ids_[g]) T_out[i] = Tb;
   }
-  double dE_D = 0.0;
+  // the prescribed particles' energy change, this rank's (the ledger books it: dE_D)
+  dterms.clear();
   const std::size_t nd = dir_ids_.size();
   if (nd) {
     Tg_.resize(nd), rg_.resize(nd), ED_.resize(nd);
     for (std::size_t q = 0; q < nd; ++q) Tg_[q] = T_out[dir_ids_[q]], rg_[q] = rho_new[dir_ids_[q]];
     energy_density(static_cast<std::int64_t>(nd), Tg_.data(), rg_.data(), dec_, ED_.data());
-    terms_.resize(nd);
     for (std::size_t q = 0; q < nd; ++q) {
       const std::int64_t i = dir_ids_[q];
-      terms_[q] = vol_[i] * (ED_[q] - E_state[i]);
+      if (owned_[i]) dterms.push_back(vol_[i] * (ED_[q] - E_state[i]));
       E_new[i] = ED_[q];
     }
-    dE_D = exact_sum(terms_.data(), static_cast<std::int64_t>(nd));
   }
   // ablation fronts held at T_abl: what they receive beyond it goes to their account
   if (ablation_) std::copy(e_abl, e_abl + n_, e_abl_new);
-  skip_.assign(hold_.begin(), hold_.end());
+  skip_.resize(n_);  // (ghosts take their owners' T: exchanged after the step)
+  for (std::int64_t i = 0; i < n_; ++i) skip_[i] = hold_[i] || !owned_[i];
   if (ablation_ && clamped_)
     for (std::int64_t i = 0; i < n_; ++i)
       if (clamped_[i] && alive_[i]) {
@@ -346,7 +349,6 @@ double Stepper::energy_update(const double* E_state, const double* T_state, doub
         skip_[i] = 1;
       }
   temperature_from_energy(n_, E_new, rho_new, skip_.data(), dec_, T_out);
-  return dE_D;
 }
 
 // Whether Simulation.ablate may change anything after this step: a live front (not
@@ -358,7 +360,7 @@ bool Stepper::ablation_event(const double* T, const double* rho, const double* e
   if (!ablation_) return false;
   const double rv = dec_.rho_v, rc = dec_.rho_c, dv = rv - rc;
   for (std::int64_t p : fronts_) {
-    if (dirichlet_[p]) continue;
+    if (dirichlet_[p] || !owned_[p]) continue;
     if (!clamped_[p]) {
       const double tau = dv == 0.0 ? 1.0 : (rho[p] - rc) / dv;
       if (T[p] >= T_abl_ && (std::isnan(tau_max_) || tau <= tau_max_)) return true;
@@ -381,7 +383,7 @@ bool Stepper::ablation_event(const double* T, const double* rho, const double* e
 StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool stop, double lo, double hi, double* T,
                            double* E, double* chi, double* mdot, double* rho, double* ledger, double& t,
                            std::int64_t& step_index, const double* I0, double* q_laser, const std::uint8_t* clamped,
-                           double* e_abl) {
+                           double* e_abl, const Collectives* col) {
   const std::size_t n = static_cast<std::size_t>(n_), nc = static_cast<std::size_t>(nr_ * n_);
   const std::size_t nf = fronts_.size();
   if (ablation_ && (!clamped || !e_abl)) throw std::invalid_argument("stage: ablation needs clamped and e_abl");
@@ -427,41 +429,62 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
     const double* I_2 = laser_ && I0 && heun_ ? I0 + (2 * k + 1) * nf : nullptr;
     kinetics(chic, Tc, dt, chi1);
     density_rate(chi1, rho0, dt, rho1, rho_dot_.data());
-    Powers P = rates(Tc, rho0, rho_dot_.data(), tk, I_1, dEdt1_.data());
-    double dE_D;
+    rates(Tc, rho0, rho_dot_.data(), tk, I_1, dEdt1_.data(), terms_[0]);
     for (std::size_t i = 0; i < n; ++i) E1[i] = Ec[i] + dt * dEdt1_[i];
     if (!heun_) {
-      dE_D = energy_update(Ec, Tc, E1, rho1, t_next, ec, e1, T1);
+      energy_update(Ec, Tc, E1, rho1, t_next, ec, e1, T1, dterms_);
     } else {
-      energy_update(Ec, Tc, E1, rho1, t_next, ec, e_scratch_.data(), T_1_.data());
+      energy_update(Ec, Tc, E1, rho1, t_next, ec, e_scratch_.data(), T_1_.data(), dterms_scratch_);
+      if (col) col->exchange({T_1_.data()});  // the ghosts' T_1 from their owners
       kinetics(chic, T_1_.data(), dt, chi2_.data());
       density_rate(chi2_.data(), rho0, dt, rho2_.data(), rho_dot_.data());
-      const Powers P2 = rates(T_1_.data(), rho1, rho_dot_.data(), t_next, I_2, dEdt2_.data());
+      rates(T_1_.data(), rho1, rho_dot_.data(), t_next, I_2, dEdt2_.data(), terms_[1]);
       for (std::size_t q = 0; q < nc; ++q) chi1[q] = 0.5 * (chi1[q] + chi2_[q]);
       density(chi1, rho1);
       const double hdt = 0.5 * dt;
       for (std::size_t i = 0; i < n; ++i) E1[i] = Ec[i] + hdt * (dEdt1_[i] + dEdt2_[i]);
-      dE_D = energy_update(Ec, Tc, E1, rho1, t_next, ec, e1, T1);
-      P = Powers{0.5 * (P.in + P2.in), 0.5 * (P.lost + P2.lost), 0.5 * (P.gas + P2.gas), 0.5 * (P.laser + P2.laser),
-                 0.5 * (P.dirichlet + P2.dirichlet)};
+      energy_update(Ec, Tc, E1, rho1, t_next, ec, e1, T1, dterms_);
     }
-    // the blow-up check (diagnostics._check_finite) on the live particles, before the step
-    // is taken; the range of their temperatures
+    // the blow-up check (diagnostics._check_finite) on this rank's live particles, before the
+    // step is taken; the range of their temperatures; whether an ablation front may change
     std::int64_t bad = -1;
     double tmax = -std::numeric_limits<double>::infinity(), tmin = std::numeric_limits<double>::infinity();
+    double hot = -std::numeric_limits<double>::infinity();
     for (std::size_t i = 0; i < n; ++i)
-      if (alive_[i]) {
+      if (alive_[i] && owned_[i]) {
         if (bad < 0 && (!std::isfinite(T1[i]) || T1[i] <= 0.0 || T1[i] > 1.0e5)) bad = static_cast<std::int64_t>(i);
         tmax = std::max(tmax, T1[i]), tmin = std::min(tmin, T1[i]);
+        if (std::isfinite(T1[i])) hot = std::max(hot, T1[i]);
       }
-    if (bad >= 0) {
-      double hot = -std::numeric_limits<double>::infinity();
-      for (std::size_t i = 0; i < n; ++i)
-        if (alive_[i] && std::isfinite(T1[i])) hot = std::max(hot, T1[i]);
-      res.status = 1, res.bad = bad, res.T_bad = T1[bad], res.hottest = hot;
+    const bool event = bad < 0 && ablation_event(T1, rho1, e1);
+    // the exact sums of the stages' powers and dE_D, and the maxima, over every rank
+    const int stages = heun_ ? 2 : 1;
+    std::vector<const std::vector<double>*> lists;
+    for (int q = 0; q < stages; ++q)
+      for (const auto* v : {&terms_[q].in, &terms_[q].lost, &terms_[q].gas, &terms_[q].laser, &terms_[q].dir})
+        lists.push_back(v);
+    lists.push_back(&dterms_);
+    double mx[5] = {bad >= 0 ? 1.0 : -1.0, event ? 1.0 : -1.0, tmax, -tmin, hot};
+    double sums[11];
+    if (col) {
+      col->reduce(lists, mx, 5, sums);
+    } else {
+      for (std::size_t q = 0; q < lists.size(); ++q)
+        sums[q] = exact_sum(lists[q]->data(), static_cast<std::int64_t>(lists[q]->size()));
+    }
+    if (mx[0] > 0.0) {  // some rank blew up: every rank stops (the first bad particle: Python's)
+      res.status = 1, res.bad = bad, res.T_bad = bad >= 0 ? T1[bad] : 0.0, res.hottest = mx[4];
       copy_out();
       return res;
     }
+    Powers P = powers(sums, terms_[0].volume);
+    if (heun_) {
+      const Powers P2 = powers(sums + 5, terms_[1].volume);
+      P = Powers{0.5 * (P.in + P2.in), 0.5 * (P.lost + P2.lost), 0.5 * (P.gas + P2.gas), 0.5 * (P.laser + P2.laser),
+                 0.5 * (P.dirichlet + P2.dirichlet)};
+    }
+    const double dE_D = sums[5 * stages];
+    tmax = mx[2], tmin = -mx[3];
     std::swap(cur, nxt);  // commit
     const bool last_step = k == steps - 1 && !std::isnan(t_last);
     t = last_step ? t_last : (tk == static_cast<double>(step_index) * dt ? static_cast<double>(step_index + 1) * dt
@@ -473,7 +496,11 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
     ledger[3] += dt * P.laser;
     ++res.done;
     res.Tmax = tmax, res.Tmin = tmin;
-    if (ablation_event(cur->T.data(), cur->rho.data(), ablation_ ? cur->e_abl.data() : nullptr)) {
+    if (col) {  // the ghosts take their owners' values
+      if (ablation_) col->exchange({cur->T.data(), cur->e_abl.data()});
+      else col->exchange({cur->T.data()});
+    }
+    if (mx[1] > 0.0) {  // an ablation front may change somewhere: Simulation.ablate acts
       res.status = 3;
       break;
     }

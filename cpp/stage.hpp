@@ -7,7 +7,8 @@
 // operator) in the same order, on the same values, with the same elementwise arithmetic
 // (-ffp-contract=off), so its results are those of the Python stage bit for bit
 // (tests/test_stage.py runs both). What it covers -- one material on a uniform lattice whose
-// principal axes lie along the body's, eta = 0, one rank; the laser (its intensity at the
+// principal axes lie along the body's, eta = 0, on any number of ranks (the halo exchanges
+// and reductions are the Python layer's, called back: Collectives); the laser (its intensity at the
 // column fronts given per stage by the Python layer) and ablation fronts held at T_abl, but
 // not the ablation criterion's actions: a run of steps stops after a step where a front may
 // reach the criterion, fall back or be removed (Simulation.ablate then acts, in Python) -- is
@@ -16,6 +17,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <vector>
 
 #include "conduction.hpp"
@@ -35,6 +37,15 @@ struct OwnedTable {
 // One Arrhenius reaction (PHYSICS.md §3.1) and its share of the density change.
 struct Reaction {
   double drho, A, E, m, n, T_onset;
+};
+
+// What the stage needs from the ranks of an MPI run (the Python layer's communication; the
+// core has no MPI): exchange(arrays) gives the ghosts of each per-particle array their
+// owners' values; reduce(lists, mx, nmx, sums) the exactly rounded sum over every rank of the
+// terms in each list (sums[q] for lists[q]) and the element-wise maximum of mx (in place).
+struct Collectives {
+  std::function<void(std::vector<double*>)> exchange;
+  std::function<void(const std::vector<const std::vector<double>*>&, double*, int, double*)> reduce;
 };
 
 // What one call of Stepper::run did.
@@ -63,9 +74,11 @@ class Stepper {
   // vol: cell volumes (m^3; per m or m^2 in 2-D/1-D); area: lateral area of each particle's
   // column; dirichlet: prescribed-temperature particles; the columns (order o, last: o[k]
   // ends its column, ncols columns) as msph.physics.columns holds them.
-  // alive: the particles not removed by ablation.
+  // alive: the particles not removed by ablation; owned: those this rank computes (the
+  // others are ghosts: their values come from their owners, Collectives::exchange).
   void set_geometry(const double* vol, const double* area, const std::uint8_t* dirichlet, const std::uint8_t* alive,
-                    const std::int64_t* o, const std::uint8_t* last, std::int64_t m, std::int64_t ncols);
+                    const std::uint8_t* owned, const std::int64_t* o, const std::uint8_t* last, std::int64_t m,
+                    std::int64_t ncols);
   // The laser (PHYSICS.md §4): mode 1 surface (the absorbed a I0 through the front slots),
   // 2 volume (Beer-Lambert down the columns); the absorptance and extinction of the phases.
   void set_laser(int mode, OwnedTable a_v, OwnedTable a_c, OwnedTable mu_v, OwnedTable mu_c);
@@ -96,14 +109,14 @@ class Stepper {
   // the intensity at the column fronts (in their order) for every stage of every step (Euler
   // one row per step, Heun two: at t and t + dt), and q_laser (n) the absorbed power density
   // of the last stage. With ablation: clamped (n) the fronts held at T_abl, e_abl (n) their
-  // accounts (updated).
+  // accounts (updated). col: the ranks of an MPI run (null: one rank).
   std::int64_t front_count() const { return static_cast<std::int64_t>(fronts_.size()); }
   bool heun() const { return heun_; }
 
   StepperResult run(std::int64_t steps, double dt, double t_last, bool stop, double lo, double hi, double* T,
                     double* E, double* chi, double* mdot, double* rho, double* ledger, double& t,
                     std::int64_t& step_index, const double* I0, double* q_laser, const std::uint8_t* clamped,
-                    double* e_abl);
+                    double* e_abl, const Collectives* col = nullptr);
 
  private:
   struct Powers {  // the surface powers of a stage (W): in, lost, gas, laser, prescribed
@@ -112,12 +125,17 @@ class Stepper {
   void density(const double* chi, double* rho) const;
   void density_rate(const double* chi, const double* rho0, double dt, double* rho, double* rho_dot) const;
   void kinetics(const double* chi, const double* T, double dt, double* chi_out) const;
-  Powers rates(const double* T, const double* rho, const double* rho_dot, double t, const double* I0,
-               double* dEdt);
+  struct Terms {  // this rank's terms of a stage's surface powers (their exact sums: Powers)
+    std::vector<double> in, lost, gas, laser, dir;
+    bool volume = false;  // the laser absorbed in the volume this stage
+  };
+  void rates(const double* T, const double* rho, const double* rho_dot, double t, const double* I0, double* dEdt,
+             Terms& out);
+  static Powers powers(const double* sums, bool volume);
   void deposit(const double* kp);
   double mixed(const OwnedTable& v, const OwnedTable& c, double T, double rho) const;
-  double energy_update(const double* E_state, const double* T_state, double* E_new, const double* rho_new,
-                       double t_new, const double* e_abl, double* e_abl_new, double* T_out);
+  void energy_update(const double* E_state, const double* T_state, double* E_new, const double* rho_new,
+                     double t_new, const double* e_abl, double* e_abl_new, double* T_out, std::vector<double>& dterms);
   bool ablation_event(const double* T, const double* rho, const double* e_abl) const;
 
   const LatticeConduction& cond_;
@@ -133,7 +151,7 @@ class Stepper {
   double R_gas_ = 0.0;
   // geometry
   std::vector<double> vol_, area_;
-  std::vector<std::uint8_t> dirichlet_, alive_, hold_;  // hold: not advanced (prescribed, removed)
+  std::vector<std::uint8_t> dirichlet_, alive_, hold_, owned_;  // hold: not advanced (prescribed, removed)
   std::vector<std::int64_t> dir_ids_;  // the prescribed-temperature particles, ascending
   std::vector<std::int64_t> col_o_, fronts_, front_pos_;  // fronts_ in column order; front_pos_: index or -1
   std::vector<std::uint8_t> col_last_;
@@ -170,10 +188,12 @@ class Stepper {
   double* mdot_out_ = nullptr;  // where rates() writes the gas flux and the laser's power density
   double* qlas_out_ = nullptr;
   std::vector<double> rho_dot_, chi2_, dEdt1_, dEdt2_, T_1_, rho2_, e_scratch_;
+  Terms terms_[2];                                 // of the (one or two) stages of a step
+  std::vector<double> dterms_, dterms_scratch_;    // of dE_D
   // scratch (kept between calls)
   std::vector<double> xv_, cp_, kp_, hg_, kmin_, Q_, QD_, Qb_, Qg_, mdot_, total_, cols_out_;
   std::vector<std::uint8_t> uniform_, mark_, skip_;
-  std::vector<double> h_in_, h_loss_, net_, given_, tmp_, terms_, ED_, Tg_, rg_;
+  std::vector<double> h_in_, h_loss_, net_, given_, tmp_, ED_, Tg_, rg_;
   std::vector<std::int64_t> touched_;
 };
 

@@ -4,6 +4,7 @@ import math
 import shutil
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -247,3 +248,31 @@ def test_exact_sums_do_not_depend_on_the_split():
         type(WORLD).SUM_WIDTH = width
     inf = WORLD.sum(np.array([np.inf if WORLD.rank == 0 else 1.0]))[0]
     agree(inf == np.inf, "an infinite term")
+
+
+def test_core_stage_under_mpi_gives_the_python_stage_files(shared_dir):
+    """The core's whole-step stage on every rank (its halo exchanges and exact reductions
+    called back into Python) against the Python stage on the same ranks: Heun (an exchange
+    within the step), laser, pyrolysis, ablation with removals: the same files; and a
+    blow-up stops both at the same step with the same message."""
+    from msph.solver import BlowUp
+
+    case = ablating_case("time.scheme='heun'", "time.end=0.2")
+    ra = driver.run(case, out=shared_dir / "python", progress="off", comm=WORLD, threads=1, stage="python")
+    rb = driver.run(case, out=shared_dir / "core", progress="off", comm=WORLD, threads=1)
+    diff = differences(ra.out_dir, rb.out_dir) if WORLD.rank == 0 else []
+    diff = WORLD.bcast(diff)
+    assert not diff, f"{N} ranks: the core's stage differs from the Python stage in: {diff}"
+    if WORLD.rank == 0:
+        assert rb.meta["stage"] == "core" and rb.history()["removed_mass_kg"][-1] > 0
+    bad = ablating_case("time.dt=5.0", "time.end=400")  # far above the stable step (forced)
+    msgs = []
+    for stage in ("python", "auto"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            sim = Simulation(bad, force=True, comm=WORLD, stage=stage)
+        with pytest.raises(BlowUp) as exc:
+            sim.advance(40, bad.time.dt)
+        msgs.append((str(exc.value), sim.step_index))
+    agree(msgs[0] == msgs[1] and "numerical blow-up" in msgs[0][0], "the same blow-up")
+    _core.set_num_threads(2)

@@ -679,12 +679,13 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
                         emit_fields()
                     save_checkpoint()
                     raise
-                step_s = (_time.perf_counter() - t_batch) / max(done, 1)
                 k += done
-                # one small collective per call: signals, wall clock (the temperature range:
+                # one small collective per call: signals, wall clock, the slowest rank's time per
+                # step (every rank sizes its next run of steps alike; the temperature range:
                 # advance's, collective)
                 wall_due = cp.wall_interval is not None and _time.perf_counter() - last_ck > cp.wall_interval
-                got_sig, wall_due = comm.max([float(sig.received or 0), float(wall_due)])
+                got_sig, wall_due, step_s = comm.max([float(sig.received or 0), float(wall_due),
+                                                      (_time.perf_counter() - t_batch) / max(done, 1)])
                 received = int(got_sig) or None
                 tables.check(k, sim.t, Tmax, Tmin, save_checkpoint)
                 if probes_at(k):

@@ -528,12 +528,14 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
                 n, dt, t_last, range_)
             t0 = self.tick("whole steps (C++ stage)", t0)
             done += got
-            if status == 1:  # the step after the last good one
+            if status == 1:  # the step after the last good one blew up (on some rank)
                 k = self.step_index
                 t_fail = t_last if got == n - 1 and t_last is not None else (
                     (k + 1) * dt if self.t == k * dt else self.t + dt)
-                self._blow_up((int(self.gid[bad]), self.points[bad].copy(), float(T_bad)), float(hottest), k + 1,
-                              t_fail)
+                first = None if bad < 0 else (int(self.gid[bad]), self.points[bad].copy(), float(T_bad))
+                if self.comm.size > 1:  # the lowest id over the ranks
+                    first = min((f for f in self.comm.allgather(first) if f is not None), key=lambda f: f[0])
+                self._blow_up(first, float(hottest), k + 1, t_fail)
             if status == 3:  # an ablation front may change: the criterion acts (Python)
                 self._ablation_step(t0)
                 Tmin, Tmax = self.T_range()

@@ -9,8 +9,10 @@ steps, without returning to Python in between: the results are the Python stage'
 bit (``tests/test_stage.py`` runs every case both ways and compares every array).
 
 It covers what the core's step holds (:func:`unsupported`): one material on a uniform
-lattice with its principal axes along the body's, eta = 0, one MPI rank, the local operator
-(not the paper's algorithm); the laser (the beam's intensity at the column fronts computed
+lattice with its principal axes along the body's, eta = 0, the local operator (not the
+paper's algorithm), on any number of MPI ranks (the core calls back for the halo exchanges
+and the exact reductions, which stay Python's: :meth:`FusedStage._exchange`,
+:meth:`FusedStage._reduce`); the laser (the beam's intensity at the column fronts computed
 here for every stage of the run, :class:`msph.physics.laser.Laser`) and ablation fronts held at
 T_abl. A run of steps stops after a step where an ablation front may reach the criterion,
 fall back or leave; :meth:`Simulation.ablate` then acts in Python and the run goes on (the
@@ -31,7 +33,6 @@ def unsupported(sim) -> str | None:
     case, body = sim.case, sim.body
     Rd = np.asarray(sim.Rd)
     reasons = [
-        (sim.comm.size > 1, "MPI ranks (the halo exchanges are Python's)"),
         (sim.rebuild == "every-step", "the paper's algorithm (rebuild = 'every-step')"),
         (not body.single, "layers"),
         (sim.depth is not None, "graded layers"),
@@ -89,6 +90,7 @@ class FusedStage:
         self.core.set_geometry(np.ascontiguousarray(sim.vol, dtype=np.float64),
                                np.ascontiguousarray(sim.lateral_area, dtype=np.float64),
                                b.dirichlet.astype(np.uint8), sim.alive.astype(np.uint8),
+                               sim.owned.astype(np.uint8),
                                np.ascontiguousarray(cols._o, dtype=np.int64),
                                np.ascontiguousarray(cols._last, dtype=np.uint8), int(cols.front.size),
                                int(sim.box.size))
@@ -114,6 +116,18 @@ class FusedStage:
                             if s["particle"].size else np.full((0, 1), -1, dtype=np.int64),
                             [f[0] for f in flux], [f[1] for f in flux], [int(f in b._flux) for f in range(nf)],
                             [np.ascontiguousarray(f, dtype=np.float64) for f in b.fractions], kaxis, SIGMA_SB)
+
+    def _exchange(self, arrays) -> None:
+        """(MPI, called by the core) the ghosts of these per-particle arrays (views of the
+        core's buffers) take their owners' values."""
+        self.sim.comm.exchange(self.sim.part, arrays)
+
+    def _reduce(self, terms, maxima):
+        """(MPI, called by the core) the exactly rounded sum over every rank of each term
+        array, and the element-wise maximum of ``maxima``: as the Python stage reduces them
+        (:meth:`msph.parallel.Comm.sum`, ``max``)."""
+        comm = self.sim.comm
+        return comm.sum(*terms), comm.max(np.array(maxima))
 
     def _intensities(self, steps: int, dt: float, t_last):
         """The laser's intensity at the column fronts for every stage of the next ``steps``
@@ -153,9 +167,11 @@ class FusedStage:
         e_abl = np.array(sim.e_abl, dtype=np.float64) if ablating else None
         clamped = sim.front_clamped.astype(np.uint8) if ablating else None
         lo, hi = range_ if range_ is not None else (-np.inf, np.inf)
+        mpi = sim.comm.size > 1
         out = self.core.run(int(steps), float(dt), np.nan if t_last is None else float(t_last), range_ is not None,
                             float(lo), float(hi), T, E, chi, mdot, rho, ledger, float(sim.t), int(sim.step_index),
-                            self._intensities(int(steps), float(dt), t_last), q_laser, clamped, e_abl)
+                            self._intensities(int(steps), float(dt), t_last), q_laser, clamped, e_abl,
+                            self._exchange if mpi else None, self._reduce if mpi else None)
         if out[0] > 0:
             sim._T, sim.E, sim._mdot, sim._q_laser = T, E, mdot, q_laser
             if ablating:
