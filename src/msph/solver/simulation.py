@@ -516,10 +516,11 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         if self._fused is None:
             for k in range(steps):
                 self.step(dt, t_last if k == steps - 1 else None)
-                lo, hi = self.T_range()  # (collective)
-                if range_ is not None and (hi > range_[1] or lo < range_[0]):
-                    break
-            return k + 1, lo, hi
+                if range_ is not None:
+                    lo, hi = self.T_range()  # (collective)
+                    if hi > range_[1] or lo < range_[0]:
+                        return k + 1, lo, hi
+            return steps, *self.T_range()
         done = 0
         while done < steps:
             t0 = _clock()
