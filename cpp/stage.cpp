@@ -295,7 +295,8 @@ void Stepper::rates(const double* T, const double* rho, const double* rho_dot, d
     if (volume) tot = tot + vol_[i] * q_las[i];
     total_[i] = tot;
     dEdt[i] = hold_[i] ? 0.0 : tot / vol_[i];
-    if (alive_[i] && owned_[i] && !dirichlet_[i]) out.dir.push_back(QD_[i]);
+    // (zeros left out, the exact sum is the same: without prescribed temperatures every Q_D)
+    if (QD_[i] != 0.0 && alive_[i] && owned_[i] && !dirichlet_[i]) out.dir.push_back(QD_[i]);
   }
   for (std::int64_t i : dir_ids_)
     if (alive_[i] && owned_[i]) out.dir.push_back(-total_[i]);

@@ -531,7 +531,7 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
             done += got
             if status == 1:  # the step after the last good one blew up (on some rank)
                 k = self.step_index
-                t_fail = t_last if got == n - 1 and t_last is not None else (
+                t_fail = t_last if done == steps - 1 and t_last is not None else (
                     (k + 1) * dt if self.t == k * dt else self.t + dt)
                 first = None if bad < 0 else (int(self.gid[bad]), self.points[bad].copy(), float(T_bad))
                 if self.comm.size > 1:  # the lowest id over the ranks

@@ -52,6 +52,9 @@ class FusedStage:
     """The core's :class:`Stepper` set up from a Simulation (its operator, material, faces,
     columns); :meth:`run` advances the Simulation's state in place."""
 
+    #: steps of one call of the core with a laser (see :meth:`run`)
+    LASER_CHUNK = 16
+
     def __init__(self, sim):
         self.sim = sim
         m = sim.body.first
@@ -153,9 +156,14 @@ class FusedStage:
         """Up to ``steps`` steps of dt (the last ending at ``t_last`` if given); ``range_``:
         (lo, hi) to stop after a step whose live temperatures leave it. Returns the core's
         result: (done, status (0 all done, 1 the next step blew up, 2 left the range, 3 an
-        ablation front may change: :meth:`Simulation.ablate` to act), the first bad particle, its T, the hottest finite T of that state, T_max, T_min, t,
-        step index)."""
+        ablation front may change: :meth:`Simulation.ablate` to act), the first bad
+        particle, its T, the hottest finite T of that state, T_max, T_min, t, step index).
+        With a laser at most :attr:`LASER_CHUNK` steps are run (status 0, fewer done)."""
         sim = self.sim
+        if sim.laser is not None and steps > self.LASER_CHUNK:
+            # the beam's intensities are computed ahead for the steps of a call: at most
+            # LASER_CHUNK of them (a call may end early, at an ablation event)
+            steps, t_last = self.LASER_CHUNK, None
         T = sim.T.copy()
         E = np.array(sim.E, dtype=np.float64)
         chi = np.array(sim.chi, dtype=np.float64).reshape(len(sim.body.first.reactions), sim.box.size)
