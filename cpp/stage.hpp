@@ -1,19 +1,21 @@
 // The whole time step in the core: kinetics, mixture properties, conduction, the heat of the
-// flux faces, the gas along the columns, the energy update and T from E, the ledger's exact
-// sums and the blow-up check, for a run of steps in one call (PHYSICS.md §7.1, eq. 1 in
-// conservative form; the same step as msph.solver.Simulation.step).
+// flux faces and the laser, the gas along the columns, the energy update and T from E with the
+// ablation fronts held at T_abl, the ledger's exact sums and the blow-up check, for a run of
+// steps in one call (PHYSICS.md §7.1, eq. 1 in conservative form; the same step as
+// msph.solver.Simulation.step).
 //
 // It composes the loops the Python stage calls one by one (physics_terms.hpp, the conduction
 // operator) in the same order, on the same values, with the same elementwise arithmetic
 // (-ffp-contract=off), so its results are those of the Python stage bit for bit
-// (tests/test_stage.py runs both). What it covers -- one material on a uniform lattice whose
-// principal axes lie along the body's, eta = 0, on any number of ranks (the halo exchanges
-// and reductions are the Python layer's, called back: Collectives); the laser (its intensity at the
-// column fronts given per stage by the Python layer) and ablation fronts held at T_abl, but
-// not the ablation criterion's actions: a run of steps stops after a step where a front may
-// reach the criterion, fall back or be removed (Simulation.ablate then acts, in Python) -- is
-// decided by the Python layer (msph.solver.stage.unsupported); everything else takes the
-// Python stage.
+// (tests/test_stage.py runs both).
+//
+// What it covers is decided by the Python layer (msph.solver.stage.unsupported; everything
+// else takes the Python stage): one material on a uniform lattice whose principal axes lie
+// along the body's, eta = 0, on any number of MPI ranks (the halo exchanges and reductions
+// stay the Python layer's, called back: Collectives), with the laser (its intensity at the
+// column fronts given per stage by the Python layer) and ablation -- but not the ablation
+// criterion's actions: a run of steps stops after a step where a front may reach the
+// criterion, fall back or be removed, and Simulation.ablate acts in Python.
 #pragma once
 
 #include <cstdint>
@@ -62,8 +64,8 @@ struct StepperResult {
 
 class Stepper {
  public:
-  // cond: the conduction operator (assembled); n particles, nr reactions; heun: the RK2 scheme
-  // (else forward Euler).
+  // cond: the conduction operator (assembled; its n particles are the stage's), nr reactions;
+  // heun: the RK2 scheme (else forward Euler).
   Stepper(const LatticeConduction& cond, std::int64_t nr, bool heun);
 
   // The material: props[9] (cp_v, cp_c, k_v1..3, k_c1..3, h_g: mixture_properties' order),
@@ -101,8 +103,8 @@ class Stepper {
                  std::vector<std::uint8_t> has_flux, std::vector<std::vector<double>> fractions,
                  std::vector<int> fraction_rows, std::vector<int> kaxis, double sigma);
 
-  // Up to `steps` steps of dt from the state (T, E, chi (nr x n), updated in place with mdot
-  // and rho of the last committed step), the clock t after step_index steps, the ledger
+  // Up to `steps` steps of dt from the state (T, E, chi (nr x n), updated in place, with mdot
+  // and rho of the last committed step written), the clock t after step_index steps, the ledger
   // (E_in, E_lost, E_gas, E_laser) likewise. The last step ends at t_last if t_last is not NaN
   // (a run's shorter last step), else the clock reads (k + 1) dt after k steps of this dt.
   // stop: stop after a step whose live temperatures leave [lo, hi]. With a laser, I0 holds
@@ -110,13 +112,13 @@ class Stepper {
   // one row per step, Heun two: at t and t + dt), and q_laser (n) the absorbed power density
   // of the last stage. With ablation: clamped (n) the fronts held at T_abl, e_abl (n) their
   // accounts (updated). col: the ranks of an MPI run (null: one rank).
-  std::int64_t front_count() const { return static_cast<std::int64_t>(fronts_.size()); }
-  bool heun() const { return heun_; }
-
   StepperResult run(std::int64_t steps, double dt, double t_last, bool stop, double lo, double hi, double* T,
                     double* E, double* chi, double* mdot, double* rho, double* ledger, double& t,
                     std::int64_t& step_index, const double* I0, double* q_laser, const std::uint8_t* clamped,
                     double* e_abl, const Collectives* col = nullptr);
+
+  std::int64_t front_count() const { return static_cast<std::int64_t>(fronts_.size()); }
+  bool heun() const { return heun_; }
 
  private:
   struct Powers {  // the surface powers of a stage (W): in, lost, gas, laser, prescribed
