@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <stdexcept>
 #include <utility>
@@ -164,10 +165,24 @@ void Stepper::density_rate(const double* chi, const double* rho0, double dt, dou
 }
 
 // Each reaction advanced exactly over dt at T (advance_reaction, PHYSICS.md §3.1).
+// A reaction with the kinetics of an earlier one (A, E, m, n, T_onset: TACOT splits one
+// decomposition into two such reactions by the gas they make) whose advancements are the same
+// takes that one's result: the same function of the same values.
 void Stepper::kinetics(const double* chi, const double* T, double dt, double* chi_out) const {
+  const std::size_t bytes = static_cast<std::size_t>(n_) * sizeof(double);
   for (std::int64_t r = 0; r < nr_; ++r) {
     const Reaction& q = reactions_[r];
-    advance_reaction(n_, chi + r * n_, T, dt, q.A, q.E, q.m, q.n, q.T_onset, R_gas_, chi_out + r * n_);
+    std::int64_t same = -1;
+    for (std::int64_t p = 0; p < r && same < 0; ++p) {
+      const Reaction& o = reactions_[p];
+      if (o.A == q.A && o.E == q.E && o.m == q.m && o.n == q.n && o.T_onset == q.T_onset &&
+          std::memcmp(chi + p * n_, chi + r * n_, bytes) == 0)
+        same = p;
+    }
+    if (same >= 0)
+      std::memcpy(chi_out + r * n_, chi_out + same * n_, bytes);
+    else
+      advance_reaction(n_, chi + r * n_, T, dt, q.A, q.E, q.m, q.n, q.T_onset, R_gas_, chi_out + r * n_);
   }
 }
 
