@@ -145,17 +145,18 @@ void Stepper::set_slots(std::vector<std::int64_t> particle, std::vector<std::int
 // rho = rho_v - sum_r drho_r chi_r, subtracted reaction by reaction (Material.density).
 void Stepper::density(const double* chi, double* rho) const {
   const double rv = dec_.rho_v;
-  for (std::int64_t i = 0; i < n_; ++i) rho[i] = rv;
-  for (std::int64_t r = 0; r < nr_; ++r) {
-    const double dr = reactions_[r].drho;
-    const double* c = chi + r * n_;
-    for (std::int64_t i = 0; i < n_; ++i) rho[i] = rho[i] - dr * c[i];
+#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
+  for (std::int64_t i = 0; i < n_; ++i) {
+    double r = rv;
+    for (std::int64_t q = 0; q < nr_; ++q) r = r - reactions_[q].drho * chi[q * n_ + i];
+    rho[i] = r;
   }
 }
 
 // The same density, and drho/dt = (rho - rho0) / dt from the state's rho0, in one pass.
 void Stepper::density_rate(const double* chi, const double* rho0, double dt, double* rho, double* rho_dot) const {
   const double rv = dec_.rho_v;
+#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
   for (std::int64_t i = 0; i < n_; ++i) {
     double r = rv;
     for (std::int64_t q = 0; q < nr_; ++q) r = r - reactions_[q].drho * chi[q * n_ + i];
@@ -304,15 +305,17 @@ void Stepper::rates(const double* T, const double* rho, const double* rho_dot, d
   // (in volume mode + V q_laser)
   const bool volume = beam && laser_ == 2;
   out.volume = volume;
-  out.dir.clear();
+#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
   for (std::int64_t i = 0; i < n_; ++i) {
     double tot = Q_[i] + Qb_[i] + Qg_[i];
     if (volume) tot = tot + vol_[i] * q_las[i];
     total_[i] = tot;
     dEdt[i] = hold_[i] ? 0.0 : tot / vol_[i];
-    // (zeros left out, the exact sum is the same: without prescribed temperatures every Q_D)
-    if (QD_[i] != 0.0 && alive_[i] && owned_[i] && !dirichlet_[i]) out.dir.push_back(QD_[i]);
   }
+  out.dir.clear();  // (zeros left out, the exact sum is the same: without prescribed
+                    // temperatures every Q_D)
+  for (std::int64_t i = 0; i < n_; ++i)
+    if (QD_[i] != 0.0 && alive_[i] && owned_[i] && !dirichlet_[i]) out.dir.push_back(QD_[i]);
   for (std::int64_t i : dir_ids_)
     if (alive_[i] && owned_[i]) out.dir.push_back(-total_[i]);
   out.gas.clear();  // the enthalpy leaving the columns this rank owns
@@ -446,7 +449,9 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
     kinetics(chic, Tc, dt, chi1);
     density_rate(chi1, rho0, dt, rho1, rho_dot_.data());
     rates(Tc, rho0, rho_dot_.data(), tk, I_1, dEdt1_.data(), terms_[0]);
-    for (std::size_t i = 0; i < n; ++i) E1[i] = Ec[i] + dt * dEdt1_[i];
+    const double* d1 = dEdt1_.data();
+#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
+    for (std::int64_t i = 0; i < n_; ++i) E1[i] = Ec[i] + dt * d1[i];
     if (!heun_) {
       energy_update(Ec, Tc, E1, rho1, t_next, ec, e1, T1, dterms_);
     } else {
@@ -455,23 +460,30 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
       kinetics(chic, T_1_.data(), dt, chi2_.data());
       density_rate(chi2_.data(), rho0, dt, rho2_.data(), rho_dot_.data());
       rates(T_1_.data(), rho1, rho_dot_.data(), t_next, I_2, dEdt2_.data(), terms_[1]);
-      for (std::size_t q = 0; q < nc; ++q) chi1[q] = 0.5 * (chi1[q] + chi2_[q]);
+      const double *c2 = chi2_.data(), *d2 = dEdt2_.data();
+      const std::int64_t ncs = static_cast<std::int64_t>(nc);
+#pragma omp parallel for schedule(static) if(ncs > kParallelMin)
+      for (std::int64_t q = 0; q < ncs; ++q) chi1[q] = 0.5 * (chi1[q] + c2[q]);
       density(chi1, rho1);
       const double hdt = 0.5 * dt;
-      for (std::size_t i = 0; i < n; ++i) E1[i] = Ec[i] + hdt * (dEdt1_[i] + dEdt2_[i]);
+#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
+      for (std::int64_t i = 0; i < n_; ++i) E1[i] = Ec[i] + hdt * (d1[i] + d2[i]);
       energy_update(Ec, Tc, E1, rho1, t_next, ec, e1, T1, dterms_);
     }
     // the blow-up check (diagnostics._check_finite) on this rank's live particles, before the
     // step is taken; the range of their temperatures; whether an ablation front may change
-    std::int64_t bad = -1;
+    // (the lowest bad index, maxima and minima: the same whatever the threads)
+    std::int64_t first = n_;
     double tmax = -std::numeric_limits<double>::infinity(), tmin = std::numeric_limits<double>::infinity();
     double hot = -std::numeric_limits<double>::infinity();
-    for (std::size_t i = 0; i < n; ++i)
+#pragma omp parallel for schedule(static) reduction(min : first, tmin) reduction(max : tmax, hot) if(n_ > kParallelMin)
+    for (std::int64_t i = 0; i < n_; ++i)
       if (alive_[i] && owned_[i]) {
-        if (bad < 0 && (!std::isfinite(T1[i]) || T1[i] <= 0.0 || T1[i] > 1.0e5)) bad = static_cast<std::int64_t>(i);
-        tmax = std::max(tmax, T1[i]), tmin = std::min(tmin, T1[i]);
-        if (std::isfinite(T1[i])) hot = std::max(hot, T1[i]);
+        const double x = T1[i];
+        if (!std::isfinite(x) || x <= 0.0 || x > 1.0e5) first = std::min(first, i);
+        if (std::isfinite(x)) hot = std::max(hot, x), tmax = std::max(tmax, x), tmin = std::min(tmin, x);
       }
+    const std::int64_t bad = first < n_ ? first : -1;
     const bool event = bad < 0 && ablation_event(T1, rho1, e1);
     // the exact sums of the stages' powers and dE_D, and the maxima, over every rank
     const int stages = heun_ ? 2 : 1;

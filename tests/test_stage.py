@@ -103,6 +103,25 @@ def test_core_stage_gives_the_python_stage_bits(name):
     assert same_state(a, b) == [] and b.t == t_end
 
 
+def test_core_stage_on_two_threads_gives_the_python_stage_bits():
+    """gfrp-laser-small's 8,000 particles (above the size where the loops go parallel) with a
+    strong beam, on two threads: pyrolysis, ablation, removals, the same bits."""
+    from operator_checks import on_two_threads
+
+    def run():
+        case = ablating("geometry.counts=[20,20,20]", "laser.power=300")
+        a, b = Simulation(case, stage="python"), Simulation(case)
+        dt = case.time.dt
+        for n in (1, 40, 9, 60):
+            for _ in range(n):
+                a.step(dt)
+            b.advance(n, dt)
+            assert same_state(a, b) == []
+        assert a.box.size == 8000 and not a.alive.all() and a.chi.max() > 0.0
+
+    on_two_threads(run)
+
+
 def test_fronts_that_fall_back_below_the_criterion_are_solid_again_in_both_stages():
     """The beam goes off; the held fronts' accounts (made small here, in both simulations
     alike) go negative and the fronts are solid again: each such step ends a run of steps."""
