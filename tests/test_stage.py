@@ -122,6 +122,18 @@ def test_core_stage_on_two_threads_gives_the_python_stage_bits():
     on_two_threads(run)
 
 
+def test_a_full_rebuild_after_removals_gives_the_python_stage_bits():
+    """rebuild = "full" builds a new conduction operator at every removal: the core's stage
+    takes it (not the one it was set up with)."""
+    case = ablating()
+    a, b = Simulation(case, stage="python", rebuild="full"), Simulation(case, rebuild="full")
+    dt = case.time.dt
+    for _ in range(200):
+        a.step(dt)
+    b.advance(200, dt)
+    assert b.fused and len(b.removal_log) >= 1 and same_state(a, b) == []
+
+
 def test_fronts_that_fall_back_below_the_criterion_are_solid_again_in_both_stages():
     """The beam goes off; the held fronts' accounts (made small here, in both simulations
     alike) go negative and the fronts are solid again: each such step ends a run of steps."""

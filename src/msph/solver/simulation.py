@@ -284,7 +284,10 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
                                    None if self.depth is None else self.lateral_area)
         self.columns.set_alive(self.alive)
         if getattr(self, "_fused", None) is not None:  # the core's stage sees the new fronts
-            self._fused.sync()
+            if full:  # (a new operator: rebuild = "full" after a removal)
+                self._fused = _stage.FusedStage(self)
+            else:
+                self._fused.sync()
 
     def tick(self, phase: str, t0: float) -> float:
         """Add the time since t0 to ``phase`` in :attr:`timers`; returns now."""
