@@ -142,30 +142,29 @@ void Stepper::set_slots(std::vector<std::int64_t> particle, std::vector<std::int
   for (auto* v : {&h_in_, &h_loss_, &net_, &given_}) v->assign(ns, 0.0);
 }
 
-// rho = rho_v - sum_r drho_r chi_r, subtracted reaction by reaction (Material.density).
+// rho = rho_v - sum_r drho_r chi_r at particle i, subtracted reaction by reaction
+// (Material.density).
+inline double Stepper::density_at(const double* chi, std::int64_t i) const {
+  double r = dec_.rho_v;
+  for (std::int64_t q = 0; q < nr_; ++q) r = r - reactions_[q].drho * chi[q * n_ + i];
+  return r;
+}
+
 void Stepper::density(const double* chi, double* rho) const {
-  const double rv = dec_.rho_v;
 #pragma omp parallel for schedule(static) if(n_ > kParallelMin)
-  for (std::int64_t i = 0; i < n_; ++i) {
-    double r = rv;
-    for (std::int64_t q = 0; q < nr_; ++q) r = r - reactions_[q].drho * chi[q * n_ + i];
-    rho[i] = r;
-  }
+  for (std::int64_t i = 0; i < n_; ++i) rho[i] = density_at(chi, i);
 }
 
 // The same density, and drho/dt = (rho - rho0) / dt from the state's rho0, in one pass.
 void Stepper::density_rate(const double* chi, const double* rho0, double dt, double* rho, double* rho_dot) const {
-  const double rv = dec_.rho_v;
 #pragma omp parallel for schedule(static) if(n_ > kParallelMin)
   for (std::int64_t i = 0; i < n_; ++i) {
-    double r = rv;
-    for (std::int64_t q = 0; q < nr_; ++q) r = r - reactions_[q].drho * chi[q * n_ + i];
+    const double r = density_at(chi, i);
     rho[i] = r;
     rho_dot[i] = (r - rho0[i]) / dt;
   }
 }
 
-// Each reaction advanced exactly over dt at T (advance_reaction, PHYSICS.md §3.1).
 // A reaction with the kinetics of an earlier one (A, E, m, n, T_onset: TACOT splits one
 // decomposition into two such reactions by the gas they make) whose advancements are the same
 // takes that one's result: the same function of the same values.
@@ -487,7 +486,8 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
     const bool event = bad < 0 && ablation_event(T1, rho1, e1);
     // the exact sums of the stages' powers and dE_D, and the maxima, over every rank
     const int stages = heun_ ? 2 : 1;
-    std::vector<const std::vector<double>*> lists;
+    std::vector<const std::vector<double>*>& lists = lists_;
+    lists.clear();
     for (int q = 0; q < stages; ++q)
       for (const auto* v : {&terms_[q].in, &terms_[q].lost, &terms_[q].gas, &terms_[q].laser, &terms_[q].dir})
         lists.push_back(v);

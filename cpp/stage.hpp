@@ -124,6 +124,7 @@ class Stepper {
   struct Powers {  // the surface powers of a stage (W): in, lost, gas, laser, prescribed
     double in, lost, gas, laser, dirichlet;
   };
+  double density_at(const double* chi, std::int64_t i) const;
   void density(const double* chi, double* rho) const;
   void density_rate(const double* chi, const double* rho0, double dt, double* rho, double* rho_dot) const;
   void kinetics(const double* chi, const double* T, double dt, double* chi_out) const;
@@ -192,6 +193,7 @@ class Stepper {
   std::vector<double> rho_dot_, chi2_, dEdt1_, dEdt2_, T_1_, rho2_, e_scratch_;
   Terms terms_[2];                                 // of the (one or two) stages of a step
   std::vector<double> dterms_, dterms_scratch_;    // of dE_D
+  std::vector<const std::vector<double>*> lists_;  // the term lists of a step's reduction
   // scratch (kept between calls)
   std::vector<double> xv_, cp_, kp_, hg_, kmin_, Q_, QD_, Qb_, Qg_, mdot_, total_, cols_out_;
   std::vector<std::uint8_t> uniform_, mark_, skip_;

@@ -147,12 +147,16 @@ class Diagnostics:
             first = (int(self.gid[i]), self.points[i].copy(), float(T[i]))
         if self.comm.size > 1:  # one cheap reduction; the details travel only after a blow-up
             if self.comm.max([-1.0 if first is None else 1.0])[0] > 0:
-                found = [f for f in self.comm.allgather(first) if f is not None]
-                first = min(found, key=lambda f: f[0])
+                first = self._first_over_ranks(first)
         if first is None:
             return
         Tm = self.T[self.mine & np.isfinite(self.T)]
         self._blow_up(first, float(self.comm.max([Tm.max(initial=-np.inf)])[0]), self.step_index, self.t)
+
+    def _first_over_ranks(self, first):
+        """Collective, after a blow-up somewhere: the bad particle (global id, position, T) of
+        lowest id over the ranks, from each rank's own (None where it has none)."""
+        return min((f for f in self.comm.allgather(first) if f is not None), key=lambda f: f[0])
 
     def _blow_up(self, first, hottest: float, step: int, t: float):
         """Raise :class:`BlowUp` for the particle ``first`` (global id, position, T) of the

@@ -537,8 +537,8 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
                 t_fail = t_last if done == steps - 1 and t_last is not None else (
                     (k + 1) * dt if self.t == k * dt else self.t + dt)
                 first = None if bad < 0 else (int(self.gid[bad]), self.points[bad].copy(), float(T_bad))
-                if self.comm.size > 1:  # the lowest id over the ranks
-                    first = min((f for f in self.comm.allgather(first) if f is not None), key=lambda f: f[0])
+                if self.comm.size > 1:
+                    first = self._first_over_ranks(first)
                 self._blow_up(first, float(hottest), k + 1, t_fail)
             if status == 3:  # an ablation front may change: the criterion acts (Python)
                 self._ablation_step(t0)
