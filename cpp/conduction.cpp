@@ -5,10 +5,7 @@
 // minima, path means, the exchanges) is in conduction_apply.cpp.
 #include "conduction.hpp"
 
-#ifdef _OPENMP
-#include <omp.h>
-#endif
-#include "physics_terms.hpp"  // kParallelMin
+#include "parallel.hpp"  // parallel_for, parallel_region, threaded (and omp.h)
 
 #include <algorithm>
 #include <array>
@@ -687,8 +684,7 @@ std::vector<LatticeConduction::Final> LatticeConduction::final_terms(std::int64_
 void LatticeConduction::assemble(const std::vector<std::int64_t>& rows) {
   const std::int64_t m = static_cast<std::int64_t>(rows.size());
   std::vector<std::vector<std::int64_t>> keys(m);
-#pragma omp parallel for schedule(static) if(m > kParallelMin)
-  for (std::int64_t r = 0; r < m; ++r) keys[r] = local_key(rows[r], 2);
+  parallel_for(m, [&](std::int64_t r) { keys[r] = local_key(rows[r], 2); });
   // one representative row per key (the first in row order)
   std::unordered_map<std::vector<std::int64_t>, std::int64_t, KeyHash> rep_of;
   std::vector<std::int64_t> rep(m), reps;

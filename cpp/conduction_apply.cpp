@@ -4,10 +4,7 @@
 // matrix. The assembly (walks, folds, term classes) is in conduction.cpp.
 #include "conduction.hpp"
 
-#ifdef _OPENMP
-#include <omp.h>
-#endif
-#include "physics_terms.hpp"  // kParallelMin
+#include "parallel.hpp"  // parallel_for, parallel_region, threaded (and omp.h)
 
 #include <algorithm>
 #include <cmath>
@@ -57,8 +54,7 @@ void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* s
     const std::int64_t ra = std::min<std::int64_t>(r[a], n - 1);
     const double* src = f.data();
     double* dst = g.data();
-#pragma omp parallel for schedule(static) if(total > kParallelMin)
-    for (std::int64_t o = 0; o < outer; ++o) {
+    parallel_for(outer, [&](std::int64_t o) {
       const double* S = src + o * n * inner;
       double* D = dst + o * n * inner;
       std::copy(S, S + n * inner, D);
@@ -72,7 +68,7 @@ void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* s
           extreme_into<false>(D + sh, S, m);
         }
       }
-    }
+    }, total);
     f.swap(g);
   }
 }
@@ -129,8 +125,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     if (mixed_) mm_in12_.assign(n_ * 2, 0.0);
   }
   // each thread a contiguous range of cells, its own bounding box; the boxes joined
-#pragma omp parallel if(n_ > kParallelMin)
-  {
+  parallel_region(threaded(n_), [&] {
     std::int64_t lo, hi;
     BoxWalk cell = box_share(d_, wshape_, n_, lo, hi);  // the coordinates of cell i
     std::int64_t tlo[3] = {0, 0, 0}, thi[3] = {0, 0, 0};
@@ -172,7 +167,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       }
       any = true;
     }
-  }
+  });
   if (any) {
     // rows that can change: the changed box grown by 2r; their inputs: grown by 4r
     std::int64_t olo[3] = {0, 0, 0}, ohi[3] = {0, 0, 0}, ilo[3] = {0, 0, 0}, shape[3] = {1, 1, 1};
@@ -199,8 +194,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       return w;
     };
     // (both loops over the region: each thread a contiguous range)
-#pragma omp parallel if(region > kParallelMin)
-    {
+    parallel_region(threaded(region), [&] {
     std::int64_t l0, l1;
     BoxWalk fill = box_share(d_, shape, region, l0, l1);
     for (std::int64_t l = l0; l < l1; ++l, fill.next()) {
@@ -229,7 +223,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
         m12[l * 3 + 2] = 0.0;
       }
     }
-    }
+    });
     const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
     box_filter(lo, shape, r1, 1.0);
     std::vector<double>& lo2 = mm_lo2_;
@@ -239,8 +233,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     if (stretch_) box_filter(lp, shape, r1, 1.0);
     if (mixed_) box_filter(m12, shape, r1, 1.0);
     const double cap = 1.0 + cap_;
-#pragma omp parallel if(region > kParallelMin)
-    {
+    parallel_region(threaded(region), [&] {
     std::int64_t l0, l1;
     BoxWalk out = box_share(d_, shape, region, l0, l1);
     for (std::int64_t l = l0; l < l1; ++l, out.next()) {
@@ -262,7 +255,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
       mm_uni_[w] = same ? (smooth ? 2 : 1) : 0;
     }
-    }
+    });
   }
   std::copy(mm_kmin_.begin(), mm_kmin_.end(), kmin);
   if (uniform) std::copy(mm_uni_.begin(), mm_uni_.end(), uniform);
@@ -272,8 +265,7 @@ namespace {
 // 1/k per cell and principal axis (n x 3), for the path means.
 void reciprocals(const double* k, std::int64_t n, std::vector<double>& rk) {
   rk.resize(n * 3);
-#pragma omp parallel for schedule(static) if(n > kParallelMin)
-  for (std::int64_t q = 0; q < n * 3; ++q) rk[q] = 1.0 / k[q];
+  parallel_for(n * 3, [&](std::int64_t q) { rk[q] = 1.0 / k[q]; }, n);
 }
 }  // namespace
 
@@ -877,17 +869,16 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
   if (general) {  // the a-major copies the general blocks read
     ks_.resize(n_ * 9);
     double* kt = ks_.data();
-#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
-    for (std::int64_t q = 0; q < n_; ++q)
+    parallel_for(n_, [&](std::int64_t q) {
       for (int a = 0; a < 3; ++a) {
         kt[a * n_ + q] = k[q * 3 + a];
         kt[(3 + a) * n_ + q] = rk_[q * 3 + a];
         kt[(6 + a) * n_ + q] = kmin[q * 3 + a];
       }
+    });
   }
   done_.resize(n_);  // the rows that blocks across columns took (kept between calls)
-#pragma omp parallel if(n_ > kParallelMin)
-  {
+  parallel_region(threaded(n_), [&] {
     std::int64_t lo, hi;
     thread_range(n_, lo, hi);
     // blocks across columns (rows s apart: the same depth, the next columns) take rows ahead
@@ -960,12 +951,11 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       for (std::int64_t l = 1; l < B; ++l) done[i + l * step] = 1;
       ++i;
     }
-  }
+  });
 }
 
 void LatticeConduction::positive_rate(const double* kmax_all, std::int64_t stride, double* out) const {
-#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
-  for (std::int64_t i = 0; i < n_; ++i) {
+  parallel_for(n_, [&](std::int64_t i) {
     const std::int32_t c = row_class_[i];
     const double* kmax = kmax_all + i * stride;
     double s = 0.0;
@@ -981,7 +971,7 @@ void LatticeConduction::positive_rate(const double* kmax_all, std::int64_t strid
       s /= vol_[i];
     }
     out[i] = s;
-  }
+  });
 }
 
 void LatticeConduction::matrix(const double* k, const double* kmin, std::vector<std::int64_t>& rows,

@@ -149,15 +149,13 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
     shared = shared || rep[i] != i;
   }
   if (!shared) {  // every table on its own nodes: each looked up directly
-#pragma omp parallel for schedule(static) if(n > kParallelMin)
-    for (std::int64_t p = 0; p < n; ++p) {
+    parallel_for(n, [&](std::int64_t p) {
       const double Tp = T[p];
       mixture_one(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at(tab[i], Tp); }, xv, cp, kp, hg);
-    }
+    });
     return;
   }
-#pragma omp parallel if(n > kParallelMin)
-  {
+  parallel_region(threaded(n), [&] {
     int seg[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};  // the last particle's segments: the guesses
 #pragma omp for schedule(static)
     for (std::int64_t p = 0; p < n; ++p) {
@@ -169,7 +167,7 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
       mixture_one(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at_segment(tab[i], Tp, seg[rep[i]]); },
                   xv, cp, kp, hg);
     }
-  }
+  });
 }
 }  // namespace
 
@@ -180,8 +178,7 @@ void mixture_properties(std::int64_t n, const double* T, const double* rho, doub
 
 void table_values(const double* Tn, const double* v, int m, const double* x, std::int64_t n, double* out) {
   const Table t{Tn, v, m};
-#pragma omp parallel for schedule(static) if(n > kParallelMin)
-  for (std::int64_t i = 0; i < n; ++i) out[i] = table_at(t, x[i]);
+  parallel_for(n, [&](std::int64_t i) { out[i] = table_at(t, x[i]); });
 }
 
 std::vector<double> table_slopes(const Table& t) {
@@ -193,18 +190,16 @@ std::vector<double> table_slopes(const Table& t) {
 void table_primitive(const double* Tn, const double* v, const double* cum, int m, const double* x,
                      std::int64_t n, double* out) {
   const Table t{Tn, v, m, cum};
-#pragma omp parallel for schedule(static) if(n > kParallelMin)
-  for (std::int64_t i = 0; i < n; ++i) out[i] = primitive_at(t, x[i]);
+  parallel_for(n, [&](std::int64_t i) { out[i] = primitive_at(t, x[i]); });
 }
 
 void advance_reaction(std::int64_t n, const double* chi, const double* T, double dt, double A, double E,
                       double m, double nexp, double T_onset, double R_gas, double* out) {
-#pragma omp parallel for schedule(static) if(n > kParallelMin)
-  for (std::int64_t i = 0; i < n; ++i) {
+  parallel_for(n, [&](std::int64_t i) {
     const double Ti = T[i];
     if (!(Ti >= T_onset)) {  // below the onset (most of the body): nothing reacts, chi unchanged
       out[i] = chi[i];
-      continue;
+      return;
     }
     const double K = A * std::exp(-E / (R_gas * Ti)) * (nexp != 0.0 ? std::pow(Ti, nexp) : 1.0) * dt;
     const double W = 1.0 - chi[i];
@@ -220,7 +215,7 @@ void advance_reaction(std::int64_t n, const double* chi, const double* T, double
     // clamp(1 - Wn, chi, 1), NaN (a NaN temperature) passed through as numpy.clip does
     const double c = 1.0 - Wn;
     out[i] = c != c ? c : std::min(std::max(c, chi[i]), 1.0);
-  }
+  });
 }
 
 namespace {
@@ -228,8 +223,7 @@ template <int DD>
 void conductivity_tensor_kernel(std::int64_t n, int d_rt, const double* Rd, const double* kp, double* out) {
   const int d = DD ? DD : d_rt;
   const TensorMap tm(d, Rd);
-#pragma omp parallel for schedule(static) if(n > kParallelMin)
-  for (std::int64_t p = 0; p < n; ++p) tm.apply(d, kp + p * 3, out + p * d * d);
+  parallel_for(n, [&](std::int64_t p) { tm.apply(d, kp + p * 3, out + p * d * d); });
 }
 }  // namespace
 
@@ -271,9 +265,8 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
                             const Decomposition& dec, double* T) {
   const double pv_ref = primitive_at(dec.cp_v, dec.T_ref), pc_ref = primitive_at(dec.cp_c, dec.T_ref);
   int worst = 0;
-#pragma omp parallel for schedule(static) reduction(max : worst) if(n > kParallelMin)
-  for (std::int64_t p = 0; p < n; ++p) {
-    if (skip && skip[p]) continue;
+  auto solve = [&](std::int64_t p, int& most) {  // most: the most iterations so far
+    if (skip && skip[p]) return;
     Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref};
     const double e = E[p] / rho[p];
     double t = T[p], lo = 0.0, hi = std::numeric_limits<double>::infinity();
@@ -299,20 +292,25 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
       t = 1e-3 - (h - e) / cp;
     }
     T[p] = t;
-    worst = std::max(worst, it + 1);
+    most = std::max(most, it + 1);
+  };
+  if (threaded(n)) {
+#pragma omp parallel for schedule(static) reduction(max : worst)
+    for (std::int64_t p = 0; p < n; ++p) solve(p, worst);
+  } else {
+    for (std::int64_t p = 0; p < n; ++p) solve(p, worst);
   }
   return worst;
 }
 
 void energy_density(std::int64_t n, const double* T, const double* rho, const Decomposition& dec, double* E) {
   const double pv_ref = primitive_at(dec.cp_v, dec.T_ref), pc_ref = primitive_at(dec.cp_c, dec.T_ref);
-#pragma omp parallel for schedule(static) if(n > kParallelMin)
-  for (std::int64_t p = 0; p < n; ++p) {
+  parallel_for(n, [&](std::int64_t p) {
     Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref};
     double h, cp;
     mix.eval(T[p], h, cp);
     E[p] = rho[p] * h;
-  }
+  });
 }
 
 void gas_flux(std::int64_t m, const std::int64_t* o, const std::uint8_t* last, const double* rho_dot,

@@ -7,11 +7,9 @@
 #include <cstdint>
 #include <vector>
 
-namespace msph {
+#include "parallel.hpp"  // kParallelMin, parallel_for
 
-// Loops over fewer items than this run on one thread: a parallel region costs more than
-// they do (and much more when another process holds a core). The results do not depend on it.
-inline constexpr std::int64_t kParallelMin = 4096;
+namespace msph {
 
 // Piecewise-linear table (nodes Tn[0..m-1] strictly increasing, values v), held constant
 // beyond its ends:  P(x) = v_k + s_k (x - T_k),  s_k = (v_{k+1} - v_k)/(T_{k+1} - T_k).

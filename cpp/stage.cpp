@@ -151,18 +151,16 @@ inline double Stepper::density_at(const double* chi, std::int64_t i) const {
 }
 
 void Stepper::density(const double* chi, double* rho) const {
-#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
-  for (std::int64_t i = 0; i < n_; ++i) rho[i] = density_at(chi, i);
+  parallel_for(n_, [&](std::int64_t i) { rho[i] = density_at(chi, i); });
 }
 
 // The same density, and drho/dt = (rho - rho0) / dt from the state's rho0, in one pass.
 void Stepper::density_rate(const double* chi, const double* rho0, double dt, double* rho, double* rho_dot) const {
-#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
-  for (std::int64_t i = 0; i < n_; ++i) {
+  parallel_for(n_, [&](std::int64_t i) {
     const double r = density_at(chi, i);
     rho[i] = r;
     rho_dot[i] = (r - rho0[i]) / dt;
-  }
+  });
 }
 
 // A reaction with the kinetics of an earlier one (A, E, m, n, T_onset: TACOT splits one
@@ -304,13 +302,12 @@ void Stepper::rates(const double* T, const double* rho, const double* rho_dot, d
   // (in volume mode + V q_laser)
   const bool volume = beam && laser_ == 2;
   out.volume = volume;
-#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
-  for (std::int64_t i = 0; i < n_; ++i) {
+  parallel_for(n_, [&](std::int64_t i) {
     double tot = Q_[i] + Qb_[i] + Qg_[i];
     if (volume) tot = tot + vol_[i] * q_las[i];
     total_[i] = tot;
     dEdt[i] = hold_[i] ? 0.0 : tot / vol_[i];
-  }
+  });
   out.dir.clear();  // (zeros left out, the exact sum is the same: without prescribed
                     // temperatures every Q_D)
   for (std::int64_t i = 0; i < n_; ++i)
@@ -449,8 +446,7 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
     density_rate(chi1, rho0, dt, rho1, rho_dot_.data());
     rates(Tc, rho0, rho_dot_.data(), tk, I_1, dEdt1_.data(), terms_[0]);
     const double* d1 = dEdt1_.data();
-#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
-    for (std::int64_t i = 0; i < n_; ++i) E1[i] = Ec[i] + dt * d1[i];
+    parallel_for(n_, [&](std::int64_t i) { E1[i] = Ec[i] + dt * d1[i]; });
     if (!heun_) {
       energy_update(Ec, Tc, E1, rho1, t_next, ec, e1, T1, dterms_);
     } else {
@@ -461,12 +457,10 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
       rates(T_1_.data(), rho1, rho_dot_.data(), t_next, I_2, dEdt2_.data(), terms_[1]);
       const double *c2 = chi2_.data(), *d2 = dEdt2_.data();
       const std::int64_t ncs = static_cast<std::int64_t>(nc);
-#pragma omp parallel for schedule(static) if(ncs > kParallelMin)
-      for (std::int64_t q = 0; q < ncs; ++q) chi1[q] = 0.5 * (chi1[q] + c2[q]);
+      parallel_for(ncs, [&](std::int64_t q) { chi1[q] = 0.5 * (chi1[q] + c2[q]); });
       density(chi1, rho1);
       const double hdt = 0.5 * dt;
-#pragma omp parallel for schedule(static) if(n_ > kParallelMin)
-      for (std::int64_t i = 0; i < n_; ++i) E1[i] = Ec[i] + hdt * (d1[i] + d2[i]);
+      parallel_for(n_, [&](std::int64_t i) { E1[i] = Ec[i] + hdt * (d1[i] + d2[i]); });
       energy_update(Ec, Tc, E1, rho1, t_next, ec, e1, T1, dterms_);
     }
     // the blow-up check (diagnostics._check_finite) on this rank's live particles, before the
@@ -475,13 +469,19 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
     std::int64_t first = n_;
     double tmax = -std::numeric_limits<double>::infinity(), tmin = std::numeric_limits<double>::infinity();
     double hot = -std::numeric_limits<double>::infinity();
-#pragma omp parallel for schedule(static) reduction(min : first, tmin) reduction(max : tmax, hot) if(n_ > kParallelMin)
-    for (std::int64_t i = 0; i < n_; ++i)
+    auto check = [&](std::int64_t i, std::int64_t& f, double& lo, double& hi, double& h) {
       if (alive_[i] && owned_[i]) {
         const double x = T1[i];
-        if (!std::isfinite(x) || x <= 0.0 || x > 1.0e5) first = std::min(first, i);
-        if (std::isfinite(x)) hot = std::max(hot, x), tmax = std::max(tmax, x), tmin = std::min(tmin, x);
+        if (!std::isfinite(x) || x <= 0.0 || x > 1.0e5) f = std::min(f, i);
+        if (std::isfinite(x)) h = std::max(h, x), hi = std::max(hi, x), lo = std::min(lo, x);
       }
+    };
+    if (threaded(n_)) {
+#pragma omp parallel for schedule(static) reduction(min : first, tmin) reduction(max : tmax, hot)
+      for (std::int64_t i = 0; i < n_; ++i) check(i, first, tmin, tmax, hot);
+    } else {
+      for (std::int64_t i = 0; i < n_; ++i) check(i, first, tmin, tmax, hot);
+    }
     const std::int64_t bad = first < n_ ? first : -1;
     const bool event = bad < 0 && ablation_event(T1, rho1, e1);
     // the exact sums of the stages' powers and dE_D, and the maxima, over every rank
