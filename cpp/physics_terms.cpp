@@ -206,6 +206,11 @@ void advance_reaction(std::int64_t n, const double* chi, const double* T, double
     double Wn;
     if (m == 1.0) {
       Wn = W * std::exp(-K);
+    } else if (m == 2.0) {  // the m > 1 formula below, without its powers
+      Wn = W / (1.0 + K * W);
+    } else if (m == 3.0) {  // (TACOT's order) W^2 and the square root for the powers 2 and 1/2
+      const double Wm1 = W * W;
+      Wn = std::sqrt(Wm1 / (1.0 + 2.0 * K * Wm1));
     } else if (m > 1.0) {  // W^(1-m) grows without bound as W -> 0: work with W^(m-1)
       const double Wm1 = std::pow(W, m - 1.0);
       Wn = std::pow(Wm1 / (1.0 + (m - 1.0) * K * Wm1), 1.0 / (m - 1.0));
@@ -234,6 +239,22 @@ void conductivity_tensor(std::int64_t n, int d, const double* Rd, const double* 
 
 
 namespace {
+// The piece of a Table's primitive that holds x (segment k from primitive_and_value): the
+// interval [a, b] on which  ∫ P  is one quadratic, and its curvature s = P' there (0 beyond the
+// end nodes and for a constant, where P is held).
+inline void piece(const Table& t, double x, int k, double& a, double& b, double& s) {
+  constexpr double inf = std::numeric_limits<double>::infinity();
+  if (t.m == 1) {
+    a = -inf, b = inf, s = 0.0;
+  } else if (!(x > t.T[0])) {
+    a = -inf, b = t.T[0], s = 0.0;
+  } else if (x >= t.T[t.m - 1]) {
+    a = t.T[t.m - 1], b = inf, s = 0.0;
+  } else {
+    a = t.T[k], b = t.T[k + 1], s = slope(t, k);
+  }
+}
+
 struct Mixture {  // h and cp of the mixture at one particle (virgin fraction x)
   const Decomposition& m;
   double x, pv_ref, pc_ref;
@@ -252,6 +273,15 @@ struct Mixture {  // h and cp of the mixture at one particle (virgin fraction x)
     const double hc = m.h_ref_c + (pc - pc_ref);
     h = x * hv + (1.0 - x) * hc;
     cp = x * cv + (1.0 - x) * cc;
+  }
+  // after eval(T): the interval [a, b] around T on which h is one quadratic, and its dcp/dT
+  void quadratic(double T, double& a, double& b, double& s) const {
+    piece(m.cp_v, T, kv, a, b, s);
+    if (x == 1.0) return;
+    double ac, bc, sc;
+    piece(m.cp_c, T, kc, ac, bc, sc);
+    a = std::max(a, ac), b = std::min(b, bc);
+    s = x * s + (1.0 - x) * sc;
   }
 };
 inline double virgin_fraction(const Decomposition& m, double r) {
@@ -278,6 +308,19 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
       if (r == 0.0) break;
       if (r > 0.0) hi = std::min(hi, t);
       else lo = std::max(lo, t);
+      // h is one quadratic on [a, b] (cp piecewise linear): h(t + d) = h + cp d + s d^2 / 2.
+      // Its root nearest t, d = -2 r / (cp + sqrt(cp^2 - 2 s r)) (no cancellation), is the
+      // answer if it lies in [a, b]: the Newton iterations would converge to it (to round-off).
+      double a, b, s;
+      mix.quadratic(t, a, b, s);
+      const double disc = cp * cp - 2.0 * s * r;
+      if (cp > 0.0 && disc >= 0.0) {
+        const double tq = t - 2.0 * r / (cp + std::sqrt(disc));
+        if (tq >= a && tq <= b && tq >= lo && tq <= hi && tq > 0.0) {
+          t = tq;
+          break;
+        }
+      }
       double tn = t - r / cp;
       if (!(cp > 0.0) || !(tn >= lo && tn <= hi) || !(tn > 0.0))  // outside the bracket: bisect
         tn = std::isfinite(hi) ? 0.5 * (lo + hi) : 2.0 * std::max(t, 1.0);

@@ -57,7 +57,7 @@ void mixture_properties(std::int64_t n, const double* T, const double* rho, doub
 //     d chi/dt = A T^n (1 - chi)^m exp(-E/(R T))  for T >= T_onset (else 0),   K = k(T) dt,
 //     W = 1 - chi:  m = 1: W' = W e^{-K};  m > 1: W'^{m-1} = W^{m-1} / (1 + (m-1) K W^{m-1});
 //                   m < 1: W'^{1-m} = max(W^{1-m} - (1-m) K, 0);   chi' = clamp(1 - W', chi, 1)
-//                   (below T_onset: chi' = chi, exactly).
+//                   (below T_onset: chi' = chi, exactly). m = 2 and 3 without pow (W^2, sqrt).
 void advance_reaction(std::int64_t n, const double* chi, const double* T, double dt, double A, double E,
                       double m, double nexp, double T_onset, double R_gas, double* out);
 
@@ -72,7 +72,10 @@ void conductivity_tensor(std::int64_t n, int d, const double* Rd, const double* 
 //     h(T) = x_v h_v(T) + (1 - x_v) h_c(T),   h_phase = h_ref + ∫_{T_ref}^{T} cp_phase,
 //     dh/dT = x_v cp_v(T) + (1 - x_v) cp_c(T) > 0,
 // x_v from rho as in mixture_properties, started from T (the previous temperature, updated
-// in place) and safeguarded by bisection; an energy below that of T -> 0 gives the (negative)
+// in place) and safeguarded by bisection. cp being piecewise linear, h is one quadratic
+// between the nodes around each iterate: where that quadratic's root lies between them, it is
+// taken at once (the answer the iterations converge to, to round-off; usually from the first
+// evaluation, since T moves little in a step). An energy below that of T -> 0 gives the (negative)
 // Newton extrapolation from 0 K. Particles with skip[p] != 0 are left as they are.
 // dec: cp_v, cp_c (with cum), h_ref_v, h_ref_c, T_ref, rho_v, rho_c. Returns the largest
 // number of iterations a particle needed.

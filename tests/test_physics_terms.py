@@ -64,6 +64,17 @@ def test_energy_density_and_its_inverse(name):
         it = energy.temperature(m, E, rho, Tg)
         np.testing.assert_allclose(Tg, T, rtol=1e-12)
         assert it <= 12
+    # cp piecewise linear: between nodes h is a quadratic whose root the core takes from the
+    # first evaluation. Temperatures inside a piece of both phases' cp, started nearby in the
+    # same piece: one evaluation each, and T to a few ulps (the iterations' fixed point).
+    tables = [t.T for t in (m.virgin.cp, m.char.cp) if not t.is_constant]
+    nodes = np.unique(np.concatenate(tables)) if tables else np.array([250.0, 3500.0])
+    j = RNG.integers(0, len(nodes) - 1, n)
+    Tin = nodes[j] + RNG.uniform(0.2, 0.8, n) * (nodes[j + 1] - nodes[j])
+    Ein = energy.energy_density(m, Tin, rho)
+    Tg = Tin + 1e-3 * (nodes[j + 1] - nodes[j]) * RNG.uniform(-0.1, 0.1, n)
+    assert energy.temperature(m, Ein, rho, Tg) == 1
+    np.testing.assert_allclose(Tg, Tin, rtol=4e-15)
     skip = np.zeros(n, dtype=bool)
     skip[::7] = True
     Tg = np.full(n, 500.0)

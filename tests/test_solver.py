@@ -71,7 +71,7 @@ def test_slab_insulated_back_converges(scheme):
     assert errs[2] < 2.5e-3 * rise  # 41 particles: 0.2 % of the surface rise
 
 
-@pytest.mark.parametrize("m, n", [(1.0, 0.0), (3.0, 0.0), (0.5, 1.0)])
+@pytest.mark.parametrize("m, n", [(1.0, 0.0), (2.0, 0.0), (3.0, 0.0), (2.5, 0.0), (0.5, 1.0)])
 def test_isothermal_kinetics_exact_for_any_dt(m, n):
     """Uniform T and h_g = hbar (no heat): chi follows W^(1-m) = 1 - (1-m) K t exactly."""
     T = 700.0
