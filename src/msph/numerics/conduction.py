@@ -27,9 +27,12 @@ import itertools
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:  # scipy.sparse is imported where it is used: it costs ~0.15 s to load
+    import scipy.sparse as sp
 
 from .. import _core
 from .kernels import support
@@ -283,6 +286,7 @@ class Conduction:
 
     def matrix(self, k, kmin=None) -> sp.csr_matrix:
         """The assembled exchange matrix L (Q = L T for zero face temperatures)."""
+        import scipy.sparse as sp
         k = np.ascontiguousarray(k, dtype=np.float64)
         if kmin is None:
             kmin = self.row_minima(k)[0]

@@ -22,9 +22,12 @@ order of each particle's directions.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:  # scipy.sparse is imported where it is used: it costs ~0.15 s to load
+    import scipy.sparse as sp
 
 from .. import _core
 from ._checks import as_field, as_ids, as_points
@@ -275,6 +278,7 @@ class Operator:
     def laplacian_matrix(self) -> sp.csr_matrix:
         """The assembled Laplacian as an N x N sparse matrix (zero rows/columns for removed
         particles; constraint contributions excluded, i.e. gamma = 0)."""
+        import scipy.sparse as sp
         self._need_hessian()
         indptr, idx, w = self._core.csr()
         lap = w[:, self.dim: 2 * self.dim].sum(axis=1)

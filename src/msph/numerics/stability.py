@@ -17,9 +17,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:  # scipy.sparse is imported where it is used: it costs ~0.15 s to load
+    import scipy.sparse as sp
 
 from . import operators
 from .kernels import support
@@ -175,6 +178,7 @@ def extreme_eigenvalues(A, deflate=None, tol: float = 1e-10, maxiter: int = 5000
     ``deflate``: a right null vector of A (ones for a Laplacian with no Dirichlet or loss
     condition: its constant mode has lambda = 0) removed from the answer for lambda_max.
     """
+    import scipy.sparse as sp
     n = A.shape[0]
     if A.shape != (n, n):
         raise ValueError(f"A must be square, got shape {A.shape}")
@@ -223,6 +227,7 @@ def operator_spectrum(op: "operators.Operator", **kw) -> Spectrum:
     """:func:`extreme_eigenvalues` of an operator's Laplacian over its live particles, with
     every constraint homogeneous (gamma = 0: adiabatic walls) and the constant mode
     deflated."""
+    import scipy.sparse as sp
     alive = np.flatnonzero(op.alive)
     L = op.laplacian_matrix()[alive][:, alive]
     return extreme_eigenvalues(sp.csr_matrix(L), deflate=np.ones(alive.size), **kw)
