@@ -124,8 +124,12 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     if (halves_) mm_lo_in_.assign(n_ * 3, 0.0);
     if (mixed_) mm_in12_.assign(n_ * 2, 0.0);
   }
-  // each thread a contiguous range of cells, its own bounding box; the boxes joined
-  parallel_region(threaded(n_), [&] {
+  // each thread a contiguous range of cells, its own bounding box; the boxes joined. (An
+  // OpenMP region with if(), not parallel_region: GCC compiled this loop as a lambda 40 %
+  // slower, 0.39 against 0.28 ms on the paper case's 64,000 cells, even with its captures by
+  // value; entering the region serialised costs ~0.7 us, twice a step of a small case.)
+#pragma omp parallel if(threaded(n_))
+  {
     std::int64_t lo, hi;
     BoxWalk cell = box_share(d_, wshape_, n_, lo, hi);  // the coordinates of cell i
     std::int64_t tlo[3] = {0, 0, 0}, thi[3] = {0, 0, 0};
@@ -167,7 +171,7 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
       }
       any = true;
     }
-  });
+  }
   if (any) {
     // rows that can change: the changed box grown by 2r; their inputs: grown by 4r
     std::int64_t olo[3] = {0, 0, 0}, ohi[3] = {0, 0, 0}, ilo[3] = {0, 0, 0}, shape[3] = {1, 1, 1};
@@ -851,7 +855,7 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     reciprocals(k, n_, rk_);
     if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_);
   }
-  const std::vector<double>& rk = rk_;
+  const double* rk = rk_.data();
   auto eligible = [&](std::int64_t i, std::int32_t c) {  // a row of an interior block of class c
     return active_[i] && row_class_[i] == c && uniform[i] == 2;
   };
@@ -878,7 +882,8 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     });
   }
   done_.resize(n_);  // the rows that blocks across columns took (kept between calls)
-  parallel_region(threaded(n_), [&] {
+  // (the region's inputs captured by value, held in registers: parallel.hpp)
+  parallel_region(threaded(n_), [=, this] {
     std::int64_t lo, hi;
     thread_range(n_, lo, hi);
     // blocks across columns (rows s apart: the same depth, the next columns) take rows ahead
@@ -932,7 +937,7 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
         }
       }
       if (B == 0) {
-        apply_row(i, T, k, rk.data(), kmin, uniform, Tface, Q, QD);
+        apply_row(i, T, k, rk, kmin, uniform, Tface, Q, QD);
         ++i;
         continue;
       }

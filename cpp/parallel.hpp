@@ -32,26 +32,41 @@ inline bool threaded(std::int64_t n) {
 
 // body(i) for i = 0 .. n-1: a static schedule on the threads, or a plain loop (threaded(work),
 // work the number of items the whole loop touches: n unless given).
+//
+// Each path runs its own copy of the callable, a local whose address is never taken: the
+// compiler keeps what it captures in registers. (Called through the caller's closure, whose
+// address the other path hands to the OpenMP runtime, every capture was reloaded after each
+// store that might alias it: measured 10 % slower on the paper case's conduction pass.) A
+// callable is a small closure (pointers, references, a few numbers): the copy costs nothing.
 template <class Body>
-inline void parallel_for(std::int64_t n, Body&& body, std::int64_t work = -1) {
+inline void parallel_for(std::int64_t n, const Body& body, std::int64_t work = -1) {
   if (threaded(work < 0 ? n : work)) {
-#pragma omp parallel for schedule(static)
-    for (std::int64_t i = 0; i < n; ++i) body(i);
+#pragma omp parallel
+    {
+      Body b = body;
+#pragma omp for schedule(static)
+      for (std::int64_t i = 0; i < n; ++i) b(i);
+    }
   } else {
-    for (std::int64_t i = 0; i < n; ++i) body(i);
+    Body b = body;
+    for (std::int64_t i = 0; i < n; ++i) b(i);
   }
 }
 
 // f() once on every thread of a parallel region (threads), or once here. Inside f, a thread's
 // share comes from omp_get_num_threads() / omp_get_thread_num(), which read 1 and 0 outside a
-// region: the whole range.
+// region: the whole range. (Each thread calls its own copy of f, as parallel_for does.)
 template <class F>
-inline void parallel_region(bool threads, F&& f) {
+inline void parallel_region(bool threads, const F& f) {
   if (threads) {
 #pragma omp parallel
-    f();
+    {
+      F g = f;
+      g();
+    }
   } else {
-    f();
+    F g = f;
+    g();
   }
 }
 
