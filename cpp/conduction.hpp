@@ -130,6 +130,16 @@ class LatticeConduction {
   // to the row's.
   void row_minima(const double* k, double* kmin, std::uint8_t* uniform) const;
   void box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r, double sign) const;
+  // row_minima's passes (conduction_apply.cpp): the change scan, the filters' inputs and the
+  // results over the box of rows that can change (MinimaBox), each on a thread's range
+  struct MinimaBox {
+    std::int64_t ilo[3], olo[3], ohi[3], shape[3], size;  // inputs from ilo (shape), rows olo..ohi
+    std::int64_t window(const std::int64_t* x, int d, const std::int64_t* stride) const;
+  };
+  void minima_scan(const double* k, bool first, std::int64_t* lo_c, std::int64_t* hi_c, bool* any) const;
+  void minima_fill(const MinimaBox& b, double* lo, double* hi, double* lp, double* m12) const;
+  void minima_out(const MinimaBox& b, const double* k, const double* lo, const double* hi, const double* lo2,
+                  const double* lp, const double* m12) const;
   void components(std::int64_t t, std::int32_t c, std::int64_t i, const double* k, const double* rk,
                   const double* kmin, bool flat,
                   double cap, double* ga) const;

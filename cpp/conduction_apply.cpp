@@ -103,6 +103,129 @@ inline BoxWalk box_share(int d, const std::int64_t* shape, std::int64_t total, s
 }
 }  // namespace
 
+// row_minima's three passes. Each is a member function called on every thread of a region (or
+// once, on all cells, for a small body), its inputs passed by value: GCC compiles these loops
+// as lambdas over the caller's locals up to 40 % slower (the change scan on the paper case's
+// 64,000 cells: 0.39 against 0.28 ms).
+
+// Pass 1, this thread's range of cells: the input (k, inf where removed) compared bitwise with
+// the last call's and stored; the bounding box of the cells whose input changed, joined into
+// lo_c/hi_c/any.
+void LatticeConduction::minima_scan(const double* k, bool first, std::int64_t* lo_c, std::int64_t* hi_c,
+                                    bool* any) const {
+  const double inf = std::numeric_limits<double>::infinity();
+  std::int64_t lo, hi;
+  BoxWalk cell = box_share(d_, wshape_, n_, lo, hi);  // the coordinates of cell i
+  std::int64_t tlo[3] = {0, 0, 0}, thi[3] = {0, 0, 0};
+  bool tany = false;
+  for (std::int64_t i = lo; i < hi; ++i, cell.next()) {
+    bool changed = first;
+    for (int a = 0; a < 3; ++a) {
+      const double v = live_[i] ? k[i * 3 + a] : inf;
+      // bitwise comparison (a NaN k is "changed" every time, never equal to itself)
+      changed = changed || !(mm_in_[i * 3 + a] == v);
+      mm_in_[i * 3 + a] = v;
+      if (halves_) {  // a split cell's front half (the others: their k)
+        const double u = !live_[i] ? inf : (split_[i] ? k_lo_[i * 3 + a] : k[i * 3 + a]);
+        changed = changed || !(mm_lo_in_[i * 3 + a] == u);
+        mm_lo_in_[i * 3 + a] = u;
+      }
+    }
+    if (mixed_) {  // K_12 of both halves (a cell that is not split: its own twice)
+      const double u[2] = {live_[i] ? k12_[i] : inf,
+                           !live_[i] ? inf : (halves_ && split_[i] ? k12lo_[i] : k12_[i])};
+      for (int h = 0; h < 2; ++h) {
+        changed = changed || !(mm_in12_[i * 2 + h] == u[h]);
+        mm_in12_[i * 2 + h] = u[h];
+      }
+    }
+    if (!changed) continue;
+    const std::int64_t* g = cell.x;
+    for (int a = 0; a < d_; ++a) {
+      tlo[a] = tany ? std::min(tlo[a], g[a]) : g[a];
+      thi[a] = tany ? std::max(thi[a], g[a]) : g[a];
+    }
+    tany = true;
+  }
+#pragma omp critical(msph_row_minima_box)
+  if (tany) {
+    for (int a = 0; a < d_; ++a) {
+      lo_c[a] = *any ? std::min(lo_c[a], tlo[a]) : tlo[a];
+      hi_c[a] = *any ? std::max(hi_c[a], thi[a]) : thi[a];
+    }
+    *any = true;
+  }
+}
+
+// The window index of box coordinates x.
+inline std::int64_t LatticeConduction::MinimaBox::window(const std::int64_t* x, int d, const std::int64_t* stride) const {
+  std::int64_t w = 0;
+  for (int a = 0; a < d; ++a) w += (ilo[a] + x[a]) * stride[a];
+  return w;
+}
+
+// Pass 2, this thread's range of the box: the filters' inputs (lo: k, hi: k or -inf where
+// removed; lp: the physical k of both halves, graded layers; m12: K_12's smallest and -largest).
+void LatticeConduction::minima_fill(const MinimaBox& b, double* lo, double* hi, double* lp, double* m12) const {
+  const double inf = std::numeric_limits<double>::infinity();
+  std::int64_t l0, l1;
+  BoxWalk fill = box_share(d_, b.shape, b.size, l0, l1);
+  for (std::int64_t l = l0; l < l1; ++l, fill.next()) {
+    const std::int64_t w = b.window(fill.x, d_, stride_);
+    for (int a = 0; a < 3; ++a) {
+      lo[l * 3 + a] = mm_in_[w * 3 + a];
+      hi[l * 3 + a] = live_[w] ? mm_in_[w * 3 + a] : -inf;
+      if (halves_ && live_[w]) {  // both halves of a split cell: never the row's k alone
+        lo[l * 3 + a] = std::min(lo[l * 3 + a], mm_lo_in_[w * 3 + a]);
+        hi[l * 3 + a] = std::max(hi[l * 3 + a], mm_lo_in_[w * 3 + a]);
+      }
+      if (stretch_) {
+        lp[l * 3 + a] = live_[w] ? std::min(mm_in_[w * 3 + a] * rf_hi_[w * 3 + a],
+                                            mm_lo_in_[w * 3 + a] * rf_lo_[w * 3 + a])
+                                 : inf;
+        // a contact plane in the cell: along z it conducts like a cell of k in series with
+        // it over one spacing (the paths that cross it are that weak; the cap must know)
+        if (a == 2 && live_[w] && split_[w] && rc_[w] > 0.0)
+          lp[l * 3 + a] = 1.0 / (1.0 / lp[l * 3 + a] + rc_[w] * f_hi_[w * 3 + a] / spacing_[d_ - 1]);
+      }
+    }
+    if (mixed_) {  // removed cells: inf in both (never the smallest, never the largest)
+      const double u = mm_in12_[w * 2], v = mm_in12_[w * 2 + 1];
+      m12[l * 3] = std::min(u, v);
+      m12[l * 3 + 1] = live_[w] ? -std::max(u, v) : inf;
+      m12[l * 3 + 2] = 0.0;
+    }
+  }
+}
+
+// Pass 3, this thread's range of the box, the rows that can change (olo..ohi): kmin and
+// uniform from the filtered lo, hi, lo2 (twice the reach), lp and m12.
+void LatticeConduction::minima_out(const MinimaBox& b, const double* k, const double* lo, const double* hi,
+                                   const double* lo2, const double* lp, const double* m12) const {
+  const double cap = 1.0 + cap_;
+  std::int64_t l0, l1;
+  BoxWalk out = box_share(d_, b.shape, b.size, l0, l1);
+  for (std::int64_t l = l0; l < l1; ++l, out.next()) {
+    bool in = true;
+    for (int a = 0; a < d_; ++a) {
+      const std::int64_t x = b.ilo[a] + out.x[a];
+      in = in && x >= b.olo[a] && x <= b.ohi[a];
+    }
+    if (!in) continue;
+    const std::int64_t w = b.window(out.x, d_, stride_);
+    bool same = true, smooth = true;
+    for (int a = 0; a < 3; ++a) {
+      const double ka = k[w * 3 + a];
+      mm_kmin_[w * 3 + a] = stretch_ ? lp[l * 3 + a] : lo[l * 3 + a];
+      same = same && lo[l * 3 + a] == ka && hi[l * 3 + a] == ka;
+      smooth = smooth && cap * lo2[l * 3 + a] >= ka;
+    }
+    if (mixed_) same = same && m12[l * 3] == k12_[w] && -m12[l * 3 + 1] == k12_[w];
+    // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
+    mm_uni_[w] = same ? (smooth ? 2 : 1) : 0;
+  }
+}
+
 void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* uniform) const {
   // kmin: the smallest k of each principal axis over the box of the stencil's reach r around a
   // row (which holds every cell the row reads); removed particles left out. uniform: every
@@ -113,7 +236,6 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
   // Only rows within 2r of a cell whose input changed can change: they are recomputed by the
   // same filters on the bounding box of the changed cells grown by 4r (cut at the window), so
   // the results are those of a full computation, exactly (min, max and comparisons only).
-  const double inf = std::numeric_limits<double>::infinity();
   std::int64_t lo_c[3] = {0, 0, 0}, hi_c[3] = {0, 0, 0};  // bounding box of the changed cells
   bool any = false;
   const bool first = mm_in_.empty();
@@ -124,143 +246,45 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
     if (halves_) mm_lo_in_.assign(n_ * 3, 0.0);
     if (mixed_) mm_in12_.assign(n_ * 2, 0.0);
   }
-  // each thread a contiguous range of cells, its own bounding box; the boxes joined. (An
-  // OpenMP region with if(), not parallel_region: GCC compiled this loop as a lambda 40 %
-  // slower, 0.39 against 0.28 ms on the paper case's 64,000 cells, even with its captures by
-  // value; entering the region serialised costs ~0.7 us, twice a step of a small case.)
-#pragma omp parallel if(threaded(n_))
-  {
-    std::int64_t lo, hi;
-    BoxWalk cell = box_share(d_, wshape_, n_, lo, hi);  // the coordinates of cell i
-    std::int64_t tlo[3] = {0, 0, 0}, thi[3] = {0, 0, 0};
-    bool tany = false;
-    for (std::int64_t i = lo; i < hi; ++i, cell.next()) {
-      bool changed = first;
-      for (int a = 0; a < 3; ++a) {
-        const double v = live_[i] ? k[i * 3 + a] : inf;
-        // bitwise comparison (a NaN k is "changed" every time, never equal to itself)
-        changed = changed || !(mm_in_[i * 3 + a] == v);
-        mm_in_[i * 3 + a] = v;
-        if (halves_) {  // a split cell's front half (the others: their k)
-          const double u = !live_[i] ? inf : (split_[i] ? k_lo_[i * 3 + a] : k[i * 3 + a]);
-          changed = changed || !(mm_lo_in_[i * 3 + a] == u);
-          mm_lo_in_[i * 3 + a] = u;
-        }
-      }
-      if (mixed_) {  // K_12 of both halves (a cell that is not split: its own twice)
-        const double u[2] = {live_[i] ? k12_[i] : inf,
-                             !live_[i] ? inf : (halves_ && split_[i] ? k12lo_[i] : k12_[i])};
-        for (int h = 0; h < 2; ++h) {
-          changed = changed || !(mm_in12_[i * 2 + h] == u[h]);
-          mm_in12_[i * 2 + h] = u[h];
-        }
-      }
-      if (!changed) continue;
-      const std::int64_t* g = cell.x;
-      for (int a = 0; a < d_; ++a) {
-        tlo[a] = tany ? std::min(tlo[a], g[a]) : g[a];
-        thi[a] = tany ? std::max(thi[a], g[a]) : g[a];
-      }
-      tany = true;
-    }
-#pragma omp critical(msph_row_minima_box)
-    if (tany) {
-      for (int a = 0; a < d_; ++a) {
-        lo_c[a] = any ? std::min(lo_c[a], tlo[a]) : tlo[a];
-        hi_c[a] = any ? std::max(hi_c[a], thi[a]) : thi[a];
-      }
-      any = true;
-    }
+  // each thread a contiguous range of cells, its own bounding box; the boxes joined
+  parallel_region(threaded(n_), [&] { minima_scan(k, first, lo_c, hi_c, &any); });
+  if (!any) {
+    std::copy(mm_kmin_.begin(), mm_kmin_.end(), kmin);
+    if (uniform) std::copy(mm_uni_.begin(), mm_uni_.end(), uniform);
+    return;
   }
-  if (any) {
-    // rows that can change: the changed box grown by 2r; their inputs: grown by 4r
-    std::int64_t olo[3] = {0, 0, 0}, ohi[3] = {0, 0, 0}, ilo[3] = {0, 0, 0}, shape[3] = {1, 1, 1};
-    std::int64_t region = 1;
-    for (int a = 0; a < d_; ++a) {
-      olo[a] = std::max<std::int64_t>(0, lo_c[a] - 2 * reach_[a]);
-      ohi[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + 2 * reach_[a]);
-      ilo[a] = std::max<std::int64_t>(0, lo_c[a] - 4 * reach_[a]);
-      shape[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + 4 * reach_[a]) - ilo[a] + 1;
-      region *= shape[a];
-    }
-    // the filters' buffers, kept between calls (resized, not re-allocated and cleared)
-    std::vector<double>& lo = mm_lo_;
-    std::vector<double>& hi = mm_hi_;
-    lo.resize(region * 3);
-    hi.resize(region * 3);
-    std::vector<double> lp;  // graded layers: the physical k (k / f) of both halves, for kmin
-    if (stretch_) lp.resize(region * 3);
-    std::vector<double> m12;  // mixed plies: (smallest, -largest, 0) K_12 of both halves
-    if (mixed_) m12.resize(region * 3);
-    auto window_of = [&](const std::int64_t* x) {  // region coordinates -> window index
-      std::int64_t w = 0;
-      for (int a = 0; a < d_; ++a) w += (ilo[a] + x[a]) * stride_[a];
-      return w;
-    };
-    // (both loops over the region: each thread a contiguous range)
-    parallel_region(threaded(region), [&] {
-    std::int64_t l0, l1;
-    BoxWalk fill = box_share(d_, shape, region, l0, l1);
-    for (std::int64_t l = l0; l < l1; ++l, fill.next()) {
-      const std::int64_t w = window_of(fill.x);
-      for (int a = 0; a < 3; ++a) {
-        lo[l * 3 + a] = mm_in_[w * 3 + a];
-        hi[l * 3 + a] = live_[w] ? mm_in_[w * 3 + a] : -inf;
-        if (halves_ && live_[w]) {  // both halves of a split cell: never the row's k alone
-          lo[l * 3 + a] = std::min(lo[l * 3 + a], mm_lo_in_[w * 3 + a]);
-          hi[l * 3 + a] = std::max(hi[l * 3 + a], mm_lo_in_[w * 3 + a]);
-        }
-        if (stretch_) {
-          lp[l * 3 + a] = live_[w] ? std::min(mm_in_[w * 3 + a] * rf_hi_[w * 3 + a],
-                                              mm_lo_in_[w * 3 + a] * rf_lo_[w * 3 + a])
-                                   : inf;
-          // a contact plane in the cell: along z it conducts like a cell of k in series with
-          // it over one spacing (the paths that cross it are that weak; the cap must know)
-          if (a == 2 && live_[w] && split_[w] && rc_[w] > 0.0)
-            lp[l * 3 + a] = 1.0 / (1.0 / lp[l * 3 + a] + rc_[w] * f_hi_[w * 3 + a] / spacing_[d_ - 1]);
-        }
-      }
-      if (mixed_) {  // removed cells: inf in both (never the smallest, never the largest)
-        const double u = mm_in12_[w * 2], v = mm_in12_[w * 2 + 1];
-        m12[l * 3] = std::min(u, v);
-        m12[l * 3 + 1] = live_[w] ? -std::max(u, v) : inf;
-        m12[l * 3 + 2] = 0.0;
-      }
-    }
-    });
-    const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
-    box_filter(lo, shape, r1, 1.0);
-    std::vector<double>& lo2 = mm_lo2_;
-    lo2.assign(lo.begin(), lo.end());
-    box_filter(hi, shape, r1, -1.0);
-    box_filter(lo2, shape, r1, 1.0);  // over twice the reach: the partners' minima
-    if (stretch_) box_filter(lp, shape, r1, 1.0);
-    if (mixed_) box_filter(m12, shape, r1, 1.0);
-    const double cap = 1.0 + cap_;
-    parallel_region(threaded(region), [&] {
-    std::int64_t l0, l1;
-    BoxWalk out = box_share(d_, shape, region, l0, l1);
-    for (std::int64_t l = l0; l < l1; ++l, out.next()) {
-      bool in = true;
-      for (int a = 0; a < d_; ++a) {
-        const std::int64_t x = ilo[a] + out.x[a];
-        in = in && x >= olo[a] && x <= ohi[a];
-      }
-      if (!in) continue;
-      const std::int64_t w = window_of(out.x);
-      bool same = true, smooth = true;
-      for (int a = 0; a < 3; ++a) {
-        const double ka = k[w * 3 + a];
-        mm_kmin_[w * 3 + a] = stretch_ ? lp[l * 3 + a] : lo[l * 3 + a];
-        same = same && lo[l * 3 + a] == ka && hi[l * 3 + a] == ka;
-        smooth = smooth && cap * lo2[l * 3 + a] >= ka;
-      }
-      if (mixed_) same = same && m12[l * 3] == k12_[w] && -m12[l * 3 + 1] == k12_[w];
-      // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
-      mm_uni_[w] = same ? (smooth ? 2 : 1) : 0;
-    }
-    });
+  // rows that can change: the changed box grown by 2r; their inputs: grown by 4r
+  MinimaBox b{{0, 0, 0}, {0, 0, 0}, {0, 0, 0}, {1, 1, 1}, 1};
+  for (int a = 0; a < d_; ++a) {
+    b.olo[a] = std::max<std::int64_t>(0, lo_c[a] - 2 * reach_[a]);
+    b.ohi[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + 2 * reach_[a]);
+    b.ilo[a] = std::max<std::int64_t>(0, lo_c[a] - 4 * reach_[a]);
+    b.shape[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + 4 * reach_[a]) - b.ilo[a] + 1;
+    b.size *= b.shape[a];
   }
+  const std::int64_t region = b.size;
+  // the filters' buffers, kept between calls (resized, not re-allocated and cleared)
+  std::vector<double>& lo = mm_lo_;
+  std::vector<double>& hi = mm_hi_;
+  lo.resize(region * 3);
+  hi.resize(region * 3);
+  std::vector<double> lp;  // graded layers: the physical k (k / f) of both halves, for kmin
+  if (stretch_) lp.resize(region * 3);
+  std::vector<double> m12;  // mixed plies: (smallest, -largest, 0) K_12 of both halves
+  if (mixed_) m12.resize(region * 3);
+  // (both passes over the box: each thread a contiguous range)
+  parallel_region(threaded(region), [&] { minima_fill(b, lo.data(), hi.data(), lp.data(), m12.data()); });
+  const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
+  box_filter(lo, b.shape, r1, 1.0);
+  std::vector<double>& lo2 = mm_lo2_;
+  lo2.assign(lo.begin(), lo.end());
+  box_filter(hi, b.shape, r1, -1.0);
+  box_filter(lo2, b.shape, r1, 1.0);  // over twice the reach: the partners' minima
+  if (stretch_) box_filter(lp, b.shape, r1, 1.0);
+  if (mixed_) box_filter(m12, b.shape, r1, 1.0);
+  parallel_region(threaded(region), [&] {
+    minima_out(b, k, lo.data(), hi.data(), lo2.data(), lp.data(), m12.data());
+  });
   std::copy(mm_kmin_.begin(), mm_kmin_.end(), kmin);
   if (uniform) std::copy(mm_uni_.begin(), mm_uni_.end(), uniform);
 }
