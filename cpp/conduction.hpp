@@ -129,6 +129,9 @@ class LatticeConduction {
   // Mixed plies (use_mixed): uniform moreover needs K_12 of every cell (both halves) equal
   // to the row's.
   void row_minima(const double* k, double* kmin, std::uint8_t* uniform) const;
+  // row_minima without its copies: kmin and uniform point to the operator's own results,
+  // valid until the next call of either (or a change of the operator)
+  void minima(const double* k, const double*& kmin, const std::uint8_t*& uniform) const;
   void box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r, double sign) const;
   // row_minima's passes (conduction_apply.cpp): the change scan, the filters' inputs and the
   // results over the box of rows that can change (MinimaBox), each on a thread's range

@@ -227,6 +227,14 @@ void LatticeConduction::minima_out(const MinimaBox& b, const double* k, const do
 }
 
 void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* uniform) const {
+  const double* km;
+  const std::uint8_t* uni;
+  minima(k, km, uni);
+  std::copy(km, km + n_ * 3, kmin);
+  if (uniform) std::copy(uni, uni + n_, uniform);
+}
+
+void LatticeConduction::minima(const double* k, const double*& kmin, const std::uint8_t*& uniform) const {
   // kmin: the smallest k of each principal axis over the box of the stencil's reach r around a
   // row (which holds every cell the row reads); removed particles left out. uniform: every
   // cell of that box has the row's k (1), and moreover (2) (1 + cap) x the smallest k over the
@@ -248,11 +256,9 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
   }
   // each thread a contiguous range of cells, its own bounding box; the boxes joined
   parallel_region(threaded(n_), [&] { minima_scan(k, first, lo_c, hi_c, &any); });
-  if (!any) {
-    std::copy(mm_kmin_.begin(), mm_kmin_.end(), kmin);
-    if (uniform) std::copy(mm_uni_.begin(), mm_uni_.end(), uniform);
-    return;
-  }
+  kmin = mm_kmin_.data();
+  uniform = mm_uni_.data();
+  if (!any) return;
   // rows that can change: the changed box grown by 2r; their inputs: grown by 4r
   MinimaBox b{{0, 0, 0}, {0, 0, 0}, {0, 0, 0}, {1, 1, 1}, 1};
   for (int a = 0; a < d_; ++a) {
@@ -285,8 +291,6 @@ void LatticeConduction::row_minima(const double* k, double* kmin, std::uint8_t* 
   parallel_region(threaded(region), [&] {
     minima_out(b, k, lo.data(), hi.data(), lo2.data(), lp.data(), m12.data());
   });
-  std::copy(mm_kmin_.begin(), mm_kmin_.end(), kmin);
-  if (uniform) std::copy(mm_uni_.begin(), mm_uni_.end(), uniform);
 }
 
 namespace {

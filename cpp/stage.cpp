@@ -39,8 +39,6 @@ Stepper::Stepper(const LatticeConduction& cond, std::int64_t nr, bool heun)
   const std::size_t n = static_cast<std::size_t>(n_);
   for (auto* v : {&xv_, &cp_, &hg_, &Q_, &QD_, &Qb_, &Qg_, &mdot_, &total_, &tmp_}) v->assign(n, 0.0);
   kp_.assign(3 * n, 0.0);
-  kmin_.assign(3 * n, 0.0);
-  uniform_.assign(n, 0);
   mark_.assign(n, 0);
 }
 
@@ -237,10 +235,12 @@ void Stepper::rates(const double* T, const double* rho, const double* rho_dot, d
                     double* dEdt, Terms& out) {
   mixture_properties(n_, T, rho, dec_.rho_v, dec_.rho_c, prop_views_.data(), xv_.data(), cp_.data(), kp_.data(),
                      hg_.data());
-  cond_.row_minima(kp_.data(), kmin_.data(), uniform_.data());
+  const double* kmin;  // (the operator's own buffers: not copied)
+  const std::uint8_t* uniform;
+  cond_.minima(kp_.data(), kmin, uniform);
   double Tface[6] = {0, 0, 0, 0, 0, 0};
   for (int f = 0; f < 2 * d_; ++f) Tface[f] = has_face_T_[f] ? value_at(face_T_[f], t) : 0.0;
-  cond_.apply(T, kp_.data(), kmin_.data(), uniform_.data(), Tface, Q_.data(), QD_.data());
+  cond_.apply(T, kp_.data(), kmin, uniform, Tface, Q_.data(), QD_.data());
   // the laser (Simulation._laser): off unless some front receives a beam
   const std::size_t nf = fronts_.size();
   bool beam = false;
