@@ -295,7 +295,7 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
                             const Decomposition& dec, double* T) {
   const double pv_ref = primitive_at(dec.cp_v, dec.T_ref), pc_ref = primitive_at(dec.cp_c, dec.T_ref);
   int worst = 0;
-  auto solve = [&](std::int64_t p, int& most) {  // most: the most iterations so far
+  auto solve = [&](std::int64_t p, int& most) __attribute__((always_inline)) {  // most: the most iterations so far
     if (skip && skip[p]) return;
     Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref};
     const double e = E[p] / rho[p];
