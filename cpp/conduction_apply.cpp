@@ -7,6 +7,7 @@
 #include "parallel.hpp"  // parallel_for, parallel_region, threaded (and omp.h)
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -294,10 +295,27 @@ void LatticeConduction::minima(const double* k, const double*& kmin, const std::
 }
 
 namespace {
-// 1/k per cell and principal axis (n x 3), for the path means.
-void reciprocals(const double* k, std::int64_t n, std::vector<double>& rk) {
-  rk.resize(n * 3);
-  parallel_for(n * 3, [&](std::int64_t q) { rk[q] = 1.0 / k[q]; }, n);
+// A value no conductivity has (a quiet NaN with its own payload): the caches below start
+// with it, so that their first comparison always fails.
+inline double never() { return std::bit_cast<double>(std::uint64_t{0x7ff8dead0000beefULL}); }
+inline bool same_bits(double a, double b) { return std::bit_cast<std::uint64_t>(a) == std::bit_cast<std::uint64_t>(b); }
+
+// 1/k per cell and principal axis (n x 3), for the path means, computed only where k differs
+// (bitwise) from seen, the k of the last call, which it updates: the same values as computing
+// all of them (a pyrolysing body changes few cells a stage; the others cost a comparison).
+void reciprocals(const double* k, std::int64_t n, std::vector<double>& rk, std::vector<double>& seen) {
+  if (seen.size() != static_cast<std::size_t>(n * 3) || rk.size() != seen.size()) {
+    seen.assign(n * 3, never());
+    rk.assign(n * 3, never());
+  }
+  double* r = rk.data();
+  double* s = seen.data();
+  parallel_for(n * 3, [=](std::int64_t q) {
+    if (!same_bits(k[q], s[q])) {
+      s[q] = k[q];
+      r[q] = 1.0 / k[q];
+    }
+  }, n);
 }
 }  // namespace
 
@@ -880,8 +898,8 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       }
   const bool means = uniform == nullptr || varying > 0;
   if (means) {
-    reciprocals(k, n_, rk_);
-    if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_);
+    reciprocals(k, n_, rk_, rk_of_);
+    if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_, rk_lo_of_);
   }
   const double* rk = rk_.data();
   auto eligible = [&](std::int64_t i, std::int32_t c) {  // a row of an interior block of class c
@@ -898,14 +916,20 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     return active_[i] && row_class_[i] == c && uniform[i] < general_below;
   };
   const double cap = 1.0 + cap_;
-  if (general) {  // the a-major copies the general blocks read
-    ks_.resize(n_ * 9);
+  if (general) {  // the a-major copies the general blocks read: k, 1/k, kmin, by axis
+    // (written only where they differ bitwise from the last call's: 1/k changes with k)
+    if (ks_.size() != static_cast<std::size_t>(n_ * 9)) ks_.assign(n_ * 9, never());
     double* kt = ks_.data();
-    parallel_for(n_, [&](std::int64_t q) {
+    const double* rkp = rk_.data();
+    const std::int64_t n = n_;
+    parallel_for(n_, [=](std::int64_t q) {
       for (int a = 0; a < 3; ++a) {
-        kt[a * n_ + q] = k[q * 3 + a];
-        kt[(3 + a) * n_ + q] = rk_[q * 3 + a];
-        kt[(6 + a) * n_ + q] = kmin[q * 3 + a];
+        const double kv = k[q * 3 + a], mv = kmin[q * 3 + a];
+        if (!same_bits(kt[a * n + q], kv)) {
+          kt[a * n + q] = kv;
+          kt[(3 + a) * n + q] = rkp[q * 3 + a];
+        }
+        if (!same_bits(kt[(6 + a) * n + q], mv)) kt[(6 + a) * n + q] = mv;
       }
     });
   }
@@ -1010,9 +1034,9 @@ void LatticeConduction::positive_rate(const double* kmax_all, std::int64_t strid
 void LatticeConduction::matrix(const double* k, const double* kmin, std::vector<std::int64_t>& rows,
                                std::vector<std::int64_t>& cols, std::vector<double>& vals) const {
   const double cap = 1.0 + cap_;
-  std::vector<double> rk;
-  reciprocals(k, n_, rk);
-  if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_);
+  std::vector<double> rk, seen;
+  reciprocals(k, n_, rk, seen);
+  if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_, rk_lo_of_);
   for (std::int64_t i = 0; i < n_; ++i) {
     const std::int32_t c = row_class_[i];
     if (c < 0) continue;

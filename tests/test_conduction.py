@@ -441,6 +441,47 @@ def test_off_diagonal_path_means_and_row_bounds():
     assert hi <= 1e-12 * abs(lo)
 
 
+@pytest.mark.parametrize("dim, shape", [(1, (40,)), (3, (13, 11, 13))])
+def test_apply_after_other_conductivities_equals_a_fresh_operator(dim, shape):
+    """apply keeps 1/k and the general blocks' a-major copies of k, 1/k and kmin between calls
+    and recomputes them only where k (or kmin) changed bitwise. After a sequence of fields --
+    a heated region that varies from cell to cell (general blocks) next to a jump, single
+    cells changed, nothing changed, neighbours changed (the minima, not the row's k), everything
+    changed, a NaN and back, a uniform field (no general blocks), the first one again, and
+    minima small enough for the cap to act everywhere -- its exchanges equal, bitwise, those of
+    a fresh operator taking every row alone (no blocks, no copies: rows_one_at_a_time)."""
+    rng = np.random.default_rng(3)
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3)
+    n = len(V)
+    T = 300.0 + 50.0 * rng.random(n)
+    Tface = np.zeros(2 * dim)
+    base = kfield(n, [0.9, 0.6, 0.35])
+    depth = idx[:, -1]
+    low, hot = depth < shape[-1] // 4, depth >= shape[-1] // 4
+    k = base.copy()
+    k[low] *= 0.5  # a jump next to the heated region
+    k[hot] *= 1.0 + 0.3 * rng.random((hot.sum(), 3))
+    f1 = k.copy()
+    f1[rng.choice(np.flatnonzero(hot), 3, replace=False)] *= 1.05
+    f2 = f1.copy()
+    f2[hot & (idx.sum(axis=1) % 2 == 0)] *= 0.2  # every other heated cell: its neighbours' minima
+    g = f2 * 1.01
+    g[rng.integers(n)] = np.nan
+    fields = [(k, None), (f1, None), (f1.copy(), None), (f2, None), (f2 * 1.01, None), (g, None),
+              (base, None), (k, None), (k, 0.05)]
+    for step, (field, shrink) in enumerate(fields):
+        bounds = op.row_minima(field)
+        if shrink is not None:  # the same k, smaller minima (the cap acts on every negative weight)
+            bounds = (bounds[0] * shrink, bounds[1])
+        Q, QD = op.apply(T, field, bounds, Tface)
+        Qr, QDr = rows_one_at_a_time(lattice_op(shape, 1e-3)[0], T, field, bounds, Tface)
+        assert np.array_equal(Q, Qr, equal_nan=True) and np.array_equal(QD, QDr, equal_nan=True), step
+        if step == 0:
+            assert (bounds[1] < 2).sum() > n // 4  # the varying field takes general rows
+    if dim == 3:  # (in 1-D no weight is negative: the minima never act)
+        assert not np.array_equal(Q, op.apply(T, k, op.row_minima(k), Tface)[0])
+
+
 def test_blocked_interior_rows_equal_the_general_rows_and_threads_agree():
     """apply does runs of interior rows (uniform k over their reach) in vectorised blocks; the
     result agrees with the general row path (path means, per-term conductances: the same sums
