@@ -248,7 +248,7 @@ class LatticeConduction {
   std::vector<double> t_cw12_;  // per term: scale * w12
   std::vector<std::uint8_t> cls_views_;  // the class has view groups (mixed: no fast path)
   mutable std::vector<double> mm_in12_;  // row_minima's last K_12 (n x 2: back, front half)
-  mutable std::vector<double> mm_lo_in_, rk_lo_, rk_lo_of_;
+  mutable std::vector<double> mm_lo_in_, rk_lo_;
 
   std::vector<std::int32_t> fronts_;  // global columns
   std::vector<std::uint8_t> dirichlet_;
@@ -279,7 +279,7 @@ class LatticeConduction {
   mutable std::vector<double> mm_in_, mm_kmin_;
   mutable std::vector<std::uint8_t> mm_uni_;
   mutable std::vector<double> mm_lo_, mm_hi_, mm_lo2_, mm_tmp_;  // row_minima's filter buffers, reused
-  mutable std::vector<double> rk_, rk_of_;  // apply's 1/k (n x 3) and the k it is of, reused
+  mutable std::vector<double> rk_;  // apply's 1/k (n x 3), reused
   mutable std::vector<double> ks_;  // apply's general blocks: k, 1/k, kmin by axis (9 x n), reused
   mutable std::vector<std::uint8_t> done_;  // apply: rows already done by a block across columns
 };

@@ -295,27 +295,16 @@ void LatticeConduction::minima(const double* k, const double*& kmin, const std::
 }
 
 namespace {
-// A value no conductivity has (a quiet NaN with its own payload): the caches below start
-// with it, so that their first comparison always fails.
+// A value no conductivity has (a quiet NaN with its own payload): apply's copies start with
+// it, so that their first comparison always fails.
 inline double never() { return std::bit_cast<double>(std::uint64_t{0x7ff8dead0000beefULL}); }
 inline bool same_bits(double a, double b) { return std::bit_cast<std::uint64_t>(a) == std::bit_cast<std::uint64_t>(b); }
 
-// 1/k per cell and principal axis (n x 3), for the path means, computed only where k differs
-// (bitwise) from seen, the k of the last call, which it updates: the same values as computing
-// all of them (a pyrolysing body changes few cells a stage; the others cost a comparison).
-void reciprocals(const double* k, std::int64_t n, std::vector<double>& rk, std::vector<double>& seen) {
-  if (seen.size() != static_cast<std::size_t>(n * 3) || rk.size() != seen.size()) {
-    seen.assign(n * 3, never());
-    rk.assign(n * 3, never());
-  }
-  double* r = rk.data();
-  double* s = seen.data();
-  parallel_for(n * 3, [=](std::int64_t q) {
-    if (!same_bits(k[q], s[q])) {
-      s[q] = k[q];
-      r[q] = 1.0 / k[q];
-    }
-  }, n);
+// 1/k per cell and principal axis (n x 3), for the path means (a vectorised pass: cheaper than
+// comparing each k with the last call's to skip the unchanged, measured on the paper case).
+void reciprocals(const double* k, std::int64_t n, std::vector<double>& rk) {
+  rk.resize(n * 3);
+  parallel_for(n * 3, [&](std::int64_t q) { rk[q] = 1.0 / k[q]; }, n);
 }
 }  // namespace
 
@@ -898,8 +887,8 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       }
   const bool means = uniform == nullptr || varying > 0;
   if (means) {
-    reciprocals(k, n_, rk_, rk_of_);
-    if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_, rk_lo_of_);
+    reciprocals(k, n_, rk_);
+    if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_);
   }
   const double* rk = rk_.data();
   auto eligible = [&](std::int64_t i, std::int32_t c) {  // a row of an interior block of class c
@@ -1034,9 +1023,9 @@ void LatticeConduction::positive_rate(const double* kmax_all, std::int64_t strid
 void LatticeConduction::matrix(const double* k, const double* kmin, std::vector<std::int64_t>& rows,
                                std::vector<std::int64_t>& cols, std::vector<double>& vals) const {
   const double cap = 1.0 + cap_;
-  std::vector<double> rk, seen;
-  reciprocals(k, n_, rk, seen);
-  if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_, rk_lo_of_);
+  std::vector<double> rk;
+  reciprocals(k, n_, rk);
+  if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_);
   for (std::int64_t i = 0; i < n_; ++i) {
     const std::int32_t c = row_class_[i];
     if (c < 0) continue;
