@@ -443,8 +443,8 @@ def test_off_diagonal_path_means_and_row_bounds():
 
 @pytest.mark.parametrize("dim, shape", [(1, (40,)), (3, (13, 11, 13))])
 def test_apply_after_other_conductivities_equals_a_fresh_operator(dim, shape):
-    """apply keeps 1/k and the general blocks' a-major copies of k, 1/k and kmin between calls
-    and recomputes them only where k (or kmin) changed bitwise. After a sequence of fields --
+    """apply keeps the general blocks' a-major copies of k, 1/k and kmin between calls and
+    rewrites them only where k (or kmin) changed bitwise. After a sequence of fields --
     a heated region that varies from cell to cell (general blocks) next to a jump, single
     cells changed, nothing changed, neighbours changed (the minima, not the row's k), everything
     changed, a NaN and back, a uniform field (no general blocks), the first one again, and
