@@ -6,6 +6,7 @@
 #include <utility>
 
 #include "msph_operator.hpp"
+#include "parallel.hpp"  // parallel_for, parallel_region, threaded
 
 namespace msph {
 

@@ -7,8 +7,6 @@
 #include <cstdint>
 #include <vector>
 
-#include "parallel.hpp"  // kParallelMin, parallel_for
-
 namespace msph {
 
 // Piecewise-linear table (nodes Tn[0..m-1] strictly increasing, values v), held constant

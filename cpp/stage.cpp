@@ -8,6 +8,7 @@
 #include <utility>
 
 #include "exact_sum.hpp"
+#include "parallel.hpp"  // parallel_for, threaded
 
 namespace msph {
 
