@@ -4,6 +4,7 @@
 // matrix. The assembly (walks, folds, term classes) is in conduction.cpp.
 #include "conduction.hpp"
 
+#include "bits.hpp"      // same_bits
 #include "parallel.hpp"  // parallel_for, parallel_region, threaded (and omp.h)
 
 #include <algorithm>
@@ -298,7 +299,6 @@ namespace {
 // A value no conductivity has (a quiet NaN with its own payload): apply's copies start with
 // it, so that their first comparison always fails.
 inline double never() { return std::bit_cast<double>(std::uint64_t{0x7ff8dead0000beefULL}); }
-inline bool same_bits(double a, double b) { return std::bit_cast<std::uint64_t>(a) == std::bit_cast<std::uint64_t>(b); }
 
 // 1/k per cell and principal axis (n x 3), for the path means (a vectorised pass: cheaper than
 // comparing each k with the last call's to skip the unchanged, measured on the paper case).

@@ -5,6 +5,7 @@
 #include <limits>
 #include <utility>
 
+#include "bits.hpp"  // same_bits
 #include "msph_operator.hpp"
 #include "parallel.hpp"  // parallel_for, parallel_region, threaded
 
@@ -135,6 +136,7 @@ inline void mixture_one(std::int64_t p, double r, double rho_v, double rho_c, do
   hg[p] = P(8);
 }
 
+
 void mixture_kernel(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
                     const Table* tables, double* xv, double* cp, double* kp, double* hg) {
   const double dv = rho_v - rho_c;
@@ -149,18 +151,27 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
     if (rep[i] == i && tab[i].m >= 2) searched[ns++] = i;
     shared = shared || rep[i] != i;
   }
-  if (!shared) {  // every table on its own nodes: each looked up directly
-    parallel_for(n, [&](std::int64_t p) {
-      const double Tp = T[p];
-      mixture_one(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at(tab[i], Tp); }, xv, cp, kp, hg);
-    });
-    return;
-  }
+  // The properties are a function of (T, rho) alone: a particle with the same T and rho as
+  // the one before it, bit for bit, gets that particle's values copied (the cold bulk of a
+  // body, untouched by the heat yet, is one run of them), which are the values it would
+  // compute (the segment guesses change only how fast a segment is found, never which).
   parallel_region(threaded(n), [&] {
     int seg[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};  // the last particle's segments: the guesses
+    std::int64_t last = -2;                    // the last particle this thread computed
 #pragma omp for schedule(static)
     for (std::int64_t p = 0; p < n; ++p) {
       const double Tp = T[p];
+      if (last == p - 1 && same_bits(Tp, T[p - 1]) && same_bits(rho[p], rho[p - 1])) {
+        xv[p] = xv[p - 1], cp[p] = cp[p - 1], hg[p] = hg[p - 1];
+        for (int i = 0; i < 3; ++i) kp[p * 3 + i] = kp[p * 3 - 3 + i];
+        last = p;
+        continue;
+      }
+      last = p;
+      if (!shared) {  // every table on its own nodes: each looked up directly
+        mixture_one(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at(tab[i], Tp); }, xv, cp, kp, hg);
+        continue;
+      }
       for (int q = 0; q < ns; ++q) {
         const int i = searched[q];
         if (Tp > tab[i].T[0] && Tp < tab[i].T[tab[i].m - 1]) seg[i] = segment_near(tab[i].T, tab[i].m, Tp, seg[i]);
@@ -338,11 +349,33 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
     T[p] = t;
     most = std::max(most, it + 1);
   };
+  // T is a function of (E, rho, the start T) alone: a particle whose three inputs are those of
+  // the one before it on this thread, bit for bit, gets its result (the cold bulk of a body,
+  // untouched by the heat yet, is one run of them), which is what its own solve would give.
+  struct Memo {
+    double E, rho, T0, T;
+    bool ok = false;
+  };
+  auto visit = [&](std::int64_t p, int& most, Memo& m) __attribute__((always_inline)) {
+    if (skip && skip[p]) return;
+    const double Ep = E[p], rp = rho[p], T0 = T[p];
+    if (m.ok && same_bits(Ep, m.E) && same_bits(rp, m.rho) && same_bits(T0, m.T0)) {
+      T[p] = m.T;  // (its iterations are counted in most already)
+      return;
+    }
+    solve(p, most);
+    m = Memo{Ep, rp, T0, T[p], true};
+  };
   if (threaded(n)) {
-#pragma omp parallel for schedule(static) reduction(max : worst)
-    for (std::int64_t p = 0; p < n; ++p) solve(p, worst);
+#pragma omp parallel reduction(max : worst)
+    {
+      Memo m;
+#pragma omp for schedule(static)
+      for (std::int64_t p = 0; p < n; ++p) visit(p, worst, m);
+    }
   } else {
-    for (std::int64_t p = 0; p < n; ++p) solve(p, worst);
+    Memo m;
+    for (std::int64_t p = 0; p < n; ++p) visit(p, worst, m);
   }
   return worst;
 }

@@ -46,7 +46,8 @@ struct Decomposition {
 //     x_v = tau rho_v / rho = (rho - rho_c) rho_v / ((rho_v - rho_c) rho)  (rho_v / rho if rho_v = rho_c),
 //     cp = x_v cp_v(T) + (1 - x_v) cp_c(T),  k_i likewise (i = 1..3),  h_g = h_g(T).
 // Virgin particles (rho = rho_v): x_v = 1 exactly and the virgin tables alone. The tensor K
-// is not stored (the conduction operator reads the k_i).
+// is not stored (the conduction operator reads the k_i). A particle whose T and rho are
+// those of the one before it, bit for bit, gets that one's values copied (the same numbers).
 // tables: cp_v, cp_c, k_v1..3, k_c1..3, h_g. Out: xv (n), cp (n), kp (n, 3), hg (n).
 void mixture_properties(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
                         const Table* tables, double* xv, double* cp, double* kp, double* hg);
@@ -75,6 +76,8 @@ void conductivity_tensor(std::int64_t n, int d, const double* Rd, const double* 
 // taken at once (the answer the iterations converge to, to round-off; usually from the first
 // evaluation, since T moves little in a step). An energy below that of T -> 0 gives the (negative)
 // Newton extrapolation from 0 K. Particles with skip[p] != 0 are left as they are.
+// A particle whose E, rho and start T are those of the one before it, bit for bit, gets that
+// one's answer without a solve (the same number: the solve is a function of the three).
 // dec: cp_v, cp_c (with cum), h_ref_v, h_ref_c, T_ref, rho_v, rho_c. Returns the largest
 // number of iterations a particle needed.
 int temperature_from_energy(std::int64_t n, const double* E, const double* rho, const std::uint8_t* skip,

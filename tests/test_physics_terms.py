@@ -180,3 +180,52 @@ def test_face_heat_is_deposited_in_full_with_the_stencil_fractions():
     np.testing.assert_allclose(Q[[p, p + 1]], [F[0], 1.0 - F[0]], rtol=1e-14)
     assert abs(F.sum() - 1.0) < 1e-14
     assert Q.sum() == 1.0 and np.count_nonzero(Q) == 2
+
+
+@pytest.mark.parametrize("name", ["gfrp-laser", "tacot-tc1"])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_runs_of_equal_inputs_get_each_particle_its_own_result(name, threads):
+    """mixture_properties and T from E copy the previous particle's result when its inputs
+    are the same bit for bit (the cold bulk of a body). Every particle of sequences made of
+    runs, neighbours differing in one input only (T, rho, E or the start temperature), must
+    get exactly what a call for that particle alone gives; on 2 threads too (more than 4,096
+    particles: the threads' shares start inside runs)."""
+    import msph
+
+    m = material.from_spec(load_case(name).material)
+    rv, rc = m.virgin.density, m.char.density
+    # the start temperature alone changes T from E's answer in its last bits: two starts (one
+    # a piece away) whose solves differ, so that a copy that ignored the start would be seen
+    T_true = np.linspace(450.0, 1450.0, 41)
+    rho1 = np.full(41, 0.5 * (rv + rc))
+    E1 = energy.energy_density(m, T_true, rho1)
+    near, far = T_true + 1e-3, T_true + 300.0
+    solve = lambda E, r, T0: (lambda T: (energy.temperature(m, E, r, T), T)[1])(np.array(T0, float))  # noqa: E731
+    differ = np.flatnonzero(solve(E1, rho1, near) != solve(E1, rho1, far))
+    assert len(differ) > 0
+    j = differ[0]
+    T, rho, E, T0 = [], [], [], []
+    for run, (t, r, e, t0) in enumerate([(T_true[j], rho1[j], E1[j], near[j]),   # a run
+                                         (T_true[j], rho1[j], E1[j], far[j]),    # the start only
+                                         (T_true[j], rv, E1[j], near[j]),        # rho only
+                                         (T_true[j] + 1e-9, rv, E1[j] * (1 + 1e-12), near[j]),  # T (properties), E (T from E)
+                                         (T_true[j], rho1[j], E1[j], near[j])]):
+        k = 1500 + 7 * run  # long runs, so that both threads' shares start inside one
+        T += [t] * k; rho += [r] * k; E += [e] * k; T0 += [t0] * k
+    T, rho, E, T0 = map(np.array, (T, rho, E, T0))
+    T[1::613] = 300.0  # and single particles breaking the runs
+    E[5::701] *= 1.0 + 1e-9
+    before = msph.get_max_threads()
+    msph.set_num_threads(threads)
+    try:
+        got = m.stage_properties(T, rho)
+        Tg = T0.copy()
+        energy.temperature(m, E, rho, Tg)
+    finally:
+        msph.set_num_threads(before)
+    one = [m.stage_properties(T[i:i + 1], rho[i:i + 1]) for i in range(len(T))]
+    for q in range(4):
+        ref = np.concatenate([o[q] for o in one])
+        np.testing.assert_array_equal(got[q], ref)
+    ref = np.concatenate([solve(E[i:i + 1], rho[i:i + 1], T0[i:i + 1]) for i in range(len(T))])
+    np.testing.assert_array_equal(Tg, ref)
