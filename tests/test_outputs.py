@@ -1,6 +1,7 @@
 """Run outputs: fields.vtkhdf read back by VTK itself, CSVs, msph plot."""
 
 import json
+import time
 import warnings
 
 import numpy as np
@@ -89,30 +90,84 @@ def test_fields_reuse_geometry_only_while_unchanged(ablated_run):
         assert distinct < s.attrs["NSteps"]
 
 
-def test_repair_cuts_trailing_steps(tmp_path):
+def _fields(ids, t):
+    return {k: ids * 1.0 + t for k in output.FIELDS}
+
+
+_SETS = [np.arange(10), np.arange(10), np.arange(3, 10), np.arange(3, 10), np.arange(5, 10), np.arange(5, 10)]
+
+
+@pytest.mark.parametrize("flush_seconds", [0.0, np.inf])
+def test_repair_cuts_trailing_steps(tmp_path, flush_seconds):
     """A file cut back to k steps (what a restart does) reads as exactly those k steps, and
-    appending after it continues correctly -- also across a particle-set change."""
-    w = output.VTKHDFWriter(tmp_path / "f.vtkhdf", "double")
+    appending after it continues correctly -- also across a particle-set change; steps
+    written one by one (flush_seconds 0) or kept until close()."""
+    w = output.VTKHDFWriter(tmp_path / "f.vtkhdf", "double", flush_seconds)
     w.create()
     pts = np.random.default_rng(1).random((10, 3))
-
-    def fields(ids, t):
-        return {k: ids * 1.0 + t for k in output.FIELDS}
-
-    sets = [np.arange(10), np.arange(10), np.arange(3, 10), np.arange(3, 10), np.arange(5, 10)]
+    sets, fields = _SETS[:5], _fields
     for t, ids in enumerate(sets):
         w.append(float(t), ids, pts[ids], fields(ids, t))
-    w2 = output.VTKHDFWriter(tmp_path / "f.vtkhdf", "double")
+    w.close()
+    w2 = output.VTKHDFWriter(tmp_path / "f.vtkhdf", "double", flush_seconds)
     w2.resume(3)
     assert len(output.read_fields(tmp_path / "f.vtkhdf")) == 3
     for t, ids in list(enumerate(sets))[3:]:
         w2.append(float(t), ids, pts[ids], fields(ids, t))
+    w2.close()
     times, steps = read_with_vtk(tmp_path / "f.vtkhdf")
     assert len(steps) == 5
     for t, (ids, s) in enumerate(zip(sets, steps)):
         np.testing.assert_array_equal(s["id"], ids)
         np.testing.assert_array_equal(s["T"], ids + float(t))
         np.testing.assert_array_equal(s["points"], pts[ids])
+
+
+def test_steps_written_together_are_those_written_one_by_one(tmp_path):
+    """Steps kept in memory and written together (the first at once, then three and two
+    together: the first of those reuses the particle set of the step already in the file)
+    make the same datasets, value for value, as steps written one by one; nothing is in the
+    file before a write, and a write comes after every flush_seconds of wall time."""
+    import h5py
+
+    pts = np.random.default_rng(2).random((10, 3))
+    paths = {}
+    for mode in ("each", "together"):
+        paths[mode] = tmp_path / f"{mode}.vtkhdf"
+        w = output.VTKHDFWriter(paths[mode], "single", 0.0 if mode == "each" else np.inf)
+        w.create()
+        for t, ids in enumerate(_SETS):
+            w.append(0.5 * t, ids, pts[ids], _fields(ids, t))
+            if mode == "together":
+                with h5py.File(paths[mode]) as f:
+                    assert f["VTKHDF/Steps"].attrs["NSteps"] == (1 if t <= 3 else 4)
+                if t == 3:
+                    w.flush()
+        w.close()
+
+    def datasets(path):
+        out = {}
+        with h5py.File(path) as f:
+            f.visititems(lambda name, obj: out.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
+            out["NSteps"] = f["VTKHDF/Steps"].attrs["NSteps"]
+        return out
+
+    a, b = datasets(paths["each"]), datasets(paths["together"])
+    assert a.keys() == b.keys() and a["NSteps"] == len(_SETS)
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+        assert np.asarray(a[name]).dtype == np.asarray(b[name]).dtype, name
+    # on a clock: the first step at once, the next ones when flush_seconds have passed
+    w = output.VTKHDFWriter(tmp_path / "clock.vtkhdf", "single", 0.3)
+    w.create()
+    w.append(0.0, _SETS[0], pts, _fields(_SETS[0], 0))
+    w.append(1.0, _SETS[0], pts, _fields(_SETS[0], 1))
+    with h5py.File(tmp_path / "clock.vtkhdf") as f:
+        assert f["VTKHDF/Steps"].attrs["NSteps"] == 1
+    time.sleep(0.35)
+    w.append(2.0, _SETS[0], pts, _fields(_SETS[0], 2))
+    with h5py.File(tmp_path / "clock.vtkhdf") as f:
+        assert f["VTKHDF/Steps"].attrs["NSteps"] == 3
 
 
 def test_csv_and_run_json(ablated_run):

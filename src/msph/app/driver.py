@@ -388,10 +388,11 @@ def _open_restart(case: Case, restart) -> tuple[Path, Path, dict, dict, float, d
 
 @single_threaded_blas
 class _RunFiles:
-    """The files a run writes as it goes: probes.csv and history.csv (a row per output time),
-    fields.vtkhdf (rank 0 writes; every method is collective) and the checkpoints; ``counts``
-    are the rows and field steps written (a checkpoint records them, a restart resumes
-    them)."""
+    """The files a run writes as it goes: probes.csv and history.csv (a row per output time,
+    flushed at once), fields.vtkhdf (its steps written together at most once a second, before
+    every checkpoint and at the end; rank 0 writes; every method is collective) and the
+    checkpoints; ``counts`` are the rows and field steps written (a checkpoint records them, a
+    restart resumes them)."""
 
     def __init__(self, sim, case: Case, out_dir: Path, comm: parallel.Comm, fields: bool,
                  resume: tuple[int, int] | None):
@@ -444,6 +445,10 @@ class _RunFiles:
         its path (on every rank)."""
         sim = self.sim
         at = self.counts if at is None else at
+        if self.root and self.writer is not None:  # every field step it counts is in the file first
+            t_out = _time.perf_counter()
+            self.writer.flush()
+            sim.tick("output", t_out)
         t_ck = _time.perf_counter()
         st = sim.state() if st is None else st
         path = None
@@ -458,6 +463,8 @@ class _RunFiles:
         if self.root:
             self.fp.close()
             self.fh.close()
+            if self.writer is not None:
+                self.writer.close()
 
 
 def _set_up(case: Case, force: bool, rebuild: str, comm: parallel.Comm, out_dir: Path, kept: bool,

@@ -9,14 +9,22 @@ since the previous output) reuses the previous step's points and cells through t
 offsets, and so do the constant fields (``id``, ``boundary``, ``rank``), so a long run costs
 only its changing fields per output.
 
-Crash safety: the file is opened, appended to and closed at every output, data before
-the step table, the step count last. A run killed in the middle of an append leaves at
-worst trailing data that no step refers to; :func:`repair` (run on restart) trims it.
+Writing: the steps wait in memory and are written together, at most once per
+:data:`FLUSH_SECONDS` of wall time (the first step at once), before every checkpoint and at
+the end of the run: a step costs about 10 ms of HDF5 calls whatever its size (some twenty
+small appends), which was a sixth of a small 1-D case's run when every step was written
+alone. The file is opened, appended to and closed at every write, data before the step
+table, the step count last, so ParaView can read it while the run goes on (up to
+:data:`FLUSH_SECONDS` behind). A run killed in the middle of a write leaves at worst trailing
+data that no step refers to; :func:`repair` (run on restart) trims it; a run killed between
+writes loses the steps after the last one, which a restart from its last checkpoint (written
+after them) computes again.
 """
 
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,6 +48,10 @@ FIELDS = {
 #: fields that never change for a particle: written once per particle set
 STATIC_FIELDS = ("boundary", "rank", "id", "layer")
 VTK_VERTEX = 1
+#: fields.vtkhdf is written at most this often (s of wall time); the steps between wait in memory
+FLUSH_SECONDS = 1.0
+#: ... or as soon as they hold this many bytes
+FLUSH_BYTES = 64 << 20
 
 
 def _ds(g, name, shape_tail=(), dtype="f8"):
@@ -55,13 +67,31 @@ def _append(ds, values):
     return n
 
 
-class VTKHDFWriter:
-    """Appends one step at a time to ``path`` (created by :meth:`create`)."""
+#: the per-step tables of /VTKHDF/Steps (besides PointDataOffsets)
+_STEP_TABLES = ("PartOffsets", "NumberOfParts", "PointOffsets", "CellOffsets", "ConnectivityIdOffsets", "Values")
 
-    def __init__(self, path: str | os.PathLike, precision: str = "single"):
+
+@dataclass
+class _Step:  # a step waiting to be written
+    t: float
+    n: int
+    points: np.ndarray | None  # (n, 3); None: the previous step's particle set (same ids)
+    fields: dict[str, np.ndarray]  # every field, but the static ones when points is None
+
+
+class VTKHDFWriter:
+    """Appends steps to ``path`` (created by :meth:`create`): :meth:`append` keeps a step,
+    :meth:`flush` writes those kept (``append`` calls it every ``flush_seconds`` of wall time;
+    0 writes every step at once), :meth:`close` writes the rest."""
+
+    def __init__(self, path: str | os.PathLike, precision: str = "single", flush_seconds: float = FLUSH_SECONDS):
         self.path = Path(path)
         self.ftype = "f4" if precision == "single" else "f8"
+        self.flush_seconds = flush_seconds
         self._last_ids: np.ndarray | None = None
+        self._pending: list[_Step] = []
+        self._pending_bytes = 0
+        self._flushed = -np.inf  # time.monotonic() of the last write: the first step goes at once
 
     def create(self):
         import h5py
@@ -78,73 +108,121 @@ class VTKHDFWriter:
             _ds(v, "Offsets", dtype="i8")
             pd = v.create_group("PointData")
             for name in FIELDS:
-                _ds(pd, name, dtype="i8" if name in STATIC_FIELDS else self.ftype)
+                _ds(pd, name, dtype=self._dtype(name))
             v.create_group("CellData")
             v.create_group("FieldData")
             s = v.create_group("Steps")
             s.attrs["NSteps"] = np.int64(0)
-            for name in ("Values",):
-                _ds(s, name, dtype="f8")
-            for name in ("PartOffsets", "NumberOfParts", "PointOffsets", "CellOffsets",
-                         "ConnectivityIdOffsets"):
-                _ds(s, name, dtype="i8")
+            for name in _STEP_TABLES:
+                _ds(s, name, dtype="f8" if name == "Values" else "i8")
             po = s.create_group("PointDataOffsets")
             for name in FIELDS:
                 _ds(po, name, dtype="i8")
             s.create_group("CellDataOffsets")
             s.create_group("FieldDataOffsets")
 
+    def _dtype(self, name):
+        return "i8" if name in STATIC_FIELDS else self.ftype
+
     def resume(self, nsteps: int):
         """Continue an existing file after its first ``nsteps`` steps (the rest is cut)."""
+        self._pending.clear()
+        self._pending_bytes = 0
         repair(self.path, nsteps)
         self._last_ids = None
 
     def append(self, t: float, ids: np.ndarray, points: np.ndarray, fields: dict[str, np.ndarray]):
         """One output step: the live particles ``ids`` at ``points`` (n, 1..3) with
-        ``fields[name]`` per particle for every name in :data:`FIELDS`."""
+        ``fields[name]`` per particle for every name in :data:`FIELDS` (copied: the arrays
+        may change after the call)."""
+        n = ids.size
+        same = self._last_ids is not None and np.array_equal(self._last_ids, ids)
+        pts = None
+        if not same:
+            pts = np.zeros((n, 3))
+            pts[:, : points.shape[1]] = points
+            if points.shape[1] == 1:  # 1-D runs along z: put it on the z axis
+                pts[:, 2], pts[:, 0] = pts[:, 0], 0.0
+            elif points.shape[1] == 2:  # 2-D (x, z)
+                pts[:, 2], pts[:, 1] = pts[:, 1], 0.0
+        data = {name: np.array(np.asarray(fields[name])[:n] if name != "id" else ids, dtype=self._dtype(name))
+                for name in FIELDS if not (same and name in STATIC_FIELDS)}
+        self._pending.append(_Step(float(t), n, pts, data))
+        self._pending_bytes += sum(a.nbytes for a in data.values()) + (0 if pts is None else pts.nbytes)
+        self._last_ids = ids.copy()
+        if time.monotonic() - self._flushed >= self.flush_seconds or self._pending_bytes >= FLUSH_BYTES:
+            self.flush()
+
+    def flush(self):
+        """Write the steps kept by :meth:`append`: data first, then the step table, the step
+        count last (a write cut short leaves only data that no step refers to)."""
+        if not self._pending:
+            return
         import h5py
 
-        n = ids.size
-        pts = np.zeros((n, 3))
-        pts[:, : points.shape[1]] = points
-        if points.shape[1] == 1:  # 1-D runs along z: put it on the z axis
-            pts[:, 2], pts[:, 0] = pts[:, 0], 0.0
-        elif points.shape[1] == 2:  # 2-D (x, z)
-            pts[:, 2], pts[:, 1] = pts[:, 1], 0.0
-        same = self._last_ids is not None and np.array_equal(self._last_ids, ids)
         with h5py.File(self.path, "a") as f:
             v = f["VTKHDF"]
             s = v["Steps"]
+            pdo = s["PointDataOffsets"]
             k = int(s.attrs["NSteps"])
-            if same:  # the previous step's partition: points, cells and sizes
-                part = int(s["PartOffsets"][k - 1])
-                p_off = int(s["PointOffsets"][k - 1])
-                c_off = int(s["CellOffsets"][k - 1])
-                q_off = int(s["ConnectivityIdOffsets"][k - 1])
-            else:
-                # readers find this partition's n + 1 cell offsets at CellOffsets + PartOffsets
-                part = _append(v["NumberOfPoints"], [n])
-                _append(v["NumberOfCells"], [n])
-                _append(v["NumberOfConnectivityIds"], [n])
-                p_off = _append(v["Points"], pts)
-                c_off = _append(v["Types"], np.full(n, VTK_VERTEX, dtype=np.uint8))
-                q_off = _append(v["Connectivity"], np.arange(n))
-                _append(v["Offsets"], np.arange(n + 1))
-            for name in FIELDS:
-                off = s["PointDataOffsets"][name]
-                if same and name in STATIC_FIELDS:
-                    o = int(off[k - 1])
+            size = {name: v[name].shape[0] for name in ("NumberOfPoints", "Points", "Types", "Connectivity")}
+            fsize = {name: v["PointData"][name].shape[0] for name in FIELDS}
+            new = {name: [] for name in ("NumberOfPoints", "Points", "Types", "Connectivity", "Offsets")}
+            fnew = {name: [] for name in FIELDS}
+            table = {name: [] for name in _STEP_TABLES}
+            offsets = {name: [] for name in FIELDS}
+            prev = None  # the last step's (part, point, cell, connectivity offsets) and field offsets
+            if k > 0 and self._pending[0].points is None:
+                prev = (tuple(int(s[name][k - 1]) for name in _STEP_TABLES[:1] + _STEP_TABLES[2:5]),
+                        {name: int(pdo[name][k - 1]) for name in STATIC_FIELDS})
+            for st in self._pending:
+                n = st.n
+                if st.points is None:  # the previous step's partition: points, cells and sizes
+                    at = prev[0]
                 else:
-                    o = _append(v["PointData"][name], np.asarray(fields[name])[:n] if name != "id" else ids)
-                _append(off, [o])
-            _append(s["PartOffsets"], [part])
-            _append(s["NumberOfParts"], [1])
-            _append(s["PointOffsets"], [p_off])
-            _append(s["CellOffsets"], [c_off])
-            _append(s["ConnectivityIdOffsets"], [q_off])
-            _append(s["Values"], [t])
-            s.attrs["NSteps"] = np.int64(k + 1)  # last: the step exists once this is written
-        self._last_ids = ids.copy()
+                    # readers find this partition's n + 1 cell offsets at CellOffsets + PartOffsets
+                    at = (size["NumberOfPoints"], size["Points"], size["Types"], size["Connectivity"])
+                    new["NumberOfPoints"].append([n])
+                    new["Points"].append(st.points)
+                    new["Types"].append(np.full(n, VTK_VERTEX, dtype=np.uint8))
+                    new["Connectivity"].append(np.arange(n))
+                    new["Offsets"].append(np.arange(n + 1))
+                    size["NumberOfPoints"] += 1
+                    for name in ("Points", "Types", "Connectivity"):
+                        size[name] += n
+                fo = {}
+                for name in FIELDS:
+                    if name in st.fields:
+                        fo[name] = fsize[name]
+                        fnew[name].append(st.fields[name])
+                        fsize[name] += n
+                    else:  # a static field of the same particle set
+                        fo[name] = prev[1][name]
+                    offsets[name].append(fo[name])
+                for name, value in zip(_STEP_TABLES, (at[0], 1, at[1], at[2], at[3], st.t)):
+                    table[name].append(value)
+                prev = (at, fo)
+            for name, parts in new.items():
+                if parts:
+                    _append(v[name], np.concatenate(parts))
+                    if name == "NumberOfPoints":
+                        _append(v["NumberOfCells"], np.concatenate(parts))
+                        _append(v["NumberOfConnectivityIds"], np.concatenate(parts))
+            for name, parts in fnew.items():
+                if parts:
+                    _append(v["PointData"][name], np.concatenate(parts))
+            for name in FIELDS:
+                _append(pdo[name], offsets[name])
+            for name in _STEP_TABLES:
+                _append(s[name], table[name])
+            s.attrs["NSteps"] = np.int64(k + len(self._pending))  # last: the steps exist once this is written
+        self._pending.clear()
+        self._pending_bytes = 0
+        self._flushed = time.monotonic()
+
+    def close(self):
+        """Write what is kept (the writer can go on appending after it)."""
+        self.flush()
 
 
 def _complete_steps(f) -> int:
