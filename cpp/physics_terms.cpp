@@ -116,9 +116,10 @@ struct TensorMap {
 
 namespace {
 // The mixture rules at particle p of density r, each table's value at its T from P(i).
+// kdup[i] >= 0: axis i has the tables of axis kdup[i] < i (virgin and char), so its k is that one.
 template <class Get>
 inline void mixture_one(std::int64_t p, double r, double rho_v, double rho_c, double dv, double scale, Get P,
-                        double* xv, double* cp, double* kp, double* hg) {
+                        const int* kdup, double* xv, double* cp, double* kp, double* hg) {
   // virgin material (the usual): exactly x_v = 1 and no char terms
   const bool virgin = r == rho_v;
   const double x = virgin ? 1.0 : dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
@@ -127,10 +128,10 @@ inline void mixture_one(std::int64_t p, double r, double rho_v, double rho_c, do
   double k[3];
   if (virgin) {
     cp[p] = P(0);
-    for (int i = 0; i < 3; ++i) k[i] = P(2 + i);
+    for (int i = 0; i < 3; ++i) k[i] = kdup[i] >= 0 ? k[kdup[i]] : P(2 + i);
   } else {
     cp[p] = x * P(0) + y * P(1);
-    for (int i = 0; i < 3; ++i) k[i] = x * P(2 + i) + y * P(5 + i);
+    for (int i = 0; i < 3; ++i) k[i] = kdup[i] >= 0 ? k[kdup[i]] : x * P(2 + i) + y * P(5 + i);
   }
   for (int i = 0; i < 3; ++i) kp[p * 3 + i] = k[i];
   hg[p] = P(8);
@@ -151,6 +152,15 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
     if (rep[i] == i && tab[i].m >= 2) searched[ns++] = i;
     shared = shared || rep[i] != i;
   }
+  // principal axes with the same tables (an isotropic phase: all three): k computed once
+  auto same_table = [](const Table& a, const Table& b) {
+    auto same = [&](const double* u, const double* v, int m) { return u == v || (u && v && std::equal(u, u + m, v)); };
+    return a.m == b.m && same(a.T, b.T, a.m) && same(a.v, b.v, a.m) && same(a.slope, b.slope, a.m - 1);
+  };
+  int kdup[3] = {-1, -1, -1};
+  for (int i = 1; i < 3; ++i)
+    for (int j = 0; j < i && kdup[i] < 0; ++j)
+      if (kdup[j] < 0 && same_table(tab[2 + i], tab[2 + j]) && same_table(tab[5 + i], tab[5 + j])) kdup[i] = j;
   // The properties are a function of (T, rho) alone: a particle with the same T and rho as
   // the one before it, bit for bit, gets that particle's values copied (the cold bulk of a
   // body, untouched by the heat yet, is one run of them), which are the values it would
@@ -169,7 +179,8 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
       }
       last = p;
       if (!shared) {  // every table on its own nodes: each looked up directly
-        mixture_one(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at(tab[i], Tp); }, xv, cp, kp, hg);
+        mixture_one(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at(tab[i], Tp); }, kdup, xv, cp, kp,
+                    hg);
         continue;
       }
       for (int q = 0; q < ns; ++q) {
@@ -177,7 +188,7 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
         if (Tp > tab[i].T[0] && Tp < tab[i].T[tab[i].m - 1]) seg[i] = segment_near(tab[i].T, tab[i].m, Tp, seg[i]);
       }
       mixture_one(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at_segment(tab[i], Tp, seg[rep[i]]); },
-                  xv, cp, kp, hg);
+                  kdup, xv, cp, kp, hg);
     }
   });
 }
@@ -270,7 +281,8 @@ inline void piece(const Table& t, double x, int k, double& a, double& b, double&
 struct Mixture {  // h and cp of the mixture at one particle (virgin fraction x)
   const Decomposition& m;
   double x, pv_ref, pc_ref;
-  int kv = 0, kc = 0;  // the segments of the last evaluation (Newton stays in one, mostly)
+  int kv = 0, kc = 0;  // the segments of the last evaluation: the guesses of the next (any
+                       // guess gives the same segment, a good one saves the search)
   void eval(double T, double& h, double& cp) {
     double pv, cv;
     primitive_and_value(m.cp_v, T, kv, pv, cv);
@@ -307,9 +319,9 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
                             const Decomposition& dec, double* T) {
   const double pv_ref = primitive_at(dec.cp_v, dec.T_ref), pc_ref = primitive_at(dec.cp_c, dec.T_ref);
   int worst = 0;
-  auto solve = [&](std::int64_t p, int& most) __attribute__((always_inline)) {  // most: the most iterations so far
-    if (skip && skip[p]) return;
-    Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref};
+  // most: the most iterations so far; kv, kc: the segments the last particle ended in
+  auto solve = [&](std::int64_t p, int& most, int& kv, int& kc) __attribute__((always_inline)) {
+    Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref, kv, kc};
     const double e = E[p] / rho[p];
     double t = T[p], lo = 0.0, hi = std::numeric_limits<double>::infinity();
     int it = 0;
@@ -348,6 +360,7 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
     }
     T[p] = t;
     most = std::max(most, it + 1);
+    kv = mix.kv, kc = mix.kc;
   };
   // T is a function of (E, rho, the start T) alone: a particle whose three inputs are those of
   // the one before it on this thread, bit for bit, gets its result (the cold bulk of a body,
@@ -355,6 +368,7 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
   struct Memo {
     double E, rho, T0, T;
     bool ok = false;
+    int kv = 0, kc = 0;  // (the segment guesses, carried from particle to particle)
   };
   auto visit = [&](std::int64_t p, int& most, Memo& m) __attribute__((always_inline)) {
     if (skip && skip[p]) return;
@@ -363,8 +377,8 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
       T[p] = m.T;  // (its iterations are counted in most already)
       return;
     }
-    solve(p, most);
-    m = Memo{Ep, rp, T0, T[p], true};
+    solve(p, most, m.kv, m.kc);
+    m.E = Ep, m.rho = rp, m.T0 = T0, m.T = T[p], m.ok = true;
   };
   if (threaded(n)) {
 #pragma omp parallel reduction(max : worst)
