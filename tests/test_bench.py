@@ -48,6 +48,9 @@ def test_bench_paper_cli_smoke(tmp_path):
         assert text in r.stdout, text
     d = json.loads(out.read_text())
     assert d["particles"] == 8000 and d["steps_run"] == 3 and d["stage"] == "core"
+    il = d["interleaved"]  # the bench's steps again, a reference pass before each block
+    assert il["blocks"] * il["block_steps"] >= 3 and il["ratio"] >= il["best_ratio"] > 0
+    assert "passes per step" in r.stdout and "the best block" in r.stdout
     # the Python stage times its phases one by one
     r = cli("bench", "paper", "--case", "gfrp-laser-small", "--steps", "3", "--stage", "python")
     assert r.returncode == 0, r.stderr

@@ -94,11 +94,13 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
             f"{ref['points']}-point stencil over {ref['rows']} rows): {ref['pass_s'] * 1e3:.2f} ms;")
         say(f"    a step costs {out['reference_passes_per_step']:.2f} reference passes (the run's mean step "
             f"against the best pass)")
-        il = interleaved_ratio(c, stage=stage)
+        il = interleaved_ratio(c, steps, stage=stage)
         out["interleaved"] = il
-        say(f"    interleaved, best of {il['blocks']} blocks of {il['block_steps']} steps against the best "
-            f"pass between them: {il['step_s'] * 1e3:.2f} ms against {il['pass_s'] * 1e3:.2f} ms, "
-            f"{il['ratio']:.2f} passes per step")
+        say(f"    interleaved, the first {il['blocks'] * il['block_steps']} steps in blocks of {il['block_steps']}, "
+            f"a pass before each: the mean step {il['step_s'] * 1e3:.2f} ms against the best pass "
+            f"{il['pass_s'] * 1e3:.2f} ms, {il['ratio']:.2f} passes per step")
+        say(f"      (the best block {il['best_step_s'] * 1e3:.2f} ms, {il['best_ratio']:.2f} passes: the first "
+            f"steps, where the bulk is still cold; steps cost more as the heat spreads)")
     kern = conduction_kernel(c)
     bw = copy_bandwidth()
     out["conduction_kernel"] = kern
@@ -155,11 +157,14 @@ def reference_pass_time(c, repeat: int = 7) -> dict:
     return {"pass_s": best, "rows": int(np.prod(shape)), "points": int(flat.size) + 1}
 
 
-def interleaved_ratio(c, blocks: int = 6, block_steps: int = 5, stage: str = "auto") -> dict:
-    """Steps of case ``c`` (the Simulation alone, no outputs) in ``blocks`` blocks, a reference
-    pass before each: the best block's time per step over the best pass. Both are the best of
-    their kind, measured side by side, so a busy moment of the machine does not land on one of
-    them only (the run's mean step against a best pass overstates the ratio when it is noisy)."""
+def interleaved_ratio(c, steps: int = 30, block_steps: int = 5, stage: str = "auto") -> dict:
+    """The first ``steps`` steps of case ``c`` (the Simulation alone, no outputs) in blocks of
+    ``block_steps``, a reference pass before each block. ``ratio``: their mean step over the
+    best pass; ``best_ratio``: the best block's step over it. Both are measured side by side,
+    so a busy moment of the machine does not land on one of them only (the run's mean step
+    against a best pass, with outputs, overstates the ratio when it is noisy). The first
+    blocks are the cheapest (the best one is usually the first): the cold bulk, untouched by
+    the heat yet, takes its neighbour's properties and temperature; it shrinks step by step."""
     from .. import _core
     from ..solver import Simulation
 
@@ -169,16 +174,21 @@ def interleaved_ratio(c, blocks: int = 6, block_steps: int = 5, stage: str = "au
         sim = Simulation(c, force=True, stage=stage)
     dt = c.time.dt
     sim.step(dt)  # warm
+    blocks = max(1, math.ceil(steps / block_steps))
     best_step = best_pass = math.inf
+    total = 0.0
     for _ in range(blocks):
         t0 = time.perf_counter()
         _core.reference_pass(T, int(shape[0]), int(shape[1]), int(shape[2]), pad, flat, w)
         best_pass = min(best_pass, time.perf_counter() - t0)
         t0 = time.perf_counter()
         sim.advance(block_steps, dt)
-        best_step = min(best_step, (time.perf_counter() - t0) / block_steps)
-    return {"blocks": blocks, "block_steps": block_steps, "step_s": best_step, "pass_s": best_pass,
-            "ratio": best_step / best_pass}
+        took = time.perf_counter() - t0
+        total += took
+        best_step = min(best_step, took / block_steps)
+    mean_step = total / (blocks * block_steps)
+    return {"blocks": blocks, "block_steps": block_steps, "step_s": mean_step, "best_step_s": best_step,
+            "pass_s": best_pass, "ratio": mean_step / best_pass, "best_ratio": best_step / best_pass}
 
 
 def copy_bandwidth(mb: int = 128, repeat: int = 5) -> float:
