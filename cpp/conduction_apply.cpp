@@ -16,18 +16,6 @@
 
 namespace msph {
 namespace {
-// This thread's contiguous share [lo, hi) of n items (inside a parallel region; all of them
-// outside one or without OpenMP).
-inline void thread_range(std::int64_t n, std::int64_t& lo, std::int64_t& hi) {
-  lo = 0;
-  hi = n;
-#ifdef _OPENMP
-  const std::int64_t nt = omp_get_num_threads(), id = omp_get_thread_num();
-  lo = n * id / nt;
-  hi = n * (id + 1) / nt;
-#endif
-}
-
 // dst[e] = min (Min) or max of dst[e] and src[e], e < m: one vectorised pass
 template <bool Min>
 inline void extreme_into(double* dst, const double* src, std::int64_t m) {

@@ -30,6 +30,18 @@ inline bool threaded(std::int64_t n) {
 #endif
 }
 
+// This thread's contiguous share [lo, hi) of n items, in the order of the threads (inside a
+// parallel region; all of them outside one or without OpenMP).
+inline void thread_range(std::int64_t n, std::int64_t& lo, std::int64_t& hi) {
+  lo = 0;
+  hi = n;
+#ifdef _OPENMP
+  const std::int64_t nt = omp_get_num_threads(), id = omp_get_thread_num();
+  lo = n * id / nt;
+  hi = n * (id + 1) / nt;
+#endif
+}
+
 // body(i) for i = 0 .. n-1: a static schedule on the threads, or a plain loop (threaded(work),
 // work the number of items the whole loop touches: n unless given).
 //

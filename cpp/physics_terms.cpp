@@ -283,7 +283,7 @@ struct Mixture {  // h and cp of the mixture at one particle (virgin fraction x)
   double x, pv_ref, pc_ref;
   int kv = 0, kc = 0;  // the segments of the last evaluation: the guesses of the next (any
                        // guess gives the same segment, a good one saves the search)
-  void eval(double T, double& h, double& cp) {
+  __attribute__((always_inline)) void eval(double T, double& h, double& cp) {
     double pv, cv;
     primitive_and_value(m.cp_v, T, kv, pv, cv);
     const double hv = m.h_ref_v + (pv - pv_ref);
@@ -299,7 +299,7 @@ struct Mixture {  // h and cp of the mixture at one particle (virgin fraction x)
     cp = x * cv + (1.0 - x) * cc;
   }
   // after eval(T): the interval [a, b] around T on which h is one quadratic, and its dcp/dT
-  void quadratic(double T, double& a, double& b, double& s) const {
+  __attribute__((always_inline)) void quadratic(double T, double& a, double& b, double& s) const {
     piece(m.cp_v, T, kv, a, b, s);
     if (x == 1.0) return;
     double ac, bc, sc;
@@ -362,6 +362,33 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
     most = std::max(most, it + 1);
     kv = mix.kv, kc = mix.kc;
   };
+  // solve's first iteration for four particles at once (the usual end of a solve: r = 0 or the
+  // quadratic's root accepted), its steps lane by lane as four independent chains, so that the
+  // four square roots and divisions overlap instead of waiting on each other. The same
+  // operations on the same values as solve: done[l] where that iteration ends the solve, with
+  // its T in t[l]; the other lanes are solved by solve itself from their start.
+  constexpr double inf = std::numeric_limits<double>::infinity();
+  auto first4 = [&](const double* Eb, const double* rb, double* t, bool* done, int& kv, int& kc)
+      __attribute__((always_inline)) {
+    double e[4], h[4], cp[4], a[4], b[4], s[4];
+    for (int l = 0; l < 4; ++l) {
+      Mixture mix{dec, virgin_fraction(dec, rb[l]), pv_ref, pc_ref, kv, kc};
+      e[l] = Eb[l] / rb[l];
+      mix.eval(t[l], h[l], cp[l]);
+      mix.quadratic(t[l], a[l], b[l], s[l]);
+      kv = mix.kv, kc = mix.kc;
+    }
+    for (int l = 0; l < 4; ++l) {
+      const double r = h[l] - e[l];
+      const double lo = r > 0.0 ? 0.0 : std::max(0.0, t[l]), hi = r > 0.0 ? std::min(inf, t[l]) : inf;
+      const double disc = cp[l] * cp[l] - 2.0 * s[l] * r;
+      const double tq = t[l] - 2.0 * r / (cp[l] + std::sqrt(disc >= 0.0 ? disc : 0.0));
+      const bool root = cp[l] > 0.0 && disc >= 0.0 && tq >= a[l] && tq <= b[l] && tq >= lo && tq <= hi && tq > 0.0;
+      // (solve's checks after its loop: a finite energy, and hi >= 1e-3 so no extrapolation)
+      done[l] = std::isfinite(e[l]) && (r == 0.0 || (root && !(hi < 1e-3)));
+      if (r != 0.0) t[l] = tq;
+    }
+  };
   // T is a function of (E, rho, the start T) alone: a particle whose three inputs are those of
   // the one before it on this thread, bit for bit, gets its result (the cold bulk of a body,
   // untouched by the heat yet, is one run of them), which is what its own solve would give.
@@ -380,16 +407,48 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
     solve(p, most, m.kv, m.kc);
     m.E = Ep, m.rho = rp, m.T0 = T0, m.T = T[p], m.ok = true;
   };
+  // particles lo .. hi-1, four at a time where none is skipped: all four the memo's (a run of
+  // equal inputs), or first4 and solve for the lanes it did not finish; the rest one by one
+  auto range = [&](std::int64_t lo, std::int64_t hi, int& most) __attribute__((always_inline)) {
+    Memo m;
+    std::int64_t p = lo;
+    for (; p + 4 <= hi; p += 4) {
+      if (skip && (skip[p] | skip[p + 1] | skip[p + 2] | skip[p + 3])) {
+        for (int l = 0; l < 4; ++l) visit(p + l, most, m);
+        continue;
+      }
+      bool run = m.ok;
+      for (int l = 0; l < 4 && run; ++l)
+        run = same_bits(E[p + l], m.E) && same_bits(rho[p + l], m.rho) && same_bits(T[p + l], m.T0);
+      if (run) {
+        for (int l = 0; l < 4; ++l) T[p + l] = m.T;
+        continue;
+      }
+      const double T0 = T[p + 3];
+      double t[4] = {T[p], T[p + 1], T[p + 2], T[p + 3]};
+      bool done[4];
+      first4(E + p, rho + p, t, done, m.kv, m.kc);
+      for (int l = 0; l < 4; ++l) {
+        if (done[l]) {
+          T[p + l] = t[l];
+          most = std::max(most, 1);
+        } else {
+          solve(p + l, most, m.kv, m.kc);
+        }
+      }
+      m.E = E[p + 3], m.rho = rho[p + 3], m.T0 = T0, m.T = T[p + 3], m.ok = true;
+    }
+    for (; p < hi; ++p) visit(p, most, m);
+  };
   if (threaded(n)) {
 #pragma omp parallel reduction(max : worst)
     {
-      Memo m;
-#pragma omp for schedule(static)
-      for (std::int64_t p = 0; p < n; ++p) visit(p, worst, m);
+      std::int64_t lo, hi;
+      thread_range(n, lo, hi);
+      range(lo, hi, worst);
     }
   } else {
-    Memo m;
-    for (std::int64_t p = 0; p < n; ++p) visit(p, worst, m);
+    range(0, n, worst);
   }
   return worst;
 }

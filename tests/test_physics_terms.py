@@ -64,6 +64,12 @@ def test_energy_density_and_its_inverse(name):
         it = energy.temperature(m, E, rho, Tg)
         np.testing.assert_allclose(Tg, T, rtol=1e-12)
         assert it <= 12
+        # the core takes four particles at a time (their first evaluation side by side, the
+        # others solved one by one): bitwise what each particle alone gets
+        for i in range(300):
+            one = np.array([start])
+            energy.temperature(m, E[i:i + 1], rho[i:i + 1], one)
+            assert one[0] == Tg[i], (start, i)
     # cp piecewise linear: between nodes h is a quadratic whose root the core takes from the
     # first evaluation. Temperatures inside a piece of both phases' cp, started nearby in the
     # same piece: one evaluation each, and T to a few ulps (the iterations' fixed point).
@@ -73,8 +79,13 @@ def test_energy_density_and_its_inverse(name):
     Tin = nodes[j] + RNG.uniform(0.2, 0.8, n) * (nodes[j + 1] - nodes[j])
     Ein = energy.energy_density(m, Tin, rho)
     Tg = Tin + 1e-3 * (nodes[j + 1] - nodes[j]) * RNG.uniform(-0.1, 0.1, n)
+    T0 = Tg.copy()
     assert energy.temperature(m, Ein, rho, Tg) == 1
     np.testing.assert_allclose(Tg, Tin, rtol=4e-15)
+    for i in range(300):
+        one = T0[i:i + 1].copy()
+        energy.temperature(m, Ein[i:i + 1], rho[i:i + 1], one)
+        assert one[0] == Tg[i], i
     skip = np.zeros(n, dtype=bool)
     skip[::7] = True
     Tg = np.full(n, 500.0)
