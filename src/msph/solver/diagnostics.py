@@ -60,6 +60,7 @@ class Diagnostics:
         self._probe_corners = np.zeros((0, 2**d), dtype=np.int64)
         self._probe_weights = np.zeros((0, 2**d))
         self._probe_owner = np.zeros(0, dtype=np.int64)
+        self._probe_here = np.zeros(0, dtype=np.int64)
         if not names:
             self.probe_ids = np.zeros(0, dtype=int)
             return
@@ -89,24 +90,34 @@ class Diagnostics:
             loc[p] = self.part.local_of(gcorners[p], lat.shape)
         self._probe_corners = loc
         self.probe_ids = np.where(here, loc[:, 0], -1)
+        # what probe_values reads of this rank's probes on every row: the corner with the
+        # largest weight (which column a probe is in) and the weights' sum (all corners live)
+        mine = np.flatnonzero(here)
+        self._probe_here = mine
+        self._probe_nearest = np.array([loc[p][np.argmax(self._probe_weights[p])] for p in mine], dtype=np.int64)
+        self._probe_wsum = [self._probe_weights[p].sum() for p in mine]
 
     def probe_values(self) -> np.ndarray:
         """T at the probes (K; NaN once outside the body). Collective: every rank gets all."""
-        here = np.flatnonzero(self.probe_ids >= 0)
+        here = self._probe_here
         vals = np.full(here.size, np.nan)
-        fi = self._front_index()
-        front_z = (self.lattice.origin[-1] + self.lattice.spacing[-1] * fi if self.depth is None
-                   else self.lattice.origin[-1] + self.depth.depth(fi))
-        tol = 1e-9 * self.lattice.spacing[-1]
-        for k, p in enumerate(here):
-            c = self._probe_corners[p]
-            w = self._probe_weights[p]
-            live = self.alive[c]
-            nearest = c[np.argmax(w)]  # outside the body: above the front of its column
-            if not live.any() or self._probe_depth[p] < front_z[self._wcol[nearest]] - tol:
-                continue
-            wl = np.where(live, w, 0.0)
-            vals[k] = float(np.dot(wl, self.T[c]) / wl.sum()) if wl.sum() > 0 else float(self.T[c[live][0]])
+        if here.size:
+            fi = self._front_index()
+            front_z = (self.lattice.origin[-1] + self.lattice.spacing[-1] * fi if self.depth is None
+                       else self.lattice.origin[-1] + self.depth.depth(fi))
+            tol = 1e-9 * self.lattice.spacing[-1]
+            C, W = self._probe_corners[here], self._probe_weights[here]
+            live = self.alive[C]
+            # outside the body: no live corner, or above the front of its column
+            inside = live.any(axis=1) & ~(self._probe_depth[here] < front_z[self._wcol[self._probe_nearest]] - tol)
+            full = live.all(axis=1)
+            TC = self.T[C]
+            for k in np.flatnonzero(inside):
+                if full[k] and self._probe_wsum[k] > 0:  # (the general expression with every corner live)
+                    vals[k] = float(np.dot(W[k], TC[k]) / self._probe_wsum[k])
+                    continue
+                wl = np.where(live[k], W[k], 0.0)
+                vals[k] = float(np.dot(wl, TC[k]) / wl.sum()) if wl.sum() > 0 else float(TC[k][live[k]][0])
         out = np.zeros(self.probe_ids.size)
         for idx, v in self.comm.allgather((here, vals)):
             out[idx] = v
