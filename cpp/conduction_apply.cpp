@@ -684,6 +684,13 @@ inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g,
     }
     v4d ga[4][NV], Rxy[2][NV];  // Rxy: the in-plane sums of 1/k (the K_12 path mean reads them)
     for (int a = 0; a < 3; ++a) {
+      // an axis with W'_a = 0 adds nothing (ga_a = 0 below whatever its path mean): its path
+      // is not walked (1-D and 2-D bodies: the principal axes across the body), unless the
+      // K_12 path mean reads its sums
+      if (!g.wmask[kk * 3 + a] && !(Mixed && a < 2)) {
+        for (int v = 0; v < NV; ++v) ga[a][v] = zero;
+        continue;
+      }
       const double* ka = k + a * n;
       const double* rka = rk + a * n;
       v4d k0[NV], R[NV], RF[NV];
