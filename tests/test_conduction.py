@@ -364,6 +364,57 @@ def test_incremental_row_minima_equal_a_full_computation(dim, shape):
     assert uni[w] == 1 and np.array_equal(uni, runi) and np.array_equal(kmin, rkmin)
 
 
+def _minima_by_definition(k, shape, reach, live, cap):
+    """kmin and uniform of row_minima from their definition, cell by cell: per row the box
+    of the stencil's reach around it (cut at the body's edges), its live cells; kmin the
+    smallest k of each principal axis there; uniform 1 where every live cell of the box has
+    the row's k, 2 where moreover (1 + cap) x the smallest k over the box of twice the reach
+    is at least the row's k, else 0."""
+    d = len(shape)
+    K = np.where(live[:, None], k, np.inf).reshape(*shape, 3)
+    Khi = np.where(live[:, None], k, -np.inf).reshape(*shape, 3)
+    kmin, uni = np.empty_like(k), np.zeros(len(k), dtype=np.uint8)
+    for i, x in enumerate(itertools.product(*[range(m) for m in shape])):
+        box = lambda r: tuple(slice(max(0, x[a] - r[a]), min(shape[a], x[a] + r[a] + 1)) for a in range(d))  # noqa: E731
+        lo = K[box(reach)].reshape(-1, 3).min(axis=0)
+        hi = Khi[box(reach)].reshape(-1, 3).max(axis=0)
+        lo2 = K[box(2 * reach)].reshape(-1, 3).min(axis=0)
+        kmin[i] = lo
+        same = np.all((lo == k[i]) & (hi == k[i]))
+        uni[i] = (2 if np.all((1.0 + cap) * lo2 >= k[i]) else 1) if same else 0
+    return kmin, uni
+
+
+@pytest.mark.parametrize("dim, shape", [(1, (30,)), (2, (20, 12)), (3, (20, 8, 12))])
+def test_row_minima_against_their_definition(dim, shape):
+    """row_minima (the sliding minima and maxima over the boxes, incremental) against
+    _minima_by_definition on rough fields with uniform patches, a field that changes in
+    places, and (2-D, 3-D) removed cells above moved fronts."""
+    rng = np.random.default_rng(3 + dim)
+    ncols = int(np.prod(shape[:-1])) if dim > 1 else 1
+    fronts = np.zeros(ncols, dtype=np.int32)
+    if dim > 1:
+        fronts[rng.choice(ncols, size=3, replace=False)] = [1, 2, 3]
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
+    n = len(V)
+    live = V > 0
+    k = kfield(n, [0.9, 0.6, 0.35]) * np.exp(rng.normal(0.0, 0.08, size=(n, 1)))
+    k[(rng.random(n) < 0.5) | (idx[:, 0] >= shape[0] // 2)] = [0.9, 0.6, 0.35]
+    k[idx[:, -1] < 2, 1] *= 0.5  # one axis alone differs near the front
+    # a low plane in the smooth half: rows between the reach and twice the reach from it are
+    # uniform but their partners' minima let the cap act (1)
+    k[idx[:, 0] == shape[0] - 1] *= 0.5
+    for step in range(3):
+        kmin, uni = op.row_minima(k)
+        rkmin, runi = _minima_by_definition(k, shape, np.asarray(st.reach), live, C.CAP)
+        assert np.array_equal(kmin, rkmin), step
+        assert np.array_equal(uni, runi), step
+        if step == 0:
+            assert (uni == 0).any() and (uni == 1).any() and (uni == 2).any()
+        k = k.copy()
+        k[rng.choice(n, size=2, replace=False)] *= 1.1
+
+
 def _turn(deg):
     t = np.radians(deg)
     return np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0.0, 0.0, 1.0]])
