@@ -106,6 +106,8 @@ void bind_conduction(nb::module_& m) {
              }
              return to_numpy(rows);
            })
+      .def("read_axes",
+           [](const LatticeConduction& c) { return nb::make_tuple(c.read_axis(0), c.read_axis(1), c.read_axis(2)); })
       .def("row_minima",
            [](const LatticeConduction& c, In2<double> k) {
              need(k.shape(0) == static_cast<std::size_t>(c.size()) && k.shape(1) == 3, "row_minima: k (n, 3)");

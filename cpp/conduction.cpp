@@ -105,6 +105,7 @@ LatticeConduction::LatticeConduction(int d, const std::int64_t* gshape, const st
   for (int k = 0; k < n_off; ++k) {
     for (int a = 0; a < d; ++a) reach_[a] = std::max(reach_[a], std::abs(off_[k * d + a]));
     for (int a = 0; a < 3; ++a) wmask_[k * 3 + a] = w_[k * 3 + a] != 0.0;
+    for (int a = 0; a < 3; ++a) read_[a] = read_[a] || wmask_[k * 3 + a];
   }
   rank_classes();
   // paths of the offsets' segments (cells and exact lengths)

@@ -123,7 +123,10 @@ class LatticeConduction {
   // Per row and principal axis: the smallest k over the box of the stencil's reach around it
   // (it holds every cell the row reads: itself, its partners, their paths); uniform (may be
   // null): 1 where all of them have the row's k, 2 if moreover the cap cannot act on any of
-  // its terms (apply: three weighted sums).
+  // its terms (apply: three weighted sums). Only the principal axes some term weighs are
+  // compared and given a kmin (read_axes; 1-D and 2-D bodies: the axes along the body): an
+  // axis that no row reads has kmin NaN -- except in layered, graded or mixed-ply bodies,
+  // whose minima take all three.
   // Incremental: only the rows near cells whose k (or liveness) changed since the last call
   // are recomputed; the results equal a full computation exactly.
   // Mixed plies (use_mixed): uniform moreover needs K_12 of every cell (both halves) equal
@@ -132,14 +135,20 @@ class LatticeConduction {
   // row_minima without its copies: kmin and uniform point to the operator's own results,
   // valid until the next call of either (or a change of the operator)
   void minima(const double* k, const double*& kmin, const std::uint8_t*& uniform) const;
-  void box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r, double sign) const;
+  // whether some term weighs principal axis a (W'_a != 0 for some offset)
+  bool read_axis(int a) const { return read_[a] != 0; }
+  // f: prod(shape) x nc values (nc per lattice node)
+  void box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r, double sign,
+                  int nc = 3) const;
   // row_minima's passes (conduction_apply.cpp): the change scan, the filters' inputs and the
   // results over the box of rows that can change (MinimaBox), each on a thread's range
   struct MinimaBox {
     std::int64_t ilo[3], olo[3], ohi[3], shape[3], size;  // inputs from ilo (shape), rows olo..ohi
+    int nc, ax[3];  // the principal axes compared (ax[0 .. nc-1]): lo, hi, lo2 hold nc per node
     std::int64_t window(const std::int64_t* x, int d, const std::int64_t* stride) const;
   };
-  void minima_scan(const double* k, bool first, std::int64_t* lo_c, std::int64_t* hi_c, bool* any) const;
+  void minima_scan(const double* k, bool first, const int* ax, int nc, std::int64_t* lo_c, std::int64_t* hi_c,
+                   bool* any) const;
   void minima_fill(const MinimaBox& b, double* lo, double* hi, double* lp, double* m12) const;
   void minima_out(const MinimaBox& b, const double* k, const double* lo, const double* hi, const double* lo2,
                   const double* lp, const double* m12) const;
@@ -229,6 +238,7 @@ class LatticeConduction {
   std::vector<std::int32_t> off_;
   std::vector<double> w_;
   std::vector<std::uint8_t> wmask_;  // n_off x 3: W'_a != 0
+  std::uint8_t read_[3] = {0, 0, 0};  // per principal axis: some offset has W'_a != 0
   int n_off_;
   int reach_[3];  // largest |offset| per axis
   std::int8_t odd_[6];

@@ -23,14 +23,14 @@ inline void extreme_into(double* dst, const double* src, std::int64_t m) {
 }
 }  // namespace
 
-// Sliding minimum (sign = 1) or maximum (sign = -1) of f (prod(shape) x 3, a box of lattice
+// Sliding minimum (sign = 1) or maximum (sign = -1) of f (prod(shape) x nc, a box of lattice
 // nodes, depth last) over [x - r_a, x + r_a] along every axis in turn: the box of half-widths
 // r around each node, cut at the box. Each pass reads f and writes a second buffer (then
 // swapped), over slabs [outer][x][inner] with the inner index contiguous: a slab's result is
 // its copy, then the extreme with the slab shifted by dy and by -dy along x for dy = 1..r_a,
 // each one pass over contiguous values (exact min/max: the result does not depend on the order).
 void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r,
-                                   double sign) const {
+                                   double sign, int nc) const {
   std::int64_t stride[3] = {1, 1, 1}, total = 1;
   for (int a = d_ - 1; a >= 0; --a) {
     stride[a] = total;
@@ -40,7 +40,7 @@ void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* s
   g.resize(f.size());
   for (int a = 0; a < d_; ++a) {
     if (r[a] == 0 || shape[a] == 1) continue;
-    const std::int64_t n = shape[a], inner = stride[a] * 3, outer = total / (n * stride[a]);
+    const std::int64_t n = shape[a], inner = stride[a] * nc, outer = total / (n * stride[a]);
     const std::int64_t ra = std::min<std::int64_t>(r[a], n - 1);
     const double* src = f.data();
     double* dst = g.data();
@@ -101,8 +101,8 @@ inline BoxWalk box_share(int d, const std::int64_t* shape, std::int64_t total, s
 // Pass 1, this thread's range of cells: the input (k, inf where removed) compared bitwise with
 // the last call's and stored; the bounding box of the cells whose input changed, joined into
 // lo_c/hi_c/any.
-void LatticeConduction::minima_scan(const double* k, bool first, std::int64_t* lo_c, std::int64_t* hi_c,
-                                    bool* any) const {
+void LatticeConduction::minima_scan(const double* k, bool first, const int* ax, int nc, std::int64_t* lo_c,
+                                    std::int64_t* hi_c, bool* any) const {
   const double inf = std::numeric_limits<double>::infinity();
   std::int64_t lo, hi;
   BoxWalk cell = box_share(d_, wshape_, n_, lo, hi);  // the coordinates of cell i
@@ -110,7 +110,8 @@ void LatticeConduction::minima_scan(const double* k, bool first, std::int64_t* l
   bool tany = false;
   for (std::int64_t i = lo; i < hi; ++i, cell.next()) {
     bool changed = first;
-    for (int a = 0; a < 3; ++a) {
+    for (int u = 0; u < nc; ++u) {
+      const int a = ax[u];
       const double v = live_[i] ? k[i * 3 + a] : inf;
       // bitwise comparison (a NaN k is "changed" every time, never equal to itself)
       changed = changed || !(mm_in_[i * 3 + a] == v);
@@ -162,12 +163,14 @@ void LatticeConduction::minima_fill(const MinimaBox& b, double* lo, double* hi, 
   BoxWalk fill = box_share(d_, b.shape, b.size, l0, l1);
   for (std::int64_t l = l0; l < l1; ++l, fill.next()) {
     const std::int64_t w = b.window(fill.x, d_, stride_);
-    for (int a = 0; a < 3; ++a) {
-      lo[l * 3 + a] = mm_in_[w * 3 + a];
-      hi[l * 3 + a] = live_[w] ? mm_in_[w * 3 + a] : -inf;
+    const int nc = b.nc;
+    for (int u = 0; u < nc; ++u) {
+      const int a = b.ax[u];  // (all three with halves, stretch or mixed plies: u = a)
+      lo[l * nc + u] = mm_in_[w * 3 + a];
+      hi[l * nc + u] = live_[w] ? mm_in_[w * 3 + a] : -inf;
       if (halves_ && live_[w]) {  // both halves of a split cell: never the row's k alone
-        lo[l * 3 + a] = std::min(lo[l * 3 + a], mm_lo_in_[w * 3 + a]);
-        hi[l * 3 + a] = std::max(hi[l * 3 + a], mm_lo_in_[w * 3 + a]);
+        lo[l * nc + u] = std::min(lo[l * nc + u], mm_lo_in_[w * 3 + a]);
+        hi[l * nc + u] = std::max(hi[l * nc + u], mm_lo_in_[w * 3 + a]);
       }
       if (stretch_) {
         lp[l * 3 + a] = live_[w] ? std::min(mm_in_[w * 3 + a] * rf_hi_[w * 3 + a],
@@ -204,11 +207,13 @@ void LatticeConduction::minima_out(const MinimaBox& b, const double* k, const do
     if (!in) continue;
     const std::int64_t w = b.window(out.x, d_, stride_);
     bool same = true, smooth = true;
-    for (int a = 0; a < 3; ++a) {
+    const int nc = b.nc;
+    for (int u = 0; u < nc; ++u) {
+      const int a = b.ax[u];
       const double ka = k[w * 3 + a];
-      mm_kmin_[w * 3 + a] = stretch_ ? lp[l * 3 + a] : lo[l * 3 + a];
-      same = same && lo[l * 3 + a] == ka && hi[l * 3 + a] == ka;
-      smooth = smooth && cap * lo2[l * 3 + a] >= ka;
+      mm_kmin_[w * 3 + a] = stretch_ ? lp[l * 3 + a] : lo[l * nc + u];
+      same = same && lo[l * nc + u] == ka && hi[l * nc + u] == ka;
+      smooth = smooth && cap * lo2[l * nc + u] >= ka;
     }
     if (mixed_) same = same && m12[l * 3] == k12_[w] && -m12[l * 3 + 1] == k12_[w];
     // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
@@ -234,23 +239,32 @@ void LatticeConduction::minima(const double* k, const double*& kmin, const std::
   // Only rows within 2r of a cell whose input changed can change: they are recomputed by the
   // same filters on the bounding box of the changed cells grown by 4r (cut at the window), so
   // the results are those of a full computation, exactly (min, max and comparisons only).
+  //
+  // The principal axes compared: those some term weighs (a 1-D body: one; the others' kmin
+  // stays NaN, never read), all three in layered, graded and mixed-ply bodies.
+  MinimaBox b{{0, 0, 0}, {0, 0, 0}, {0, 0, 0}, {1, 1, 1}, 1, 0, {0, 0, 0}};
+  const bool compact = !halves_ && !stretch_ && !mixed_ && (read_[0] || read_[1] || read_[2]);
+  for (int a = 0; a < 3; ++a)
+    if (!compact || read_[a]) b.ax[b.nc++] = a;
   std::int64_t lo_c[3] = {0, 0, 0}, hi_c[3] = {0, 0, 0};  // bounding box of the changed cells
   bool any = false;
   const bool first = mm_in_.empty();
   if (first) {
     mm_in_.assign(n_ * 3, 0.0);
     mm_kmin_.assign(n_ * 3, 0.0);
+    for (std::int64_t i = 0; i < n_; ++i)
+      for (int a = 0; a < 3; ++a)
+        if (compact && !read_[a]) mm_kmin_[i * 3 + a] = std::numeric_limits<double>::quiet_NaN();
     mm_uni_.assign(n_, 0);
     if (halves_) mm_lo_in_.assign(n_ * 3, 0.0);
     if (mixed_) mm_in12_.assign(n_ * 2, 0.0);
   }
   // each thread a contiguous range of cells, its own bounding box; the boxes joined
-  parallel_region(threaded(n_), [&] { minima_scan(k, first, lo_c, hi_c, &any); });
+  parallel_region(threaded(n_), [&] { minima_scan(k, first, b.ax, b.nc, lo_c, hi_c, &any); });
   kmin = mm_kmin_.data();
   uniform = mm_uni_.data();
   if (!any) return;
   // rows that can change: the changed box grown by 2r; their inputs: grown by 4r
-  MinimaBox b{{0, 0, 0}, {0, 0, 0}, {0, 0, 0}, {1, 1, 1}, 1};
   for (int a = 0; a < d_; ++a) {
     b.olo[a] = std::max<std::int64_t>(0, lo_c[a] - 2 * reach_[a]);
     b.ohi[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + 2 * reach_[a]);
@@ -262,8 +276,8 @@ void LatticeConduction::minima(const double* k, const double*& kmin, const std::
   // the filters' buffers, kept between calls (resized, not re-allocated and cleared)
   std::vector<double>& lo = mm_lo_;
   std::vector<double>& hi = mm_hi_;
-  lo.resize(region * 3);
-  hi.resize(region * 3);
+  lo.resize(region * b.nc);
+  hi.resize(region * b.nc);
   std::vector<double> lp;  // graded layers: the physical k (k / f) of both halves, for kmin
   if (stretch_) lp.resize(region * 3);
   std::vector<double> m12;  // mixed plies: (smallest, -largest, 0) K_12 of both halves
@@ -271,11 +285,11 @@ void LatticeConduction::minima(const double* k, const double*& kmin, const std::
   // (both passes over the box: each thread a contiguous range)
   parallel_region(threaded(region), [&] { minima_fill(b, lo.data(), hi.data(), lp.data(), m12.data()); });
   const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
-  box_filter(lo, b.shape, r1, 1.0);
+  box_filter(lo, b.shape, r1, 1.0, b.nc);
   std::vector<double>& lo2 = mm_lo2_;
   lo2.assign(lo.begin(), lo.end());
-  box_filter(hi, b.shape, r1, -1.0);
-  box_filter(lo2, b.shape, r1, 1.0);  // over twice the reach: the partners' minima
+  box_filter(hi, b.shape, r1, -1.0, b.nc);
+  box_filter(lo2, b.shape, r1, 1.0, b.nc);  // over twice the reach: the partners' minima
   if (stretch_) box_filter(lp, b.shape, r1, 1.0);
   if (mixed_) box_filter(m12, b.shape, r1, 1.0);
   parallel_region(threaded(region), [&] {

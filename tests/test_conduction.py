@@ -361,16 +361,18 @@ def test_incremental_row_minima_equal_a_full_computation(dim, shape):
     k[at(2 * r)] = 0.99  # c
     kmin, uni = op.row_minima(k)
     rkmin, runi = lattice_op(shape, 1e-3)[0].row_minima(k)
-    assert uni[w] == 1 and np.array_equal(uni, runi) and np.array_equal(kmin, rkmin)
+    assert uni[w] == 1 and np.array_equal(uni, runi) and np.array_equal(kmin, rkmin, equal_nan=True)
 
 
-def _minima_by_definition(k, shape, reach, live, cap):
+def _minima_by_definition(k, shape, reach, live, cap, axes=(True, True, True)):
     """kmin and uniform of row_minima from their definition, cell by cell: per row the box
     of the stencil's reach around it (cut at the body's edges), its live cells; kmin the
     smallest k of each principal axis there; uniform 1 where every live cell of the box has
     the row's k, 2 where moreover (1 + cap) x the smallest k over the box of twice the reach
-    is at least the row's k, else 0."""
+    is at least the row's k, else 0 -- comparing the principal axes ``axes`` only (the
+    others' kmin: NaN)."""
     d = len(shape)
+    axes = np.asarray(axes, dtype=bool)
     K = np.where(live[:, None], k, np.inf).reshape(*shape, 3)
     Khi = np.where(live[:, None], k, -np.inf).reshape(*shape, 3)
     kmin, uni = np.empty_like(k), np.zeros(len(k), dtype=np.uint8)
@@ -379,9 +381,9 @@ def _minima_by_definition(k, shape, reach, live, cap):
         lo = K[box(reach)].reshape(-1, 3).min(axis=0)
         hi = Khi[box(reach)].reshape(-1, 3).max(axis=0)
         lo2 = K[box(2 * reach)].reshape(-1, 3).min(axis=0)
-        kmin[i] = lo
-        same = np.all((lo == k[i]) & (hi == k[i]))
-        uni[i] = (2 if np.all((1.0 + cap) * lo2 >= k[i]) else 1) if same else 0
+        kmin[i] = np.where(axes, lo, np.nan)
+        same = np.all(((lo == k[i]) & (hi == k[i]))[axes])
+        uni[i] = (2 if np.all(((1.0 + cap) * lo2 >= k[i])[axes]) else 1) if same else 0
     return kmin, uni
 
 
@@ -389,7 +391,9 @@ def _minima_by_definition(k, shape, reach, live, cap):
 def test_row_minima_against_their_definition(dim, shape):
     """row_minima (the sliding minima and maxima over the boxes, incremental) against
     _minima_by_definition on rough fields with uniform patches, a field that changes in
-    places, and (2-D, 3-D) removed cells above moved fronts."""
+    places, and (2-D, 3-D) removed cells above moved fronts. 1-D and 2-D bodies compare only
+    the principal axes along the body (the others' weights are zero: read_axes), here a
+    field whose other axes vary where the body's do not."""
     rng = np.random.default_rng(3 + dim)
     ncols = int(np.prod(shape[:-1])) if dim > 1 else 1
     fronts = np.zeros(ncols, dtype=np.int32)
@@ -401,13 +405,17 @@ def test_row_minima_against_their_definition(dim, shape):
     k = kfield(n, [0.9, 0.6, 0.35]) * np.exp(rng.normal(0.0, 0.08, size=(n, 1)))
     k[(rng.random(n) < 0.5) | (idx[:, 0] >= shape[0] // 2)] = [0.9, 0.6, 0.35]
     k[idx[:, -1] < 2, 1] *= 0.5  # one axis alone differs near the front
+    axes = op.read_axes
+    assert axes == {1: (False, False, True), 2: (True, False, True), 3: (True, True, True)}[dim]
+    across = ~np.asarray(axes)
+    k[:, across] *= 1.0 + 0.2 * rng.random((n, across.sum()))  # axes across the body: never read
     # a low plane in the smooth half: rows between the reach and twice the reach from it are
     # uniform but their partners' minima let the cap act (1)
     k[idx[:, 0] == shape[0] - 1] *= 0.5
     for step in range(3):
         kmin, uni = op.row_minima(k)
-        rkmin, runi = _minima_by_definition(k, shape, np.asarray(st.reach), live, C.CAP)
-        assert np.array_equal(kmin, rkmin), step
+        rkmin, runi = _minima_by_definition(k, shape, np.asarray(st.reach), live, C.CAP, axes)
+        assert np.array_equal(kmin, rkmin, equal_nan=True), step
         assert np.array_equal(uni, runi), step
         if step == 0:
             assert (uni == 0).any() and (uni == 1).any() and (uni == 2).any()
@@ -477,7 +485,7 @@ def test_off_diagonal_path_means_and_row_bounds():
     kmin, uni = op.row_minima(km)
     ref = lattice_op(shape, 1.0, mixed=True)[0]
     ref.set_mixed(k12)
-    assert np.array_equal(uni, ref.row_minima(km)[1]) and np.array_equal(kmin, ref.row_minima(km)[0])
+    assert np.array_equal(uni, ref.row_minima(km)[1]) and np.array_equal(kmin, ref.row_minima(km)[0], equal_nan=True)
     r = int(st.reach[2])
     near = np.abs(idx[:, 2] - 4.5) < r + 0.5
     assert (uni[near] == 0).all() and (uni[~near] == 2).all()

@@ -259,10 +259,18 @@ class Conduction:
         returns the rows re-assembled or dropped."""
         return self._core.update(np.ascontiguousarray(columns, dtype=np.int32))
 
+    @property
+    def read_axes(self) -> tuple[bool, bool, bool]:
+        """Per principal axis, whether some term weighs it (W'_a != 0): the axes along the body
+        (1-D and 2-D bodies weigh only those)."""
+        return self._core.read_axes()
+
     def row_minima(self, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(kmin (N, 3), uniform (N,)): per row the smallest principal conductivities over the
         cells it reads (itself, its partners, the cells of their paths), and whether all of
-        them have the row's own k (then every path mean is k: :meth:`apply` skips them)."""
+        them have the row's own k (then every path mean is k: :meth:`apply` skips them). Only
+        the :attr:`read_axes` are compared; the others' kmin is NaN (except in layered, graded
+        and mixed-ply bodies, which take all three)."""
         return self._core.row_minima(np.ascontiguousarray(k, dtype=np.float64))
 
     def apply(self, T, k, bounds, Tface) -> tuple[np.ndarray, np.ndarray]:
