@@ -93,10 +93,49 @@ inline BoxWalk box_share(int d, const std::int64_t* shape, std::int64_t total, s
 }
 }  // namespace
 
+namespace {
+// A walk's run along the box's last axis from its position: the elements up to the end of the
+// line or to hi (element i of the walk at the position), and the walk moved past them.
+inline std::int64_t run_length(const BoxWalk& w, std::int64_t i, std::int64_t hi) {
+  return std::min(hi - i, w.shape[w.d - 1] - w.x[w.d - 1]);
+}
+inline void skip_run(BoxWalk& w, std::int64_t len) {
+  w.x[w.d - 1] += len - 1;
+  w.next();
+}
+
+// minima_scan on a run of cells i0 .. i0 + len - 1 of a body without half cells or turned
+// plies: the input (k, inf where removed) of the NC axes ax compared with the last call's and
+// stored; c0, c1: the first and last changed cell of the run (offsets from i0), c0 < 0 if none.
+template <int NC>
+inline void scan_run(const double* __restrict k, const std::uint8_t* __restrict live, double* __restrict in,
+                     bool first, const int* ax, std::int64_t i0, std::int64_t len, std::int64_t& c0,
+                     std::int64_t& c1) {
+  const double inf = std::numeric_limits<double>::infinity();
+  int a[NC];
+  for (int u = 0; u < NC; ++u) a[u] = ax[u];
+  for (std::int64_t j = 0; j < len; ++j) {
+    const std::int64_t i = i0 + j;
+    const bool lv = live[i];
+    bool changed = first;
+    for (int u = 0; u < NC; ++u) {
+      const double v = lv ? k[i * 3 + a[u]] : inf;
+      changed = changed | !(in[i * 3 + a[u]] == v);  // (a NaN k: "changed" every time)
+      in[i * 3 + a[u]] = v;
+    }
+    if (changed) {
+      c0 = c0 < 0 ? j : c0;
+      c1 = j;
+    }
+  }
+}
+}  // namespace
+
 // row_minima's three passes. Each is a member function called on every thread of a region (or
 // once, on all cells, for a small body), its inputs passed by value: GCC compiles these loops
 // as lambdas over the caller's locals up to 40 % slower (the change scan on the paper case's
-// 64,000 cells: 0.39 against 0.28 ms).
+// 64,000 cells: 0.39 against 0.28 ms). Each walks its range of the box by runs along the last
+// axis (consecutive cells; the coordinates and window index once per run).
 
 // Pass 1, this thread's range of cells: the input (k, inf where removed) compared bitwise with
 // the last call's and stored; the bounding box of the cells whose input changed, joined into
@@ -108,35 +147,57 @@ void LatticeConduction::minima_scan(const double* k, bool first, const int* ax, 
   BoxWalk cell = box_share(d_, wshape_, n_, lo, hi);  // the coordinates of cell i
   std::int64_t tlo[3] = {0, 0, 0}, thi[3] = {0, 0, 0};
   bool tany = false;
-  for (std::int64_t i = lo; i < hi; ++i, cell.next()) {
-    bool changed = first;
-    for (int u = 0; u < nc; ++u) {
-      const int a = ax[u];
-      const double v = live_[i] ? k[i * 3 + a] : inf;
-      // bitwise comparison (a NaN k is "changed" every time, never equal to itself)
-      changed = changed || !(mm_in_[i * 3 + a] == v);
-      mm_in_[i * 3 + a] = v;
-      if (halves_) {  // a split cell's front half (the others: their k)
-        const double u = !live_[i] ? inf : (split_[i] ? k_lo_[i * 3 + a] : k[i * 3 + a]);
-        changed = changed || !(mm_lo_in_[i * 3 + a] == u);
-        mm_lo_in_[i * 3 + a] = u;
+  const bool plain = !halves_ && !mixed_;
+  for (std::int64_t i0 = lo; i0 < hi;) {
+    const std::int64_t len = run_length(cell, i0, hi);
+    std::int64_t c0 = -1, c1 = -1;  // the run's first and last changed cell
+    if (plain && nc == 3) {
+      scan_run<3>(k, live_.data(), mm_in_.data(), first, ax, i0, len, c0, c1);
+    } else if (plain && nc == 2) {
+      scan_run<2>(k, live_.data(), mm_in_.data(), first, ax, i0, len, c0, c1);
+    } else if (plain && nc == 1) {
+      scan_run<1>(k, live_.data(), mm_in_.data(), first, ax, i0, len, c0, c1);
+    } else {
+      for (std::int64_t j = 0; j < len; ++j) {
+        const std::int64_t i = i0 + j;
+        bool changed = first;
+        for (int u = 0; u < nc; ++u) {
+          const int a = ax[u];
+          const double v = live_[i] ? k[i * 3 + a] : inf;
+          // bitwise comparison (a NaN k is "changed" every time, never equal to itself)
+          changed = changed || !(mm_in_[i * 3 + a] == v);
+          mm_in_[i * 3 + a] = v;
+          if (halves_) {  // a split cell's front half (the others: their k)
+            const double u = !live_[i] ? inf : (split_[i] ? k_lo_[i * 3 + a] : k[i * 3 + a]);
+            changed = changed || !(mm_lo_in_[i * 3 + a] == u);
+            mm_lo_in_[i * 3 + a] = u;
+          }
+        }
+        if (mixed_) {  // K_12 of both halves (a cell that is not split: its own twice)
+          const double u[2] = {live_[i] ? k12_[i] : inf,
+                               !live_[i] ? inf : (halves_ && split_[i] ? k12lo_[i] : k12_[i])};
+          for (int h = 0; h < 2; ++h) {
+            changed = changed || !(mm_in12_[i * 2 + h] == u[h]);
+            mm_in12_[i * 2 + h] = u[h];
+          }
+        }
+        if (changed) {
+          c0 = c0 < 0 ? j : c0;
+          c1 = j;
+        }
       }
     }
-    if (mixed_) {  // K_12 of both halves (a cell that is not split: its own twice)
-      const double u[2] = {live_[i] ? k12_[i] : inf,
-                           !live_[i] ? inf : (halves_ && split_[i] ? k12lo_[i] : k12_[i])};
-      for (int h = 0; h < 2; ++h) {
-        changed = changed || !(mm_in12_[i * 2 + h] == u[h]);
-        mm_in12_[i * 2 + h] = u[h];
+    if (c0 >= 0) {  // the run's changed cells: one line, from c0 to c1 along the last axis
+      const std::int64_t* g = cell.x;
+      for (int a = 0; a < d_; ++a) {
+        const std::int64_t gl = a == d_ - 1 ? g[a] + c0 : g[a], gh = a == d_ - 1 ? g[a] + c1 : g[a];
+        tlo[a] = tany ? std::min(tlo[a], gl) : gl;
+        thi[a] = tany ? std::max(thi[a], gh) : gh;
       }
+      tany = true;
     }
-    if (!changed) continue;
-    const std::int64_t* g = cell.x;
-    for (int a = 0; a < d_; ++a) {
-      tlo[a] = tany ? std::min(tlo[a], g[a]) : g[a];
-      thi[a] = tany ? std::max(thi[a], g[a]) : g[a];
-    }
-    tany = true;
+    skip_run(cell, len);
+    i0 += len;
   }
 #pragma omp critical(msph_row_minima_box)
   if (tany) {
@@ -157,37 +218,58 @@ inline std::int64_t LatticeConduction::MinimaBox::window(const std::int64_t* x, 
 
 // Pass 2, this thread's range of the box: the filters' inputs (lo: k, hi: k or -inf where
 // removed; lp: the physical k of both halves, graded layers; m12: K_12's smallest and -largest).
+// Along a run the window index grows by one (the window's last axis is contiguous).
 void LatticeConduction::minima_fill(const MinimaBox& b, double* lo, double* hi, double* lp, double* m12) const {
   const double inf = std::numeric_limits<double>::infinity();
   std::int64_t l0, l1;
   BoxWalk fill = box_share(d_, b.shape, b.size, l0, l1);
-  for (std::int64_t l = l0; l < l1; ++l, fill.next()) {
-    const std::int64_t w = b.window(fill.x, d_, stride_);
-    const int nc = b.nc;
-    for (int u = 0; u < nc; ++u) {
-      const int a = b.ax[u];  // (all three with halves, stretch or mixed plies: u = a)
-      lo[l * nc + u] = mm_in_[w * 3 + a];
-      hi[l * nc + u] = live_[w] ? mm_in_[w * 3 + a] : -inf;
-      if (halves_ && live_[w]) {  // both halves of a split cell: never the row's k alone
-        lo[l * nc + u] = std::min(lo[l * nc + u], mm_lo_in_[w * 3 + a]);
-        hi[l * nc + u] = std::max(hi[l * nc + u], mm_lo_in_[w * 3 + a]);
+  const int nc = b.nc;
+  const bool plain = !halves_ && !stretch_ && !mixed_;
+  for (std::int64_t r0 = l0; r0 < l1;) {
+    const std::int64_t len = run_length(fill, r0, l1);
+    const std::int64_t w0 = b.window(fill.x, d_, stride_);
+    if (plain) {  // (no halves, graded layers or turned plies)
+      const double* in = mm_in_.data();
+      const std::uint8_t* live = live_.data();
+      for (std::int64_t j = 0; j < len; ++j) {
+        const std::int64_t l = r0 + j, w = w0 + j;
+        for (int u = 0; u < nc; ++u) {
+          const double v = in[w * 3 + b.ax[u]];
+          lo[l * nc + u] = v;
+          hi[l * nc + u] = live[w] ? v : -inf;
+        }
       }
-      if (stretch_) {
-        lp[l * 3 + a] = live_[w] ? std::min(mm_in_[w * 3 + a] * rf_hi_[w * 3 + a],
-                                            mm_lo_in_[w * 3 + a] * rf_lo_[w * 3 + a])
-                                 : inf;
-        // a contact plane in the cell: along z it conducts like a cell of k in series with
-        // it over one spacing (the paths that cross it are that weak; the cap must know)
-        if (a == 2 && live_[w] && split_[w] && rc_[w] > 0.0)
-          lp[l * 3 + a] = 1.0 / (1.0 / lp[l * 3 + a] + rc_[w] * f_hi_[w * 3 + a] / spacing_[d_ - 1]);
+    } else {
+      for (std::int64_t j = 0; j < len; ++j) {
+        const std::int64_t l = r0 + j, w = w0 + j;
+        for (int u = 0; u < nc; ++u) {
+          const int a = b.ax[u];  // (all three with halves, stretch or mixed plies: u = a)
+          lo[l * nc + u] = mm_in_[w * 3 + a];
+          hi[l * nc + u] = live_[w] ? mm_in_[w * 3 + a] : -inf;
+          if (halves_ && live_[w]) {  // both halves of a split cell: never the row's k alone
+            lo[l * nc + u] = std::min(lo[l * nc + u], mm_lo_in_[w * 3 + a]);
+            hi[l * nc + u] = std::max(hi[l * nc + u], mm_lo_in_[w * 3 + a]);
+          }
+          if (stretch_) {
+            lp[l * 3 + a] = live_[w] ? std::min(mm_in_[w * 3 + a] * rf_hi_[w * 3 + a],
+                                                mm_lo_in_[w * 3 + a] * rf_lo_[w * 3 + a])
+                                     : inf;
+            // a contact plane in the cell: along z it conducts like a cell of k in series with
+            // it over one spacing (the paths that cross it are that weak; the cap must know)
+            if (a == 2 && live_[w] && split_[w] && rc_[w] > 0.0)
+              lp[l * 3 + a] = 1.0 / (1.0 / lp[l * 3 + a] + rc_[w] * f_hi_[w * 3 + a] / spacing_[d_ - 1]);
+          }
+        }
+        if (mixed_) {  // removed cells: inf in both (never the smallest, never the largest)
+          const double u = mm_in12_[w * 2], v = mm_in12_[w * 2 + 1];
+          m12[l * 3] = std::min(u, v);
+          m12[l * 3 + 1] = live_[w] ? -std::max(u, v) : inf;
+          m12[l * 3 + 2] = 0.0;
+        }
       }
     }
-    if (mixed_) {  // removed cells: inf in both (never the smallest, never the largest)
-      const double u = mm_in12_[w * 2], v = mm_in12_[w * 2 + 1];
-      m12[l * 3] = std::min(u, v);
-      m12[l * 3 + 1] = live_[w] ? -std::max(u, v) : inf;
-      m12[l * 3 + 2] = 0.0;
-    }
+    skip_run(fill, len);
+    r0 += len;
   }
 }
 
@@ -198,26 +280,34 @@ void LatticeConduction::minima_out(const MinimaBox& b, const double* k, const do
   const double cap = 1.0 + cap_;
   std::int64_t l0, l1;
   BoxWalk out = box_share(d_, b.shape, b.size, l0, l1);
-  for (std::int64_t l = l0; l < l1; ++l, out.next()) {
-    bool in = true;
-    for (int a = 0; a < d_; ++a) {
+  const int nc = b.nc, z = d_ - 1;
+  for (std::int64_t r0 = l0; r0 < l1;) {
+    const std::int64_t len = run_length(out, r0, l1);
+    bool in = true;  // the run's line among the rows that can change, and its part that is
+    for (int a = 0; a < z; ++a) {
       const std::int64_t x = b.ilo[a] + out.x[a];
       in = in && x >= b.olo[a] && x <= b.ohi[a];
     }
-    if (!in) continue;
-    const std::int64_t w = b.window(out.x, d_, stride_);
-    bool same = true, smooth = true;
-    const int nc = b.nc;
-    for (int u = 0; u < nc; ++u) {
-      const int a = b.ax[u];
-      const double ka = k[w * 3 + a];
-      mm_kmin_[w * 3 + a] = stretch_ ? lp[l * 3 + a] : lo[l * nc + u];
-      same = same && lo[l * nc + u] == ka && hi[l * nc + u] == ka;
-      smooth = smooth && cap * lo2[l * nc + u] >= ka;
+    const std::int64_t x0 = b.ilo[z] + out.x[z];  // the run's first cell along the last axis
+    const std::int64_t j0 = in ? std::max<std::int64_t>(0, b.olo[z] - x0) : len;
+    const std::int64_t j1 = in ? std::min<std::int64_t>(len, b.ohi[z] - x0 + 1) : len;
+    const std::int64_t w0 = b.window(out.x, d_, stride_);
+    for (std::int64_t j = j0; j < j1; ++j) {
+      const std::int64_t l = r0 + j, w = w0 + j;
+      bool same = true, smooth = true;
+      for (int u = 0; u < nc; ++u) {
+        const int a = b.ax[u];
+        const double ka = k[w * 3 + a];
+        mm_kmin_[w * 3 + a] = stretch_ ? lp[l * 3 + a] : lo[l * nc + u];
+        same = same && lo[l * nc + u] == ka && hi[l * nc + u] == ka;
+        smooth = smooth && cap * lo2[l * nc + u] >= ka;
+      }
+      if (mixed_) same = same && m12[l * 3] == k12_[w] && -m12[l * 3 + 1] == k12_[w];
+      // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
+      mm_uni_[w] = same ? (smooth ? 2 : 1) : 0;
     }
-    if (mixed_) same = same && m12[l * 3] == k12_[w] && -m12[l * 3 + 1] == k12_[w];
-    // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
-    mm_uni_[w] = same ? (smooth ? 2 : 1) : 0;
+    skip_run(out, len);
+    r0 += len;
   }
 }
 

@@ -423,6 +423,39 @@ def test_row_minima_against_their_definition(dim, shape):
         k[rng.choice(n, size=2, replace=False)] *= 1.1
 
 
+@pytest.mark.parametrize("dim, shape", [(2, (71, 61)), (3, (17, 15, 19))])
+def test_row_minima_on_two_threads_against_their_definition(dim, shape):
+    """Bodies of more than 4,096 cells, where row_minima's passes run on the threads, each
+    thread a contiguous range of cells that begins or ends inside a line (a run along the last
+    axis): on two threads against _minima_by_definition, in full, then after changes at both
+    ends of one line (one run, its first and last changed cells far apart), across the split
+    between the threads' ranges, and nowhere."""
+    rng = np.random.default_rng(11 + dim)
+    fronts = np.zeros(int(np.prod(shape[:-1])), dtype=np.int32)
+    fronts[rng.choice(len(fronts), size=4, replace=False)] = [1, 2, 3, 5]
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
+    n = len(V)
+    assert n > 4096 and (n // 2) % shape[-1] != 0
+    live = V > 0
+    k = kfield(n, [0.9, 0.6, 0.35])
+    rough = (rng.random(n) < 0.3) & (idx[:, 0] < shape[0] // 2)  # rough half, smooth half
+    k[rough] *= np.exp(rng.normal(0.0, 0.08, size=(rough.sum(), 1)))
+    k[idx[:, 0] == shape[0] - 1] *= 0.5  # a low plane: the cap may act near it (uniform 1)
+    line = np.flatnonzero(np.all(idx[:, :-1] == np.asarray(shape[:-1]) // 3, axis=1))
+    assert len(line) == shape[-1]
+    changes = [[], line[[0, -1]], [n // 2 - 1, n // 2], []]
+    axes = op.read_axes
+    for step, cells in enumerate(changes):
+        k = k.copy()
+        k[cells] *= 1.3
+        kmin, uni = on_two_threads(lambda: op.row_minima(k))
+        rkmin, runi = _minima_by_definition(k, shape, np.asarray(st.reach), live, C.CAP, axes)
+        assert np.array_equal(kmin, rkmin, equal_nan=True), step
+        assert np.array_equal(uni, runi), step
+        if step == 0:
+            assert (uni == 0).any() and (uni == 1).any() and (uni == 2).any() and (~live).any()
+
+
 def _turn(deg):
     t = np.radians(deg)
     return np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0.0, 0.0, 1.0]])
