@@ -21,6 +21,11 @@ template <bool Min>
 inline void extreme_into(double* dst, const double* src, std::int64_t m) {
   for (std::int64_t e = 0; e < m; ++e) dst[e] = Min ? std::min(dst[e], src[e]) : std::max(dst[e], src[e]);
 }
+// dst[e] = min (Min) or max of a[e] and b[e], e < m: extreme_into(dst, b, m) on a copy of a
+template <bool Min>
+inline void extreme_of(double* dst, const double* a, const double* b, std::int64_t m) {
+  for (std::int64_t e = 0; e < m; ++e) dst[e] = Min ? std::min(a[e], b[e]) : std::max(a[e], b[e]);
+}
 }  // namespace
 
 // Sliding minimum (sign = 1) or maximum (sign = -1) of f (prod(shape) x nc, a box of lattice
@@ -28,7 +33,8 @@ inline void extreme_into(double* dst, const double* src, std::int64_t m) {
 // r around each node, cut at the box. Each pass reads f and writes a second buffer (then
 // swapped), over slabs [outer][x][inner] with the inner index contiguous: a slab's result is
 // its copy, then the extreme with the slab shifted by dy and by -dy along x for dy = 1..r_a,
-// each one pass over contiguous values (exact min/max: the result does not depend on the order).
+// each one pass over contiguous values (the copy and the first shift in one pass; the same
+// operations in the same order, which matters only for a NaN: min and max are exact).
 void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r,
                                    double sign, int nc) const {
   std::int64_t stride[3] = {1, 1, 1}, total = 1;
@@ -47,14 +53,18 @@ void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* s
     parallel_for(outer, [&](std::int64_t o) {
       const double* S = src + o * n * inner;
       double* D = dst + o * n * inner;
-      std::copy(S, S + n * inner, D);
+      // dy = 1 (ra >= 1): the copy with x <- x + 1 (the last x: the copy), then x <- x - 1
+      const std::int64_t m1 = (n - 1) * inner;
+      if (sign > 0) extreme_of<true>(D, S, S + inner, m1);
+      else extreme_of<false>(D, S, S + inner, m1);
+      std::copy(S + m1, S + n * inner, D + m1);
       for (std::int64_t dy = 1; dy <= ra; ++dy) {
         const std::int64_t sh = dy * inner, m = (n - dy) * inner;
         if (sign > 0) {
-          extreme_into<true>(D, S + sh, m);  // x <- x + dy
-          extreme_into<true>(D + sh, S, m);  // x <- x - dy
+          if (dy > 1) extreme_into<true>(D, S + sh, m);  // x <- x + dy
+          extreme_into<true>(D + sh, S, m);              // x <- x - dy
         } else {
-          extreme_into<false>(D, S + sh, m);
+          if (dy > 1) extreme_into<false>(D, S + sh, m);
           extreme_into<false>(D + sh, S, m);
         }
       }
