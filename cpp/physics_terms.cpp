@@ -117,20 +117,21 @@ struct TensorMap {
 namespace {
 // The mixture rules at particle p of density r, each table's value at its T from P(i).
 // kdup[i] >= 0: axis i has the tables of axis kdup[i] < i (virgin and char), so its k is that one.
-template <class Get>
+// Full: x_v and cp stored too (else only kp and hg: xv and cp are not read).
+template <bool Full, class Get>
 inline void mixture_one(std::int64_t p, double r, double rho_v, double rho_c, double dv, double scale, Get P,
                         const int* kdup, double* xv, double* cp, double* kp, double* hg) {
   // virgin material (the usual): exactly x_v = 1 and no char terms
   const bool virgin = r == rho_v;
   const double x = virgin ? 1.0 : dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
-  xv[p] = x;
+  if constexpr (Full) xv[p] = x;
   const double y = 1.0 - x;
   double k[3];
   if (virgin) {
-    cp[p] = P(0);
+    if constexpr (Full) cp[p] = P(0);
     for (int i = 0; i < 3; ++i) k[i] = kdup[i] >= 0 ? k[kdup[i]] : P(2 + i);
   } else {
-    cp[p] = x * P(0) + y * P(1);
+    if constexpr (Full) cp[p] = x * P(0) + y * P(1);
     for (int i = 0; i < 3; ++i) k[i] = kdup[i] >= 0 ? k[kdup[i]] : x * P(2 + i) + y * P(5 + i);
   }
   for (int i = 0; i < 3; ++i) kp[p * 3 + i] = k[i];
@@ -138,6 +139,7 @@ inline void mixture_one(std::int64_t p, double r, double rho_v, double rho_c, do
 }
 
 
+template <bool Full>
 void mixture_kernel(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
                     const Table* tables, double* xv, double* cp, double* kp, double* hg) {
   const double dv = rho_v - rho_c;
@@ -172,23 +174,24 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
     for (std::int64_t p = 0; p < n; ++p) {
       const double Tp = T[p];
       if (last == p - 1 && same_bits(Tp, T[p - 1]) && same_bits(rho[p], rho[p - 1])) {
-        xv[p] = xv[p - 1], cp[p] = cp[p - 1], hg[p] = hg[p - 1];
+        if constexpr (Full) xv[p] = xv[p - 1], cp[p] = cp[p - 1];
+        hg[p] = hg[p - 1];
         for (int i = 0; i < 3; ++i) kp[p * 3 + i] = kp[p * 3 - 3 + i];
         last = p;
         continue;
       }
       last = p;
       if (!shared) {  // every table on its own nodes: each looked up directly
-        mixture_one(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at(tab[i], Tp); }, kdup, xv, cp, kp,
-                    hg);
+        mixture_one<Full>(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at(tab[i], Tp); }, kdup, xv,
+                          cp, kp, hg);
         continue;
       }
       for (int q = 0; q < ns; ++q) {
         const int i = searched[q];
         if (Tp > tab[i].T[0] && Tp < tab[i].T[tab[i].m - 1]) seg[i] = segment_near(tab[i].T, tab[i].m, Tp, seg[i]);
       }
-      mixture_one(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at_segment(tab[i], Tp, seg[rep[i]]); },
-                  kdup, xv, cp, kp, hg);
+      mixture_one<Full>(p, rho[p], rho_v, rho_c, dv, scale,
+                        [&](int i) { return table_at_segment(tab[i], Tp, seg[rep[i]]); }, kdup, xv, cp, kp, hg);
     }
   });
 }
@@ -196,7 +199,8 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
 
 void mixture_properties(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
                         const Table* tables, double* xv, double* cp, double* kp, double* hg) {
-  mixture_kernel(n, T, rho, rho_v, rho_c, tables, xv, cp, kp, hg);
+  if (xv && cp) mixture_kernel<true>(n, T, rho, rho_v, rho_c, tables, xv, cp, kp, hg);
+  else mixture_kernel<false>(n, T, rho, rho_v, rho_c, tables, nullptr, nullptr, kp, hg);
 }
 
 void table_values(const double* Tn, const double* v, int m, const double* x, std::int64_t n, double* out) {

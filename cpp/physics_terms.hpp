@@ -48,7 +48,8 @@ struct Decomposition {
 // Virgin particles (rho = rho_v): x_v = 1 exactly and the virgin tables alone. The tensor K
 // is not stored (the conduction operator reads the k_i). A particle whose T and rho are
 // those of the one before it, bit for bit, gets that one's values copied (the same numbers).
-// tables: cp_v, cp_c, k_v1..3, k_c1..3, h_g. Out: xv (n), cp (n), kp (n, 3), hg (n).
+// tables: cp_v, cp_c, k_v1..3, k_c1..3, h_g. Out: xv (n), cp (n), kp (n, 3), hg (n); xv and cp
+// may both be null: not computed (the core's stage reads only kp and hg).
 void mixture_properties(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
                         const Table* tables, double* xv, double* cp, double* kp, double* hg);
 

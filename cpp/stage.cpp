@@ -38,7 +38,7 @@ double value_at(const OwnedTable& t, double x) {
 Stepper::Stepper(const LatticeConduction& cond, std::int64_t nr, bool heun)
     : cond_(cond), n_(cond.size()), nr_(nr), d_(cond.dim()), heun_(heun) {
   const std::size_t n = static_cast<std::size_t>(n_);
-  for (auto* v : {&xv_, &cp_, &hg_, &Q_, &QD_, &Qb_, &Qg_, &mdot_, &total_, &tmp_}) v->assign(n, 0.0);
+  for (auto* v : {&hg_, &Q_, &QD_, &Qb_, &Qg_, &mdot_, &total_, &tmp_}) v->assign(n, 0.0);
   kp_.assign(3 * n, 0.0);
   mark_.assign(n, 0);
 }
@@ -234,8 +234,8 @@ double Stepper::mixed(const OwnedTable& v, const OwnedTable& c, double T, double
 // Simulation.rates, term by term; I0: the laser's intensity at the column fronts (or null).
 void Stepper::rates(const double* T, const double* rho, const double* rho_dot, double t, const double* I0,
                     double* dEdt, Terms& out) {
-  mixture_properties(n_, T, rho, dec_.rho_v, dec_.rho_c, prop_views_.data(), xv_.data(), cp_.data(), kp_.data(),
-                     hg_.data());
+  // (x_v and cp are not read here: not computed)
+  mixture_properties(n_, T, rho, dec_.rho_v, dec_.rho_c, prop_views_.data(), nullptr, nullptr, kp_.data(), hg_.data());
   const double* kmin;  // (the operator's own buffers: not copied)
   const std::uint8_t* uniform;
   cond_.minima(kp_.data(), kmin, uniform);

@@ -195,7 +195,7 @@ class Stepper {
   std::vector<double> dterms_, dterms_scratch_;    // of dE_D
   std::vector<const std::vector<double>*> lists_;  // the term lists of a step's reduction
   // scratch (kept between calls)
-  std::vector<double> xv_, cp_, kp_, hg_, Q_, QD_, Qb_, Qg_, mdot_, total_, cols_out_;
+  std::vector<double> kp_, hg_, Q_, QD_, Qb_, Qg_, mdot_, total_, cols_out_;
   std::vector<std::uint8_t> mark_, skip_;
   std::vector<double> h_in_, h_loss_, net_, given_, tmp_, ED_, Tg_, rg_;
   std::vector<std::int64_t> touched_;
