@@ -126,15 +126,16 @@ inline void mixture_one(std::int64_t p, double r, double rho_v, double rho_c, do
   const double x = virgin ? 1.0 : dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
   if constexpr (Full) xv[p] = x;
   const double y = 1.0 - x;
-  double k[3];
-  if (virgin) {
-    if constexpr (Full) cp[p] = P(0);
-    for (int i = 0; i < 3; ++i) k[i] = kdup[i] >= 0 ? k[kdup[i]] : P(2 + i);
-  } else {
-    if constexpr (Full) cp[p] = x * P(0) + y * P(1);
-    for (int i = 0; i < 3; ++i) k[i] = kdup[i] >= 0 ? k[kdup[i]] : x * P(2 + i) + y * P(5 + i);
-  }
-  for (int i = 0; i < 3; ++i) kp[p * 3 + i] = k[i];
+  if constexpr (Full) cp[p] = virgin ? P(0) : x * P(0) + y * P(1);
+  // k of axis i (kdup[1] is -1 or 0, kdup[2] -1, 0 or 1), in scalars: an array of three
+  // stored one by one and read back two at a time stalls on the store forwarding
+  auto k_of = [&](int i) { return virgin ? P(2 + i) : x * P(2 + i) + y * P(5 + i); };
+  const double k0 = k_of(0);
+  const double k1 = kdup[1] == 0 ? k0 : k_of(1);
+  const double k2 = kdup[2] == 0 ? k0 : kdup[2] == 1 ? k1 : k_of(2);
+  kp[p * 3] = k0;
+  kp[p * 3 + 1] = k1;
+  kp[p * 3 + 2] = k2;
   hg[p] = P(8);
 }
 

@@ -14,13 +14,14 @@ from msph.physics.columns import Columns
 RNG = np.random.default_rng(11)
 
 
-@pytest.mark.parametrize("name", ["gfrp-laser", "tacot-tc1"])
+@pytest.mark.parametrize("name", ["gfrp-laser", "tacot-tc1", "cfrp-scan"])
 @pytest.mark.parametrize("dim", [3, 2])
 def test_stage_properties_equal_the_mixture_rules(name, dim):
     """The one-pass stage properties against the mixture rules written out in numpy: x_v from
     tau, cp and k_i mixed by mass fraction from numpy.interp of the tables, K = R diag(k) R^T on
     the body's axes (conductivity_tensor), h_g; also with a rotated material and temperatures
-    beyond the tables. Virgin particles: x_v = 1 exactly, the virgin tables alone."""
+    beyond the tables. Virgin particles: x_v = 1 exactly, the virgin tables alone. (TACOT: k
+    the same on all three axes; CFRP: on the second and third, which the core computes once.)"""
     m = material.from_spec(load_case(name).material)
     m.rotation = Rotation.from_euler("zyx", [0.4, 0.2, -0.9]).as_matrix()
     n = 500
