@@ -738,6 +738,7 @@ struct GeneralTerms {
   const std::uint8_t* wmask;
   const std::int8_t* view;   // 0, or the view (1, 2) of a pair that is not mirror symmetric
   const std::uint8_t* gend;  // the last term of a view group
+  bool views;                // some term has a view (else the view sums are never read)
   // turned plies (null without; they come with layers, whose flat rows the blocks leave out):
   // per offset 2 W'_12; per cell K_12 of the back and front halves, from the first row
   const double* w12;
@@ -773,11 +774,13 @@ inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g,
   const v4l none = {0, 0, 0, 0};
   constexpr int nc = Mixed ? 4 : 3;  // the components of a term (turned plies: K_12 w12)
   v4d acc[NV], vw[3][4][NV];  // vw: a view group's components per view (1, 2) and component
-  for (int v = 0; v < NV; ++v) {
-    acc[v] = zero;
-    for (int e = 0; e < 3; ++e)
-      for (int a = 0; a < 4; ++a) vw[e][a][v] = zero;
-  }
+  for (int v = 0; v < NV; ++v) acc[v] = zero;
+  // (zeroed only for a class with views: GCC clears the whole array with rep stos, whose
+  // start costs more than a block of rows in 1-D)
+  if (g.views)
+    for (int e = 1; e < 3; ++e)
+      for (int a = 0; a < nc; ++a)
+        for (int v = 0; v < NV; ++v) vw[e][a][v] = zero;
   for (std::int64_t u = 0; u < g.nt; ++u) {
     const std::int64_t p0 = g.pstart[u], np = g.pstart[u + 1] - p0, dj = g.dj[u];
     const std::int64_t* cells = g.pcell + p0;
@@ -1046,7 +1049,8 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       const std::int64_t t0 = cls_start_[c];
       const GeneralTerms g{cls_start_[c + 1] - t0, t_dj_.data() + t0, t_k_.data() + t0, t_scale_.data() + t0,
                            t_pstart_.data() + t0 + c, t_pcell_.data(), t_palpha_.data(), w_.data(), wmask_.data(),
-                           t_view_.data() + t0, t_gend_.data() + t0, mixed_ ? w12_.data() : nullptr,
+                           t_view_.data() + t0, t_gend_.data() + t0, cls_views_[c] != 0,
+                           mixed_ ? w12_.data() : nullptr,
                            mixed_ ? k12_.data() + i : nullptr, mixed_ ? k12lo_.data() + i : nullptr};
       GeneralHalves hv{};
       if (halves_) {
