@@ -291,6 +291,13 @@ void LatticeConduction::minima_out(const MinimaBox& b, const double* k, const do
   std::int64_t l0, l1;
   BoxWalk out = box_share(d_, b.shape, b.size, l0, l1);
   const int nc = b.nc, z = d_ - 1;
+  // (the members read in the loop as locals: a store to uniform, unsigned char, may alias
+  // anything, and would make the compiler reload them after every row)
+  const bool stretch = stretch_, mixed = mixed_;
+  double* const kmin = mm_kmin_.data();
+  std::uint8_t* const uni = mm_uni_.data();
+  const double* const k12 = k12_.data();
+  const int ax[3] = {b.ax[0], b.ax[1], b.ax[2]};
   for (std::int64_t r0 = l0; r0 < l1;) {
     const std::int64_t len = run_length(out, r0, l1);
     bool in = true;  // the run's line among the rows that can change, and its part that is
@@ -306,15 +313,15 @@ void LatticeConduction::minima_out(const MinimaBox& b, const double* k, const do
       const std::int64_t l = r0 + j, w = w0 + j;
       bool same = true, smooth = true;
       for (int u = 0; u < nc; ++u) {
-        const int a = b.ax[u];
+        const int a = ax[u];
         const double ka = k[w * 3 + a];
-        mm_kmin_[w * 3 + a] = stretch_ ? lp[l * 3 + a] : lo[l * nc + u];
+        kmin[w * 3 + a] = stretch ? lp[l * 3 + a] : lo[l * nc + u];
         same = same && lo[l * nc + u] == ka && hi[l * nc + u] == ka;
         smooth = smooth && cap * lo2[l * nc + u] >= ka;
       }
-      if (mixed_) same = same && m12[l * 3] == k12_[w] && -m12[l * 3 + 1] == k12_[w];
+      if (mixed) same = same && m12[l * 3] == k12[w] && -m12[l * 3 + 1] == k12[w];
       // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
-      mm_uni_[w] = same ? (smooth ? 2 : 1) : 0;
+      uni[w] = same ? (smooth ? 2 : 1) : 0;
     }
     skip_run(out, len);
     r0 += len;

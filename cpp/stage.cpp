@@ -353,7 +353,12 @@ void Stepper::energy_update(const double* E_state, const double* T_state, double
   // ablation fronts held at T_abl: what they receive beyond it goes to their account
   if (ablation_) std::copy(e_abl, e_abl + n_, e_abl_new);
   skip_.resize(n_);  // (ghosts take their owners' T: exchanged after the step)
-  for (std::int64_t i = 0; i < n_; ++i) skip_[i] = hold_[i] || !owned_[i];
+  {  // (through local pointers: a store of a flag may alias the vectors' own)
+    std::uint8_t* const skip = skip_.data();
+    const std::uint8_t *const hold = hold_.data(), *const owned = owned_.data();
+    const std::int64_t n = n_;
+    for (std::int64_t i = 0; i < n; ++i) skip[i] = hold[i] || !owned[i];
+  }
   if (ablation_ && clamped_)
     for (std::int64_t i = 0; i < n_; ++i)
       if (clamped_[i] && alive_[i]) {
