@@ -118,7 +118,10 @@ def output_time(t: float) -> float:
 def _fmt(x) -> str:
     """A CSV cell: empty for "" and NaN (an ablated probe, an undefined balance), else the
     shortest text that reads back as the same double."""
-    return "" if (isinstance(x, str) or not np.isfinite(x)) else repr(float(x))
+    if isinstance(x, str):
+        return ""
+    v = float(x)
+    return repr(v) if math.isfinite(v) else ""
 
 
 def prepare_output(case: Case, out, overwrite: bool) -> Path:
