@@ -139,7 +139,6 @@ inline void mixture_one(std::int64_t p, double r, double rho_v, double rho_c, do
   hg[p] = P(8);
 }
 
-
 template <bool Full>
 void mixture_kernel(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
                     const Table* tables, double* xv, double* cp, double* kp, double* hg) {
