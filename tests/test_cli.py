@@ -84,3 +84,34 @@ def test_openmp_threads_wait_passively_unless_the_user_says_otherwise(user, seen
     r = subprocess.run([sys.executable, "-c", "import msph"], env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert f"OMP_WAIT_POLICY = '{seen}'" in r.stderr
+
+
+def test_a_run_holds_blas_to_one_thread_throughout(tmp_path, monkeypatch):
+    """msph.run keeps numpy's BLAS on one thread for the whole run, set-up and steps alike
+    (its spinning threads took the cores from the OpenMP loops: gfrp-laser, Python stage, 2
+    threads, 2 cores: 7.4-8.5 ms a step with two BLAS threads, 5.9-6.6 with one). The limit
+    once applied to the output files' constructor alone: a class had been put between the
+    decorator and run. What BLAS reports at every history row of a run is recorded here."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    from msph.solver import Simulation
+
+    def blas_threads():
+        return [p["num_threads"] for p in threadpoolctl.threadpool_info() if p["user_api"] == "blas"]
+
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        if not before or max(before) < 2:
+            pytest.skip(f"numpy's BLAS cannot take two threads here ({before})")
+        seen = []
+        history_row = Simulation.history_row
+
+        def recording(self):
+            seen.append(max(blas_threads()))
+            return history_row(self)
+
+        monkeypatch.setattr(Simulation, "history_row", recording)
+        case = msph.load_case("tacot-tc1", ["time.end=1", "output.interval=0.5", "output.fields_interval=0"])
+        msph.run(case, out=tmp_path / "run", progress="off")
+        after = blas_threads()
+    assert len(seen) >= 3 and set(seen) == {1}, seen
+    assert after == before  # the user's setting back after the run

@@ -389,7 +389,6 @@ def _open_restart(case: Case, restart) -> tuple[Path, Path, dict, dict, float, d
     return d, ckpt_path, ck_meta, ck_state, reached, run_meta
 
 
-@single_threaded_blas
 class _RunFiles:
     """The files a run writes as it goes: probes.csv and history.csv (a row per output time,
     flushed at once), fields.vtkhdf (its steps written together at most once a second, before
@@ -549,6 +548,7 @@ def _write_run_record(sim: Simulation, comm: parallel.Comm, out_dir: Path, meta:
         os.replace(tmp, out_dir / "run.json")
 
 
+@single_threaded_blas
 def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=None,
         progress: str = "auto", restart=None, stop_after: int | None = None,
         rebuild: str = "local", comm: parallel.Comm | None = None,
