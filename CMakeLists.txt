@@ -33,7 +33,9 @@ target_include_directories(_core PRIVATE cpp benchmarks)
 target_link_libraries(_core PRIVATE OpenMP::OpenMP_CXX)
 # -O3 without -ffast-math: results must be reproducible and IEEE-exact across thread counts.
 # -ffp-contract=off: no fused multiply-adds behind our back, so that every path through a
-# sum (row by row, swept as a run, any thread or rank) rounds identically
-target_compile_options(_core PRIVATE -O3 -ffp-contract=off -Wall -Wextra)
+# sum (row by row, swept as a run, any thread or rank) rounds identically. -fno-math-errno: the
+# same values (sqrt is the correctly rounded instruction either way), without the test and call
+# of libm's sqrt that GCC otherwise puts after each square root for errno's sake (80 in the core)
+target_compile_options(_core PRIVATE -O3 -ffp-contract=off -fno-math-errno -Wall -Wextra)
 target_compile_definitions(_core PRIVATE "MSPH_BUILD_TYPE=\"${CMAKE_BUILD_TYPE}\"")
 install(TARGETS _core LIBRARY DESTINATION msph)
