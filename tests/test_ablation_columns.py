@@ -162,3 +162,34 @@ def test_crater_at_a_side_face_closes_the_ledger(centre):
         assert gone[0].any()  # the crater reached the side face x = 0
     print(f"\ncrater centred at {centre}: {gone.sum()} removed, worst |energy_error| {worst:.1e}")
     assert worst <= 1e-12
+
+
+def test_column_members_follow_the_removals():
+    """The history's fronts read the live particles of the centre column, front first
+    (Columns.column_members, kept from row to row): after a removal (set_alive) they are the
+    live ones left, and crossing_depth interpolates between them -- checked against the
+    members and the depth written out by hand."""
+    from msph.physics.columns import Columns
+
+    dx = 1e-3
+    x, y, z = np.meshgrid(np.arange(3) * dx, np.arange(2) * dx, np.arange(6) * dx, indexing="ij")
+    pts = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)[::-1].copy()  # not in column order
+    cols = Columns(pts, dx)
+    c = int(cols.column_of[np.flatnonzero((pts[:, 0] == dx) & (pts[:, 1] == 0.0))[0]])
+    mine = np.flatnonzero(cols.column_of == c)
+    front_first = mine[np.argsort(pts[mine, 2])]
+    o, zc = cols.column_members(c)
+    assert np.array_equal(o, front_first) and np.array_equal(zc, pts[front_first, 2])
+    tau = np.array([0.0, 0.0, 0.2, 0.6, 1.0, 1.0])  # along the column, front first: char to virgin
+    assert cols.crossing_depth(tau, c, 0.5, 0.0, 9.0) == pytest.approx(2 * dx + (0.5 - 0.2) / (0.6 - 0.2) * dx)
+    alive = np.ones(len(pts), dtype=bool)
+    alive[front_first[:2]] = False  # the column's first two particles ablated
+    cols.set_alive(alive)
+    o, zc = cols.column_members(c)
+    assert np.array_equal(o, front_first[2:]) and np.array_equal(zc, pts[front_first[2:], 2])
+    assert cols.crossing_depth(tau[2:], c, 0.5, 0.0, 9.0) == pytest.approx(2.75 * dx)
+    assert cols.crossing_depth(tau[2:], c, 0.1, 0.0, 9.0) == pytest.approx(2 * dx)  # the front reaches it
+    alive[front_first] = False  # the whole column gone
+    cols.set_alive(alive)
+    assert cols.column_members(c)[0].size == 0
+    assert cols.crossing_depth(np.zeros(0), c, 0.5, 0.0, 9.0) == 9.0

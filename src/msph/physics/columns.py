@@ -41,6 +41,16 @@ class Columns:
         self.empty_columns = self.count - self.front.size
         self.back = o[last]
         self._last = last.astype(np.uint8)  # o[k] ends its column
+        self._members = {}  # column -> (its live particles front first, their z): column_members
+
+    def column_members(self, column: int) -> tuple[np.ndarray, np.ndarray]:
+        """The live particles of column ``column``, front first, and their z (kept until the
+        next :meth:`set_alive`: a history row asks for the centre column's twice)."""
+        got = self._members.get(column)
+        if got is None:
+            o = self._o[self.column_of[self._o] == column]
+            got = self._members[column] = (o, self.z[o])
+        return got
 
     def gas_flux(self, rho_dot: np.ndarray, V: np.ndarray, A: np.ndarray, h_g: np.ndarray,
                  central: bool = True):
@@ -64,14 +74,15 @@ class Columns:
 
     def crossing_depth(self, values: np.ndarray, column: int, level: float,
                        z_front: float, empty_depth: float) -> float:
-        """Depth below z_front where ``values`` first reaches ``level`` going from the front
-        of column ``column`` into the body (linear interpolation); the depth of its front if
-        the front value already reaches it, the column's depth if none does, ``empty_depth``
-        if the column has been ablated away."""
-        o = self._o[self.column_of[self._o] == column]
+        """Depth below z_front where ``values`` -- of the live particles of column ``column``,
+        front first (:meth:`column_members`) -- first reaches ``level`` going from the front
+        into the body (linear interpolation); the depth of its front if the front value
+        already reaches it, the column's depth if none does, ``empty_depth`` if the column has
+        been ablated away."""
+        o, z = self.column_members(column)
         if o.size == 0:
             return float(empty_depth)
-        v, z = values[o], self.z[o]
+        v = values
         k = np.flatnonzero(v >= level)
         if k.size == 0:
             return float(z[-1] - z_front)

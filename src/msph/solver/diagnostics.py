@@ -34,6 +34,8 @@ class Diagnostics:
 
     def _energy_and_mass(self) -> tuple[float, float]:
         a = self.mine
+        if a.all():  # every particle (serial, none removed): the same terms without selecting them
+            a = slice(None)
         E, M = self.comm.sum(self.vol[a] * (self.E[a] + self.e_abl[a]),
                              self.vol[a] * (self._virgin_density(a) - self.rho[a]))
         return E, M
@@ -44,7 +46,8 @@ class Diagnostics:
 
     def T_range(self) -> tuple[float, float]:
         """(min, max) temperature of the live particles over all ranks."""
-        T = self.T[self.mine]
+        a = self.mine
+        T = self.T if a.all() else self.T[a]
         hi, neg_lo = self.comm.max([T.max(initial=-np.inf), -T.min(initial=np.inf)])
         return float(-neg_lo), float(hi)
 
@@ -242,7 +245,8 @@ class Diagnostics:
             here = cols.column_of[cols.front] == c
             fr = cols.front[here]
             centre = float(self._recession(fr)[0]) if here.any() else full
-            tau = self.body.tau(self.chi, self.rho)
+            o = cols.column_members(c)[0]
+            tau = self.body.tau(self.chi, self.rho[o], at=o)  # the centre column's
             mdot = float(self._mdot[fr[0]]) if here.any() else 0.0
             centre_vals = (centre, cols.crossing_depth(tau, c, 0.02, self.z_front0, full),
                            cols.crossing_depth(tau, c, 0.98, self.z_front0, full), mdot)
