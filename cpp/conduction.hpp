@@ -227,6 +227,9 @@ class LatticeConduction {
   std::tuple<std::uint64_t, std::uint64_t, std::uint64_t, std::uint64_t> wclass_bits(std::int32_t k) const;
   void rank_classes();
   std::vector<std::int32_t> wrank_;  // per offset: the rank of its wclass_bits among the distinct ones
+  // apply's cold rows (null where none): 1 where every cell of the box of the stencil's reach
+  // around the row is live with T bitwise that of the window's last cell
+  const std::uint8_t* cold_rows(const double* T) const;
   void apply_row(std::int64_t i, const double* T, const double* k, const double* rk, const double* kmin,
                  const std::uint8_t* uniform,
                  const double* Tface, double* Q, double* QD) const;
@@ -292,6 +295,7 @@ class LatticeConduction {
   mutable std::vector<double> rk_;  // apply's 1/k (n x 3), reused
   mutable std::vector<double> ks_;  // apply's general blocks: k, 1/k, kmin by axis (9 x n), reused
   mutable std::vector<std::uint8_t> done_;  // apply: rows already done by a block across columns
+  mutable std::vector<std::uint8_t> cold_, cold_tmp_;  // cold_rows: the flags and the filter's buffer
 };
 
 }  // namespace msph

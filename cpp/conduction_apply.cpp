@@ -17,60 +17,62 @@
 namespace msph {
 namespace {
 // dst[e] = min (Min) or max of dst[e] and src[e], e < m: one vectorised pass
-template <bool Min>
-inline void extreme_into(double* dst, const double* src, std::int64_t m) {
+template <bool Min, class V>
+inline void extreme_into(V* dst, const V* src, std::int64_t m) {
   for (std::int64_t e = 0; e < m; ++e) dst[e] = Min ? std::min(dst[e], src[e]) : std::max(dst[e], src[e]);
 }
 // dst[e] = min (Min) or max of a[e] and b[e], e < m: extreme_into(dst, b, m) on a copy of a
-template <bool Min>
-inline void extreme_of(double* dst, const double* a, const double* b, std::int64_t m) {
+template <bool Min, class V>
+inline void extreme_of(V* dst, const V* a, const V* b, std::int64_t m) {
   for (std::int64_t e = 0; e < m; ++e) dst[e] = Min ? std::min(a[e], b[e]) : std::max(a[e], b[e]);
 }
-}  // namespace
 
-// Sliding minimum (sign = 1) or maximum (sign = -1) of f (prod(shape) x nc, a box of lattice
-// nodes, depth last) over [x - r_a, x + r_a] along every axis in turn: the box of half-widths
-// r around each node, cut at the box. Each pass reads f and writes a second buffer (then
+// Sliding minimum (Min) or maximum of f (prod(shape) x nc values of type V, a box of d axes,
+// the last contiguous) over [x - r_a, x + r_a] along every axis in turn: the box of
+// half-widths r around each node, cut at the box. Each pass reads f and writes g (then
 // swapped), over slabs [outer][x][inner] with the inner index contiguous: a slab's result is
 // its copy, then the extreme with the slab shifted by dy and by -dy along x for dy = 1..r_a,
 // each one pass over contiguous values (the copy and the first shift in one pass; the same
 // operations in the same order, which matters only for a NaN: min and max are exact).
-void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r,
-                                   double sign, int nc) const {
+template <bool Min, class V>
+void sliding_extremes(std::vector<V>& f, std::vector<V>& g, int d, const std::int64_t* shape, const std::int64_t* r,
+                      int nc) {
   std::int64_t stride[3] = {1, 1, 1}, total = 1;
-  for (int a = d_ - 1; a >= 0; --a) {
+  for (int a = d - 1; a >= 0; --a) {
     stride[a] = total;
     total *= shape[a];
   }
-  std::vector<double>& g = mm_tmp_;  // the second buffer (kept between calls: no allocation)
   g.resize(f.size());
-  for (int a = 0; a < d_; ++a) {
+  for (int a = 0; a < d; ++a) {
     if (r[a] == 0 || shape[a] == 1) continue;
     const std::int64_t n = shape[a], inner = stride[a] * nc, outer = total / (n * stride[a]);
     const std::int64_t ra = std::min<std::int64_t>(r[a], n - 1);
-    const double* src = f.data();
-    double* dst = g.data();
+    const V* src = f.data();
+    V* dst = g.data();
     parallel_for(outer, [&](std::int64_t o) {
-      const double* S = src + o * n * inner;
-      double* D = dst + o * n * inner;
+      const V* S = src + o * n * inner;
+      V* D = dst + o * n * inner;
       // dy = 1 (ra >= 1): the copy with x <- x + 1 (the last x: the copy), then x <- x - 1
       const std::int64_t m1 = (n - 1) * inner;
-      if (sign > 0) extreme_of<true>(D, S, S + inner, m1);
-      else extreme_of<false>(D, S, S + inner, m1);
+      extreme_of<Min>(D, S, S + inner, m1);
       std::copy(S + m1, S + n * inner, D + m1);
       for (std::int64_t dy = 1; dy <= ra; ++dy) {
         const std::int64_t sh = dy * inner, m = (n - dy) * inner;
-        if (sign > 0) {
-          if (dy > 1) extreme_into<true>(D, S + sh, m);  // x <- x + dy
-          extreme_into<true>(D + sh, S, m);              // x <- x - dy
-        } else {
-          if (dy > 1) extreme_into<false>(D, S + sh, m);
-          extreme_into<false>(D + sh, S, m);
-        }
+        if (dy > 1) extreme_into<Min>(D, S + sh, m);  // x <- x + dy
+        extreme_into<Min>(D + sh, S, m);              // x <- x - dy
       }
     }, total);
     f.swap(g);
   }
+}
+}  // namespace
+
+// sliding_extremes of doubles: sign = 1 the minimum, -1 the maximum (the second buffer kept
+// between calls: no allocation)
+void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r,
+                                   double sign, int nc) const {
+  if (sign > 0) sliding_extremes<true>(f, mm_tmp_, d_, shape, r, nc);
+  else sliding_extremes<false>(f, mm_tmp_, d_, shape, r, nc);
 }
 
 namespace {
@@ -984,6 +986,31 @@ void general_sums(int B, const GeneralTerms& g, const GeneralHalves* h, const do
 }
 }  // namespace
 
+// The cold bulk: where the heat has not arrived yet, bit for bit, a row and every cell it reads
+// have one temperature, and every exchange of an interior block, cw_t (T_j - T_i), is a zero
+// (+0 or -0: their sums from +0 are +0, and k times them +0), so its Q is +0 without its sums.
+// The flag of a cell: live with T == T_c, T_c the window's last cell's (the far end of the
+// depth axis, usually the last to be reached; any T_c is exact, a cold one finds rows); a row's
+// flag: the minimum of them over the box of the stencil's reach around it, which holds every
+// cell the row reads (as for the support minima). Null when too few cells are cold to repay
+// the filter (fewer than one in 16).
+const std::uint8_t* LatticeConduction::cold_rows(const double* T) const {
+  const double Tc = T[n_ - 1];
+  if (!std::isfinite(Tc)) return nullptr;
+  cold_.resize(n_);
+  std::uint8_t* const u = cold_.data();
+  const std::uint8_t* const live = live_.data();
+  std::int64_t count = 0;
+  for (std::int64_t i = 0; i < n_; ++i) {
+    u[i] = live[i] && same_bits(T[i], Tc);
+    count += u[i];
+  }
+  if (count * 16 < n_) return nullptr;
+  const std::int64_t r[3] = {reach_[0], reach_[1], reach_[2]};
+  sliding_extremes<true>(cold_, cold_tmp_, d_, wshape_, r, 1);
+  return cold_.data();
+}
+
 // Q_i = sum_j Q_ij (+ couplings), QD_i its part with prescribed temperatures (see the header).
 // Each thread takes a contiguous range of rows. Blocks of kBlock (or kBlock / 2) rows of one
 // class with no prescribed temperatures -- consecutive rows of a column, or else rows at the
@@ -1041,6 +1068,7 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       }
     });
   }
+  const std::uint8_t* const cold = uniform ? cold_rows(T) : nullptr;  // (interior blocks need uniform)
   done_.resize(n_);  // the rows that blocks across columns took (kept between calls)
   // (the region's inputs captured by value, held in registers: parallel.hpp)
   parallel_region(threaded(n_), [=, this] {
@@ -1102,7 +1130,11 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
         ++i;
         continue;
       }
-      if (interior) {
+      bool all_cold = interior && cold;  // an interior block in the cold bulk: Q = +0 (cold_rows)
+      for (std::int64_t l = 0; l < B && all_cold; ++l) all_cold = cold[i + l * step] != 0;
+      if (all_cold) {
+        for (std::int64_t l = 0; l < B; ++l) Q[i + l * step] = 0.0, QD[i + l * step] = 0.0;
+      } else if (interior) {
         block_sums(static_cast<int>(B), T + i, t_dj_.data() + cls_start_[c], t_cw_.data() + cls_start_[c] * 3,
                    mixed_ ? t_cw12_.data() + cls_start_[c] : nullptr, cls_start_[c + 1] - cls_start_[c], k + i * 3,
                    mixed_ ? k12_.data() + i : nullptr, step, Q + i);

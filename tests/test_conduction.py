@@ -634,6 +634,43 @@ def test_blocks_equal_the_rows_one_by_one_and_threads_agree(dim, shape):
         assert np.array_equal(Q, on_two_threads(lambda: op.apply(T, field, (kmin, uni), Tface)[0]))
 
 
+@pytest.mark.parametrize("dim, shape", [(1, (40,)), (2, (15, 21)), (3, (18, 17, 19))])
+def test_cold_bulk_blocks_give_exact_zeros(dim, shape):
+    """Interior blocks whose reach holds one temperature bit for bit -- that of the window's
+    last cell: the cold bulk the heat has not reached -- skip their sums and give Q = +0,
+    Q_D = 0, which is what the sums give. Checked bit for bit, the sign of zero included,
+    against the rows one by one (no blocks: every sum computed), next to a heated region and
+    around one cell a nanokelvin warmer deep in the cold bulk (rows whose reach holds it are
+    not cold: an exchange of 1e-9 K is not zero), with ablated columns and k heated from cell
+    to cell; on 1 and 2 threads. The rows that must have been skipped (their whole reach box
+    at T_c, from scipy's minimum filter) are most of the body."""
+    from scipy.ndimage import minimum_filter
+
+    fronts = np.r_[[0] * 200, [2] * 6, [1] * 100] if dim == 3 else None
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
+    n = len(V)
+    rng = np.random.default_rng(23)
+    Tc = 300.0
+    depth = idx[:, -1]
+    T = np.full(n, Tc)
+    hot = depth < shape[-1] // 4
+    T[hot] = Tc + 50.0 * rng.random(hot.sum())
+    centre = np.ravel_multi_index(tuple((np.array(shape) * np.r_[[0.5] * (dim - 1), 0.7]).astype(int)), shape)
+    T[centre] = Tc + 1e-9
+    k = kfield(n, [0.9, 0.6, 0.35])
+    k[hot] *= 1.0 + 0.3 * rng.random((hot.sum(), 3))
+    kmin, uni = op.row_minima(k)
+    Tface = np.zeros(2 * dim)
+    Q, QD = op.apply(T, k, (kmin, uni), Tface)
+    alone, alone_d = rows_one_at_a_time(op, T, k, (kmin, uni), Tface)
+    bits = lambda a: a.view(np.int64)  # noqa: E731
+    assert np.array_equal(bits(Q), bits(alone)) and np.array_equal(bits(QD), bits(alone_d))
+    r = np.asarray(st.reach)
+    cold = minimum_filter((T == Tc).reshape(shape), size=tuple(2 * r + 1), mode="nearest").ravel()
+    assert cold.sum() > n // 3 and not cold[centre] and np.all(bits(Q[cold]) == 0)
+    assert np.array_equal(bits(Q), bits(on_two_threads(lambda: op.apply(T, k, (kmin, uni), Tface)[0])))
+
+
 def test_prescribed_temperature_face_is_an_odd_fold():
     """A linear field with T = T_b on a prescribed-temperature face: every row next to it
     (its exchanges with the face value and the face's particles included) gives 0 -- the odd
