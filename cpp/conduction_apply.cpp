@@ -1023,19 +1023,45 @@ const std::uint8_t* LatticeConduction::cold_rows(const double* T) const {
 void LatticeConduction::apply(const double* T, const double* k, const double* kmin, const std::uint8_t* uniform,
                               const double* Tface, double* Q, double* QD) const {
   // 1/k for the path means (a buffer kept between calls: no allocation per step), only if a
-  // row needs them: one whose reach does not have its own k everywhere (uniform 0)
+  // row needs them: one whose reach does not have its own k everywhere (uniform 0). Only the
+  // rows with uniform < 2 read 1/k (uniform 0) or the copies by axis of the general blocks
+  // (0 and 1), at cells of their reach: both are computed in the bounding box of those rows
+  // grown by the reach (rlo .. rhi per axis; the whole window without uniform), and nowhere
+  // else (a cell outside it is not read in this call; its entries wait for a call that does).
   std::int64_t varying = 0, flat = 0;  // rows whose reach does not have their k (0), or does (1)
-  if (uniform)
-    for (std::int64_t i = 0; i < n_; ++i)
-      if (active_[i] && row_class_[i] >= 0) {
-        varying += uniform[i] == 0;
-        flat += uniform[i] == 1;
+  std::int64_t rlo[3] = {0, 0, 0}, rhi[3] = {wshape_[0] - 1, d_ > 1 ? wshape_[1] - 1 : 0, d_ > 2 ? wshape_[2] - 1 : 0};
+  if (uniform) {
+    bool some = false;
+    BoxWalk w{d_, {wshape_[0], wshape_[1], wshape_[2]}};  // (at cell 0)
+    for (std::int64_t i0 = 0; i0 < n_;) {  // by lines along the last axis
+      const std::int64_t len = run_length(w, i0, n_);
+      std::int64_t j0 = -1, j1 = -1;  // the line's first and last such row
+      for (std::int64_t j = 0; j < len; ++j) {
+        const std::int64_t i = i0 + j;
+        if (active_[i] && row_class_[i] >= 0 && uniform[i] < 2) {
+          varying += uniform[i] == 0;
+          flat += uniform[i] == 1;
+          j0 = j0 < 0 ? j : j0;
+          j1 = j;
+        }
       }
-  const bool means = uniform == nullptr || varying > 0;
-  if (means) {
-    reciprocals(k, n_, rk_);
-    if (halves_) reciprocals(k_lo_.data(), n_, rk_lo_);
+      if (j0 >= 0) {
+        for (int a = 0; a < d_; ++a) {
+          const std::int64_t gl = a == d_ - 1 ? w.x[a] + j0 : w.x[a], gh = a == d_ - 1 ? w.x[a] + j1 : w.x[a];
+          rlo[a] = some ? std::min(rlo[a], gl) : gl;
+          rhi[a] = some ? std::max(rhi[a], gh) : gh;
+        }
+        some = true;
+      }
+      skip_run(w, len);
+      i0 += len;
+    }
+    for (int a = 0; a < d_; ++a) {
+      rlo[a] = std::max<std::int64_t>(0, rlo[a] - reach_[a]);
+      rhi[a] = std::min<std::int64_t>(wshape_[a] - 1, rhi[a] + reach_[a]);
+    }
   }
+  const bool means = uniform == nullptr || varying > 0;
   const double* rk = rk_.data();
   auto eligible = [&](std::int64_t i, std::int32_t c) {  // a row of an interior block of class c
     return active_[i] && row_class_[i] == c && uniform[i] == 2;
@@ -1051,22 +1077,45 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     return active_[i] && row_class_[i] == c && uniform[i] < general_below;
   };
   const double cap = 1.0 + cap_;
-  if (general) {  // the a-major copies the general blocks read: k, 1/k, kmin, by axis
-    // (written only where they differ bitwise from the last call's: 1/k changes with k)
-    if (ks_.size() != static_cast<std::size_t>(n_ * 9)) ks_.assign(n_ * 9, never());
-    double* kt = ks_.data();
-    const double* rkp = rk_.data();
-    const std::int64_t n = n_;
-    parallel_for(n_, [=](std::int64_t q) {
-      for (int a = 0; a < 3; ++a) {
-        const double kv = k[q * 3 + a], mv = kmin[q * 3 + a];
-        if (!same_bits(kt[a * n + q], kv)) {
-          kt[a * n + q] = kv;
-          kt[(3 + a) * n + q] = rkp[q * 3 + a];
-        }
-        if (!same_bits(kt[(6 + a) * n + q], mv)) kt[(6 + a) * n + q] = mv;
-      }
-    });
+  if (means) {
+    // per line of the box: 1/k (a vectorised pass), and for the general blocks the a-major
+    // copies of k, 1/k and kmin by axis, written only where they differ bitwise from the
+    // last call's (1/k changes with k)
+    rk_.resize(n_ * 3);
+    if (halves_) rk_lo_.resize(n_ * 3);
+    if (general && ks_.size() != static_cast<std::size_t>(n_ * 9)) ks_.assign(n_ * 9, never());
+    rk = rk_.data();
+    double* const rkw = rk_.data();
+    double* const rklo = halves_ ? rk_lo_.data() : nullptr;
+    const double* const klo = halves_ ? k_lo_.data() : nullptr;
+    double* const kt = general ? ks_.data() : nullptr;
+    const std::int64_t n = n_, z = d_ - 1;
+    const std::int64_t len = rhi[z] - rlo[z] + 1;
+    std::int64_t lines = 1, ext[3] = {1, 1, 1};
+    for (int a = 0; a < z; ++a) lines *= ext[a] = rhi[a] - rlo[a] + 1;
+    const std::int64_t s0 = stride_[0], s1 = d_ > 1 ? stride_[1] : 0;
+    const std::int64_t e1 = ext[1];
+    const std::int64_t lo0 = rlo[0], lo1 = rlo[1], loz = rlo[z];
+    parallel_for(lines, [=](std::int64_t ln) {
+      // the line's first cell: coordinates (lo0 + ln / e1, lo1 + ln % e1) before the last axis
+      std::int64_t q0 = loz;
+      if (z == 1) q0 += (lo0 + ln) * s0;
+      if (z == 2) q0 += (lo0 + ln / e1) * s0 + (lo1 + ln % e1) * s1;
+      const std::int64_t q1 = q0 + len;
+      for (std::int64_t e = q0 * 3; e < q1 * 3; ++e) rkw[e] = 1.0 / k[e];
+      if (rklo)
+        for (std::int64_t e = q0 * 3; e < q1 * 3; ++e) rklo[e] = 1.0 / klo[e];
+      if (kt)
+        for (std::int64_t q = q0; q < q1; ++q)
+          for (int a = 0; a < 3; ++a) {
+            const double kv = k[q * 3 + a], mv = kmin[q * 3 + a];
+            if (!same_bits(kt[a * n + q], kv)) {
+              kt[a * n + q] = kv;
+              kt[(3 + a) * n + q] = rkw[q * 3 + a];
+            }
+            if (!same_bits(kt[(6 + a) * n + q], mv)) kt[(6 + a) * n + q] = mv;
+          }
+    }, lines * len);
   }
   const std::uint8_t* const cold = uniform ? cold_rows(T) : nullptr;  // (interior blocks need uniform)
   done_.resize(n_);  // the rows that blocks across columns took (kept between calls)

@@ -574,6 +574,42 @@ def test_apply_after_other_conductivities_equals_a_fresh_operator(dim, shape):
         assert not np.array_equal(Q, op.apply(T, k, op.row_minima(k), Tface)[0])
 
 
+@pytest.mark.parametrize("dim, shape", [(1, (60,)), (2, (23, 21)), (3, (18, 17, 19))])
+def test_path_means_around_a_patch_that_moves(dim, shape):
+    """apply computes 1/k and the general blocks' copies by axis only in the bounding box of
+    the rows that read them (uniform < 2) grown by the reach. A heated patch (k differing from
+    cell to cell) that moves from call to call -- a corner, the far corner, the middle, a face,
+    two patches at once, none -- leaves stale entries outside each box: the exchanges still
+    equal, bitwise, those of a fresh operator taking every row alone, on 1 and 2 threads."""
+    rng = np.random.default_rng(29)
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3)
+    n = len(V)
+    T = 300.0 + 50.0 * rng.random(n)
+    Tface = np.zeros(2 * dim)
+    base = kfield(n, [0.9, 0.6, 0.35])
+    shp = np.array(shape)
+    w = np.maximum(shp // 4, 3)
+
+    def patch(*corners):
+        k = base.copy()
+        for c in corners:
+            lo = np.minimum(np.asarray(c), shp - w)
+            inside = np.all((idx >= lo) & (idx < lo + w), axis=1)
+            k[inside] *= 1.0 + 0.3 * rng.random((inside.sum(), 3))
+        return k
+
+    fields = [patch([0] * dim), patch(shp - w), patch(shp // 2 - w // 2), patch([0] * (dim - 1) + [shp[-1] // 2]),
+              patch([0] * dim, shp - w), base, patch(shp // 3)]
+    for step, field in enumerate(fields):
+        bounds = op.row_minima(field)
+        Q, QD = op.apply(T, field, bounds, Tface)
+        Qr, QDr = rows_one_at_a_time(lattice_op(shape, 1e-3)[0], T, field, bounds, Tface)
+        assert np.array_equal(Q, Qr) and np.array_equal(QD, QDr), step
+        assert np.array_equal(Q, on_two_threads(lambda: op.apply(T, field, bounds, Tface)[0])), step
+        if field is not base:  # rows that read path means, and rows that do not
+            assert (bounds[1] < 2).any() and (bounds[1] == 2).any()
+
+
 def test_blocked_interior_rows_equal_the_general_rows_and_threads_agree():
     """apply does runs of interior rows (uniform k over their reach) in vectorised blocks; the
     result agrees with the general row path (path means, per-term conductances: the same sums
