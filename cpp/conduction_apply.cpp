@@ -652,7 +652,7 @@ inline v4d load4(const double* p, std::int64_t s) {
 }
 // apply's interior blocks: B = 4 NV rows with one term list (nt terms: relative partner dj,
 // weights cw = scale W'_a) and k uniform over each row's reach, row l at l s from the first
-// (consecutive rows, Unit: s = 1, or rows at one depth in consecutive columns):
+// (consecutive rows, Unit: s = 1, or rows at one place in consecutive columns along an axis):
 //     Q_l = k_l . sum_t cw_t (T_{l + dj_t} - T_l)      (three sums, one per principal axis),
 // with turned plies (Mixed) + K_12,l sum_t cw12_t (T_{l + dj_t} - T_l), cw12 = scale w12.
 // Rows innermost (vectorised); each row's operations and their order are those of apply_row,
@@ -1014,8 +1014,9 @@ const std::uint8_t* LatticeConduction::cold_rows(const double* T) const {
 // Q_i = sum_j Q_ij (+ couplings), QD_i its part with prescribed temperatures (see the header).
 // Each thread takes a contiguous range of rows. Blocks of kBlock (or kBlock / 2) rows of one
 // class with no prescribed temperatures -- consecutive rows of a column, or else rows at the
-// same depth in the next columns (near a face across z, where the classes change with depth)
-// -- go to block_sums where they need no path means (uniform == 2: the interior of a body; with
+// same depth in the next columns (near a face across z, where the classes change with depth),
+// or else in 3-D in the next columns along the first axis (where that face meets one across
+// the second axis); the rest of a run in a block that overlaps the one before it -- go to block_sums where they need no path means (uniform == 2: the interior of a body; with
 // turned plies not in a class with two views, whose larger view depends on the sign of K_12) and
 // to general_sums where they do (uniform < 2; in a layered body uniform 0); the other rows to
 // apply_row. All give every row the same operations in the same order, so the results do not
@@ -1067,9 +1068,12 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     return active_[i] && row_class_[i] == c && uniform[i] == 2;
   };
   // a row of a general block of class c (path means: only once 1/k is computed; not for a
-  // few such rows, which would not repay the copies of k, 1/k and kmin by axis)
+  // few such rows scattered over a large box, which would not repay the copies of k, 1/k and
+  // kmin by axis there: at least one row in 64 of the box's cells)
   // (turned plies only in layered bodies: a flat row's K_12 mean is not in the blocks)
-  const bool general = means && uniform && (!mixed_ || halves_) && (varying + flat) * 64 >= n_;
+  std::int64_t box_cells = 1;
+  for (int a = 0; a < d_; ++a) box_cells *= rhi[a] - rlo[a] + 1;
+  const bool general = means && uniform && (!mixed_ || halves_) && (varying + flat) * 64 >= box_cells;
   // (a layered body: rows whose reach varies only; a flat row's path through a split cell
   // keeps its own k, which the blocks do not read)
   const std::uint8_t general_below = halves_ ? 1 : 2;
@@ -1126,6 +1130,7 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     // blocks across columns (rows s apart: the same depth, the next columns) take rows ahead
     // of the loop; done marks them
     const std::int64_t s = d_ >= 2 ? stride_[d_ - 2] : 0;
+    const std::int64_t s_first = d_ == 3 ? stride_[0] : 0;  // (the next columns along the first axis)
     std::uint8_t* done = s > 0 ? done_.data() : nullptr;  // (this thread clears its own range)
     if (done) std::fill(done + lo, done + hi, std::uint8_t{0});
     auto free_row = [&](std::int64_t r) { return !done || !done[r]; };
@@ -1160,42 +1165,56 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       auto fits = [&](std::int64_t r) {
         return r < hi && free_row(r) && (interior ? eligible(r, c) : eligible_general(r, c));
       };
-      auto size = [](std::int64_t L) { return L == kBlock ? kBlock : (L >= kBlock / 2 ? kBlock / 2 : 0); };
-      std::int64_t B = 0, step = 1;  // the block: B rows, step apart
+      // the rows that fit, L of them step apart: along the column; else at the same depth in
+      // the next columns (rows near a face across z, whose lists change with depth); else, in
+      // 3-D, at the same place in the next columns along the first axis (the edges where a
+      // face across z meets one across the second axis). Looked at up to kBlock + kBlock / 2:
+      // all of them (a run that ends there) are done in a block of kBlock or kBlock / 2 and,
+      // for the rest, one of kBlock / 2 that ends at the last row (overlapping the first: the
+      // rows of both computed twice, the same numbers), so that no rows are left alone; a
+      // longer run gives kBlock, the next row continues it.
+      constexpr std::int64_t kLook = kBlock + kBlock / 2;
+      std::int64_t L = 0, step = 1;
       if (interior || general_row) {
-        while (B < kBlock && fits(i + B)) ++B;
-        B = size(B);
-        if (B == 0 && s > 0) {
-          // no run along the column (rows near a face across z, whose lists change with
-          // depth): the rows at the same depth in the next columns, if they share the list
-          B = 1;
-          while (B < kBlock && fits(i + B * s)) ++B;
-          B = size(B);
-          step = s;
+        for (const std::int64_t st : {std::int64_t{1}, s, s_first}) {
+          if (st <= 0) continue;
+          L = 1;  // (row i fits)
+          while (L < kLook && fits(i + L * st)) ++L;
+          if (L >= kBlock / 2) {
+            step = st;
+            break;
+          }
+          L = 0;
         }
       }
-      if (B == 0) {
+      if (L == 0) {
         apply_row(i, T, k, rk, kmin, uniform, Tface, Q, QD);
         ++i;
         continue;
       }
-      bool all_cold = interior && cold;  // an interior block in the cold bulk: Q = +0 (cold_rows)
-      for (std::int64_t l = 0; l < B && all_cold; ++l) all_cold = cold[i + l * step] != 0;
-      if (all_cold) {
-        for (std::int64_t l = 0; l < B; ++l) Q[i + l * step] = 0.0, QD[i + l * step] = 0.0;
-      } else if (interior) {
-        block_sums(static_cast<int>(B), T + i, t_dj_.data() + cls_start_[c], t_cw_.data() + cls_start_[c] * 3,
-                   mixed_ ? t_cw12_.data() + cls_start_[c] : nullptr, cls_start_[c + 1] - cls_start_[c], k + i * 3,
-                   mixed_ ? k12_.data() + i : nullptr, step, Q + i);
-        for (std::int64_t l = 0; l < B; ++l) QD[i + l * step] = 0.0;
-      } else {
-        general_block(i, c, B, step);
-      }
+      auto block = [&](std::int64_t r0, std::int64_t B) {  // B rows from r0, step apart
+        bool all_cold = interior && cold;  // an interior block in the cold bulk: Q = +0 (cold_rows)
+        for (std::int64_t l = 0; l < B && all_cold; ++l) all_cold = cold[r0 + l * step] != 0;
+        if (all_cold) {
+          for (std::int64_t l = 0; l < B; ++l) Q[r0 + l * step] = 0.0, QD[r0 + l * step] = 0.0;
+        } else if (interior) {
+          block_sums(static_cast<int>(B), T + r0, t_dj_.data() + cls_start_[c], t_cw_.data() + cls_start_[c] * 3,
+                     mixed_ ? t_cw12_.data() + cls_start_[c] : nullptr, cls_start_[c + 1] - cls_start_[c],
+                     k + r0 * 3, mixed_ ? k12_.data() + r0 : nullptr, step, Q + r0);
+          for (std::int64_t l = 0; l < B; ++l) QD[r0 + l * step] = 0.0;
+        } else {
+          general_block(r0, c, B, step);
+        }
+      };
+      const std::int64_t taken = L == kLook ? kBlock : L;  // the rows done now
+      const std::int64_t B = taken >= kBlock ? kBlock : kBlock / 2;
+      block(i, B);
+      if (taken > B) block(i + (taken - kBlock / 2) * step, kBlock / 2);
       if (step == 1) {
-        i += B;
+        i += taken;
         continue;
       }
-      for (std::int64_t l = 1; l < B; ++l) done[i + l * step] = 1;
+      for (std::int64_t l = 1; l < taken; ++l) done[i + l * step] = 1;
       ++i;
     }
   });
