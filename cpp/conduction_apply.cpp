@@ -1165,21 +1165,19 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       auto fits = [&](std::int64_t r) {
         return r < hi && free_row(r) && (interior ? eligible(r, c) : eligible_general(r, c));
       };
-      // the rows that fit, L of them step apart: along the column; else at the same depth in
-      // the next columns (rows near a face across z, whose lists change with depth); else, in
-      // 3-D, at the same place in the next columns along the first axis (the edges where a
-      // face across z meets one across the second axis). Looked at up to kBlock + kBlock / 2:
-      // all of them (a run that ends there) are done in a block of kBlock or kBlock / 2 and,
-      // for the rest, one of kBlock / 2 that ends at the last row (overlapping the first: the
-      // rows of both computed twice, the same numbers), so that no rows are left alone; a
-      // longer run gives kBlock, the next row continues it.
-      constexpr std::int64_t kLook = kBlock + kBlock / 2;
+      // the run of rows that fit, L of them step apart: along the column; else at the same
+      // depth in the next columns (rows near a face across z, whose lists change with depth);
+      // else, in 3-D, at the same place in the next columns along the first axis (the edges
+      // where a face across z meets one across the second axis). All of it is done in blocks
+      // of kBlock, then kBlock / 2, and for the last rows one of kBlock / 2 that ends at the
+      // run's end (overlapping the block before it: those rows computed twice, the same
+      // numbers), so that no row of a run of kBlock / 2 or more is left alone.
       std::int64_t L = 0, step = 1;
       if (interior || general_row) {
         for (const std::int64_t st : {std::int64_t{1}, s, s_first}) {
           if (st <= 0) continue;
           L = 1;  // (row i fits)
-          while (L < kLook && fits(i + L * st)) ++L;
+          while (fits(i + L * st)) ++L;
           if (L >= kBlock / 2) {
             step = st;
             break;
@@ -1206,15 +1204,18 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
           general_block(r0, c, B, step);
         }
       };
-      const std::int64_t taken = L == kLook ? kBlock : L;  // the rows done now
-      const std::int64_t B = taken >= kBlock ? kBlock : kBlock / 2;
-      block(i, B);
-      if (taken > B) block(i + (taken - kBlock / 2) * step, kBlock / 2);
+      std::int64_t q = 0;  // the run's rows done so far
+      for (; q + kBlock <= L; q += kBlock) block(i + q * step, kBlock);
+      if (L - q >= kBlock / 2) {
+        block(i + q * step, kBlock / 2);
+        q += kBlock / 2;
+      }
+      if (q < L) block(i + (L - kBlock / 2) * step, kBlock / 2);
       if (step == 1) {
-        i += taken;
+        i += L;
         continue;
       }
-      for (std::int64_t l = 1; l < taken; ++l) done[i + l * step] = 1;
+      for (std::int64_t l = 1; l < L; ++l) done[i + l * step] = 1;
       ++i;
     }
   });
