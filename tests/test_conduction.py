@@ -46,6 +46,15 @@ def kfield(n, k):
     return np.tile(np.asarray(k, dtype=float), (n, 1))
 
 
+def random_temperatures(shape, seed):
+    """A lattice operator of ``shape`` (spacing 1 mm) with random temperatures (300-350 K):
+    (rng, op, idx, n, T, Tface (zeros), an orthotropic uniform k field)."""
+    rng = np.random.default_rng(seed)
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3)
+    n = len(V)
+    return rng, op, idx, n, 300.0 + 50.0 * rng.random(n), np.zeros(2 * len(shape)), kfield(n, [0.9, 0.6, 0.35])
+
+
 
 
 @pytest.mark.parametrize("dim, shape, dx", [(1, (12,), 1e-3), (2, (9, 10), [1e-3, 0.8e-3]),
@@ -542,12 +551,7 @@ def test_apply_after_other_conductivities_equals_a_fresh_operator(dim, shape):
     changed, a NaN and back, a uniform field (no general blocks), the first one again, and
     minima small enough for the cap to act everywhere -- its exchanges equal, bitwise, those of
     a fresh operator taking every row alone (no blocks, no copies: rows_one_at_a_time)."""
-    rng = np.random.default_rng(3)
-    op, st, idx, x, V, dx = lattice_op(shape, 1e-3)
-    n = len(V)
-    T = 300.0 + 50.0 * rng.random(n)
-    Tface = np.zeros(2 * dim)
-    base = kfield(n, [0.9, 0.6, 0.35])
+    rng, op, idx, n, T, Tface, base = random_temperatures(shape, 3)
     depth = idx[:, -1]
     low, hot = depth < shape[-1] // 4, depth >= shape[-1] // 4
     k = base.copy()
@@ -581,12 +585,7 @@ def test_path_means_around_a_patch_that_moves(dim, shape):
     cell to cell) that moves from call to call -- a corner, the far corner, the middle, a face,
     two patches at once, none -- leaves stale entries outside each box: the exchanges still
     equal, bitwise, those of a fresh operator taking every row alone, on 1 and 2 threads."""
-    rng = np.random.default_rng(29)
-    op, st, idx, x, V, dx = lattice_op(shape, 1e-3)
-    n = len(V)
-    T = 300.0 + 50.0 * rng.random(n)
-    Tface = np.zeros(2 * dim)
-    base = kfield(n, [0.9, 0.6, 0.35])
+    rng, op, idx, n, T, Tface, base = random_temperatures(shape, 29)
     shp = np.array(shape)
     w = np.maximum(shp // 4, 3)
 
