@@ -210,12 +210,13 @@ def conduction_kernel(c, repeat: int = 10) -> dict:
     support minima of k and the exchanges of every row (msph.numerics.conduction), as every stage
     needs them -- timed alone: seconds per pass and the bytes it must move at least (the
     row classes, T and k read once, Q written once), hence the achieved rate against
-    :func:`copy_bandwidth`."""
+    :func:`copy_bandwidth`. The temperatures differ from row to row by a nanokelvin (k is
+    that of the initial state): no row is in the cold bulk, whose exchanges the pass skips."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sim = Simulation(c, force=True)
-    T = sim.T.copy()
-    kp = sim.body.stage_properties(T, sim.chi, sim.rho)[0]  # one material: no halves
+    kp = sim.body.stage_properties(sim.T.copy(), sim.chi, sim.rho)[0]  # one material: no halves
+    T = sim.T + 1e-9 * np.arange(sim.box.size)
     Tf = sim.boundary.face_temperatures(0.0)
     sim.cond.apply(T, kp, sim.cond.row_minima(kp), Tf)
     best = np.inf
