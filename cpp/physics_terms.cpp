@@ -320,14 +320,15 @@ inline double virgin_fraction(const Decomposition& m, double r) {
 }  // namespace
 
 int temperature_from_energy(std::int64_t n, const double* E, const double* rho, const std::uint8_t* skip,
-                            const Decomposition& dec, double* T) {
+                            const Decomposition& dec, double* T, const double* T_start) {
+  const double* const Ts = T_start ? T_start : T;  // the start temperatures (read before T[p] is written)
   const double pv_ref = primitive_at(dec.cp_v, dec.T_ref), pc_ref = primitive_at(dec.cp_c, dec.T_ref);
   int worst = 0;
   // most: the most iterations so far; kv, kc: the segments the last particle ended in
   auto solve = [&](std::int64_t p, int& most, int& kv, int& kc) __attribute__((always_inline)) {
     Mixture mix{dec, virgin_fraction(dec, rho[p]), pv_ref, pc_ref, kv, kc};
     const double e = E[p] / rho[p];
-    double t = T[p], lo = 0.0, hi = std::numeric_limits<double>::infinity();
+    double t = Ts[p], lo = 0.0, hi = std::numeric_limits<double>::infinity();
     int it = 0;
     for (; it < 100; ++it) {
       double h, cp;
@@ -403,7 +404,7 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
   };
   auto visit = [&](std::int64_t p, int& most, Memo& m) __attribute__((always_inline)) {
     if (skip && skip[p]) return;
-    const double Ep = E[p], rp = rho[p], T0 = T[p];
+    const double Ep = E[p], rp = rho[p], T0 = Ts[p];
     if (m.ok && same_bits(Ep, m.E) && same_bits(rp, m.rho) && same_bits(T0, m.T0)) {
       T[p] = m.T;  // (its iterations are counted in most already)
       return;
@@ -423,13 +424,13 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
       }
       bool run = m.ok;
       for (int l = 0; l < 4 && run; ++l)
-        run = same_bits(E[p + l], m.E) && same_bits(rho[p + l], m.rho) && same_bits(T[p + l], m.T0);
+        run = same_bits(E[p + l], m.E) && same_bits(rho[p + l], m.rho) && same_bits(Ts[p + l], m.T0);
       if (run) {
         for (int l = 0; l < 4; ++l) T[p + l] = m.T;
         continue;
       }
-      const double T0 = T[p + 3];
-      double t[4] = {T[p], T[p + 1], T[p + 2], T[p + 3]};
+      const double T0 = Ts[p + 3];
+      double t[4] = {Ts[p], Ts[p + 1], Ts[p + 2], Ts[p + 3]};
       bool done[4];
       first4(E + p, rho + p, t, done, m.kv, m.kc);
       for (int l = 0; l < 4; ++l) {

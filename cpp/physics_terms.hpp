@@ -80,9 +80,10 @@ void conductivity_tensor(std::int64_t n, int d, const double* Rd, const double* 
 // A particle whose E, rho and start T are those of the one before it, bit for bit, gets that
 // one's answer without a solve (the same number: the solve is a function of the three).
 // dec: cp_v, cp_c (with cum), h_ref_v, h_ref_c, T_ref, rho_v, rho_c. Returns the largest
-// number of iterations a particle needed.
+// number of iterations a particle needed. T_start (may be null: T itself, in place): the
+// start temperatures, read; T then receives the answers (the skipped particles' not written).
 int temperature_from_energy(std::int64_t n, const double* E, const double* rho, const std::uint8_t* skip,
-                            const Decomposition& dec, double* T);
+                            const Decomposition& dec, double* T, const double* T_start = nullptr);
 
 // The enthalpy rho h(T, rho) per particle (J/m^3), the mixture rule of §3.2.
 void energy_density(std::int64_t n, const double* T, const double* rho, const Decomposition& dec, double* E);

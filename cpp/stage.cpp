@@ -332,7 +332,18 @@ Stepper::Powers Stepper::powers(const double* sums, bool volume) {
 void Stepper::energy_update(const double* E_state, const double* T_state, double* E_new, const double* rho_new,
                             double t_new, const double* e_abl, double* e_abl_new, double* T_out,
                             std::vector<double>& dterms) {
-  std::copy(T_state, T_state + n_, T_out);
+  // the skipped particles' T_out: T_state (the prescribed ones' then T_b, the held fronts'
+  // T_abl); T from E writes the others', from T_state
+  skip_.resize(n_);  // (ghosts take their owners' T: exchanged after the step)
+  {  // (through local pointers: a store of a flag may alias the vectors' own)
+    std::uint8_t* const skip = skip_.data();
+    const std::uint8_t *const hold = hold_.data(), *const owned = owned_.data();
+    const std::int64_t n = n_;
+    for (std::int64_t i = 0; i < n; ++i) {
+      skip[i] = hold[i] || !owned[i];
+      if (skip[i]) T_out[i] = T_state[i];
+    }
+  }
   for (std::size_t g = 0; g < group_ids_.size(); ++g) {
     const double Tb = value_at(group_T_[g], t_new);
     for (std::int64_t i : group_ids_[g]) T_out[i] = Tb;
@@ -352,13 +363,6 @@ void Stepper::energy_update(const double* E_state, const double* T_state, double
   }
   // ablation fronts held at T_abl: what they receive beyond it goes to their account
   if (ablation_) std::copy(e_abl, e_abl + n_, e_abl_new);
-  skip_.resize(n_);  // (ghosts take their owners' T: exchanged after the step)
-  {  // (through local pointers: a store of a flag may alias the vectors' own)
-    std::uint8_t* const skip = skip_.data();
-    const std::uint8_t *const hold = hold_.data(), *const owned = owned_.data();
-    const std::int64_t n = n_;
-    for (std::int64_t i = 0; i < n; ++i) skip[i] = hold[i] || !owned[i];
-  }
   if (ablation_ && clamped_)
     for (std::int64_t i = 0; i < n_; ++i)
       if (clamped_[i] && alive_[i]) {
@@ -369,7 +373,7 @@ void Stepper::energy_update(const double* E_state, const double* T_state, double
         T_out[i] = T_abl_;
         skip_[i] = 1;
       }
-  temperature_from_energy(n_, E_new, rho_new, skip_.data(), dec_, T_out);
+  temperature_from_energy(n_, E_new, rho_new, skip_.data(), dec_, T_out, T_state);
 }
 
 // Whether Simulation.ablate may change anything after this step: a live front (not
