@@ -52,7 +52,7 @@ void bind_physics(nb::module_& m) {
   m.def(
       "mixture_properties",
       [](In1<double> T, In1<double> rho, double rho_v, double rho_c, std::vector<In1<double>> nodes,
-         std::vector<In1<double>> values) {
+         std::vector<In1<double>> values, bool full) {
         const std::size_t n = T.shape(0);
         if (rho.shape(0) != n || nodes.size() != 9 || values.size() != 9)
           throw std::invalid_argument("mixture_properties: T, rho (n); 9 tables");
@@ -66,18 +66,22 @@ void bind_physics(nb::module_& m) {
           tabs[k].slope = slopes[k].data();
         }
         double *xv, *cp, *kp, *hg;
-        auto rx = empty<double>(n, 0, &xv);
-        auto rc = empty<double>(n, 0, &cp);
+        auto rx = empty<double>(full ? n : 0, 0, &xv);
+        auto rc = empty<double>(full ? n : 0, 0, &cp);
         auto rk = empty<double>(n, 3, &kp);
         auto rh = empty<double>(n, 0, &hg);
         {
           nb::gil_scoped_release release;
-          mixture_properties(static_cast<std::int64_t>(n), T.data(), rho.data(), rho_v, rho_c, tabs.data(), xv,
-                             cp, kp, hg);
+          mixture_properties(static_cast<std::int64_t>(n), T.data(), rho.data(), rho_v, rho_c, tabs.data(),
+                             full ? xv : nullptr, full ? cp : nullptr, kp, hg);
         }
+        if (!full) return nb::make_tuple(nb::none(), nb::none(), rk, rh);
         return nb::make_tuple(rx, rc, rk, rh);
       },
-      "x_v, cp, principal k and h_g of the mixture per particle, one pass.");
+      nb::arg("T"), nb::arg("rho"), nb::arg("rho_v"), nb::arg("rho_c"), nb::arg("nodes"), nb::arg("values"),
+      nb::arg("full") = true,
+      "x_v, cp, principal k and h_g of the mixture per particle, one pass (full = False: k and h_g\n"
+      "alone, as the core's stage computes them; x_v and cp None).");
   m.def(
       "advance_reaction",
       [](In1<double> chi, In1<double> T, double dt, double A, double E, double m, double nexp, double T_onset,

@@ -148,11 +148,17 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
   std::copy(tables, tables + 9, tab);
   int rep[9];  // tables on the same nodes share one segment search (TACOT: all but h_g)
   shared_nodes<9>(tab, rep);
-  int searched[9], ns = 0;  // the tables whose segment is searched: the representatives, not constants
+  // the tables whose segment is searched: the representatives of the tables read (without
+  // Full not cp_v and cp_c, whose own nodes -- GFRP's -- would be searched for nothing), not
+  // constants
+  int searched[9], ns = 0;
   bool shared = false;
   for (int i = 0; i < 9; ++i) {
-    if (rep[i] == i && tab[i].m >= 2) searched[ns++] = i;
     shared = shared || rep[i] != i;
+    if ((!Full && i < 2) || tab[i].m < 2) continue;
+    bool have = false;
+    for (int q = 0; q < ns; ++q) have = have || searched[q] == rep[i];
+    if (!have) searched[ns++] = rep[i];
   }
   // principal axes with the same tables (an isotropic phase: all three): k computed once
   auto same_table = [](const Table& a, const Table& b) {

@@ -48,6 +48,47 @@ def test_stage_properties_equal_the_mixture_rules(name, dim):
     np.testing.assert_array_equal(got[1][virgin], interp(m.virgin.cp, T[virgin]))
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("sets", [(0, 1, 2, 3, 4, 5, 6, 7, 8), (0, 0, 0, 0, 0, 0, 0, 0, 1),
+                                  (0, 0, 1, 1, 1, 0, 0, 0, 2)])
+def test_stage_mixture_of_tables_on_shared_and_own_nodes(threads, sets):
+    """The core's stage asks mixture_properties for k and h_g alone (full=False: x_v and cp are
+    not read), and it then searches the segments of the tables it reads only, one search per
+    set of nodes (tables on the same nodes share it). The nine tables (cp_v, cp_c, k_v1..3,
+    k_c1..3, h_g) on the sets of nodes ``sets`` names: each on its own; TACOT's (all but h_g
+    on the nodes of cp_v, which is not read); and k_v on nodes of its own, k_c on cp's.
+    Temperatures in runs that walk across segments, some virgin particles: k and h_g bitwise
+    those of the full call, and the mixture of numpy.interp's values; on 1 and 2 threads
+    (6,000 particles)."""
+    import msph
+    from msph import _core
+
+    rng = np.random.default_rng(7)
+    own = [np.sort(rng.uniform(250.0, 2500.0, m)) for m in (5, 4, 6, 3, 7, 5, 4, 6, 8)]
+    nodes = [own[q] for q in sets]
+    values = [rng.uniform(0.1, 2000.0, len(x)) for x in nodes]
+    n = 6000
+    T = np.repeat(rng.uniform(200.0, 2700.0, n // 20), 20) + np.tile(np.linspace(0.0, 300.0, 20), n // 20)
+    rho_v, rho_c = 1900.0, 1400.0
+    rho = rng.uniform(rho_c, rho_v, n)
+    rho[::3] = rho_v
+    before = msph.get_max_threads()
+    msph.set_num_threads(threads)
+    try:
+        full = _core.mixture_properties(T, rho, rho_v, rho_c, nodes, values)
+        part = _core.mixture_properties(T, rho, rho_v, rho_c, nodes, values, full=False)
+    finally:
+        msph.set_num_threads(before)
+    assert part[0] is None and part[1] is None
+    np.testing.assert_array_equal(part[2], full[2])
+    np.testing.assert_array_equal(part[3], full[3])
+    xv = np.where(rho == rho_v, 1.0, (rho - rho_c) / (rho_v - rho_c) * rho_v / rho)
+    ip = lambda q: np.interp(T, nodes[q], values[q])  # noqa: E731
+    kref = np.stack([xv * ip(2 + a) + (1.0 - xv) * ip(5 + a) for a in range(3)], axis=1)
+    np.testing.assert_allclose(part[2], kref, rtol=1e-12)
+    np.testing.assert_allclose(part[3], ip(8), rtol=1e-12)
+
+
 @pytest.mark.parametrize("name", ["gfrp-laser", "tacot-tc1"])
 def test_energy_density_and_its_inverse(name):
     """E = rho h(T, rho) (the mixture rule, material.enthalpy) and T back from E by the core's
