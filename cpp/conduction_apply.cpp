@@ -116,6 +116,22 @@ inline void skip_run(BoxWalk& w, std::int64_t len) {
   w.next();
 }
 
+// The bounding box (box coordinates, per axis) of cells met along a walk's runs: add(w, j0, j1)
+// joins cells j0 .. j1 of the run at w's position (one line along the last axis).
+struct BoundingBox {
+  int d;
+  std::int64_t lo[3] = {0, 0, 0}, hi[3] = {0, 0, 0};
+  bool any = false;
+  void add(const BoxWalk& w, std::int64_t j0, std::int64_t j1) {
+    for (int a = 0; a < d; ++a) {
+      const std::int64_t gl = a == d - 1 ? w.x[a] + j0 : w.x[a], gh = a == d - 1 ? w.x[a] + j1 : w.x[a];
+      lo[a] = any ? std::min(lo[a], gl) : gl;
+      hi[a] = any ? std::max(hi[a], gh) : gh;
+    }
+    any = true;
+  }
+};
+
 // minima_scan on a run of cells i0 .. i0 + len - 1 of a body without half cells or turned
 // plies: the input (k, inf where removed) of the NC axes ax compared with the last call's and
 // stored; c0, c1: the first and last changed cell of the run (offsets from i0), c0 < 0 if none.
@@ -157,8 +173,7 @@ void LatticeConduction::minima_scan(const double* k, bool first, const int* ax, 
   const double inf = std::numeric_limits<double>::infinity();
   std::int64_t lo, hi;
   BoxWalk cell = box_share(d_, wshape_, n_, lo, hi);  // the coordinates of cell i
-  std::int64_t tlo[3] = {0, 0, 0}, thi[3] = {0, 0, 0};
-  bool tany = false;
+  BoundingBox changed{d_};  // this thread's changed cells
   const bool plain = !halves_ && !mixed_;
   for (std::int64_t i0 = lo; i0 < hi;) {
     const std::int64_t len = run_length(cell, i0, hi);
@@ -199,23 +214,15 @@ void LatticeConduction::minima_scan(const double* k, bool first, const int* ax, 
         }
       }
     }
-    if (c0 >= 0) {  // the run's changed cells: one line, from c0 to c1 along the last axis
-      const std::int64_t* g = cell.x;
-      for (int a = 0; a < d_; ++a) {
-        const std::int64_t gl = a == d_ - 1 ? g[a] + c0 : g[a], gh = a == d_ - 1 ? g[a] + c1 : g[a];
-        tlo[a] = tany ? std::min(tlo[a], gl) : gl;
-        thi[a] = tany ? std::max(thi[a], gh) : gh;
-      }
-      tany = true;
-    }
+    if (c0 >= 0) changed.add(cell, c0, c1);  // the run's changed cells: one line, c0 .. c1
     skip_run(cell, len);
     i0 += len;
   }
 #pragma omp critical(msph_row_minima_box)
-  if (tany) {
+  if (changed.any) {
     for (int a = 0; a < d_; ++a) {
-      lo_c[a] = *any ? std::min(lo_c[a], tlo[a]) : tlo[a];
-      hi_c[a] = *any ? std::max(hi_c[a], thi[a]) : thi[a];
+      lo_c[a] = *any ? std::min(lo_c[a], changed.lo[a]) : changed.lo[a];
+      hi_c[a] = *any ? std::max(hi_c[a], changed.hi[a]) : changed.hi[a];
     }
     *any = true;
   }
@@ -1016,7 +1023,8 @@ const std::uint8_t* LatticeConduction::cold_rows(const double* T) const {
 // class with no prescribed temperatures -- consecutive rows of a column, or else rows at the
 // same depth in the next columns (near a face across z, where the classes change with depth),
 // or else in 3-D in the next columns along the first axis (where that face meets one across
-// the second axis); the rest of a run in a block that overlaps the one before it -- go to block_sums where they need no path means (uniform == 2: the interior of a body; with
+// the second axis); the rest of a run in a block that overlaps the one before it -- go to
+// block_sums where they need no path means (uniform == 2: the interior of a body; with
 // turned plies not in a class with two views, whose larger view depends on the sign of K_12) and
 // to general_sums where they do (uniform < 2; in a layered body uniform 0); the other rows to
 // apply_row. All give every row the same operations in the same order, so the results do not
@@ -1032,7 +1040,7 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
   std::int64_t varying = 0, flat = 0;  // rows whose reach does not have their k (0), or does (1)
   std::int64_t rlo[3] = {0, 0, 0}, rhi[3] = {wshape_[0] - 1, d_ > 1 ? wshape_[1] - 1 : 0, d_ > 2 ? wshape_[2] - 1 : 0};
   if (uniform) {
-    bool some = false;
+    BoundingBox reading{d_};
     BoxWalk w{d_, {wshape_[0], wshape_[1], wshape_[2]}};  // (at cell 0)
     for (std::int64_t i0 = 0; i0 < n_;) {  // by lines along the last axis
       const std::int64_t len = run_length(w, i0, n_);
@@ -1046,20 +1054,13 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
           j1 = j;
         }
       }
-      if (j0 >= 0) {
-        for (int a = 0; a < d_; ++a) {
-          const std::int64_t gl = a == d_ - 1 ? w.x[a] + j0 : w.x[a], gh = a == d_ - 1 ? w.x[a] + j1 : w.x[a];
-          rlo[a] = some ? std::min(rlo[a], gl) : gl;
-          rhi[a] = some ? std::max(rhi[a], gh) : gh;
-        }
-        some = true;
-      }
+      if (j0 >= 0) reading.add(w, j0, j1);
       skip_run(w, len);
       i0 += len;
     }
-    for (int a = 0; a < d_; ++a) {
-      rlo[a] = std::max<std::int64_t>(0, rlo[a] - reach_[a]);
-      rhi[a] = std::min<std::int64_t>(wshape_[a] - 1, rhi[a] + reach_[a]);
+    for (int a = 0; a < d_ && reading.any; ++a) {
+      rlo[a] = std::max<std::int64_t>(0, reading.lo[a] - reach_[a]);
+      rhi[a] = std::min<std::int64_t>(wshape_[a] - 1, reading.hi[a] + reach_[a]);
     }
   }
   const bool means = uniform == nullptr || varying > 0;

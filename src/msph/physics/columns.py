@@ -82,7 +82,7 @@ class Columns:
         o, z = self.column_members(column)
         if o.size == 0:
             return float(empty_depth)
-        v = values
+        v = np.asarray(values)
         k = np.flatnonzero(v >= level)
         if k.size == 0:
             return float(z[-1] - z_front)

@@ -32,10 +32,14 @@ class Diagnostics:
         """Mass turned into pyrolysis gas, removed particles included."""
         return self._energy_and_mass()[1] + self.M_removed_pyro
 
-    def _energy_and_mass(self) -> tuple[float, float]:
+    def _mine_selection(self):
+        """The index of the live particles this rank computes: all of them (serial, none
+        removed) as a slice, so that their arrays are read in place, not copied."""
         a = self.mine
-        if a.all():  # every particle (serial, none removed): the same terms without selecting them
-            a = slice(None)
+        return slice(None) if a.all() else a
+
+    def _energy_and_mass(self) -> tuple[float, float]:
+        a = self._mine_selection()
         E, M = self.comm.sum(self.vol[a] * (self.E[a] + self.e_abl[a]),
                              self.vol[a] * (self._virgin_density(a) - self.rho[a]))
         return E, M
@@ -46,8 +50,7 @@ class Diagnostics:
 
     def T_range(self) -> tuple[float, float]:
         """(min, max) temperature of the live particles over all ranks."""
-        a = self.mine
-        T = self.T if a.all() else self.T[a]
+        T = self.T[self._mine_selection()]
         hi, neg_lo = self.comm.max([T.max(initial=-np.inf), -T.min(initial=np.inf)])
         return float(-neg_lo), float(hi)
 
