@@ -41,6 +41,7 @@
 // field tried, and smooth fields (a contrast below 1 + cap within a support) are not touched.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <unordered_map>
 #include <tuple>
@@ -137,9 +138,15 @@ class LatticeConduction {
   void minima(const double* k, const double*& kmin, const std::uint8_t*& uniform) const;
   // whether some term weighs principal axis a (W'_a != 0 for some offset)
   bool read_axis(int a) const { return read_[a] != 0; }
-  // f: prod(shape) x nc values (nc per lattice node)
+  // whether some row has a prescribed-temperature partner or a coupling to a face temperature
+  // (else apply's QD is +0 everywhere)
+  bool any_prescribed() const {
+    return std::any_of(cls_dir_.begin(), cls_dir_.end(), [](std::uint8_t x) { return x != 0; });
+  }
+  // f: prod(shape) x nc values (nc per lattice node); from (optional): filter these instead,
+  // f their filtered copy
   void box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r, double sign,
-                  int nc = 3) const;
+                  int nc = 3, const std::vector<double>* from = nullptr) const;
   // row_minima's passes (conduction_apply.cpp): the change scan, the filters' inputs and the
   // results over the box of rows that can change (MinimaBox), each on a thread's range
   struct MinimaBox {

@@ -34,20 +34,25 @@ inline void extreme_of(V* dst, const V* a, const V* b, std::int64_t m) {
 // its copy, then the extreme with the slab shifted by dy and by -dy along x for dy = 1..r_a,
 // each one pass over contiguous values (the copy and the first shift in one pass; the same
 // operations in the same order, which matters only for a NaN: min and max are exact).
+// from (optional): the values to filter, left unchanged; f is then their filtered copy (the
+// first pass reads them instead of f: no copy of them into f first).
 template <bool Min, class V>
 void sliding_extremes(std::vector<V>& f, std::vector<V>& g, int d, const std::int64_t* shape, const std::int64_t* r,
-                      int nc) {
+                      int nc, const std::vector<V>* from = nullptr) {
   std::int64_t stride[3] = {1, 1, 1}, total = 1;
   for (int a = d - 1; a >= 0; --a) {
     stride[a] = total;
     total *= shape[a];
   }
+  if (from) f.resize(from->size());
   g.resize(f.size());
+  const V* first = from ? from->data() : nullptr;  // the first pass's input, if not f
   for (int a = 0; a < d; ++a) {
     if (r[a] == 0 || shape[a] == 1) continue;
     const std::int64_t n = shape[a], inner = stride[a] * nc, outer = total / (n * stride[a]);
     const std::int64_t ra = std::min<std::int64_t>(r[a], n - 1);
-    const V* src = f.data();
+    const V* src = first ? first : f.data();
+    first = nullptr;
     V* dst = g.data();
     parallel_for(outer, [&](std::int64_t o) {
       const V* S = src + o * n * inner;
@@ -64,15 +69,16 @@ void sliding_extremes(std::vector<V>& f, std::vector<V>& g, int d, const std::in
     }, total);
     f.swap(g);
   }
+  if (first) std::copy(from->begin(), from->end(), f.begin());  // (no pass: the values themselves)
 }
 }  // namespace
 
 // sliding_extremes of doubles: sign = 1 the minimum, -1 the maximum (the second buffer kept
 // between calls: no allocation)
 void LatticeConduction::box_filter(std::vector<double>& f, const std::int64_t* shape, const std::int64_t* r,
-                                   double sign, int nc) const {
-  if (sign > 0) sliding_extremes<true>(f, mm_tmp_, d_, shape, r, nc);
-  else sliding_extremes<false>(f, mm_tmp_, d_, shape, r, nc);
+                                   double sign, int nc, const std::vector<double>* from) const {
+  if (sign > 0) sliding_extremes<true>(f, mm_tmp_, d_, shape, r, nc, from);
+  else sliding_extremes<false>(f, mm_tmp_, d_, shape, r, nc, from);
 }
 
 namespace {
@@ -402,10 +408,10 @@ void LatticeConduction::minima(const double* k, const double*& kmin, const std::
   parallel_region(threaded(region), [&] { minima_fill(b, lo.data(), hi.data(), lp.data(), m12.data()); });
   const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
   box_filter(lo, b.shape, r1, 1.0, b.nc);
-  std::vector<double>& lo2 = mm_lo2_;
-  lo2.assign(lo.begin(), lo.end());
   box_filter(hi, b.shape, r1, -1.0, b.nc);
-  box_filter(lo2, b.shape, r1, 1.0, b.nc);  // over twice the reach: the partners' minima
+  // over twice the reach (the partners' minima): lo's minima over the reach, once more
+  std::vector<double>& lo2 = mm_lo2_;
+  box_filter(lo2, b.shape, r1, 1.0, b.nc, &lo);
   if (stretch_) box_filter(lp, b.shape, r1, 1.0);
   if (mixed_) box_filter(m12, b.shape, r1, 1.0);
   parallel_region(threaded(region), [&] {

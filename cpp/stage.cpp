@@ -139,6 +139,13 @@ void Stepper::set_slots(std::vector<std::int64_t> particle, std::vector<std::int
   sigma_ = sigma;
   any_rad_ = std::any_of(s_rad_.begin(), s_rad_.end(), [](std::uint8_t r) { return r != 0; });
   for (auto* v : {&h_in_, &h_loss_, &net_, &given_}) v->assign(ns, 0.0);
+  // Q_b is 0 except at the targets, which deposit clears: the old ones cleared here
+  for (std::int64_t j : targets_) Qb_[j] = 0.0;
+  targets_.clear();
+  for (std::int64_t tg : s_targets_)
+    if (tg >= n_) throw std::invalid_argument("stage: a slot's target is not a particle");
+    else if (tg >= 0 && !mark_[tg]) mark_[tg] = 1, targets_.push_back(tg);
+  for (std::int64_t j : targets_) mark_[j] = 0;
 }
 
 // rho = rho_v - sum_r drho_r chi_r at particle i, subtracted reaction by reaction
@@ -188,7 +195,7 @@ void Stepper::kinetics(const double* chi, const double* T, double dt, double* ch
 // the last live target the rest; each target's shares of one m summed in slot order, then
 // added (numpy's bincount, then +=).
 void Stepper::deposit(const double* kp) {
-  std::fill(Qb_.begin(), Qb_.end(), 0.0);
+  for (std::int64_t j : targets_) Qb_[j] = 0.0;  // (0 elsewhere: set_slots)
   const std::size_t ns = s_particle_.size();
   if (ns == 0) return;
   std::fill(given_.begin(), given_.end(), 0.0);
@@ -303,16 +310,32 @@ void Stepper::rates(const double* T, const double* rho, const double* rho_dot, d
   // (in volume mode + V q_laser)
   const bool volume = beam && laser_ == 2;
   out.volume = volume;
-  parallel_for(n_, [&](std::int64_t i) {
-    double tot = Q_[i] + Qb_[i] + Qg_[i];
-    if (volume) tot = tot + vol_[i] * q_las[i];
-    total_[i] = tot;
-    dEdt[i] = hold_[i] ? 0.0 : tot / vol_[i];
-  });
+  {  // (through local pointers, without a branch: a vectorised loop; the quotient of a held
+     // particle, whose volume may be 0, is computed and not taken)
+    const double *const Q = Q_.data(), *const Qb = Qb_.data(), *const Qg = Qg_.data(), *const V = vol_.data();
+    const std::uint8_t* const hold = hold_.data();
+    double *const total = total_.data(), *const rate = dEdt;
+    if (volume) {
+      parallel_for(n_, [=](std::int64_t i) {
+        const double tot = Q[i] + Qb[i] + Qg[i] + V[i] * q_las[i];
+        const double r = tot / V[i];
+        total[i] = tot;
+        rate[i] = hold[i] ? 0.0 : r;
+      });
+    } else {
+      parallel_for(n_, [=](std::int64_t i) {
+        const double tot = Q[i] + Qb[i] + Qg[i];
+        const double r = tot / V[i];
+        total[i] = tot;
+        rate[i] = hold[i] ? 0.0 : r;
+      });
+    }
+  }
   out.dir.clear();  // (zeros left out, the exact sum is the same: without prescribed
-                    // temperatures every Q_D)
-  for (std::int64_t i = 0; i < n_; ++i)
-    if (QD_[i] != 0.0 && alive_[i] && owned_[i] && !dirichlet_[i]) out.dir.push_back(QD_[i]);
+                    // temperatures every Q_D, which the operator knows)
+  if (cond_.any_prescribed())
+    for (std::int64_t i = 0; i < n_; ++i)
+      if (QD_[i] != 0.0 && alive_[i] && owned_[i] && !dirichlet_[i]) out.dir.push_back(QD_[i]);
   for (std::int64_t i : dir_ids_)
     if (alive_[i] && owned_[i]) out.dir.push_back(-total_[i]);
   out.gas.clear();  // the enthalpy leaving the columns this rank owns
@@ -361,18 +384,23 @@ void Stepper::energy_update(const double* E_state, const double* T_state, double
       E_new[i] = ED_[q];
     }
   }
-  // ablation fronts held at T_abl: what they receive beyond it goes to their account
-  if (ablation_) std::copy(e_abl, e_abl + n_, e_abl_new);
+  // ablation fronts held at T_abl: what they receive beyond it goes to their account. The
+  // accounts of the others stay as they are: e_abl_new holds them already (run copies the
+  // accounts into every buffer at its start; within a run only the held fronts' change).
   if (ablation_ && clamped_)
-    for (std::int64_t i = 0; i < n_; ++i)
-      if (clamped_[i] && alive_[i]) {
-        double Ec;
-        energy_density(1, &T_abl_, rho_new + i, dec_, &Ec);
-        e_abl_new[i] = e_abl[i] + (E_new[i] - Ec);
-        E_new[i] = Ec;
-        T_out[i] = T_abl_;
-        skip_[i] = 1;
+    for (std::int64_t i = 0; i < n_; ++i) {
+      if (!clamped_[i]) continue;
+      if (!alive_[i]) {
+        e_abl_new[i] = e_abl[i];
+        continue;
       }
+      double Ec;
+      energy_density(1, &T_abl_, rho_new + i, dec_, &Ec);
+      e_abl_new[i] = e_abl[i] + (E_new[i] - Ec);
+      E_new[i] = Ec;
+      T_out[i] = T_abl_;
+      skip_[i] = 1;
+    }
   temperature_from_energy(n_, E_new, rho_new, skip_.data(), dec_, T_out, T_state);
 }
 
@@ -426,10 +454,11 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
   std::copy(T, T + n, cur->T.begin());
   std::copy(E, E + n, cur->E.begin());
   std::copy(chi, chi + nc, cur->chi.begin());
-  if (ablation_) std::copy(e_abl, e_abl + n, cur->e_abl.begin());
   density(cur->chi.data(), cur->rho.data());  // the state's rho (then each step's)
   rho_dot_.resize(n), chi2_.resize(nc), dEdt1_.resize(n), dEdt2_.resize(n), T_1_.resize(n), rho2_.resize(n);
   e_scratch_.resize(ablation_ ? n : 0);
+  if (ablation_)  // (in every buffer: energy_update writes the held fronts' accounts only)
+    for (double* dst : {cur->e_abl.data(), nxt->e_abl.data(), e_scratch_.data()}) std::copy(e_abl, e_abl + n, dst);
   StepperResult res;
   auto copy_out = [&]() {  // the committed state into the caller's arrays
     if (res.done == 0) return;

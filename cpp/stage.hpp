@@ -199,6 +199,7 @@ class Stepper {
   std::vector<std::uint8_t> mark_, skip_;
   std::vector<double> h_in_, h_loss_, net_, given_, tmp_, ED_, Tg_, rg_;
   std::vector<std::int64_t> touched_;
+  std::vector<std::int64_t> targets_;  // the slots' targets, each once (Q_b is 0 elsewhere)
 };
 
 }  // namespace msph
