@@ -56,6 +56,8 @@ void Stepper::set_material(std::vector<OwnedTable> props, OwnedTable cp_v, Owned
   dec_.cp_c = cp_c_.view();
   dec_.h_ref_v = sc[0], dec_.h_ref_c = sc[1], dec_.T_ref = sc[2], dec_.rho_v = sc[3], dec_.rho_c = sc[4];
   reactions_ = std::move(reactions);
+  drho_.clear();
+  for (const Reaction& q : reactions_) drho_.push_back(q.drho);
   R_gas_ = R_gas;
 }
 
@@ -69,9 +71,11 @@ void Stepper::set_geometry(const double* vol, const double* area, const std::uin
   owned_.assign(owned, owned + n_);
   hold_.resize(n_);
   dir_ids_.clear();
+  hold_ids_.clear();
   for (std::int64_t i = 0; i < n_; ++i) {
     hold_[i] = dirichlet_[i] || !alive_[i];
     if (dirichlet_[i]) dir_ids_.push_back(i);
+    if (hold_[i]) hold_ids_.push_back(i);
   }
   col_o_.assign(o, o + m);
   col_last_.assign(last, last + m);
@@ -148,26 +152,49 @@ void Stepper::set_slots(std::vector<std::int64_t> particle, std::vector<std::int
   for (std::int64_t j : targets_) mark_[j] = 0;
 }
 
-// rho = rho_v - sum_r drho_r chi_r at particle i, subtracted reaction by reaction
-// (Material.density).
-inline double Stepper::density_at(const double* chi, std::int64_t i) const {
-  double r = dec_.rho_v;
-  for (std::int64_t q = 0; q < nr_; ++q) r = r - reactions_[q].drho * chi[q * n_ + i];
-  return r;
+namespace {
+// rho = rho_v - sum_r drho_r chi_r, subtracted reaction by reaction (Material.density), at
+// every particle, and where rho0 is given drho/dt = (rho - rho0) / dt:
+// NR > 0 reactions known when compiled (the loop over them unrolled, the one over the
+// particles vectorised: the same operations in the same order), else nr of them.
+template <int NR>
+void density_pass(std::int64_t n, std::int64_t nr_rt, double rho_v, const double* drho_in,
+                  const double* __restrict chi, const double* __restrict rho0, double dt, double* __restrict rho,
+                  double* __restrict rho_dot) {
+  const std::int64_t nr = NR > 0 ? NR : nr_rt;
+  double drho[NR > 0 ? NR : 1];
+  if constexpr (NR > 0)
+    for (int q = 0; q < NR; ++q) drho[q] = drho_in[q];
+  auto at = [&](std::int64_t i) __attribute__((always_inline)) {
+    double r = rho_v;
+    for (std::int64_t q = 0; q < nr; ++q) r = r - (NR > 0 ? drho[q] : drho_in[q]) * chi[q * n + i];
+    return r;
+  };
+  if (rho0)
+    parallel_for(n, [=](std::int64_t i) {
+      const double r = at(i);
+      rho[i] = r;
+      rho_dot[i] = (r - rho0[i]) / dt;
+    });
+  else
+    parallel_for(n, [=](std::int64_t i) { rho[i] = at(i); });
 }
+}  // namespace
 
-void Stepper::density(const double* chi, double* rho) const {
-  parallel_for(n_, [&](std::int64_t i) { rho[i] = density_at(chi, i); });
-}
-
-// The same density, and drho/dt = (rho - rho0) / dt from the state's rho0, in one pass.
+// rho (and with rho0 drho/dt = (rho - rho0) / dt from the state's rho0) in one pass
 void Stepper::density_rate(const double* chi, const double* rho0, double dt, double* rho, double* rho_dot) const {
-  parallel_for(n_, [&](std::int64_t i) {
-    const double r = density_at(chi, i);
-    rho[i] = r;
-    rho_dot[i] = (r - rho0[i]) / dt;
-  });
+  const double* const drho = drho_.data();
+  const double rv = dec_.rho_v;
+  switch (nr_) {
+    case 0: density_pass<0>(n_, 0, rv, drho, chi, rho0, dt, rho, rho_dot); break;
+    case 1: density_pass<1>(n_, 1, rv, drho, chi, rho0, dt, rho, rho_dot); break;
+    case 2: density_pass<2>(n_, 2, rv, drho, chi, rho0, dt, rho, rho_dot); break;
+    case 3: density_pass<3>(n_, 3, rv, drho, chi, rho0, dt, rho, rho_dot); break;
+    default: density_pass<0>(n_, nr_, rv, drho, chi, rho0, dt, rho, rho_dot);
+  }
 }
+
+void Stepper::density(const double* chi, double* rho) const { density_rate(chi, nullptr, 0.0, rho, nullptr); }
 
 // A reaction with the kinetics of an earlier one (A, E, m, n, T_onset: TACOT splits one
 // decomposition into two such reactions by the gas they make) whose advancements are the same
@@ -310,26 +337,24 @@ void Stepper::rates(const double* T, const double* rho, const double* rho_dot, d
   // (in volume mode + V q_laser)
   const bool volume = beam && laser_ == 2;
   out.volume = volume;
-  {  // (through local pointers, without a branch: a vectorised loop; the quotient of a held
-     // particle, whose volume may be 0, is computed and not taken)
+  {  // (through local pointers, without a branch: a vectorised loop; then 0 on the held
+     // particles, whose volume may be 0)
     const double *const Q = Q_.data(), *const Qb = Qb_.data(), *const Qg = Qg_.data(), *const V = vol_.data();
-    const std::uint8_t* const hold = hold_.data();
     double *const total = total_.data(), *const rate = dEdt;
     if (volume) {
       parallel_for(n_, [=](std::int64_t i) {
         const double tot = Q[i] + Qb[i] + Qg[i] + V[i] * q_las[i];
-        const double r = tot / V[i];
         total[i] = tot;
-        rate[i] = hold[i] ? 0.0 : r;
+        rate[i] = tot / V[i];
       });
     } else {
       parallel_for(n_, [=](std::int64_t i) {
         const double tot = Q[i] + Qb[i] + Qg[i];
-        const double r = tot / V[i];
         total[i] = tot;
-        rate[i] = hold[i] ? 0.0 : r;
+        rate[i] = tot / V[i];
       });
     }
+    for (std::int64_t i : hold_ids_) rate[i] = 0.0;
   }
   out.dir.clear();  // (zeros left out, the exact sum is the same: without prescribed
                     // temperatures every Q_D, which the operator knows)

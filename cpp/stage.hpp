@@ -124,8 +124,8 @@ class Stepper {
   struct Powers {  // the surface powers of a stage (W): in, lost, gas, laser, prescribed
     double in, lost, gas, laser, dirichlet;
   };
-  double density_at(const double* chi, std::int64_t i) const;
   void density(const double* chi, double* rho) const;
+  // rho, and drho/dt = (rho - rho0) / dt unless rho0 is null (rho_dot then unused)
   void density_rate(const double* chi, const double* rho0, double dt, double* rho, double* rho_dot) const;
   void kinetics(const double* chi, const double* T, double dt, double* chi_out) const;
   struct Terms {  // this rank's terms of a stage's surface powers (their exact sums: Powers)
@@ -151,10 +151,12 @@ class Stepper {
   OwnedTable cp_v_, cp_c_, eps_v_, eps_c_;
   Decomposition dec_{};
   std::vector<Reaction> reactions_;
+  std::vector<double> drho_;  // the reactions' drho
   double R_gas_ = 0.0;
   // geometry
   std::vector<double> vol_, area_;
   std::vector<std::uint8_t> dirichlet_, alive_, hold_, owned_;  // hold: not advanced (prescribed, removed)
+  std::vector<std::int64_t> hold_ids_;  // the held particles
   std::vector<std::int64_t> dir_ids_;  // the prescribed-temperature particles, ascending
   std::vector<std::int64_t> col_o_, fronts_, front_pos_;  // fronts_ in column order; front_pos_: index or -1
   std::vector<std::uint8_t> col_last_;
