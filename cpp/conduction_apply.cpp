@@ -1107,18 +1107,32 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     const std::int64_t s0 = stride_[0], s1 = d_ > 1 ? stride_[1] : 0;
     const std::int64_t e1 = ext[1];
     const std::int64_t lo0 = rlo[0], lo1 = rlo[1], loz = rlo[z];
+    // the principal axes whose 1/k and copies are read: those some term weighs (a 1-D or 2-D
+    // body: the axes along it), all three with half cells or turned plies (whose path means
+    // read them all); the others' entries are left as they are (apply_row sums them into
+    // path means it does not use)
+    int axes[3] = {0, 1, 2}, na = 0;
+    for (int a = 0; a < 3; ++a)
+      if (read_[a] || halves_ || mixed_) axes[na++] = a;
+    const bool every_axis = na == 3;
     parallel_for(lines, [=](std::int64_t ln) {
       // the line's first cell: coordinates (lo0 + ln / e1, lo1 + ln % e1) before the last axis
       std::int64_t q0 = loz;
       if (z == 1) q0 += (lo0 + ln) * s0;
       if (z == 2) q0 += (lo0 + ln / e1) * s0 + (lo1 + ln % e1) * s1;
       const std::int64_t q1 = q0 + len;
-      for (std::int64_t e = q0 * 3; e < q1 * 3; ++e) rkw[e] = 1.0 / k[e];
+      if (every_axis) {
+        for (std::int64_t e = q0 * 3; e < q1 * 3; ++e) rkw[e] = 1.0 / k[e];
+      } else {
+        for (std::int64_t q = q0; q < q1; ++q)
+          for (int u = 0; u < na; ++u) rkw[q * 3 + axes[u]] = 1.0 / k[q * 3 + axes[u]];
+      }
       if (rklo)
         for (std::int64_t e = q0 * 3; e < q1 * 3; ++e) rklo[e] = 1.0 / klo[e];
       if (kt)
         for (std::int64_t q = q0; q < q1; ++q)
-          for (int a = 0; a < 3; ++a) {
+          for (int u = 0; u < na; ++u) {
+            const int a = axes[u];
             const double kv = k[q * 3 + a], mv = kmin[q * 3 + a];
             if (!same_bits(kt[a * n + q], kv)) {
               kt[a * n + q] = kv;
