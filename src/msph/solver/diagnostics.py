@@ -101,27 +101,39 @@ class Diagnostics:
         mine = np.flatnonzero(here)
         self._probe_here = mine
         self._probe_nearest = np.array([loc[p][np.argmax(self._probe_weights[p])] for p in mine], dtype=np.int64)
-        self._probe_wsum = [self._probe_weights[p].sum() for p in mine]
+        self._probe_wsum = np.array([self._probe_weights[p].sum() for p in mine])
+        # what every row reads of this rank's probes, gathered once: corners, weights, depths,
+        # the lattice column of each (the front index is read there only)
+        self._probe_C = self._probe_corners[mine]
+        self._probe_W = self._probe_weights[mine]
+        self._probe_z = self._probe_depth[mine]
+        self._probe_gcol = self._gcol_of_wcol[self._wcol[self._probe_nearest]]
 
     def probe_values(self) -> np.ndarray:
         """T at the probes (K; NaN once outside the body). Collective: every rank gets all."""
         here = self._probe_here
         vals = np.full(here.size, np.nan)
         if here.size:
-            fi = self._front_index()
-            front_z = (self.lattice.origin[-1] + self.lattice.spacing[-1] * fi if self.depth is None
-                       else self.lattice.origin[-1] + self.depth.depth(fi))
-            tol = 1e-9 * self.lattice.spacing[-1]
-            C, W = self._probe_corners[here], self._probe_weights[here]
+            fi = self.fronts[self._probe_gcol]  # (_front_index at the probes' columns)
+            z0, dz = float(self.lattice.origin[-1]), float(self.lattice.spacing[-1])
+            front_z = z0 + dz * fi if self.depth is None else z0 + self.depth.depth(fi)
+            tol = 1e-9 * dz
+            C, W = self._probe_C, self._probe_W
             live = self.alive[C]
             # outside the body: no live corner, or above the front of its column
-            inside = live.any(axis=1) & ~(self._probe_depth[here] < front_z[self._wcol[self._probe_nearest]] - tol)
+            inside = live.any(axis=1) & ~(self._probe_z < front_z - tol)
             full = live.all(axis=1)
             TC = self.T[C]
-            for k in np.flatnonzero(inside):
-                if full[k] and self._probe_wsum[k] > 0:  # (the general expression with every corner live)
-                    vals[k] = float(np.dot(W[k], TC[k]) / self._probe_wsum[k])
-                    continue
+            # every corner live (the usual): sum_c W_c T_c / sum_c W_c for all such probes at
+            # once, the products summed corner by corner (in the order of np.dot of a probe's
+            # two rows, which gives the same bits with OpenBLAS)
+            wsum = self._probe_wsum
+            fast = inside & full & (wsum > 0)
+            dot = W[:, 0] * TC[:, 0]
+            for c in range(1, W.shape[1]):
+                dot = dot + W[:, c] * TC[:, c]
+            vals[fast] = dot[fast] / wsum[fast]
+            for k in np.flatnonzero(inside & ~fast):  # some corner ablated: the live ones
                 wl = np.where(live[k], W[k], 0.0)
                 vals[k] = float(np.dot(wl, TC[k]) / wl.sum()) if wl.sum() > 0 else float(TC[k][live[k]][0])
         out = np.zeros(self.probe_ids.size)
