@@ -841,7 +841,15 @@ inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g,
       }
       for (std::int64_t q = 1; q < np; ++q)
         for (int v = 0; v < NV; ++v) same[v] &= load4<Unit>(ka + cells[q] + 4 * v * s, s) == k0[v];
-      for (std::int64_t q = 0; q < np; ++q)
+      // every row's path has one k and no split cell (the edges of a region where k varies:
+      // most paths of its rows): each path mean is k0, the sums of 1/k and their quotient not
+      // needed (unless the K_12 mean reads the in-plane sums)
+      bool flat_paths = !(Mixed && a < 2);
+      for (int v = 0; v < NV && flat_paths; ++v) {
+        const v4l f = same[v] & ~psplit[v];
+        flat_paths = f[0] && f[1] && f[2] && f[3];
+      }
+      for (std::int64_t q = 0; q < np && !flat_paths; ++q)
         for (int v = 0; v < NV; ++v) {
           const std::int64_t c = cells[q] + 4 * v * s;
           const v4d r = load4<Unit>(rka + c, s);
@@ -881,7 +889,7 @@ inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g,
       const bool neg = wa < 0.0, on = g.wmask[kk * 3 + a];
       for (int v = 0; v < NV; ++v) {
         // the path mean: k_a itself where the path's cells agree and none is split
-        v4d kh = (same[v] & ~psplit[v]) ? k0[v] : one / R[v];
+        v4d kh = flat_paths ? k0[v] : (same[v] & ~psplit[v]) ? k0[v] : one / R[v];
         if (neg) {  // std::min(kh, cap std::min(kmin_i, kmin_j) F)
           const v4d ki = load4<Unit>(kmin + a * n + 4 * v * s, s), kj = load4<Unit>(kmin + a * n + dj + 4 * v * s, s);
           v4d lim = cap * (kj < ki ? kj : ki);
