@@ -157,8 +157,12 @@ class LatticeConduction {
   void minima_scan(const double* k, bool first, const int* ax, int nc, std::int64_t* lo_c, std::int64_t* hi_c,
                    bool* any) const;
   void minima_fill(const MinimaBox& b, double* lo, double* hi, double* lp, double* m12) const;
+  // minima_out's part: every result from lo, hi, lo2 (all); kmin and the "same" flags from lo
+  // and hi (same); uniform from the kept "same" flags and lo2 (flags)
+  enum class MinimaPart { all, same, flags };
   void minima_out(const MinimaBox& b, const double* k, const double* lo, const double* hi, const double* lo2,
-                  const double* lp, const double* m12) const;
+                  const double* lp, const double* m12, MinimaPart part = MinimaPart::all) const;
+  void minima_lo2_fill(const MinimaBox& b, double* lo2) const;
   void components(std::int64_t t, std::int32_t c, std::int64_t i, const double* k, const double* rk,
                   const double* kmin, bool flat,
                   double cap, double* ga) const;
@@ -298,6 +302,7 @@ class LatticeConduction {
   // row_minima's last input (k, inf where removed) and results
   mutable std::vector<double> mm_in_, mm_kmin_;
   mutable std::vector<std::uint8_t> mm_uni_;
+  mutable std::vector<std::uint8_t> mm_same_;  // per row: every live cell of its box has its k
   mutable std::vector<double> mm_lo_, mm_hi_, mm_lo2_, mm_tmp_;  // row_minima's filter buffers, reused
   mutable std::vector<double> rk_;  // apply's 1/k (n x 3), reused
   mutable std::vector<double> ks_;  // apply's general blocks: k, 1/k, kmin by axis (9 x n), reused

@@ -301,7 +301,7 @@ void LatticeConduction::minima_fill(const MinimaBox& b, double* lo, double* hi, 
 // Pass 3, this thread's range of the box, the rows that can change (olo..ohi): kmin and
 // uniform from the filtered lo, hi, lo2 (twice the reach), lp and m12.
 void LatticeConduction::minima_out(const MinimaBox& b, const double* k, const double* lo, const double* hi,
-                                   const double* lo2, const double* lp, const double* m12) const {
+                                   const double* lo2, const double* lp, const double* m12, MinimaPart part) const {
   const double cap = 1.0 + cap_;
   std::int64_t l0, l1;
   BoxWalk out = box_share(d_, b.shape, b.size, l0, l1);
@@ -311,6 +311,7 @@ void LatticeConduction::minima_out(const MinimaBox& b, const double* k, const do
   const bool stretch = stretch_, mixed = mixed_;
   double* const kmin = mm_kmin_.data();
   std::uint8_t* const uni = mm_uni_.data();
+  std::uint8_t* const kept = mm_same_.data();
   const double* const k12 = k12_.data();
   const int ax[3] = {b.ax[0], b.ax[1], b.ax[2]};
   for (std::int64_t r0 = l0; r0 < l1;) {
@@ -324,6 +325,17 @@ void LatticeConduction::minima_out(const MinimaBox& b, const double* k, const do
     const std::int64_t j0 = in ? std::max<std::int64_t>(0, b.olo[z] - x0) : len;
     const std::int64_t j1 = in ? std::min<std::int64_t>(len, b.ohi[z] - x0 + 1) : len;
     const std::int64_t w0 = b.window(out.x, d_, stride_);
+    if (part == MinimaPart::flags) {  // (no stretch or turned plies)
+      for (std::int64_t j = j0; j < j1; ++j) {
+        const std::int64_t l = r0 + j, w = w0 + j;
+        bool smooth = true;
+        for (int u = 0; u < nc; ++u) smooth = smooth && cap * lo2[l * nc + u] >= k[w * 3 + ax[u]];
+        uni[w] = kept[w] ? (smooth ? 2 : 1) : 0;
+      }
+      skip_run(out, len);
+      r0 += len;
+      continue;
+    }
     for (std::int64_t j = j0; j < j1; ++j) {
       const std::int64_t l = r0 + j, w = w0 + j;
       bool same = true, smooth = true;
@@ -332,13 +344,35 @@ void LatticeConduction::minima_out(const MinimaBox& b, const double* k, const do
         const double ka = k[w * 3 + a];
         kmin[w * 3 + a] = stretch ? lp[l * 3 + a] : lo[l * nc + u];
         same = same && lo[l * nc + u] == ka && hi[l * nc + u] == ka;
-        smooth = smooth && cap * lo2[l * nc + u] >= ka;
+        if (part == MinimaPart::all) smooth = smooth && cap * lo2[l * nc + u] >= ka;
       }
       if (mixed) same = same && m12[l * 3] == k12[w] && -m12[l * 3 + 1] == k12[w];
       // 1: every cell read has the row's k (path means are k); 2: and no cap acts on it
-      uni[w] = same ? (smooth ? 2 : 1) : 0;
+      if (part == MinimaPart::all) uni[w] = same ? (smooth ? 2 : 1) : 0;
+      else kept[w] = same;
     }
     skip_run(out, len);
+    r0 += len;
+  }
+}
+
+// The input of the partners' minima over the box b (this thread's range): the minima over the
+// reach kept in kmin (every row's, those of the box's rows that changed just recomputed).
+void LatticeConduction::minima_lo2_fill(const MinimaBox& b, double* lo2) const {
+  std::int64_t l0, l1;
+  BoxWalk fill = box_share(d_, b.shape, b.size, l0, l1);
+  const int nc = b.nc;
+  const double* const kmin = mm_kmin_.data();
+  for (std::int64_t r0 = l0; r0 < l1;) {
+    const std::int64_t len = run_length(fill, r0, l1);
+    const std::int64_t w0 = b.window(fill.x, d_, stride_);
+    if (nc == 3) {  // all three axes: the run's values as they lie
+      std::copy(kmin + w0 * 3, kmin + (w0 + len) * 3, lo2 + r0 * 3);
+    } else {
+      for (std::int64_t j = 0; j < len; ++j)
+        for (int u = 0; u < nc; ++u) lo2[(r0 + j) * nc + u] = kmin[(w0 + j) * 3 + b.ax[u]];
+    }
+    skip_run(fill, len);
     r0 += len;
   }
 }
@@ -386,14 +420,62 @@ void LatticeConduction::minima(const double* k, const double*& kmin, const std::
   kmin = mm_kmin_.data();
   uniform = mm_uni_.data();
   if (!any) return;
-  // rows that can change: the changed box grown by 2r; their inputs: grown by 4r
-  for (int a = 0; a < d_; ++a) {
-    b.olo[a] = std::max<std::int64_t>(0, lo_c[a] - 2 * reach_[a]);
-    b.ohi[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + 2 * reach_[a]);
-    b.ilo[a] = std::max<std::int64_t>(0, lo_c[a] - 4 * reach_[a]);
-    b.shape[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + 4 * reach_[a]) - b.ilo[a] + 1;
-    b.size *= b.shape[a];
+  const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
+  // the changed box B grown by g reaches (cut at the window): inputs (ilo, shape, size)
+  auto grown = [&](int g, MinimaBox& m) {
+    m.size = 1;
+    for (int a = 0; a < d_; ++a) {
+      m.ilo[a] = std::max<std::int64_t>(0, lo_c[a] - g * reach_[a]);
+      m.shape[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + g * reach_[a]) - m.ilo[a] + 1;
+      m.size *= m.shape[a];
+    }
+  };
+  auto rows = [&](int g, MinimaBox& m) {  // rows olo..ohi: B grown by g reaches
+    for (int a = 0; a < d_; ++a) {
+      m.olo[a] = std::max<std::int64_t>(0, lo_c[a] - g * reach_[a]);
+      m.ohi[a] = std::min<std::int64_t>(wshape_[a] - 1, hi_c[a] + g * reach_[a]);
+    }
+  };
+  if (!stretch_ && !mixed_) {
+    // In two boxes, each as small as its results need: kmin and "same" (every live cell of a
+    // row's box has its k) change only on rows within r of a changed cell (B + r) and read
+    // the cells within r of those (B + 2r); the flag "smooth" (the partners' minima, over 2r)
+    // changes on rows within 2r (B + 2r) and reads the minima over r within r of them
+    // (B + 3r): kmin there, every row's, is kept (those in B + r just recomputed). The
+    // filters over a box give, on the rows at least r inside it (or at the window's edge), the
+    // same operations in the same order as over the whole window: the results of a full
+    // computation, exactly (one box of B + 4r for all three filters did the same work on more
+    // cells).
+    if (mm_same_.size() != static_cast<std::size_t>(n_)) mm_same_.assign(n_, 0);
+    MinimaBox b1 = b;
+    grown(2, b1);
+    rows(1, b1);
+    std::vector<double>& lo = mm_lo_;
+    std::vector<double>& hi = mm_hi_;
+    lo.resize(b1.size * b1.nc);
+    hi.resize(b1.size * b1.nc);
+    parallel_region(threaded(b1.size), [&] { minima_fill(b1, lo.data(), hi.data(), nullptr, nullptr); });
+    box_filter(lo, b1.shape, r1, 1.0, b1.nc);
+    box_filter(hi, b1.shape, r1, -1.0, b1.nc);
+    parallel_region(threaded(b1.size), [&] {
+      minima_out(b1, k, lo.data(), hi.data(), nullptr, nullptr, nullptr, MinimaPart::same);
+    });
+    MinimaBox b2 = b;
+    grown(3, b2);
+    rows(2, b2);
+    std::vector<double>& lo2 = mm_lo2_;
+    lo2.resize(b2.size * b2.nc);
+    parallel_region(threaded(b2.size), [&] { minima_lo2_fill(b2, lo2.data()); });
+    box_filter(lo2, b2.shape, r1, 1.0, b2.nc);
+    parallel_region(threaded(b2.size), [&] {
+      minima_out(b2, k, nullptr, nullptr, lo2.data(), nullptr, nullptr, MinimaPart::flags);
+    });
+    return;
   }
+  // (graded layers, turned plies) one box: rows that can change, the changed box grown by 2r;
+  // their inputs: grown by 4r
+  grown(4, b);
+  rows(2, b);
   const std::int64_t region = b.size;
   // the filters' buffers, kept between calls (resized, not re-allocated and cleared)
   std::vector<double>& lo = mm_lo_;
@@ -406,7 +488,6 @@ void LatticeConduction::minima(const double* k, const double*& kmin, const std::
   if (mixed_) m12.resize(region * 3);
   // (both passes over the box: each thread a contiguous range)
   parallel_region(threaded(region), [&] { minima_fill(b, lo.data(), hi.data(), lp.data(), m12.data()); });
-  const std::int64_t r1[3] = {reach_[0], reach_[1], reach_[2]};
   box_filter(lo, b.shape, r1, 1.0, b.nc);
   box_filter(hi, b.shape, r1, -1.0, b.nc);
   // over twice the reach (the partners' minima): lo's minima over the reach, once more
