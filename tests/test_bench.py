@@ -43,8 +43,8 @@ def test_bench_paper_cli_smoke(tmp_path):
     r = cli("bench", "paper", "--case", "gfrp-laser-small", "--steps", "3", "--compare-reference",
             "--reference-steps", "1", "--json", str(out))
     assert r.returncode == 0, r.stderr
-    for text in ("per step", "ns per particle-step", "extrapolated", "conduction operator",
-                 "whole steps (C++ stage)", "B/particle", "ratio", "the C++ core's stage"):
+    for text in ("per step", "ns per particle-step", "extrapolated from the first 3", "a lower bound",
+                 "conduction operator", "whole steps (C++ stage)", "B/particle", "ratio", "the C++ core's stage"):
         assert text in r.stdout, text
     d = json.loads(out.read_text())
     assert d["particles"] == 8000 and d["steps_run"] == 3 and d["stage"] == "core"

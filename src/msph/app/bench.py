@@ -75,8 +75,13 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
     say(f"  {steps} steps run                                     {loop:8.2f} s")
     say(f"  per step                                           {per_step * 1e3:8.2f} ms "
         f"({out['ns_per_particle_step']:.0f} ns per particle-step)")
-    say(f"  full run, {nsteps} steps (extrapolated from {steps})     {full:8.1f} s "
+    how = "measured" if steps == nsteps else f"extrapolated from the first {steps}"
+    say(f"  full run, {nsteps} steps ({how})".ljust(53) + f"{full:8.1f} s "
         f"(paper: {PAPER_SERIAL_S:.0f} s serial, {PAPER_128_S:.0f} s on 128 processes)")
+    if steps < nsteps:
+        say("    (a lower bound: a run's first steps are usually its cheapest -- in the paper's case the "
+            "last ones cost\n     2-3x as much, as the charring zone, where k varies, and the crater grow; "
+            f"--steps {nsteps} runs them all)")
     say(f"  operator storage                                   {out['operator_bytes_per_particle']:8.0f} B/particle")
     say(f"  peak memory (RSS)                                  {out['peak_rss_mb']:8.0f} MB")
     say("  time per step by phase:")
