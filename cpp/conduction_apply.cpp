@@ -8,7 +8,6 @@
 #include "parallel.hpp"  // parallel_for, parallel_region, threaded (and omp.h)
 
 #include <algorithm>
-#include <bit>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -501,10 +500,6 @@ void LatticeConduction::minima(const double* k, const double*& kmin, const std::
 }
 
 namespace {
-// A value no conductivity has (a quiet NaN with its own payload): apply's copies start with
-// it, so that their first comparison always fails.
-inline double never() { return std::bit_cast<double>(std::uint64_t{0x7ff8dead0000beefULL}); }
-
 // 1/k per cell and principal axis (n x 3), for the path means (a vectorised pass: cheaper than
 // comparing each k with the last call's to skip the unchanged, measured on the paper case).
 void reciprocals(const double* k, std::int64_t n, std::vector<double>& rk) {
@@ -1179,11 +1174,10 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
   const double cap = 1.0 + cap_;
   if (means) {
     // per line of the box: 1/k (a vectorised pass), and for the general blocks the a-major
-    // copies of k, 1/k and kmin by axis, written only where they differ bitwise from the
-    // last call's (1/k changes with k)
+    // copies of k, 1/k and kmin by axis
     rk_.resize(n_ * 3);
     if (halves_) rk_lo_.resize(n_ * 3);
-    if (general && ks_.size() != static_cast<std::size_t>(n_ * 9)) ks_.assign(n_ * 9, never());
+    if (general) ks_.resize(n_ * 9);  // (outside the box: not read in this call)
     rk = rk_.data();
     double* const rkw = rk_.data();
     double* const rklo = halves_ ? rk_lo_.data() : nullptr;
@@ -1219,16 +1213,15 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       if (rklo)
         for (std::int64_t e = q0 * 3; e < q1 * 3; ++e) rklo[e] = 1.0 / klo[e];
       if (kt)
-        for (std::int64_t q = q0; q < q1; ++q)
-          for (int u = 0; u < na; ++u) {
-            const int a = axes[u];
-            const double kv = k[q * 3 + a], mv = kmin[q * 3 + a];
-            if (!same_bits(kt[a * n + q], kv)) {
-              kt[a * n + q] = kv;
-              kt[(3 + a) * n + q] = rkw[q * 3 + a];
-            }
-            if (!same_bits(kt[(6 + a) * n + q], mv)) kt[(6 + a) * n + q] = mv;
+        for (int u = 0; u < na; ++u) {  // (written whatever they held: no branch per cell)
+          const int a = axes[u];
+          double *const ka = kt + a * n, *const ra = kt + (3 + a) * n, *const ma = kt + (6 + a) * n;
+          for (std::int64_t q = q0; q < q1; ++q) {
+            ka[q] = k[q * 3 + a];
+            ra[q] = rkw[q * 3 + a];
+            ma[q] = kmin[q * 3 + a];
           }
+        }
     }, lines * len);
   }
   const std::uint8_t* const cold = uniform ? cold_rows(T) : nullptr;  // (interior blocks need uniform)
