@@ -304,6 +304,7 @@ class LatticeConduction {
   mutable std::vector<std::uint8_t> mm_uni_;
   mutable std::vector<std::uint8_t> mm_same_;  // per row: every live cell of its box has its k
   mutable std::vector<double> mm_lo_, mm_hi_, mm_lo2_, mm_tmp_;  // row_minima's filter buffers, reused
+  mutable std::vector<double> mm_lp_, mm_m12_;  // (graded layers, turned plies), reused
   mutable std::vector<double> rk_;  // apply's 1/k (n x 3), reused
   mutable std::vector<double> ks_;  // apply's general blocks: k, 1/k, kmin by axis (9 x n), reused
   mutable std::vector<std::uint8_t> done_;  // apply: rows already done by a block across columns

@@ -298,7 +298,8 @@ void LatticeConduction::minima_fill(const MinimaBox& b, double* lo, double* hi, 
 }
 
 // Pass 3, this thread's range of the box, the rows that can change (olo..ohi): kmin and
-// uniform from the filtered lo, hi, lo2 (twice the reach), lp and m12.
+// uniform from the filtered lo, hi, lo2 (twice the reach), lp and m12 (part all); kmin and the
+// kept "same" flags from lo and hi (part same); uniform from those flags and lo2 (part flags).
 void LatticeConduction::minima_out(const MinimaBox& b, const double* k, const double* lo, const double* hi,
                                    const double* lo2, const double* lp, const double* m12, MinimaPart part) const {
   const double cap = 1.0 + cap_;
@@ -481,9 +482,9 @@ void LatticeConduction::minima(const double* k, const double*& kmin, const std::
   std::vector<double>& hi = mm_hi_;
   lo.resize(region * b.nc);
   hi.resize(region * b.nc);
-  std::vector<double> lp;  // graded layers: the physical k (k / f) of both halves, for kmin
+  std::vector<double>& lp = mm_lp_;  // graded layers: the physical k (k / f) of both halves, for kmin
   if (stretch_) lp.resize(region * 3);
-  std::vector<double> m12;  // mixed plies: (smallest, -largest, 0) K_12 of both halves
+  std::vector<double>& m12 = mm_m12_;  // mixed plies: (smallest, -largest, 0) K_12 of both halves
   if (mixed_) m12.resize(region * 3);
   // (both passes over the box: each thread a contiguous range)
   parallel_region(threaded(region), [&] { minima_fill(b, lo.data(), hi.data(), lp.data(), m12.data()); });

@@ -135,6 +135,8 @@ void Stepper::set_slots(std::vector<std::int64_t> particle, std::vector<std::int
       fractions.size() != static_cast<std::size_t>(d_) || fraction_rows.size() != fractions.size() ||
       kaxis.size() != fractions.size())
     throw std::invalid_argument("stage: slot arrays");
+  for (std::int64_t tg : targets)
+    if (tg >= n_) throw std::invalid_argument("stage: a slot's target is not a particle");
   s_particle_ = std::move(particle), s_face_ = std::move(face), s_area_ = std::move(area);
   s_hconv_ = std::move(h_conv), s_Tinf_ = std::move(T_inf), s_rad_ = std::move(radiation);
   s_targets_ = std::move(targets), R_ = R;
@@ -147,8 +149,7 @@ void Stepper::set_slots(std::vector<std::int64_t> particle, std::vector<std::int
   for (std::int64_t j : targets_) Qb_[j] = 0.0;
   targets_.clear();
   for (std::int64_t tg : s_targets_)
-    if (tg >= n_) throw std::invalid_argument("stage: a slot's target is not a particle");
-    else if (tg >= 0 && !mark_[tg]) mark_[tg] = 1, targets_.push_back(tg);
+    if (tg >= 0 && !mark_[tg]) mark_[tg] = 1, targets_.push_back(tg);
   for (std::int64_t j : targets_) mark_[j] = 0;
 }
 
