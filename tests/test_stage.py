@@ -103,6 +103,22 @@ def test_core_stage_gives_the_python_stage_bits(name):
     assert same_state(a, b) == [] and b.t == t_end
 
 
+@pytest.mark.parametrize("stage", ["python", "auto"])
+def test_advance_by_zero_steps_does_nothing_and_a_negative_count_is_refused(stage):
+    """advance(0) (a caller's loop whose last chunk is empty) returns the range now and leaves
+    the state alone, on both stages (the core's once raised UnboundLocalError)."""
+    case = msph.load_case("tacot-tc1")
+    a, b = Simulation(case, stage=stage), Simulation(case, stage=stage)
+    dt = case.time.dt
+    a.advance(20, dt)
+    b.advance(20, dt)
+    assert a.advance(0, dt) == (0, *a.T_range())
+    assert same_state(a, b) == [] and a.step_index == 20
+    with pytest.raises(ValueError, match="steps must be >= 0, got -3"):
+        a.advance(-3, dt)
+    assert same_state(a, b) == []
+
+
 def test_core_stage_on_two_threads_gives_the_python_stage_bits():
     """gfrp-laser-small's 8,000 particles (above the size where the loops go parallel) with a
     strong beam, on two threads: pyrolysis, ablation, removals, the same bits."""

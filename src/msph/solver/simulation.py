@@ -21,6 +21,7 @@ accuracy, which the verification tests measure against analytic and independent 
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 from time import perf_counter as _clock
 
@@ -515,7 +516,13 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         many :meth:`step` calls; ``range_``: (lo, hi) to stop after the first step whose
         temperatures leave it. Returns (steps done, T_min, T_max after the last). The core's
         stage (:mod:`msph.solver.stage`) runs them in one call where it covers the case. A
-        blow-up raises :class:`BlowUp` with the state of the last good step."""
+        blow-up raises :class:`BlowUp` with the state of the last good step. ``steps = 0``
+        does nothing (and returns the range now); a negative count is refused."""
+        steps = operator.index(steps)
+        if steps < 0:
+            raise ValueError(f"advance: steps must be >= 0, got {steps}")
+        if steps == 0:
+            return 0, *self.T_range()
         if self._fused is None:
             for k in range(steps):
                 self.step(dt, t_last if k == steps - 1 else None)
