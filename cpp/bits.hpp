@@ -1,13 +1,32 @@
-// Bitwise comparison of doubles, for the loops that skip work whose inputs did not change.
+// Bitwise comparison of doubles, for the loops that skip work whose inputs did not change;
+// four doubles as one vector, for the loops that do four rows or particles at once.
 #pragma once
 
 #include <bit>
 #include <cstdint>
+#include <cstring>
 
 namespace msph {
 
 // Whether a and b are the same double bit for bit (unlike ==: -0.0 differs from 0.0, and a
 // NaN is the same as itself), so that a function of them gives the same result for both.
 inline bool same_bits(double a, double b) { return std::bit_cast<std::uint64_t>(a) == std::bit_cast<std::uint64_t>(b); }
+
+// four values as one vector (GCC vector extensions: element-wise IEEE operations, AVX2 or two
+// SSE2 halves; the same results as four scalar operations), and the lanes' masks of a
+// comparison (-1 true, 0 false; m ? a : b selects lane by lane)
+typedef double v4d __attribute__((vector_size(32)));
+typedef std::int64_t v4l __attribute__((vector_size(32)));
+// the values of four rows s apart (s = 1: consecutive, one load)
+template <bool Unit>
+inline v4d load4(const double* p, std::int64_t s) {
+  if constexpr (Unit) {
+    v4d v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+  } else {
+    return v4d{p[0], p[s], p[2 * s], p[3 * s]};
+  }
+}
 
 }  // namespace msph

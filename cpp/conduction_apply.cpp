@@ -4,7 +4,7 @@
 // matrix. The assembly (walks, folds, term classes) is in conduction.cpp.
 #include "conduction.hpp"
 
-#include "bits.hpp"      // same_bits
+#include "bits.hpp"      // same_bits, v4d, v4l, load4
 #include "parallel.hpp"  // parallel_for, parallel_region, threaded (and omp.h)
 
 #include <algorithm>
@@ -725,21 +725,7 @@ inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const 
 
 namespace {
 constexpr std::int64_t kBlock = 8;  // rows per block (also blocks of kBlock / 2)
-// four rows' values as one vector (GCC vector extensions: element-wise IEEE operations, AVX2
-// or two SSE2 halves; the same results as four scalar operations)
-typedef double v4d __attribute__((vector_size(32)));
-typedef std::int64_t v4l __attribute__((vector_size(32)));
-// the values of four rows s apart (s = 1: consecutive, one load)
-template <bool Unit>
-inline v4d load4(const double* p, std::int64_t s) {
-  if constexpr (Unit) {
-    v4d v;
-    std::memcpy(&v, p, sizeof v);
-    return v;
-  } else {
-    return v4d{p[0], p[s], p[2 * s], p[3 * s]};
-  }
-}
+// (v4d, v4l, load4: bits.hpp)
 // apply's interior blocks: B = 4 NV rows with one term list (nt terms: relative partner dj,
 // weights cw = scale W'_a) and k uniform over each row's reach, row l at l s from the first
 // (consecutive rows, Unit: s = 1, or rows at one place in consecutive columns along an axis):

@@ -2,10 +2,11 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <utility>
 
-#include "bits.hpp"  // same_bits
+#include "bits.hpp"  // same_bits, v4d, v4l, load4
 #include "msph_operator.hpp"
 #include "parallel.hpp"  // parallel_for, parallel_region, threaded
 
@@ -13,7 +14,7 @@ namespace msph {
 
 namespace {
 // The segment k (0 .. m-2) holding x: T_k <= x < T_{k+1}, clamped to the first/last one.
-inline int segment(const double* Tn, int m, double x) {
+inline __attribute__((always_inline)) int segment(const double* Tn, int m, double x) {
   if (m <= 16) {  // short tables (the usual): a linear scan
     int k = 0;
     while (k < m - 2 && x >= Tn[k + 1]) ++k;
@@ -26,13 +27,13 @@ inline int segment(const double* Tn, int m, double x) {
 // The same segment from a guess k (the previous particle's or iteration's): kept if x lies in
 // it as segment() defines it (T_k <= x < T_{k+1}, the first one open below, the last one
 // above), else searched: the same k as segment() for every x.
-inline int segment_near(const double* Tn, int m, double x, int k) {
+inline __attribute__((always_inline)) int segment_near(const double* Tn, int m, double x, int k) {
   if (k >= 0 && k <= m - 2 && (k == 0 || x >= Tn[k]) && (k == m - 2 || x < Tn[k + 1])) return k;
   return segment(Tn, m, x);
 }
 
 // The slope of segment k (precomputed, or the same division now).
-inline double slope(const Table& t, int k) {
+inline __attribute__((always_inline)) double slope(const Table& t, int k) {
   return t.slope ? t.slope[k] : (t.v[k + 1] - t.v[k]) / (t.T[k + 1] - t.T[k]);
 }
 
@@ -288,6 +289,39 @@ inline void piece(const Table& t, double x, int k, double& a, double& b, double&
   }
 }
 
+// One table at four x (lanes), the segments searched from the guess k (updated lane after
+// lane): primitive_and_value's prim and value, and piece's [a, b] and s, lane by lane the same
+// operations on the same values (the lanes' node values gathered in registers).
+inline __attribute__((always_inline)) void table4(const Table& t, v4d x, int& k, v4d& prim, v4d& value, v4d& a,
+                                                  v4d& b, v4d& s) {
+  constexpr double inf = std::numeric_limits<double>::infinity();
+  const v4d zero = {0.0, 0.0, 0.0, 0.0};
+  if (t.m == 1) {
+    prim = t.v[0] * x;
+    value = zero + t.v[0];
+    a = zero - inf, b = zero + inf, s = zero;
+    return;
+  }
+  const double T0 = t.T[0], Tm = t.T[t.m - 1], v0 = t.v[0], vm = t.v[t.m - 1];
+  const v4d xc = x < T0 ? zero + T0 : Tm < x ? zero + Tm : x;  // std::clamp(x, T0, Tm)
+  int q[4];
+  for (int l = 0; l < 4; ++l) q[l] = k = segment_near(t.T, t.m, xc[l], k);
+  const v4d Tk = {t.T[q[0]], t.T[q[1]], t.T[q[2]], t.T[q[3]]};
+  const v4d Tk1 = {t.T[q[0] + 1], t.T[q[1] + 1], t.T[q[2] + 1], t.T[q[3] + 1]};
+  const v4d ck = {t.cum[q[0]], t.cum[q[1]], t.cum[q[2]], t.cum[q[3]]};
+  const v4d vk = {t.v[q[0]], t.v[q[1]], t.v[q[2]], t.v[q[3]]};
+  const v4d sk = {slope(t, q[0]), slope(t, q[1]), slope(t, q[2]), slope(t, q[3])};
+  const v4d dt = xc - Tk;
+  const v4d inside = ck + vk * dt + 0.5 * sk * dt * dt;
+  const v4d d0 = x - T0, d1 = x - Tm;
+  prim = inside + (zero < d0 ? zero : d0) * v0 + (d1 < 0.0 ? zero : d1) * vm;  // min(d0, 0), max(d1, 0)
+  const v4l above = x > T0, beyond = x >= Tm;
+  value = above ? (beyond ? zero + vm : vk + sk * (x - Tk)) : x == x ? zero + v0 : x;
+  a = above ? (beyond ? zero + Tm : Tk) : zero - inf;
+  b = above ? (beyond ? zero + inf : Tk1) : zero + T0;
+  s = above ? (beyond ? zero : sk) : zero;
+}
+
 struct Mixture {  // h and cp of the mixture at one particle (virgin fraction x)
   const Decomposition& m;
   double x, pv_ref, pc_ref;
@@ -325,6 +359,7 @@ inline double virgin_fraction(const Decomposition& m, double r) {
 }
 }  // namespace
 
+__attribute__((target_clones("avx2", "default")))
 int temperature_from_energy(std::int64_t n, const double* E, const double* rho, const std::uint8_t* skip,
                             const Decomposition& dec, double* T, const double* T_start) {
   const double* const Ts = T_start ? T_start : T;  // the start temperatures (read before T[p] is written)
@@ -374,31 +409,40 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
     kv = mix.kv, kc = mix.kc;
   };
   // solve's first iteration for four particles at once (the usual end of a solve: r = 0 or the
-  // quadratic's root accepted), its steps lane by lane as four independent chains, so that the
-  // four square roots and divisions overlap instead of waiting on each other. The same
-  // operations on the same values as solve: done[l] where that iteration ends the solve, with
-  // its T in t[l]; the other lanes are solved by solve itself from their start.
+  // quadratic's root accepted) as one vector of four lanes: the same operations on the same
+  // values as solve, lane by lane (table4, then the root). end[l] where that iteration ends
+  // the solve, with its T in tn[l]; the other lanes are solved by solve itself from their start.
   constexpr double inf = std::numeric_limits<double>::infinity();
-  auto first4 = [&](const double* Eb, const double* rb, double* t, bool* done, int& kv, int& kc)
+  const v4d zero = {0.0, 0.0, 0.0, 0.0}, one = {1.0, 1.0, 1.0, 1.0}, vinf = zero + inf;
+  const double dvf = dec.rho_v - dec.rho_c, svf = dvf == 0.0 ? 0.0 : dec.rho_v / dvf;
+  auto first4 = [&](const double* Eb, const double* rb, const double* Tb, v4d& tn, v4l& end, int& kv, int& kc)
       __attribute__((always_inline)) {
-    double e[4], h[4], cp[4], a[4], b[4], s[4];
-    for (int l = 0; l < 4; ++l) {
-      Mixture mix{dec, virgin_fraction(dec, rb[l]), pv_ref, pc_ref, kv, kc};
-      e[l] = Eb[l] / rb[l];
-      mix.eval(t[l], h[l], cp[l]);
-      mix.quadratic(t[l], a[l], b[l], s[l]);
-      kv = mix.kv, kc = mix.kc;
-    }
-    for (int l = 0; l < 4; ++l) {
-      const double r = h[l] - e[l];
-      const double lo = r > 0.0 ? 0.0 : std::max(0.0, t[l]), hi = r > 0.0 ? std::min(inf, t[l]) : inf;
-      const double disc = cp[l] * cp[l] - 2.0 * s[l] * r;
-      const double tq = t[l] - 2.0 * r / (cp[l] + std::sqrt(disc >= 0.0 ? disc : 0.0));
-      const bool root = cp[l] > 0.0 && disc >= 0.0 && tq >= a[l] && tq <= b[l] && tq >= lo && tq <= hi && tq > 0.0;
-      // (solve's checks after its loop: a finite energy, and hi >= 1e-3 so no extrapolation)
-      done[l] = std::isfinite(e[l]) && (r == 0.0 || (root && !(hi < 1e-3)));
-      if (r != 0.0) t[l] = tq;
-    }
+    const v4d r4 = load4<true>(rb, 1), E4 = load4<true>(Eb, 1), T4 = load4<true>(Tb, 1);
+    // virgin_fraction, Mixture::eval and Mixture::quadratic at T4
+    const v4d x = r4 == dec.rho_v ? one : dvf == 0.0 ? dec.rho_v / r4 : (r4 - dec.rho_c) * svf / r4;
+    const v4d e = E4 / r4;
+    v4d pv, cv, a, b, s, pc, cc, ac, bc, sc;
+    table4(dec.cp_v, T4, kv, pv, cv, a, b, s);
+    table4(dec.cp_c, T4, kc, pc, cc, ac, bc, sc);
+    // (x == 1: the virgin tables alone, as Mixture has it)
+    const v4d hv = dec.h_ref_v + (pv - pv_ref), hc = dec.h_ref_c + (pc - pc_ref), y = 1.0 - x;
+    const v4l pure = x == 1.0;
+    const v4d h = pure ? hv : x * hv + y * hc, cp = pure ? cv : x * cv + y * cc;
+    a = pure ? a : a < ac ? ac : a;  // std::max(a, ac)
+    b = pure ? b : bc < b ? bc : b;  // std::min(b, bc)
+    s = pure ? s : x * s + y * sc;
+    // solve's first iteration from here: the bracket, and the quadratic's root
+    const v4d r = h - e;
+    const v4l pos = r > 0.0;
+    const v4d lo = pos ? zero : zero < T4 ? T4 : zero, hi = pos ? (T4 < inf ? T4 : vinf) : vinf;
+    const v4d disc = cp * cp - 2.0 * s * r;
+    const v4d d = disc >= 0.0 ? disc : zero;
+    const v4d sq = {std::sqrt(d[0]), std::sqrt(d[1]), std::sqrt(d[2]), std::sqrt(d[3])};
+    const v4d tq = T4 - 2.0 * r / (cp + sq);
+    const v4l root = (cp > 0.0) & (disc >= 0.0) & (tq >= a) & (tq <= b) & (tq >= lo) & (tq <= hi) & (tq > 0.0);
+    // (solve's checks after its loop: a finite energy, and hi >= 1e-3 so no extrapolation)
+    end = ((e - e) == 0.0) & ((r == 0.0) | (root & ~(hi < 1e-3)));
+    tn = r != 0.0 ? tq : T4;
   };
   // T is a function of (E, rho, the start T) alone: a particle whose three inputs are those of
   // the one before it on this thread, bit for bit, gets its result (the cold bulk of a body,
@@ -419,9 +463,18 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
     m.E = Ep, m.rho = rp, m.T0 = T0, m.T = T[p], m.ok = true;
   };
   // particles lo .. hi-1, four at a time where none is skipped: all four the memo's (a run of
-  // equal inputs), or first4 and solve for the lanes it did not finish; the rest one by one
+  // equal inputs), or first4, its answers stored at once and the lanes it did not finish solved
+  // later (a few in a thousand: the groups' loop stays short and straight, and one group's
+  // divisions and square root overlap the next's; each solve reads only its own particle's
+  // inputs and start, still in place); the rest one by one
   auto range = [&](std::int64_t lo, std::int64_t hi, int& most) __attribute__((always_inline)) {
     Memo m;
+    std::int64_t later[64];
+    int nl = 0;
+    auto solve_later = [&] __attribute__((always_inline)) {
+      for (int q = 0; q < nl; ++q) solve(later[q], most, m.kv, m.kc);
+      nl = 0;
+    };
     std::int64_t p = lo;
     for (; p + 4 <= hi; p += 4) {
       if (skip && (skip[p] | skip[p + 1] | skip[p + 2] | skip[p + 3])) {
@@ -435,20 +488,23 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
         for (int l = 0; l < 4; ++l) T[p + l] = m.T;
         continue;
       }
-      const double T0 = Ts[p + 3];
-      double t[4] = {Ts[p], Ts[p + 1], Ts[p + 2], Ts[p + 3]};
-      bool done[4];
-      first4(E + p, rho + p, t, done, m.kv, m.kc);
-      for (int l = 0; l < 4; ++l) {
-        if (done[l]) {
-          T[p + l] = t[l];
-          most = std::max(most, 1);
-        } else {
-          solve(p + l, most, m.kv, m.kc);
-        }
+      const v4d T4 = load4<true>(Ts + p, 1);
+      v4d tn;
+      v4l end;
+      first4(E + p, rho + p, Ts + p, tn, end, m.kv, m.kc);
+      const v4d out = end ? tn : T4;  // (a lane left for later keeps its start)
+      std::memcpy(T + p, &out, sizeof out);
+      most = std::max(most, 1);
+      if (!(end[0] & end[1] & end[2] & end[3])) [[unlikely]] {
+        for (int l = 0; l < 4; ++l)
+          if (!end[l]) later[nl++] = p + l;
+        if (nl > 60) solve_later();
+        m.ok = false;  // (lane 3's answer may not be known yet)
+        continue;
       }
-      m.E = E[p + 3], m.rho = rho[p + 3], m.T0 = T0, m.T = T[p + 3], m.ok = true;
+      m.E = E[p + 3], m.rho = rho[p + 3], m.T0 = T4[3], m.T = tn[3], m.ok = true;
     }
+    solve_later();
     for (; p < hi; ++p) visit(p, most, m);
   };
   if (threaded(n)) {

@@ -89,10 +89,11 @@ def test_stage_mixture_of_tables_on_shared_and_own_nodes(threads, sets):
     np.testing.assert_allclose(part[3], ip(8), rtol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["gfrp-laser", "tacot-tc1"])
+@pytest.mark.parametrize("name", ["gfrp-laser", "tacot-tc1", "semi-infinite-flux"])
 def test_energy_density_and_its_inverse(name):
     """E = rho h(T, rho) (the mixture rule, material.enthalpy) and T back from E by the core's
-    Newton (any start, temperatures beyond the tables included): exact to round-off."""
+    Newton (any start, temperatures beyond the tables included): exact to round-off. Tabulated
+    cp (GFRP, TACOT) and constant cp with rho_v = rho_c (semi-infinite-flux)."""
     m = material.from_spec(load_case(name).material)
     n = 2000
     T = RNG.uniform(250.0, 3500.0, n)
@@ -106,8 +107,9 @@ def test_energy_density_and_its_inverse(name):
         it = energy.temperature(m, E, rho, Tg)
         np.testing.assert_allclose(Tg, T, rtol=1e-12)
         assert it <= 12
-        # the core takes four particles at a time (their first evaluation side by side, the
-        # others solved one by one): bitwise what each particle alone gets
+        # the core takes four particles at a time (their first evaluation as one vector, the
+        # lanes it does not finish solved one by one after the next groups): bitwise what each
+        # particle alone gets
         for i in range(300):
             one = np.array([start])
             energy.temperature(m, E[i:i + 1], rho[i:i + 1], one)
