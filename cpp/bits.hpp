@@ -17,6 +17,8 @@ inline bool same_bits(double a, double b) { return std::bit_cast<std::uint64_t>(
 // comparison (-1 true, 0 false; m ? a : b selects lane by lane)
 typedef double v4d __attribute__((vector_size(32)));
 typedef std::int64_t v4l __attribute__((vector_size(32)));
+// v in every lane (not 0 + v, which turns -0 into +0)
+inline v4d splat(double v) { return v4d{v, v, v, v}; }
 // the values of four rows s apart (s = 1: consecutive, one load)
 template <bool Unit>
 inline v4d load4(const double* p, std::int64_t s) {

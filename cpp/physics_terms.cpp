@@ -116,31 +116,64 @@ struct TensorMap {
 }  // namespace
 
 namespace {
-// The mixture rules at particle p of density r, each table's value at its T from P(i).
-// kdup[i] >= 0: axis i has the tables of axis kdup[i] < i (virgin and char), so its k is that one.
-// Full: x_v and cp stored too (else only kp and hg: xv and cp are not read).
+// A table's nodes T_k, T_{k+1}, values v_k and slopes s_k at the segments q[0..3] of four
+// lanes, gathered in registers.
+struct Nodes4 {
+  v4d Tk, Tk1, vk, sk;
+};
+inline __attribute__((always_inline)) Nodes4 nodes4(const Table& t, const int* q) {
+  return {v4d{t.T[q[0]], t.T[q[1]], t.T[q[2]], t.T[q[3]]},
+          v4d{t.T[q[0] + 1], t.T[q[1] + 1], t.T[q[2] + 1], t.T[q[3] + 1]},
+          v4d{t.v[q[0]], t.v[q[1]], t.v[q[2]], t.v[q[3]]},
+          v4d{slope(t, q[0]), slope(t, q[1]), slope(t, q[2]), slope(t, q[3])}};
+}
+// table_at_segment at four x (lanes; m >= 2), from their segments' nodes: lane by lane the same
+// operations (held at the end values beyond the nodes, NaN passed through)
+inline __attribute__((always_inline)) v4d value4(const Table& t, v4d x, const Nodes4& q) {
+  const v4l above = x > t.T[0], beyond = x >= t.T[t.m - 1];
+  return above ? (beyond ? splat(t.v[t.m - 1]) : q.vk + q.sk * (x - q.Tk)) : x == x ? splat(t.v[0]) : x;
+}
+}  // namespace
+
+namespace {
+// The mixture rules at density r -- one particle (V = double) or four (V = v4d, a lane each) --
+// each table's value at its T from P(i). kdup[i] >= 0: axis i has the tables of axis
+// kdup[i] < i (virgin and char), so its k is that one. Full: x_v and cp too (else only the k
+// and hg: xv and cp are not read). The same operations for one particle and for a lane.
+template <bool Full, class V, class Get>
+inline __attribute__((always_inline)) void mixture_rules(V r, double rho_v, double rho_c, double dv, double scale,
+                                                         Get P, const int* kdup, V& x, V& cp, V& k0, V& k1, V& k2,
+                                                         V& hg) {
+  // virgin material (the usual): exactly x_v = 1 and no char terms
+  const auto virgin = r == rho_v;
+  const V one = V{} + 1.0;
+  x = virgin ? one : dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
+  const V y = 1.0 - x;
+  if constexpr (Full) cp = virgin ? P(0) : x * P(0) + y * P(1);
+  // k of axis i (kdup[1] is -1 or 0, kdup[2] -1, 0 or 1)
+  auto k_of = [&](int i) __attribute__((always_inline)) { return virgin ? P(2 + i) : x * P(2 + i) + y * P(5 + i); };
+  k0 = k_of(0);
+  k1 = kdup[1] == 0 ? k0 : k_of(1);
+  k2 = kdup[2] == 0 ? k0 : kdup[2] == 1 ? k1 : k_of(2);
+  hg = P(8);
+}
+
+// The mixture rules at particle p, stored. The k in scalars: an array of three stored one by
+// one and read back two at a time stalls on the store forwarding.
 template <bool Full, class Get>
 inline void mixture_one(std::int64_t p, double r, double rho_v, double rho_c, double dv, double scale, Get P,
                         const int* kdup, double* xv, double* cp, double* kp, double* hg) {
-  // virgin material (the usual): exactly x_v = 1 and no char terms
-  const bool virgin = r == rho_v;
-  const double x = virgin ? 1.0 : dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
-  if constexpr (Full) xv[p] = x;
-  const double y = 1.0 - x;
-  if constexpr (Full) cp[p] = virgin ? P(0) : x * P(0) + y * P(1);
-  // k of axis i (kdup[1] is -1 or 0, kdup[2] -1, 0 or 1), in scalars: an array of three
-  // stored one by one and read back two at a time stalls on the store forwarding
-  auto k_of = [&](int i) { return virgin ? P(2 + i) : x * P(2 + i) + y * P(5 + i); };
-  const double k0 = k_of(0);
-  const double k1 = kdup[1] == 0 ? k0 : k_of(1);
-  const double k2 = kdup[2] == 0 ? k0 : kdup[2] == 1 ? k1 : k_of(2);
+  double x, c = 0.0, k0, k1, k2, h;
+  mixture_rules<Full>(r, rho_v, rho_c, dv, scale, P, kdup, x, c, k0, k1, k2, h);
+  if constexpr (Full) xv[p] = x, cp[p] = c;
   kp[p * 3] = k0;
   kp[p * 3 + 1] = k1;
   kp[p * 3 + 2] = k2;
-  hg[p] = P(8);
+  hg[p] = h;
 }
 
 template <bool Full>
+__attribute__((target_clones("avx2", "default")))
 void mixture_kernel(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
                     const Table* tables, double* xv, double* cp, double* kp, double* hg) {
   const double dv = rho_v - rho_c;
@@ -174,24 +207,27 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
   // the one before it, bit for bit, gets that particle's values copied (the cold bulk of a
   // body, untouched by the heat yet, is one run of them), which are the values it would
   // compute (the segment guesses change only how fast a segment is found, never which).
-  parallel_region(threaded(n), [&] {
+  // Four particles at a time (a lane each: mixture_rules on vectors), four of a run copied.
+  auto range = [&](std::int64_t lo, std::int64_t hi) __attribute__((always_inline)) {
     int seg[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};  // the last particle's segments: the guesses
     std::int64_t last = -2;                    // the last particle this thread computed
-#pragma omp for schedule(static)
-    for (std::int64_t p = 0; p < n; ++p) {
+    auto copy = [&](std::int64_t p) __attribute__((always_inline)) {  // particle p-1's values
+      if constexpr (Full) xv[p] = xv[p - 1], cp[p] = cp[p - 1];
+      hg[p] = hg[p - 1];
+      for (int i = 0; i < 3; ++i) kp[p * 3 + i] = kp[p * 3 - 3 + i];
+    };
+    auto one = [&](std::int64_t p) __attribute__((always_inline)) {
       const double Tp = T[p];
       if (last == p - 1 && same_bits(Tp, T[p - 1]) && same_bits(rho[p], rho[p - 1])) {
-        if constexpr (Full) xv[p] = xv[p - 1], cp[p] = cp[p - 1];
-        hg[p] = hg[p - 1];
-        for (int i = 0; i < 3; ++i) kp[p * 3 + i] = kp[p * 3 - 3 + i];
+        copy(p);
         last = p;
-        continue;
+        return;
       }
       last = p;
       if (!shared) {  // every table on its own nodes: each looked up directly
         mixture_one<Full>(p, rho[p], rho_v, rho_c, dv, scale, [&](int i) { return table_at(tab[i], Tp); }, kdup, xv,
                           cp, kp, hg);
-        continue;
+        return;
       }
       for (int q = 0; q < ns; ++q) {
         const int i = searched[q];
@@ -199,8 +235,66 @@ void mixture_kernel(std::int64_t n, const double* T, const double* rho, double r
       }
       mixture_one<Full>(p, rho[p], rho_v, rho_c, dv, scale,
                         [&](int i) { return table_at_segment(tab[i], Tp, seg[rep[i]]); }, kdup, xv, cp, kp, hg);
+    };
+    auto four = [&](std::int64_t p) __attribute__((always_inline)) {
+      const v4d T4 = load4<true>(T + p, 1), r4 = load4<true>(rho + p, 1);
+      // each lane's segment of the searched tables (as one() finds them; shared nodes), or
+      // of each table read (own nodes: segment(), as table_at); any valid one beyond the nodes
+      int ks[9][4];
+      if (shared)
+        for (int q = 0; q < ns; ++q) {
+          const int i = searched[q];
+          for (int l = 0; l < 4; ++l) {
+            if (T4[l] > tab[i].T[0] && T4[l] < tab[i].T[tab[i].m - 1])
+              seg[i] = segment_near(tab[i].T, tab[i].m, T4[l], seg[i]);
+            ks[i][l] = seg[i];
+          }
+        }
+      auto P = [&](int i) __attribute__((always_inline)) {
+        const Table& t = tab[i];
+        if (t.m == 1) return splat(t.v[0]);
+        int own[4];
+        if (!shared)
+          for (int l = 0; l < 4; ++l) own[l] = segment(t.T, t.m, T4[l]);
+        return value4(t, T4, nodes4(t, shared ? ks[rep[i]] : own));
+      };
+      v4d x, c, k0, k1, k2, h;
+      mixture_rules<Full>(r4, rho_v, rho_c, dv, scale, P, kdup, x, c, k0, k1, k2, h);
+      if constexpr (Full) {
+        std::memcpy(xv + p, &x, sizeof x);
+        std::memcpy(cp + p, &c, sizeof c);
+      }
+      std::memcpy(hg + p, &h, sizeof h);
+      for (int l = 0; l < 4; ++l) {
+        kp[(p + l) * 3] = k0[l];
+        kp[(p + l) * 3 + 1] = k1[l];
+        kp[(p + l) * 3 + 2] = k2[l];
+      }
+      last = p + 3;
+    };
+    std::int64_t p = lo;
+    for (; p + 4 <= hi; p += 4) {
+      bool run = last == p - 1;
+      for (int l = 0; l < 4 && run; ++l) run = same_bits(T[p + l], T[p - 1]) && same_bits(rho[p + l], rho[p - 1]);
+      if (run) {
+        for (int l = 0; l < 4; ++l) copy(p + l);
+        last = p + 3;
+        continue;
+      }
+      four(p);
     }
-  });
+    for (; p < hi; ++p) one(p);
+  };
+  if (threaded(n)) {
+#pragma omp parallel
+    {
+      std::int64_t lo, hi;
+      thread_range(n, lo, hi);
+      range(lo, hi);
+    }
+  } else {
+    range(0, n);
+  }
 }
 }  // namespace
 
@@ -298,28 +392,25 @@ inline __attribute__((always_inline)) void table4(const Table& t, v4d x, int& k,
   const v4d zero = {0.0, 0.0, 0.0, 0.0};
   if (t.m == 1) {
     prim = t.v[0] * x;
-    value = zero + t.v[0];
-    a = zero - inf, b = zero + inf, s = zero;
+    value = splat(t.v[0]);
+    a = splat(-inf), b = splat(inf), s = zero;
     return;
   }
   const double T0 = t.T[0], Tm = t.T[t.m - 1], v0 = t.v[0], vm = t.v[t.m - 1];
-  const v4d xc = x < T0 ? zero + T0 : Tm < x ? zero + Tm : x;  // std::clamp(x, T0, Tm)
+  const v4d xc = x < T0 ? splat(T0) : Tm < x ? splat(Tm) : x;  // std::clamp(x, T0, Tm)
   int q[4];
   for (int l = 0; l < 4; ++l) q[l] = k = segment_near(t.T, t.m, xc[l], k);
-  const v4d Tk = {t.T[q[0]], t.T[q[1]], t.T[q[2]], t.T[q[3]]};
-  const v4d Tk1 = {t.T[q[0] + 1], t.T[q[1] + 1], t.T[q[2] + 1], t.T[q[3] + 1]};
+  const Nodes4 nd = nodes4(t, q);
   const v4d ck = {t.cum[q[0]], t.cum[q[1]], t.cum[q[2]], t.cum[q[3]]};
-  const v4d vk = {t.v[q[0]], t.v[q[1]], t.v[q[2]], t.v[q[3]]};
-  const v4d sk = {slope(t, q[0]), slope(t, q[1]), slope(t, q[2]), slope(t, q[3])};
-  const v4d dt = xc - Tk;
-  const v4d inside = ck + vk * dt + 0.5 * sk * dt * dt;
+  const v4d dt = xc - nd.Tk;
+  const v4d inside = ck + nd.vk * dt + 0.5 * nd.sk * dt * dt;
   const v4d d0 = x - T0, d1 = x - Tm;
   prim = inside + (zero < d0 ? zero : d0) * v0 + (d1 < 0.0 ? zero : d1) * vm;  // min(d0, 0), max(d1, 0)
+  value = value4(t, x, nd);
   const v4l above = x > T0, beyond = x >= Tm;
-  value = above ? (beyond ? zero + vm : vk + sk * (x - Tk)) : x == x ? zero + v0 : x;
-  a = above ? (beyond ? zero + Tm : Tk) : zero - inf;
-  b = above ? (beyond ? zero + inf : Tk1) : zero + T0;
-  s = above ? (beyond ? zero : sk) : zero;
+  a = above ? (beyond ? splat(Tm) : nd.Tk) : splat(-inf);
+  b = above ? (beyond ? splat(inf) : nd.Tk1) : splat(T0);
+  s = above ? (beyond ? zero : nd.sk) : zero;
 }
 
 struct Mixture {  // h and cp of the mixture at one particle (virgin fraction x)
@@ -413,7 +504,7 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
   // values as solve, lane by lane (table4, then the root). end[l] where that iteration ends
   // the solve, with its T in tn[l]; the other lanes are solved by solve itself from their start.
   constexpr double inf = std::numeric_limits<double>::infinity();
-  const v4d zero = {0.0, 0.0, 0.0, 0.0}, one = {1.0, 1.0, 1.0, 1.0}, vinf = zero + inf;
+  const v4d zero = {0.0, 0.0, 0.0, 0.0}, one = {1.0, 1.0, 1.0, 1.0}, vinf = splat(inf);
   const double dvf = dec.rho_v - dec.rho_c, svf = dvf == 0.0 ? 0.0 : dec.rho_v / dvf;
   auto first4 = [&](const double* Eb, const double* rb, const double* Tb, v4d& tn, v4l& end, int& kv, int& kc)
       __attribute__((always_inline)) {

@@ -87,6 +87,20 @@ def test_stage_mixture_of_tables_on_shared_and_own_nodes(threads, sets):
     kref = np.stack([xv * ip(2 + a) + (1.0 - xv) * ip(5 + a) for a in range(3)], axis=1)
     np.testing.assert_allclose(part[2], kref, rtol=1e-12)
     np.testing.assert_allclose(part[3], ip(8), rtol=1e-12)
+    # four particles at a time (a vector lane each) against each particle alone, bit for bit:
+    # temperatures beyond the nodes, a NaN, and a table held at -0 (which 0 + v would make +0)
+    values[8][0] = -0.0
+    T[:40] = np.linspace(100.0, 3000.0, 40)
+    T[7] = np.nan
+    T[30:34] = 150.0
+    for is_full in (True, False):
+        got = _core.mixture_properties(T, rho, rho_v, rho_c, nodes, values, full=is_full)
+        for i in range(300):
+            one = _core.mixture_properties(T[i:i + 1], rho[i:i + 1], rho_v, rho_c, nodes, values, full=is_full)
+            for g, o in zip(got, one):
+                if g is not None:
+                    assert g[i:i + 1].tobytes() == o.tobytes(), (is_full, i)
+        assert np.signbit(got[3][30:34]).all()
 
 
 @pytest.mark.parametrize("name", ["gfrp-laser", "tacot-tc1", "semi-infinite-flux"])
