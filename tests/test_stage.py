@@ -237,3 +237,26 @@ def test_runs_of_steps_end_at_outputs_checkpoints_and_stops():
     assert _batch(990, 1000, [50], None, 1e-5) == 9  # not the last step (it may be shorter)
     assert _batch(0, 1000, [500], None, 0.05) == 4  # about 0.2 s
     assert _batch(999, 1000, [50], None, 1e-5) == 1
+
+
+def test_a_simulation_is_freed_without_the_garbage_collector(tmp_path):
+    """Nothing a Simulation owns refers back to it (the core's stage holds a proxy), so a
+    finished run's arrays are freed as soon as the last reference goes -- a parameter sweep of
+    msph.run calls does not hold every earlier run's state until a collection happens."""
+    import gc
+    import weakref
+
+    gc.collect()
+    gc.disable()
+    try:
+        case = ablating("geometry.counts=[10,10,10]", "laser.power=300")
+        s = Simulation(case)
+        assert s.fused
+        s.advance(40, case.time.dt)
+        r = weakref.ref(s)
+        del s
+        assert r() is None
+        msph.run(msph.load_case("tacot-tc1", ["time.end=0.5"]), out=tmp_path / "run", progress="off")
+        assert not [o for o in gc.get_objects() if isinstance(o, Simulation)]
+    finally:
+        gc.enable()

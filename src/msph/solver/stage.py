@@ -22,6 +22,8 @@ which is also the reference the tests compare with.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from .. import _core
@@ -56,7 +58,9 @@ class FusedStage:
     LASER_CHUNK = 16
 
     def __init__(self, sim):
-        self.sim = sim
+        # (a proxy: the Simulation owns this stage, and a reference back would make the two a
+        # cycle, freed only by the garbage collector -- a finished run's arrays kept until then)
+        self.sim = weakref.proxy(sim)
         m = sim.body.first
         b = sim.boundary
         heun = sim.case.time.scheme != "euler"
