@@ -1,5 +1,5 @@
 import sys
 
-from .app.cli import main
+from .app.cli import console
 
-sys.exit(main())
+sys.exit(console())

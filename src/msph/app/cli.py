@@ -392,6 +392,18 @@ def make_parser() -> argparse.ArgumentParser:
     return p
 
 
+def console(argv: list[str] | None = None) -> int:
+    """The ``msph`` command (:func:`main`, then ready to exit): everything still alive is
+    moved out of the garbage collector's reach (``gc.freeze``), so the interpreter's last
+    collection at exit skips the ~45,000 objects of the imports (30 ms of a 2 s run). The
+    run's own state is gone by then (a Simulation is freed by reference counting)."""
+    rc = main(argv)
+    import gc
+
+    gc.freeze()
+    return rc
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = make_parser()
     args = parser.parse_args(argv)
