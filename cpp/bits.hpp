@@ -12,6 +12,18 @@ namespace msph {
 // NaN is the same as itself), so that a function of them gives the same result for both.
 inline bool same_bits(double a, double b) { return std::bit_cast<std::uint64_t>(a) == std::bit_cast<std::uint64_t>(b); }
 
+// A function compiled twice, for AVX2 and for the baseline, the first where the CPU has it
+// (chosen at load time). x86-64 ELF targets only: elsewhere (aarch64, macOS) one build, whose
+// vectors are the target's own (NEON: two halves); the same results either way.
+#if defined(__x86_64__) && defined(__ELF__) && defined(__has_attribute)
+#if __has_attribute(target_clones)
+#define MSPH_AVX2_CLONES __attribute__((target_clones("avx2", "default")))
+#endif
+#endif
+#ifndef MSPH_AVX2_CLONES
+#define MSPH_AVX2_CLONES
+#endif
+
 // four values as one vector (GCC vector extensions: element-wise IEEE operations, AVX2 or two
 // SSE2 halves; the same results as four scalar operations), and the lanes' masks of a
 // comparison (-1 true, 0 false; m ? a : b selects lane by lane)

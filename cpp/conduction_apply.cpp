@@ -779,7 +779,7 @@ inline __attribute__((always_inline)) void block_dispatch(int B, const double* T
   }
 }
 // cw12, k12: null without turned plies
-__attribute__((target_clones("avx2", "default")))
+MSPH_AVX2_CLONES
 void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* cw, const double* cw12,
                 std::int64_t nt, const double* k, const double* k12, std::int64_t s, double* Q) {
   if (cw12)
@@ -1053,7 +1053,7 @@ inline __attribute__((always_inline)) void general_dispatch(int B, const General
   }
 }
 // h: null without layers; g.w12: null without turned plies
-__attribute__((target_clones("avx2", "default")))
+MSPH_AVX2_CLONES
 void general_sums(int B, const GeneralTerms& g, const GeneralHalves* h, const double* T, const double* k,
                   const double* rk, const double* kmin, std::int64_t n, std::int64_t s, double cap, double* Q) {
   if (h) {

@@ -173,7 +173,7 @@ inline void mixture_one(std::int64_t p, double r, double rho_v, double rho_c, do
 }
 
 template <bool Full>
-__attribute__((target_clones("avx2", "default")))
+MSPH_AVX2_CLONES
 void mixture_kernel(std::int64_t n, const double* T, const double* rho, double rho_v, double rho_c,
                     const Table* tables, double* xv, double* cp, double* kp, double* hg) {
   const double dv = rho_v - rho_c;
@@ -450,7 +450,7 @@ inline double virgin_fraction(const Decomposition& m, double r) {
 }
 }  // namespace
 
-__attribute__((target_clones("avx2", "default")))
+MSPH_AVX2_CLONES
 int temperature_from_energy(std::int64_t n, const double* E, const double* rho, const std::uint8_t* skip,
                             const Decomposition& dec, double* T, const double* T_start) {
   const double* const Ts = T_start ? T_start : T;  // the start temperatures (read before T[p] is written)

@@ -75,3 +75,30 @@ def test_every_module_lives_in_its_concern():
     assert top == ["__init__.py", "__main__.py", "parallel.py"], top
     folders = sorted(p.parent.name for p in SRC.glob("*/__init__.py"))
     assert folders == ["app", "case", "io", "numerics", "physics", "solver"], folders
+
+
+def test_the_core_compiles_for_arm():
+    """The core's loops build where there is no AVX2 (aarch64: ARM laptops and cluster nodes):
+    the AVX2 clones are x86-64 only (MSPH_AVX2_CLONES, cpp/bits.hpp; an "avx2" target is an
+    error elsewhere). Compiled with a cross compiler where one is installed (Debian:
+    g++-aarch64-linux-gnu); skipped otherwise."""
+    import shutil
+    import subprocess
+
+    import pytest
+
+    cxx = shutil.which("aarch64-linux-gnu-g++")
+    if cxx is None:
+        pytest.skip("no aarch64 cross compiler (apt install g++-aarch64-linux-gnu)")
+    root = Path(__file__).resolve().parent.parent
+    if not (root / "cpp").is_dir():
+        pytest.skip("the C++ sources are not beside the tests")
+    sources = sorted(p for p in (root / "cpp").glob("*.cpp") if not p.name.startswith("bindings"))
+    sources.append(root / "benchmarks" / "reference_kernel.cpp")
+    # (-O0: the target attributes are checked all the same; the files side by side)
+    runs = [(src, subprocess.Popen([cxx, "-std=c++20", "-O0", "-fopenmp", "-I", str(root / "cpp"), "-I",
+                                    str(root / "benchmarks"), "-c", str(src), "-o", "/dev/null"],
+                                   stderr=subprocess.PIPE, text=True)) for src in sources]
+    for src, proc in runs:
+        err = proc.communicate()[1]
+        assert proc.returncode == 0, f"{src.name}:\n{err[-2000:]}"
