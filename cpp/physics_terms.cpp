@@ -506,9 +506,9 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
   constexpr double inf = std::numeric_limits<double>::infinity();
   const v4d zero = {0.0, 0.0, 0.0, 0.0}, one = {1.0, 1.0, 1.0, 1.0}, vinf = splat(inf);
   const double dvf = dec.rho_v - dec.rho_c, svf = dvf == 0.0 ? 0.0 : dec.rho_v / dvf;
-  auto first4 = [&](const double* Eb, const double* rb, const double* Tb, v4d& tn, v4l& end, int& kv, int& kc)
+  auto first4 = [&](const double* Eb, const double* rb, const v4d T4, v4d& tn, v4l& end, int& kv, int& kc)
       __attribute__((always_inline)) {
-    const v4d r4 = load4<true>(rb, 1), E4 = load4<true>(Eb, 1), T4 = load4<true>(Tb, 1);
+    const v4d r4 = load4<true>(rb, 1), E4 = load4<true>(Eb, 1);
     // virgin_fraction, Mixture::eval and Mixture::quadratic at T4
     const v4d x = r4 == dec.rho_v ? one : dvf == 0.0 ? dec.rho_v / r4 : (r4 - dec.rho_c) * svf / r4;
     const v4d e = E4 / r4;
@@ -582,7 +582,7 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
       const v4d T4 = load4<true>(Ts + p, 1);
       v4d tn;
       v4l end;
-      first4(E + p, rho + p, Ts + p, tn, end, m.kv, m.kc);
+      first4(E + p, rho + p, T4, tn, end, m.kv, m.kc);
       const v4d out = end ? tn : T4;  // (a lane left for later keeps its start)
       std::memcpy(T + p, &out, sizeof out);
       most = std::max(most, 1);
