@@ -2,6 +2,7 @@
 // msph.numerics.conduction.
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/array.h>
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
@@ -173,5 +174,6 @@ void bind_conduction(nb::module_& m) {
       .def_prop_ro("class_count", &LatticeConduction::class_count)
       .def_prop_ro("term_count", &LatticeConduction::term_count)
       .def("storage_bytes", &LatticeConduction::storage_bytes)
+      .def("general_blocks", &LatticeConduction::general_blocks)
       .def("debug_terms", &LatticeConduction::debug_terms);
 }

@@ -107,6 +107,16 @@ LatticeConduction::LatticeConduction(int d, const std::int64_t* gshape, const st
     for (int a = 0; a < 3; ++a) wmask_[k * 3 + a] = w_[k * 3 + a] != 0.0;
     for (int a = 0; a < 3; ++a) read_[a] = read_[a] || wmask_[k * 3 + a];
   }
+  // the transposed window (apply's general blocks across columns): the last two axes swapped,
+  // the second last contiguous; wide enough along both (more than 4 reaches: a term's cells
+  // and partner lie within a reach of its row, so a relative offset has one decomposition)
+  if (d >= 2) {
+    const int p = d - 2, z = d - 1;
+    for (int a = 0; a < p; ++a) tstride_[a] = stride_[a];
+    tstride_[p] = 1;
+    tstride_[z] = wshape_[p];
+    across_ = wshape_[p] > 4 * reach_[p] && wshape_[z] > 4 * reach_[z];
+  }
   rank_classes();
   // paths of the offsets' segments (cells and exact lengths)
   path_start_.push_back(0);
@@ -135,6 +145,32 @@ LatticeConduction::LatticeConduction(int d, const std::int64_t* gshape, const st
   averaged_.assign(n_, 0);
   row_class_.assign(n_, -1);
   cls_start_.push_back(0);
+}
+
+// A relative window offset as the relative offset in the transposed window: its lattice
+// offset (dx, dy, dz), each |d_a| < wshape_a / 2 (across_), read from it by remainders
+// centred on 0, then dotted with the transposed strides.
+std::int64_t LatticeConduction::transposed_offset(std::int64_t rel) const {
+  std::int64_t delta[3] = {0, 0, 0};
+  for (int a = d_ - 1; a > 0; --a) {
+    const std::int64_t m = wshape_[a];
+    std::int64_t r = ((rel % m) + m) % m;
+    if (2 * r > m) r -= m;
+    delta[a] = r;
+    rel = (rel - r) / m;
+  }
+  delta[0] = rel;
+  std::int64_t out = 0;
+  for (int a = 0; a < d_; ++a) out += delta[a] * tstride_[a];
+  return out;
+}
+std::int64_t LatticeConduction::transposed_index(std::int64_t i) const {
+  std::int64_t out = 0;
+  for (int a = d_ - 1; a >= 0; --a) {
+    out += (i % wshape_[a]) * tstride_[a];
+    i /= wshape_[a];
+  }
+  return out;
 }
 
 void LatticeConduction::set_fronts(const std::int32_t* fronts) {
@@ -489,7 +525,16 @@ std::int32_t LatticeConduction::intern(std::int64_t i, const std::vector<Final>&
     for (int a = 0; a < 3; ++a) t_cw_.push_back(t.scale * w_[t.k * 3 + a]);
     if (mixed_) t_cw12_.push_back(t.scale * w12_[t.k]);
     t_pstart_.push_back(static_cast<std::int64_t>(t_pcell_.size()));
+    // (the transposed offsets hold for every row of the class; checked on this one -- a
+    // mismatch, never expected, leaves the blocks across columns strided)
+    auto transposed = [&](std::int64_t rel) {
+      const std::int64_t o = transposed_offset(rel);
+      if (transposed_index(i + rel) - transposed_index(i) != o) across_ = false;
+      return o;
+    };
+    if (across_) t_djT_.push_back(is_pair(f.j) ? transposed(f.j) : 0);
     for (std::size_t s = 0; s < t.cells.size(); ++s) {
+      if (across_) t_pcellT_.push_back(transposed(t.cells[s] + f.shift));
       t_pcell_.push_back(t.cells[s] + f.shift);
       t_palpha_.push_back(t.alpha[s]);
       if (halves_) {
@@ -767,6 +812,8 @@ void LatticeConduction::build() {
   t_gend_.clear();
   t_pstart_.clear();
   t_pcell_.clear();
+  t_djT_.clear();
+  t_pcellT_.clear();
   t_palpha_.clear();
   t_plo_.clear();
   t_phi_.clear();

@@ -42,6 +42,7 @@
 #pragma once
 
 #include <algorithm>
+#include <array>
 #include <cstdint>
 #include <unordered_map>
 #include <tuple>
@@ -189,6 +190,9 @@ class LatticeConduction {
   // Rows with a pair whose two rows see it differently (two views, see above).
   const std::vector<std::uint8_t>& averaged() const { return averaged_; }
   std::size_t storage_bytes() const;
+  // apply's last call, for tests: its general blocks (path means) along columns, across
+  // columns, and 1 if they read the transposed copies (the same operations, other loads)
+  std::array<std::int64_t, 3> general_blocks() const { return {blocks_[0], blocks_[1], blocks_[2]}; }
   // The terms of row i as raw_terms computes them (before sharing and averaging), for tests:
   // (partner or -1 - face, offset index, scale, cells, alphas) per term.
   std::vector<std::tuple<std::int64_t, std::int32_t, double, std::vector<std::int64_t>, std::vector<double>>>
@@ -255,6 +259,15 @@ class LatticeConduction {
   std::uint8_t read_[3] = {0, 0, 0};  // per principal axis: some offset has W'_a != 0
   int n_off_;
   int reach_[3];  // largest |offset| per axis
+  // apply's general blocks across columns (rows s = stride_[d - 2] apart) read copies in the
+  // transposed window: the last two axes swapped, so that those rows are consecutive (one
+  // vector load where a strided block gathers four). tstride_: its strides; across_: the
+  // window is wide enough along both axes (more than 4 reaches) for every relative offset of
+  // a term to map to one relative offset there (transposed_offset), whatever the row
+  bool across_ = false;
+  std::int64_t tstride_[3] = {0, 0, 0};
+  std::int64_t transposed_offset(std::int64_t rel) const;
+  std::int64_t transposed_index(std::int64_t i) const;  // of window index i
   std::int8_t odd_[6];
   double cap_;
   // path of the segment 0 -> o of each offset: cells (relative lattice offsets) and lengths
@@ -295,6 +308,7 @@ class LatticeConduction {
   std::vector<double> t_cw_;  // scale * W'_a per term (3 each)
   std::vector<std::int64_t> t_pstart_;
   std::vector<std::int64_t> t_pcell_;  // relative cells
+  std::vector<std::int64_t> t_djT_, t_pcellT_;  // across_: t_dj_ and t_pcell_ in the transposed window
   std::vector<double> t_palpha_;
   std::vector<double> t_plo_, t_phi_, t_pon_;  // halves mode: the parts of t_palpha_
   std::vector<std::int64_t> c_cell_start_{0}, c_cells_;  // per class: the cells it reads
@@ -307,6 +321,10 @@ class LatticeConduction {
   mutable std::vector<double> mm_lp_, mm_m12_;  // (graded layers, turned plies), reused
   mutable std::vector<double> rk_;  // apply's 1/k (n x 3), reused
   mutable std::vector<double> ks_;  // apply's general blocks: k, 1/k, kmin by axis (9 x n), reused
+  mutable std::vector<double> ksT_;  // the same and T (10 x n) in the transposed window (across_), reused
+  // apply's last call: general blocks along columns (or the first axis), across columns,
+  // whether they read the transposed copies
+  mutable std::int64_t blocks_[3] = {0, 0, 0};
   mutable std::vector<std::uint8_t> done_;  // apply: rows already done by a block across columns
   mutable std::vector<std::uint8_t> cold_, cold_tmp_;  // cold_rows: the flags and the filter's buffer
 };

@@ -808,16 +808,17 @@ void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* c
 // Rows innermost (vectorised; the term's own quantities -- its path, weights and signs -- are
 // read once for the B rows); k, 1/k and kmin by axis (ks: a-major copies, axis a at ks + a n),
 // so that consecutive rows read consecutive values (the half-cell data: n x 3, read four rows
-// at a time); every row's operations and their order are those of apply_row (path_sums by
+// at a time) -- or the same copies and T in the transposed window (ksT: rows across columns
+// consecutive, dj and the cells as offsets there); every row's operations and their order are those of apply_row (path_sums by
 // selects instead of branches, components, term_conductance), so the results are bitwise the
 // same.
 struct GeneralTerms {
   std::int64_t nt;               // terms of the class
-  const std::int64_t* dj;        // relative partner
+  const std::int64_t* dj;        // relative partner (the window's offset, or the transposed window's)
   const std::int32_t* off;       // offset index (its weights W'_a, mask W'_a != 0)
   const double* scale;
   const std::int64_t* pstart;    // path of term u: [pstart[u], pstart[u + 1])
-  const std::int64_t* pcell;     // relative cells
+  const std::int64_t* pcell;     // relative cells (likewise)
   const double* palpha;
   const double* w;
   const std::uint8_t* wmask;
@@ -849,12 +850,13 @@ struct GeneralHalves {  // layered bodies: the half cells (n x 3 unless noted), 
 inline v4l lanes_split(const std::uint8_t* p, std::int64_t s) {  // -1 where the cell is split
   return v4l{p[0] ? -1 : 0, p[s] ? -1 : 0, p[2 * s] ? -1 : 0, p[3 * s] ? -1 : 0};
 }
-// B = 4 NV rows, row l at l s from the first (Unit: s = 1); Halves: a layered body (h)
+// B = 4 NV rows, row l at l s from the first in T, k, rk, kmin and the term's cells (Unit:
+// s = 1), at l qs in Q; Halves: a layered body (h)
 template <int NV, bool Unit, bool Halves, bool Mixed>
 inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g, const GeneralHalves* h,
                                                           const double* T, const double* k, const double* rk,
                                                           const double* kmin, std::int64_t n, std::int64_t s,
-                                                          double cap, double* Q) {
+                                                          double cap, double* Q, std::int64_t qs) {
   const v4d one = {1.0, 1.0, 1.0, 1.0}, zero = {0.0, 0.0, 0.0, 0.0};
   const v4l none = {0, 0, 0, 0};
   constexpr int nc = Mixed ? 4 : 3;  // the components of a term (turned plies: K_12 w12)
@@ -1032,40 +1034,41 @@ inline __attribute__((always_inline)) void general_kernel(const GeneralTerms& g,
     }
   }
   for (int v = 0; v < NV; ++v)
-    for (int m = 0; m < 4; ++m) Q[(4 * v + m) * s] = acc[v][m];
+    for (int m = 0; m < 4; ++m) Q[(4 * v + m) * qs] = acc[v][m];
 }
 template <bool Halves, bool Mixed>
 inline __attribute__((always_inline)) void general_dispatch(int B, const GeneralTerms& g, const GeneralHalves* h,
                                                             const double* T, const double* k, const double* rk,
                                                             const double* kmin, std::int64_t n, std::int64_t s,
-                                                            double cap, double* Q) {
+                                                            double cap, double* Q, std::int64_t qs) {
   static_assert(kBlock == 8);
   if (s == 1) {
     if (B == kBlock)
-      general_kernel<2, true, Halves, Mixed>(g, h, T, k, rk, kmin, n, 1, cap, Q);
+      general_kernel<2, true, Halves, Mixed>(g, h, T, k, rk, kmin, n, 1, cap, Q, qs);
     else
-      general_kernel<1, true, Halves, Mixed>(g, h, T, k, rk, kmin, n, 1, cap, Q);
+      general_kernel<1, true, Halves, Mixed>(g, h, T, k, rk, kmin, n, 1, cap, Q, qs);
   } else {
     if (B == kBlock)
-      general_kernel<2, false, Halves, Mixed>(g, h, T, k, rk, kmin, n, s, cap, Q);
+      general_kernel<2, false, Halves, Mixed>(g, h, T, k, rk, kmin, n, s, cap, Q, qs);
     else
-      general_kernel<1, false, Halves, Mixed>(g, h, T, k, rk, kmin, n, s, cap, Q);
+      general_kernel<1, false, Halves, Mixed>(g, h, T, k, rk, kmin, n, s, cap, Q, qs);
   }
 }
 // h: null without layers; g.w12: null without turned plies
 MSPH_AVX2_CLONES
 void general_sums(int B, const GeneralTerms& g, const GeneralHalves* h, const double* T, const double* k,
-                  const double* rk, const double* kmin, std::int64_t n, std::int64_t s, double cap, double* Q) {
+                  const double* rk, const double* kmin, std::int64_t n, std::int64_t s, double cap, double* Q,
+                  std::int64_t qs) {
   if (h) {
     if (g.w12)
-      general_dispatch<true, true>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
+      general_dispatch<true, true>(B, g, h, T, k, rk, kmin, n, s, cap, Q, qs);
     else
-      general_dispatch<true, false>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
+      general_dispatch<true, false>(B, g, h, T, k, rk, kmin, n, s, cap, Q, qs);
   } else {
     if (g.w12)
-      general_dispatch<false, true>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
+      general_dispatch<false, true>(B, g, h, T, k, rk, kmin, n, s, cap, Q, qs);
     else
-      general_dispatch<false, false>(B, g, h, T, k, rk, kmin, n, s, cap, Q);
+      general_dispatch<false, false>(B, g, h, T, k, rk, kmin, n, s, cap, Q, qs);
   }
 }
 }  // namespace
@@ -1155,6 +1158,16 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
   // (a layered body: rows whose reach varies only; a flat row's path through a split cell
   // keeps its own k, which the blocks do not read)
   const std::uint8_t general_below = halves_ ? 1 : 2;
+  // the general blocks read copies in the transposed window (ksT_: k, 1/k, kmin by axis and
+  // T, where rows across columns are consecutive) instead of ks_ (where rows along a column
+  // are) when the last call did more of them across columns than along (near a face across
+  // z, whose term lists change with depth -- the laser's face -- and next to such blocks,
+  // which take the rows of the next columns first), and the window allows it (across_); not
+  // in a layered body or with turned plies, whose half-cell data they read in place. The same
+  // operations either way, in the same order: only the loads differ.
+  const bool across = general && across_ && !halves_ && !mixed_ && blocks_[1] > blocks_[0];
+  blocks_[0] = blocks_[1] = 0;
+  blocks_[2] = across;
   auto eligible_general = [&](std::int64_t i, std::int32_t c) {
     return active_[i] && row_class_[i] == c && uniform[i] < general_below;
   };
@@ -1164,12 +1177,14 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     // copies of k, 1/k and kmin by axis
     rk_.resize(n_ * 3);
     if (halves_) rk_lo_.resize(n_ * 3);
-    if (general) ks_.resize(n_ * 9);  // (outside the box: not read in this call)
+    if (general && !across) ks_.resize(n_ * 9);  // (outside the box: not read in this call)
+    if (across) ksT_.resize(n_ * 10);
     rk = rk_.data();
     double* const rkw = rk_.data();
     double* const rklo = halves_ ? rk_lo_.data() : nullptr;
     const double* const klo = halves_ ? k_lo_.data() : nullptr;
-    double* const kt = general ? ks_.data() : nullptr;
+    double* const kt = general && !across ? ks_.data() : nullptr;
+    double* const ktT = across ? ksT_.data() : nullptr;
     const std::int64_t n = n_, z = d_ - 1;
     const std::int64_t len = rhi[z] - rlo[z] + 1;
     std::int64_t lines = 1, ext[3] = {1, 1, 1};
@@ -1177,6 +1192,7 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     const std::int64_t s0 = stride_[0], s1 = d_ > 1 ? stride_[1] : 0;
     const std::int64_t e1 = ext[1];
     const std::int64_t lo0 = rlo[0], lo1 = rlo[1], loz = rlo[z];
+    const std::int64_t ts0 = tstride_[0], tz = tstride_[z];  // (the transposed window)
     // the principal axes whose 1/k and copies are read: those some term weighs (a 1-D or 2-D
     // body: the axes along it), all three with half cells or turned plies (whose path means
     // read them all); the others' entries are left as they are (apply_row sums them into
@@ -1210,6 +1226,34 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
           }
         }
     }, lines * len);
+    if (ktT) {
+      // the same and T in the transposed window (where the lines' cells are tz apart), by
+      // tiles of up to 8 lines next to each other across columns (consecutive there), depth by
+      // depth: a depth's 8 values are contiguous in each copy, and the lines' cells stay in
+      // the cache from one depth to the next. A row of tiles: the lines at one x in 3-D (along
+      // y, s1 apart), all of them in 2-D (along x, s0 apart).
+      const std::int64_t per = z == 2 ? e1 : ext[0], tiles = (per + 7) / 8, dq = z == 2 ? s1 : s0;
+      parallel_for((z == 2 ? ext[0] : 1) * tiles, [=](std::int64_t tl) {
+        const std::int64_t r = tl / tiles, l0 = (tl % tiles) * 8, m = std::min<std::int64_t>(per - l0, 8);
+        const std::int64_t q0 = z == 2 ? (lo0 + r) * s0 + (lo1 + l0) * s1 + loz : (lo0 + l0) * s0 + loz;
+        const std::int64_t t0 = (z == 2 ? (lo0 + r) * ts0 + lo1 + l0 : lo0 + l0) + loz * tz;
+        double* const Ta = ktT + 9 * n;
+        for (std::int64_t e = 0; e < len; ++e) {
+          const std::int64_t qe = q0 + e, te = t0 + e * tz;
+          for (int u = 0; u < na; ++u) {
+            const int a = axes[u];
+            double *const ka = ktT + a * n + te, *const ra = ktT + (3 + a) * n + te, *const ma = ktT + (6 + a) * n + te;
+            for (std::int64_t l = 0; l < m; ++l) {
+              const std::int64_t q = qe + l * dq;
+              ka[l] = k[q * 3 + a];
+              ra[l] = rkw[q * 3 + a];
+              ma[l] = kmin[q * 3 + a];
+            }
+          }
+          for (std::int64_t l = 0; l < m; ++l) Ta[te + l] = T[qe + l * dq];
+        }
+      }, lines * len);
+    }
   }
   const std::uint8_t* const cold = uniform ? cold_rows(T) : nullptr;  // (interior blocks need uniform)
   done_.resize(n_);  // the rows that blocks across columns took (kept between calls)
@@ -1224,13 +1268,14 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     std::uint8_t* done = s > 0 ? done_.data() : nullptr;  // (this thread clears its own range)
     if (done) std::fill(done + lo, done + hi, std::uint8_t{0});
     auto free_row = [&](std::int64_t r) { return !done || !done[r]; };
+    std::int64_t along = 0, across_columns = 0;  // this thread's general blocks (blocks_)
     auto general_block = [&](std::int64_t i, std::int32_t c, std::int64_t B, std::int64_t step) {
       const std::int64_t t0 = cls_start_[c];
-      const GeneralTerms g{cls_start_[c + 1] - t0, t_dj_.data() + t0, t_k_.data() + t0, t_scale_.data() + t0,
-                           t_pstart_.data() + t0 + c, t_pcell_.data(), t_palpha_.data(), w_.data(), wmask_.data(),
-                           t_view_.data() + t0, t_gend_.data() + t0, cls_views_[c] != 0,
-                           mixed_ ? w12_.data() : nullptr,
-                           mixed_ ? k12_.data() + i : nullptr, mixed_ ? k12lo_.data() + i : nullptr};
+      GeneralTerms g{cls_start_[c + 1] - t0, t_dj_.data() + t0, t_k_.data() + t0, t_scale_.data() + t0,
+                     t_pstart_.data() + t0 + c, t_pcell_.data(), t_palpha_.data(), w_.data(), wmask_.data(),
+                     t_view_.data() + t0, t_gend_.data() + t0, cls_views_[c] != 0,
+                     mixed_ ? w12_.data() : nullptr,
+                     mixed_ ? k12_.data() + i : nullptr, mixed_ ? k12lo_.data() + i : nullptr};
       GeneralHalves hv{};
       if (halves_) {
         hv = GeneralHalves{k_lo_.data() + i * 3, rk_lo_.data() + i * 3, split_.data() + i, rc_.data() + i,
@@ -1238,9 +1283,20 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
                            stretch_ ? rf_hi_.data() + i * 3 : nullptr, stretch_ ? rf_on_.data() + i * 3 : nullptr,
                            t_plo_.data(), t_phi_.data(), t_pon_.data(), off_.data(), d_, spacing_[d_ - 1]};
       }
-      general_sums(static_cast<int>(B), g, halves_ ? &hv : nullptr, T + i, ks_.data() + i, ks_.data() + 3 * n_ + i,
-                   ks_.data() + 6 * n_ + i, n_, step, cap, Q + i);
       for (std::int64_t l = 0; l < B; ++l) QD[i + l * step] = 0.0;
+      ++(step == s ? across_columns : along);
+      if (across) {  // rows s apart: consecutive in the transposed copies; along a column tz apart
+        const std::int64_t it = transposed_index(i);
+        const std::int64_t ts = step == 1 ? tstride_[d_ - 1] : step == s ? 1 : tstride_[0];
+        const double* const kT = ksT_.data();
+        g.dj = t_djT_.data() + t0;
+        g.pcell = t_pcellT_.data();
+        general_sums(static_cast<int>(B), g, nullptr, kT + 9 * n_ + it, kT + it, kT + 3 * n_ + it, kT + 6 * n_ + it,
+                     n_, ts, cap, Q + i, step);
+        return;
+      }
+      general_sums(static_cast<int>(B), g, halves_ ? &hv : nullptr, T + i, ks_.data() + i, ks_.data() + 3 * n_ + i,
+                   ks_.data() + 6 * n_ + i, n_, step, cap, Q + i, step);
     };
     for (std::int64_t i = lo; i < hi;) {
       if (!free_row(i)) {
@@ -1308,6 +1364,14 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
       for (std::int64_t l = 1; l < L; ++l) done[i + l * step] = 1;
       ++i;
     }
+    if (along) {
+#pragma omp atomic
+      blocks_[0] += along;
+    }
+    if (across_columns) {
+#pragma omp atomic
+      blocks_[1] += across_columns;
+    }
   });
 }
 
@@ -1370,7 +1434,8 @@ LatticeConduction::debug_terms(std::int64_t i) const {
 }
 
 std::size_t LatticeConduction::storage_bytes() const {
-  return t_dj_.size() * (8 + 4 + 1 + 1 + 8 + 8) + t_pcell_.size() * (8 + 8) + row_class_.size() * 4 +
+  return t_dj_.size() * (8 + 4 + 1 + 1 + 8 + 8) + t_pcell_.size() * (8 + 8) + (t_djT_.size() + t_pcellT_.size()) * 8 +
+         row_class_.size() * 4 +
          assembled_.size() * 2 + fronts_.size() * 4 + dirichlet_.size() + vol_.size() * 8;
 }
 

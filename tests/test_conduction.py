@@ -669,6 +669,63 @@ def test_blocks_equal_the_rows_one_by_one_and_threads_agree(dim, shape):
         assert np.array_equal(Q, on_two_threads(lambda: op.apply(T, field, (kmin, uni), Tface)[0]))
 
 
+@pytest.mark.parametrize("dim, shape", [(2, (23, 21)), (3, (18, 17, 19))])
+def test_general_blocks_in_the_transposed_window_equal_the_rows_one_by_one(dim, shape):
+    """Where the last call did more general blocks across columns than along them (k varying
+    near a face across z, whose term lists change with depth: a laser's face), apply reads
+    copies of k, 1/k, kmin and T in the transposed window, where rows across columns are
+    consecutive (blocks along columns then read them strided). The same operations in the same
+    order: Q and Q_D bitwise those of the first call (the plain copies), of a fresh operator
+    taking every row alone, and of 2 threads -- for a heated layer at the back face, then a
+    patch elsewhere (another box: the copies' stale entries outside it are not read), then the
+    layer again. A window too narrow for the transposed offsets (at most 4 reaches across)
+    never takes them and agrees too."""
+    fronts = np.r_[[0] * 200, [2] * 6, [1] * 100] if dim == 3 else None
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
+    fresh = lattice_op(shape, 1e-3, fronts=fronts)[0]
+    n = len(V)
+    rng = np.random.default_rng(41)
+    T = 300.0 + 50.0 * rng.random(n)
+    Tface = np.zeros(2 * dim)
+    base = kfield(n, [0.9, 0.6, 0.35])
+    depth = idx[:, -1]
+    layer, patch = base.copy(), base.copy()
+    hot = depth >= shape[-1] - 3
+    layer[hot] *= 1.0 + 0.3 * rng.random((hot.sum(), 3))
+    inside = np.all((idx >= np.array(shape) // 3) & (idx < np.array(shape) // 3 + 5), axis=1)
+    patch[inside] *= 1.0 + 0.3 * rng.random((inside.sum(), 3))
+    assert op.general_blocks == (0, 0, False)
+    for field in (layer, patch, layer):
+        bounds = op.row_minima(field)
+        Q1, QD1 = op.apply(T, field, bounds, Tface)
+        first = op.general_blocks
+        Q2, QD2 = op.apply(T, field, bounds, Tface)
+        along, across, transposed = op.general_blocks
+        assert (along, across) == first[:2]
+        assert transposed == (across > along)
+        if field is layer:
+            assert transposed and across > 0 and (along > 0) == (dim == 3)  # (3-D: ablated columns)
+        alone, alone_d = rows_one_at_a_time(fresh, T, field, bounds, Tface)
+        for q, qd in ((Q1, QD1), (Q2, QD2)):
+            assert np.array_equal(q, alone) and np.array_equal(qd, alone_d)
+        two = on_two_threads(lambda: op.apply(T, field, bounds, Tface)[0])
+        assert np.array_equal(two, alone) and op.general_blocks[2] == transposed
+    narrow = shape[:-2] + (8, shape[-1])  # 8 = 4 reaches along the second last axis
+    assert st.reach[dim - 2] == 2
+    op, st, idx, x, V, dx = lattice_op(narrow, 1e-3)
+    n = len(V)
+    T = 300.0 + 50.0 * rng.random(n)
+    k = kfield(n, [0.9, 0.6, 0.35])
+    hot = idx[:, -1] >= narrow[-1] - 3
+    k[hot] *= 1.0 + 0.3 * rng.random((hot.sum(), 3))
+    bounds = op.row_minima(k)
+    Q1 = op.apply(T, k, bounds, Tface)[0]
+    Q2 = op.apply(T, k, bounds, Tface)[0]
+    along, across, transposed = op.general_blocks
+    assert across > along and not transposed
+    assert np.array_equal(Q1, Q2) and np.array_equal(Q2, rows_one_at_a_time(op, T, k, bounds, Tface)[0])
+
+
 @pytest.mark.parametrize("dim, shape", [(1, (40,)), (2, (15, 21)), (3, (18, 17, 19))])
 def test_cold_bulk_blocks_give_exact_zeros(dim, shape):
     """Interior blocks whose reach holds one temperature bit for bit -- that of the window's

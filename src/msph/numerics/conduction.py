@@ -318,3 +318,11 @@ class Conduction:
     @property
     def storage_bytes(self) -> int:
         return int(self._core.storage_bytes())
+
+    @property
+    def general_blocks(self) -> tuple[int, int, bool]:
+        """The last :meth:`apply`'s general blocks (rows that read path means, eight or four
+        at a time): along columns, across columns, and whether they read the copies in the
+        transposed window (where rows across columns are consecutive). For tests."""
+        a, b, t = self._core.general_blocks()
+        return int(a), int(b), bool(t)
