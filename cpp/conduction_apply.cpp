@@ -1125,7 +1125,11 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     for (std::int64_t i0 = 0; i0 < n_;) {  // by lines along the last axis
       const std::int64_t len = run_length(w, i0, n_);
       std::int64_t j0 = -1, j1 = -1;  // the line's first and last such row
-      for (std::int64_t j = 0; j < len; ++j) {
+      // (most lines have none: a branch-free pass over uniform alone finds them)
+      const std::uint8_t* const ul = uniform + i0;
+      int low = 0;
+      for (std::int64_t j = 0; j < len; ++j) low |= ul[j] < 2;
+      for (std::int64_t j = 0; j < len && low; ++j) {
         const std::int64_t i = i0 + j;
         if (active_[i] && row_class_[i] >= 0 && uniform[i] < 2) {
           varying += uniform[i] == 0;
