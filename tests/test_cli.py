@@ -72,18 +72,23 @@ def test_check_threads(tmp_path):
     assert r.returncode == 2 and "--threads" in r.stderr and "positive integer" in r.stderr
 
 
-@pytest.mark.parametrize("user, seen", [(None, "PASSIVE"), ("active", "ACTIVE")])
-def test_openmp_threads_wait_passively_unless_the_user_says_otherwise(user, seen):
-    """The core's OpenMP runtime reads OMP_WAIT_POLICY when msph loads it: PASSIVE by default
-    (spinning barriers doubled the step time on a shared machine), the user's choice kept.
-    libgomp's own report (OMP_DISPLAY_ENV) says what it uses."""
-    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
-    env["OMP_DISPLAY_ENV"] = "true"
-    if user is not None:
-        env["OMP_WAIT_POLICY"] = user
+@pytest.mark.parametrize("user, seen, spin", [({}, "PASSIVE", "300"),
+                                              ({"OMP_WAIT_POLICY": "active"}, "ACTIVE", "30000000000"),
+                                              ({"GOMP_SPINCOUNT": "77"}, "PASSIVE", "77"),
+                                              ({"OMP_WAIT_POLICY": "passive"}, "PASSIVE", "0")])
+def test_openmp_threads_wait_passively_unless_the_user_says_otherwise(user, seen, spin):
+    """The core's OpenMP runtime reads OMP_WAIT_POLICY (and libgomp GOMP_SPINCOUNT) when msph
+    loads it: by default PASSIVE after a spin of 300 iterations (spinning barriers doubled
+    the step time on a shared machine; sleeping at once cost a wake-up at every parallel loop
+    on an idle one), the user's choice kept: a policy of their own without our spin, a spin
+    count of their own. libgomp's own report (OMP_DISPLAY_ENV) says what it uses."""
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    env["OMP_DISPLAY_ENV"] = "verbose"
+    env.update(user)
     r = subprocess.run([sys.executable, "-c", "import msph"], env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert f"OMP_WAIT_POLICY = '{seen}'" in r.stderr
+    assert f"GOMP_SPINCOUNT = '{spin}'" in r.stderr
 
 
 def test_a_run_holds_blas_to_one_thread_throughout(tmp_path, monkeypatch):

@@ -21,13 +21,21 @@ The names below are the Python API (``msph.run``, ``msph.load_case``, ...); ``ms
 import os
 from importlib.metadata import PackageNotFoundError, version
 
-# OpenMP threads that wait for work sleep instead of spinning, unless the user chose otherwise.
-# libgomp spins ~300,000 iterations at every barrier by default; on a shared machine (another
-# process on a core) that doubled the step time of gfrp-laser with 2 threads (measured
-# 2026-12-18, 2 cores, `msph bench paper --steps 80`: 25.7-28.3 ms/step spinning, 12.0-14.9 ms
-# passive; idle machine 9.3-12.2 spinning, 9.5-9.6 passive). libgomp reads the variable when
-# it is loaded, i.e. at the import of the core below (not if another library loaded it first).
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# OpenMP threads that wait for work sleep instead of spinning, after a short spin, unless the
+# user chose otherwise. libgomp spins ~300,000 iterations at every barrier by default; on a
+# shared machine (another process on a core) that doubled the step time of gfrp-laser with 2
+# threads (measured 2026-12-18, 2 cores, `msph bench paper --steps 80`: 25.7-28.3 ms/step
+# spinning, 12.0-14.9 ms passive; idle machine 9.3-12.2 spinning, 9.5-9.6 passive). Sleeping
+# at once costs a wake-up at every parallel loop, though: a late gfrp-laser step on 2 threads
+# of the idle machine took 4.0-4.2 ms passive, 2.7 spinning; libgomp's GOMP_SPINCOUNT (which
+# PASSIVE leaves to the user, other runtimes ignore) spins 300 iterations first (a few
+# microseconds): 3.3-4.05 ms idle, and with another process on one core 5.3 against 5.0-5.5
+# passive (1,000 iterations: 2.8-3.4 idle, 6.5 loaded; 2026-12-24, docs/performance.md).
+# libgomp reads the variables when it is loaded, i.e. at the import of the core below (not if
+# another library loaded it first).
+if "OMP_WAIT_POLICY" not in os.environ:
+    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    os.environ.setdefault("GOMP_SPINCOUNT", "300")
 
 try:
     __version__ = version("msph")

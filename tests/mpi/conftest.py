@@ -10,7 +10,8 @@ import sys
 from pathlib import Path
 
 # Oversubscribed ranks (4 on 2 cores) must not spin while they wait: msph itself makes the
-# OpenMP threads sleep at barriers (OMP_WAIT_POLICY=PASSIVE unless set, msph/__init__.py).
+# OpenMP threads sleep at barriers after a short spin (OMP_WAIT_POLICY=PASSIVE, GOMP_SPINCOUNT=300
+# unless set, msph/__init__.py).
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/run_cases.py
 

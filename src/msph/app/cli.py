@@ -28,7 +28,8 @@ def _info(args) -> int:
     print(f"core: compiler {b['compiler']}, C++ {b['cxx_standard']}, OpenMP {b['openmp']}, "
           f"{b['build_type']} {b['flags']}")
     print(f"OpenMP threads: {msph.get_max_threads()} (set OMP_NUM_THREADS to change), "
-          f"wait policy {os.environ.get('OMP_WAIT_POLICY', 'default')} (OMP_WAIT_POLICY)")
+          f"wait policy {os.environ.get('OMP_WAIT_POLICY', 'default')} (OMP_WAIT_POLICY), "
+          f"spin {os.environ.get('GOMP_SPINCOUNT', 'default')} (GOMP_SPINCOUNT)")
     import numpy
     import scipy
 
