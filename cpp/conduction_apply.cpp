@@ -809,9 +809,9 @@ void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* c
 // read once for the B rows); k, 1/k and kmin by axis (ks: a-major copies, axis a at ks + a n),
 // so that consecutive rows read consecutive values (the half-cell data: n x 3, read four rows
 // at a time) -- or the same copies and T in the transposed window (ksT: rows across columns
-// consecutive, dj and the cells as offsets there); every row's operations and their order are those of apply_row (path_sums by
-// selects instead of branches, components, term_conductance), so the results are bitwise the
-// same.
+// consecutive, dj and the cells as offsets there); every row's operations and their order
+// are those of apply_row (path_sums by selects instead of branches, components,
+// term_conductance), so the results are bitwise the same.
 struct GeneralTerms {
   std::int64_t nt;               // terms of the class
   const std::int64_t* dj;        // relative partner (the window's offset, or the transposed window's)
