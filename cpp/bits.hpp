@@ -29,6 +29,10 @@ inline bool same_bits(double a, double b) { return std::bit_cast<std::uint64_t>(
 // comparison (-1 true, 0 false; m ? a : b selects lane by lane)
 typedef double v4d __attribute__((vector_size(32)));
 typedef std::int64_t v4l __attribute__((vector_size(32)));
+// whether every lane of a mask is true (a scalar condition: itself), so that the work of the
+// lanes it leaves out can be skipped when none is left
+inline bool all_lanes(bool m) { return m; }
+inline bool all_lanes(v4l m) { return m[0] && m[1] && m[2] && m[3]; }
 // v in every lane (not 0 + v, which turns -0 into +0)
 inline v4d splat(double v) { return v4d{v, v, v, v}; }
 // the values of four rows s apart (s = 1: consecutive, one load)

@@ -144,14 +144,18 @@ template <bool Full, class V, class Get>
 inline __attribute__((always_inline)) void mixture_rules(V r, double rho_v, double rho_c, double dv, double scale,
                                                          Get P, const int* kdup, V& x, V& cp, V& k0, V& k1, V& k2,
                                                          V& hg) {
-  // virgin material (the usual): exactly x_v = 1 and no char terms
+  // virgin material (the usual): exactly x_v = 1 and no char terms (four virgin lanes: the
+  // char tables not looked up, whose values every lane would leave out)
   const auto virgin = r == rho_v;
+  const bool all_virgin = all_lanes(virgin);
   const V one = V{} + 1.0;
   x = virgin ? one : dv == 0.0 ? rho_v / r : (r - rho_c) * scale / r;
   const V y = 1.0 - x;
-  if constexpr (Full) cp = virgin ? P(0) : x * P(0) + y * P(1);
+  if constexpr (Full) cp = all_virgin ? P(0) : virgin ? P(0) : x * P(0) + y * P(1);
   // k of axis i (kdup[1] is -1 or 0, kdup[2] -1, 0 or 1)
-  auto k_of = [&](int i) __attribute__((always_inline)) { return virgin ? P(2 + i) : x * P(2 + i) + y * P(5 + i); };
+  auto k_of = [&](int i) __attribute__((always_inline)) {
+    return all_virgin ? P(2 + i) : virgin ? P(2 + i) : x * P(2 + i) + y * P(5 + i);
+  };
   k0 = k_of(0);
   k1 = kdup[1] == 0 ? k0 : k_of(1);
   k2 = kdup[2] == 0 ? k0 : kdup[2] == 1 ? k1 : k_of(2);
@@ -512,12 +516,13 @@ int temperature_from_energy(std::int64_t n, const double* E, const double* rho, 
     // virgin_fraction, Mixture::eval and Mixture::quadratic at T4
     const v4d x = r4 == dec.rho_v ? one : dvf == 0.0 ? dec.rho_v / r4 : (r4 - dec.rho_c) * svf / r4;
     const v4d e = E4 / r4;
-    v4d pv, cv, a, b, s, pc, cc, ac, bc, sc;
+    v4d pv, cv, a, b, s, pc = zero, cc = zero, ac = zero, bc = zero, sc = zero;
     table4(dec.cp_v, T4, kv, pv, cv, a, b, s);
-    table4(dec.cp_c, T4, kc, pc, cc, ac, bc, sc);
-    // (x == 1: the virgin tables alone, as Mixture has it)
-    const v4d hv = dec.h_ref_v + (pv - pv_ref), hc = dec.h_ref_c + (pc - pc_ref), y = 1.0 - x;
+    // (x == 1: the virgin tables alone, as Mixture has it; four virgin lanes -- the cool part
+    // of a body -- leave the char table out altogether)
     const v4l pure = x == 1.0;
+    if (!all_lanes(pure)) table4(dec.cp_c, T4, kc, pc, cc, ac, bc, sc);
+    const v4d hv = dec.h_ref_v + (pv - pv_ref), hc = dec.h_ref_c + (pc - pc_ref), y = 1.0 - x;
     const v4d h = pure ? hv : x * hv + y * hc, cp = pure ? cv : x * cv + y * cc;
     a = pure ? a : a < ac ? ac : a;  // std::max(a, ac)
     b = pure ? b : bc < b ? bc : b;  // std::min(b, bc)

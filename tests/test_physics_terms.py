@@ -72,6 +72,7 @@ def test_stage_mixture_of_tables_on_shared_and_own_nodes(threads, sets):
     rho_v, rho_c = 1900.0, 1400.0
     rho = rng.uniform(rho_c, rho_v, n)
     rho[::3] = rho_v
+    rho[600:640] = rho_v  # (groups of four virgin lanes: the char tables left out)
     before = msph.get_max_threads()
     msph.set_num_threads(threads)
     try:
@@ -95,7 +96,7 @@ def test_stage_mixture_of_tables_on_shared_and_own_nodes(threads, sets):
     T[30:34] = 150.0
     for is_full in (True, False):
         got = _core.mixture_properties(T, rho, rho_v, rho_c, nodes, values, full=is_full)
-        for i in range(300):
+        for i in [*range(300), *range(596, 644)]:
             one = _core.mixture_properties(T[i:i + 1], rho[i:i + 1], rho_v, rho_c, nodes, values, full=is_full)
             for g, o in zip(got, one):
                 if g is not None:
@@ -114,6 +115,7 @@ def test_energy_density_and_its_inverse(name):
     rho = RNG.uniform(m.char.density, m.virgin.density, n)
     rho[:300] = m.virgin.density
     rho[300:400] = m.char.density
+    rho[400:700:3] = m.virgin.density  # groups of four with virgin and other lanes
     E = energy.energy_density(m, T, rho)
     np.testing.assert_allclose(E, rho * m.enthalpy(T, rho), rtol=1e-13, atol=1e-9)
     for start in (300.0, 1000.0, 3000.0):
@@ -123,8 +125,8 @@ def test_energy_density_and_its_inverse(name):
         assert it <= 12
         # the core takes four particles at a time (their first evaluation as one vector, the
         # lanes it does not finish solved one by one after the next groups): bitwise what each
-        # particle alone gets
-        for i in range(300):
+        # particle alone gets (groups of four virgin lanes leave the char table out)
+        for i in range(700):
             one = np.array([start])
             energy.temperature(m, E[i:i + 1], rho[i:i + 1], one)
             assert one[0] == Tg[i], (start, i)
@@ -140,7 +142,7 @@ def test_energy_density_and_its_inverse(name):
     T0 = Tg.copy()
     assert energy.temperature(m, Ein, rho, Tg) == 1
     np.testing.assert_allclose(Tg, Tin, rtol=4e-15)
-    for i in range(300):
+    for i in range(700):
         one = T0[i:i + 1].copy()
         energy.temperature(m, Ein[i:i + 1], rho[i:i + 1], one)
         assert one[0] == Tg[i], i
