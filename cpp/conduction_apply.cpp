@@ -1084,10 +1084,17 @@ void general_sums(int B, const GeneralTerms& g, const GeneralHalves* h, const do
 const std::uint8_t* LatticeConduction::cold_rows(const double* T) const {
   const double Tc = T[n_ - 1];
   if (!std::isfinite(Tc)) return nullptr;
+  const std::uint8_t* const live = live_.data();
+  // the cells with T == T_c counted first, which every cold cell is (T_c finite): a
+  // branch-free pass over doubles (vectorised on any x86-64, unlike a comparison of 64-bit
+  // integers; the count exact, below 2^53), so that once the heat has reached the far end --
+  // late in a run -- no flag is written
+  double equal = 0.0;
+  for (std::int64_t i = 0; i < n_; ++i) equal += T[i] == Tc ? 1.0 : 0.0;
+  if (equal * 16.0 < static_cast<double>(n_)) return nullptr;
+  std::int64_t count = 0;
   cold_.resize(n_);
   std::uint8_t* const u = cold_.data();
-  const std::uint8_t* const live = live_.data();
-  std::int64_t count = 0;
   for (std::int64_t i = 0; i < n_; ++i) {
     u[i] = live[i] && same_bits(T[i], Tc);
     count += u[i];
