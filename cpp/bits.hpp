@@ -47,4 +47,36 @@ inline v4d load4(const double* p, std::int64_t s) {
   }
 }
 
+// Branch-free passes over doubles in vectors of two (the baseline x86-64's own width, which
+// GCC lowers cleanly there; its loops over scalars compare in vectors but then sum one by one):
+// whether a[e] == b[e] for every e < m (a NaN equal to nothing), and how many a[e] == v.
+typedef double v2d __attribute__((vector_size(16)));
+typedef std::int64_t v2l __attribute__((vector_size(16)));
+inline bool all_equal(const double* a, const double* b, std::int64_t m) {
+  v2l differ = {0, 0};
+  std::int64_t e = 0;
+  for (; e + 2 <= m; e += 2) {
+    v2d x, y;
+    std::memcpy(&x, a + e, sizeof x);
+    std::memcpy(&y, b + e, sizeof y);
+    differ |= x != y;
+  }
+  bool same = !(differ[0] | differ[1]);
+  for (; e < m; ++e) same = same && a[e] == b[e];
+  return same;
+}
+inline std::int64_t count_equal(const double* a, double v, std::int64_t m) {
+  v2l count = {0, 0};
+  const v2d vv = {v, v};
+  std::int64_t e = 0;
+  for (; e + 2 <= m; e += 2) {
+    v2d x;
+    std::memcpy(&x, a + e, sizeof x);
+    count -= x == vv;  // (a true lane is -1)
+  }
+  std::int64_t c = count[0] + count[1];
+  for (; e < m; ++e) c += a[e] == v;
+  return c;
+}
+
 }  // namespace msph

@@ -145,6 +145,20 @@ inline void scan_run(const double* __restrict k, const std::uint8_t* __restrict 
                      bool first, const int* ax, std::int64_t i0, std::int64_t len, std::int64_t& c0,
                      std::int64_t& c1) {
   const double inf = std::numeric_limits<double>::infinity();
+  if (NC == 3 && !first) {
+    // all three axes of a run of live cells (the usual): the run's 3 len values compared in
+    // one branch-free pass; none changed (late in a run, most lines), they are stored as the
+    // loop below would store them, else the loop does the run
+    if (std::memchr(live + i0, 0, static_cast<std::size_t>(len)) == nullptr) {  // (no removed cell)
+      const double* const kr = k + i0 * 3;
+      const double* const ir = in + i0 * 3;
+      const std::int64_t m = 3 * len;
+      if (all_equal(ir, kr, m)) {
+        std::copy(kr, kr + m, in + i0 * 3);
+        return;
+      }
+    }
+  }
   int a[NC];
   for (int u = 0; u < NC; ++u) a[u] = ax[u];
   for (std::int64_t j = 0; j < len; ++j) {
@@ -1085,13 +1099,10 @@ const std::uint8_t* LatticeConduction::cold_rows(const double* T) const {
   const double Tc = T[n_ - 1];
   if (!std::isfinite(Tc)) return nullptr;
   const std::uint8_t* const live = live_.data();
-  // the cells with T == T_c counted first, which every cold cell is (T_c finite): a
-  // branch-free pass over doubles (vectorised on any x86-64, unlike a comparison of 64-bit
-  // integers; the count exact, below 2^53), so that once the heat has reached the far end --
-  // late in a run -- no flag is written
-  double equal = 0.0;
-  for (std::int64_t i = 0; i < n_; ++i) equal += T[i] == Tc ? 1.0 : 0.0;
-  if (equal * 16.0 < static_cast<double>(n_)) return nullptr;
+  // the cells with T == T_c counted first, which every cold cell is (T_c finite), in a
+  // branch-free pass (count_equal), so that once the heat has reached the far end -- late in
+  // a run -- no flag is written
+  if (count_equal(T, Tc, n_) * 16 < n_) return nullptr;
   std::int64_t count = 0;
   cold_.resize(n_);
   std::uint8_t* const u = cold_.data();
