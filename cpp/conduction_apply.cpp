@@ -35,7 +35,9 @@ inline void extreme_of(V* dst, const V* a, const V* b, std::int64_t m) {
 // operations in the same order, which matters only for a NaN: min and max are exact).
 // from (optional): the values to filter, left unchanged; f is then their filtered copy (the
 // first pass reads them instead of f: no copy of them into f first).
+// (compiled for AVX2 and for the baseline, as the kernels: four doubles a vector, not two)
 template <bool Min, class V>
+MSPH_AVX2_CLONES
 void sliding_extremes(std::vector<V>& f, std::vector<V>& g, int d, const std::int64_t* shape, const std::int64_t* r,
                       int nc, const std::vector<V>* from = nullptr) {
   std::int64_t stride[3] = {1, 1, 1}, total = 1;
