@@ -149,16 +149,24 @@ inline void scan_run(const double* __restrict k, const std::uint8_t* __restrict 
   const double inf = std::numeric_limits<double>::infinity();
   if (NC == 3 && !first) {
     // all three axes of a run of live cells (the usual): the run's 3 len values compared in
-    // one branch-free pass; none changed (late in a run, most lines), they are stored as the
-    // loop below would store them, else the loop does the run
+    // one branch-free pass; none changed (late in a run, most lines), or the first and last
+    // changed cells found from either end (the cells between them need no comparison): the
+    // values stored as the loop below would store them
     if (std::memchr(live + i0, 0, static_cast<std::size_t>(len)) == nullptr) {  // (no removed cell)
       const double* const kr = k + i0 * 3;
-      const double* const ir = in + i0 * 3;
+      double* const ir = in + i0 * 3;
       const std::int64_t m = 3 * len;
-      if (all_equal(ir, kr, m)) {
-        std::copy(kr, kr + m, in + i0 * 3);
-        return;
+      if (!all_equal(ir, kr, m)) {
+        auto same = [&](std::int64_t j) {  // (a NaN: changed)
+          return ir[3 * j] == kr[3 * j] && ir[3 * j + 1] == kr[3 * j + 1] && ir[3 * j + 2] == kr[3 * j + 2];
+        };
+        c0 = 0;
+        while (same(c0)) ++c0;  // (some cell differs: both loops stop inside the run)
+        c1 = len - 1;
+        while (same(c1)) --c1;
       }
+      std::copy(kr, kr + m, ir);
+      return;
     }
   }
   int a[NC];
