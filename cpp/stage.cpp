@@ -7,6 +7,7 @@
 #include <stdexcept>
 #include <utility>
 
+#include "bits.hpp"  // v4d, v4l, load4, splat, MSPH_AVX2_CLONES
 #include "exact_sum.hpp"
 #include "parallel.hpp"  // parallel_for, threaded
 
@@ -179,6 +180,47 @@ void density_pass(std::int64_t n, std::int64_t nr_rt, double rho_v, const double
     });
   else
     parallel_for(n, [=](std::int64_t i) { rho[i] = at(i); });
+}
+}  // namespace
+
+namespace {
+// The blow-up check of a step over particles lo .. hi-1 (diagnostics._check_finite), on the
+// live particles this rank owns: first, the lowest index whose T is not finite or outside
+// (0, 1e5] K (kept if lower), and tmin, tmax, the range of their finite temperatures (folded
+// into the given values with std::min and std::max). Four particles at a time, branch-free (a
+// lane's extremes folded as std::max(h, x) = h < x ? x : h does); if some particle is bad,
+// the first found again one by one.
+MSPH_AVX2_CLONES
+void check_range(std::int64_t lo, std::int64_t hi, const double* T, const std::uint8_t* alive,
+                 const std::uint8_t* owned, std::int64_t& first, double& tmin, double& tmax) {
+  auto one = [&](std::int64_t i) __attribute__((always_inline)) {
+    if (alive[i] && owned[i]) {
+      const double x = T[i];
+      if (!std::isfinite(x) || x <= 0.0 || x > 1.0e5) first = std::min(first, i);
+      if (std::isfinite(x)) tmax = std::max(tmax, x), tmin = std::min(tmin, x);
+    }
+  };
+  const v4d zero = {0.0, 0.0, 0.0, 0.0};
+  v4d vmax = splat(-std::numeric_limits<double>::infinity()), vmin = splat(std::numeric_limits<double>::infinity());
+  v4l bad = {0, 0, 0, 0};
+  std::int64_t i = lo;
+  for (; i + 4 <= hi; i += 4) {
+    auto on = [&](std::int64_t q) { return -static_cast<std::int64_t>((alive[q] != 0) & (owned[q] != 0)); };
+    const v4l m = {on(i), on(i + 1), on(i + 2), on(i + 3)};
+    const v4d x = load4<true>(T + i, 1);
+    const v4l finite = (x - x) == zero;  // (inf - inf and NaN - NaN are NaN)
+    bad |= m & ~(finite & (x > 0.0) & (x <= 1.0e5));
+    const v4l use = m & finite;
+    vmax = use & (vmax < x) ? x : vmax;
+    vmin = use & (x < vmin) ? x : vmin;
+  }
+  for (int l = 0; l < 4; ++l) tmax = std::max(tmax, vmax[l]), tmin = std::min(tmin, vmin[l]);
+  if (bad[0] | bad[1] | bad[2] | bad[3]) [[unlikely]] {  // (a blow-up: the first bad one)
+    double a = tmin, b = tmax;  // (the range is already known)
+    for (std::int64_t q = lo; q < i && first > q; ++q) one(q);
+    tmin = a, tmax = b;
+  }
+  for (; i < hi; ++i) one(i);
 }
 }  // namespace
 
@@ -533,20 +575,18 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
     // (the lowest bad index, maxima and minima: the same whatever the threads)
     std::int64_t first = n_;
     double tmax = -std::numeric_limits<double>::infinity(), tmin = std::numeric_limits<double>::infinity();
-    double hot = -std::numeric_limits<double>::infinity();
-    auto check = [&](std::int64_t i, std::int64_t& f, double& lo, double& hi, double& h) {
-      if (alive_[i] && owned_[i]) {
-        const double x = T1[i];
-        if (!std::isfinite(x) || x <= 0.0 || x > 1.0e5) f = std::min(f, i);
-        if (std::isfinite(x)) h = std::max(h, x), hi = std::max(hi, x), lo = std::min(lo, x);
-      }
-    };
+    const std::uint8_t *const alive = alive_.data(), *const owned = owned_.data();
     if (threaded(n_)) {
-#pragma omp parallel for schedule(static) reduction(min : first, tmin) reduction(max : tmax, hot)
-      for (std::int64_t i = 0; i < n_; ++i) check(i, first, tmin, tmax, hot);
+#pragma omp parallel reduction(min : first, tmin) reduction(max : tmax)
+      {
+        std::int64_t lo_t, hi_t;
+        thread_range(n_, lo_t, hi_t);
+        check_range(lo_t, hi_t, T1, alive, owned, first, tmin, tmax);
+      }
     } else {
-      for (std::int64_t i = 0; i < n_; ++i) check(i, first, tmin, tmax, hot);
+      check_range(0, n_, T1, alive, owned, first, tmin, tmax);
     }
+    const double hot = tmax;  // (the hottest finite temperature)
     const std::int64_t bad = first < n_ ? first : -1;
     const bool event = bad < 0 && ablation_event(T1, rho1, e1);
     // the exact sums of the stages' powers and dE_D, and the maxima, over every rank
