@@ -193,36 +193,36 @@ namespace {
 MSPH_AVX2_CLONES
 void check_range(std::int64_t lo, std::int64_t hi, const double* T, const std::uint8_t* alive,
                  const std::uint8_t* owned, std::int64_t& first, double& tmin, double& tmax) {
-  auto one = [&](std::int64_t i) __attribute__((always_inline)) {
-    if (alive[i] && owned[i]) {
-      const double x = T[i];
-      if (!std::isfinite(x) || x <= 0.0 || x > 1.0e5) first = std::min(first, i);
-      if (std::isfinite(x)) tmax = std::max(tmax, x), tmin = std::min(tmin, x);
-    }
-  };
+  auto checked = [&](std::int64_t q) { return alive[q] != 0 && owned[q] != 0; };
+  auto bad = [](double x) { return !std::isfinite(x) || x <= 0.0 || x > 1.0e5; };
   const v4d zero = {0.0, 0.0, 0.0, 0.0};
   v4d vmax = splat(-std::numeric_limits<double>::infinity()), vmin = splat(std::numeric_limits<double>::infinity());
-  v4l bad = {0, 0, 0, 0};
+  v4l any_bad = {0, 0, 0, 0};
   std::int64_t i = lo;
   for (; i + 4 <= hi; i += 4) {
-    auto on = [&](std::int64_t q) { return -static_cast<std::int64_t>((alive[q] != 0) & (owned[q] != 0)); };
-    const v4l m = {on(i), on(i + 1), on(i + 2), on(i + 3)};
+    const v4l m = {-std::int64_t{checked(i)}, -std::int64_t{checked(i + 1)}, -std::int64_t{checked(i + 2)},
+                   -std::int64_t{checked(i + 3)}};
     const v4d x = load4<true>(T + i, 1);
     const v4l finite = (x - x) == zero;  // (inf - inf and NaN - NaN are NaN)
-    bad |= m & ~(finite & (x > 0.0) & (x <= 1.0e5));
+    any_bad |= m & ~(finite & (x > 0.0) & (x <= 1.0e5));
     const v4l use = m & finite;
     vmax = use & (vmax < x) ? x : vmax;
     vmin = use & (x < vmin) ? x : vmin;
   }
   for (int l = 0; l < 4; ++l) tmax = std::max(tmax, vmax[l]), tmin = std::min(tmin, vmin[l]);
-  if (bad[0] | bad[1] | bad[2] | bad[3]) [[unlikely]] {  // (a blow-up: the first bad one)
-    double a = tmin, b = tmax;  // (the range is already known)
-    for (std::int64_t q = lo; q < i && first > q; ++q) one(q);
-    tmin = a, tmax = b;
-  }
-  for (; i < hi; ++i) one(i);
-}
-}  // namespace
+  if (any_bad[0] | any_bad[1] | any_bad[2] | any_bad[3]) [[unlikely]]  // (a blow-up: its first particle)
+    for (std::int64_t q = lo; q < i; ++q)
+      if (checked(q) && bad(T[q])) {
+        first = std::min(first, q);
+        break;
+      }
+  for (; i < hi; ++i)
+    if (checked(i)) {
+      const double x = T[i];
+      if (bad(x)) first = std::min(first, i);
+      if (std::isfinite(x)) tmax = std::max(tmax, x), tmin = std::min(tmin, x);
+    }
+}}  // namespace
 
 // rho (and with rho0 drho/dt = (rho - rho0) / dt from the state's rho0) in one pass
 void Stepper::density_rate(const double* chi, const double* rho0, double dt, double* rho, double* rho_dot) const {
@@ -586,7 +586,6 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
     } else {
       check_range(0, n_, T1, alive, owned, first, tmin, tmax);
     }
-    const double hot = tmax;  // (the hottest finite temperature)
     const std::int64_t bad = first < n_ ? first : -1;
     const bool event = bad < 0 && ablation_event(T1, rho1, e1);
     // the exact sums of the stages' powers and dE_D, and the maxima, over every rank
@@ -597,16 +596,16 @@ StepperResult Stepper::run(std::int64_t steps, double dt, double t_last, bool st
       for (const auto* v : {&terms_[q].in, &terms_[q].lost, &terms_[q].gas, &terms_[q].laser, &terms_[q].dir})
         lists.push_back(v);
     lists.push_back(&dterms_);
-    double mx[5] = {bad >= 0 ? 1.0 : -1.0, event ? 1.0 : -1.0, tmax, -tmin, hot};
+    double mx[4] = {bad >= 0 ? 1.0 : -1.0, event ? 1.0 : -1.0, tmax, -tmin};
     double sums[11];
     if (col) {
-      col->reduce(lists, mx, 5, sums);
+      col->reduce(lists, mx, 4, sums);
     } else {
       for (std::size_t q = 0; q < lists.size(); ++q)
         sums[q] = exact_sum(lists[q]->data(), static_cast<std::int64_t>(lists[q]->size()));
     }
     if (mx[0] > 0.0) {  // some rank blew up: every rank stops (the first bad particle: Python's)
-      res.status = 1, res.bad = bad, res.T_bad = bad >= 0 ? T1[bad] : 0.0, res.hottest = mx[4];
+      res.status = 1, res.bad = bad, res.T_bad = bad >= 0 ? T1[bad] : 0.0, res.hottest = mx[2];
       copy_out();
       return res;
     }
