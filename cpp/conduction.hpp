@@ -64,6 +64,8 @@ struct KeyHash {
   }
 };
 
+struct GeneralTerms;  // a class's term list, as the blocks read it (conduction_apply.cpp)
+
 class LatticeConduction {
  public:
   // d: dimension; gshape: global lattice nodes per axis (depth last); wlo, wshape: this
@@ -245,6 +247,7 @@ class LatticeConduction {
   // apply's cold rows (null where none): 1 where every cell of the box of the stencil's reach
   // around the row is live with T bitwise that of the window's last cell
   const std::uint8_t* cold_rows(const double* T) const;
+  GeneralTerms class_terms(std::int32_t c) const;  // (conduction_apply.cpp)
   void apply_row(std::int64_t i, const double* T, const double* k, const double* rk, const double* kmin,
                  const std::uint8_t* uniform,
                  const double* Tface, double* Q, double* QD) const;

@@ -676,6 +676,112 @@ inline bool LatticeConduction::term_conductance(std::int64_t t, double scale, co
   return true;
 }
 
+// The term list of class c for the blocks and the rows alone (a term u of the class is term
+// cls_start_[c] + u; the relative partners and cells those of the window).
+struct GeneralTerms {
+  std::int64_t nt;               // terms of the class
+  const std::int64_t* dj;        // relative partner (the window's offset, or the transposed window's)
+  const std::int32_t* off;       // offset index (its weights W'_a, mask W'_a != 0)
+  const double* scale;
+  const std::int64_t* pstart;    // path of term u: [pstart[u], pstart[u + 1])
+  const std::int64_t* pcell;     // relative cells (likewise)
+  const double* palpha;
+  const double* w;
+  const std::uint8_t* wmask;
+  const std::int8_t* view;   // 0, or the view (1, 2) of a pair that is not mirror symmetric
+  const std::uint8_t* gend;  // the last term of a view group
+  bool views;                // some term has a view (else the view sums are never read)
+  // turned plies (null without; they come with layers, whose flat rows the blocks leave out):
+  // per offset 2 W'_12; per cell K_12 of the back and front halves, from the first row
+  const double* w12;
+  const double* k12;
+  const double* k12lo;
+};
+GeneralTerms LatticeConduction::class_terms(std::int32_t c) const {
+  const std::int64_t t0 = cls_start_[c];
+  return GeneralTerms{cls_start_[c + 1] - t0, t_dj_.data() + t0, t_k_.data() + t0, t_scale_.data() + t0,
+                      t_pstart_.data() + t0 + c, t_pcell_.data(), t_palpha_.data(), w_.data(), wmask_.data(),
+                      t_view_.data() + t0, t_gend_.data() + t0, cls_views_[c] != 0,
+                      nullptr, nullptr, nullptr};
+}
+
+namespace {
+// A cell's three principal values (n x 3 storage) as lanes 0-2 of a vector, lane 3 zero.
+inline v4d load3(const double* p) { return v4d{p[0], p[1], p[2], 0.0}; }
+
+// apply_row's terms of row i (class terms g) in a body without half cells, turned plies or
+// grading -- there the rows done alone: the crater's walls and floor, each with a term list of
+// its own -- the three principal axes as lanes 0-2 of one vector: per term u (coupling: kind
+// >= 0, a face temperature Tface[kind] as partner; dir: a prescribed-temperature partner)
+//     kh_a = k_a(i) on a flat row; else k_a(c_0) where every cell c_q of the path has it,
+//            else 1 / sum_q alpha_q / k_a(c_q)              (rk = 1/k)
+//     kh_a <- min(kh_a, (1 + cap) min(kmin_a(i), kmin_a(j)))  where W'_a < 0
+//     g = scale (W'_0 kh_0 + W'_1 kh_1 + W'_2 kh_2), or for two views the larger view per axis
+//         of the group's summed components,
+//     Q += g (T_j - T_i), QD += the same for prescribed partners;
+// the operations of components, term_conductance and apply_row, lane by lane in their order,
+// so the results are bitwise theirs (compiled for AVX2 and for the baseline).
+MSPH_AVX2_CLONES
+void row_sums(const GeneralTerms& g, const std::int8_t* kind, const std::uint8_t* dir, std::int64_t i,
+              const double* T, const double* Tface, const double* k, const double* rk, const double* kmin, bool flat,
+              double cap, double& Q, double& QD) {
+  const v4d zero = {0.0, 0.0, 0.0, 0.0}, one = {1.0, 1.0, 1.0, 1.0};
+  const double Ti = T[i];
+  const v4d ki = load3(k + i * 3), kmi = load3(kmin + i * 3);
+  v4d vw[3] = {zero, zero, zero};  // a view group's components per view (1, 2)
+  double q = 0.0, qd = 0.0;
+  for (std::int64_t u = 0; u < g.nt; ++u) {
+    const bool coupling = kind[u] >= 0;
+    const std::int64_t j = coupling ? i : i + g.dj[u];
+    v4d kh = ki;
+    if (!flat) {
+      const std::int64_t p0 = g.pstart[u], np = g.pstart[u + 1] - p0;
+      const std::int64_t* cells = g.pcell + p0;
+      const double* alpha = g.palpha + p0;
+      const v4d k0 = load3(k + (i + cells[0]) * 3);
+      v4l same = {-1, -1, -1, -1};
+      for (std::int64_t p = 1; p < np; ++p) same &= load3(k + (i + cells[p]) * 3) == k0;
+      kh = k0;
+      if (!(same[0] && same[1] && same[2])) {
+        v4d R = zero;
+        for (std::int64_t p = 0; p < np; ++p) R += alpha[p] * load3(rk + (i + cells[p]) * 3);
+        kh = same ? k0 : one / R;
+      }
+    }
+    const std::int32_t kk = g.off[u];
+    const double* w = g.w + kk * 3;
+    const std::uint8_t* m = g.wmask + kk * 3;
+    const v4d wv = {w[0], w[1], w[2], 0.0};
+    const v4l on = {m[0] ? -1 : 0, m[1] ? -1 : 0, m[2] ? -1 : 0, 0};
+    const v4l neg = on & (wv < 0.0);
+    if (neg[0] | neg[1] | neg[2]) {  // std::min(kh, cap std::min(kmin_i, kmin_j))
+      const v4d kj = load3(kmin + j * 3);
+      const v4d lim = cap * (kj < kmi ? kj : kmi);
+      kh = neg & (lim < kh) ? lim : kh;
+    }
+    const v4d ga = on ? wv * kh : zero;
+    const double sc = g.scale[u];
+    double e;
+    if (g.view[u] == 0) {
+      e = sc * (ga[0] + ga[1] + ga[2]);
+    } else {
+      vw[g.view[u]] += sc * ga;
+      if (!g.gend[u]) continue;
+      const v4d mx = vw[1] < vw[2] ? vw[2] : vw[1];  // std::max(view 1, view 2)
+      e = 0.0;
+      for (int a = 0; a < 3; ++a) e += mx[a];
+      vw[1] = vw[2] = zero;
+    }
+    const double dT = (coupling ? Tface[kind[u]] : T[j]) - Ti;
+    const double x = e * dT;
+    q += x;
+    if (dir[u]) qd += x;
+  }
+  Q = q;
+  QD = qd;
+}
+}  // namespace
+
 // One row of apply (see there).
 inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const double* k, const double* rk,
                                          const double* kmin,
@@ -727,6 +833,12 @@ inline void LatticeConduction::apply_row(std::int64_t i, const double* T, const 
         Q[i] += k12_[i] * s3;
         QD[i] += k12_[i] * d3;
       }
+      return;
+    }
+    if (!halves_ && !mixed_ && !stretch_) {  // the three axes at once (row_sums)
+      const std::int64_t t0 = cls_start_[c];
+      row_sums(class_terms(c), t_kind_.data() + t0, t_dir_.data() + t0, i, T, Tface, k, rk, kmin, flat, cap, Q[i],
+               QD[i]);
       return;
     }
     double view[3][4] = {{0, 0, 0, 0}, {0, 0, 0, 0}, {0, 0, 0, 0}};  // a view group's components
@@ -836,25 +948,6 @@ void block_sums(int B, const double* Ti, const std::int64_t* dj, const double* c
 // consecutive, dj and the cells as offsets there); every row's operations and their order
 // are those of apply_row (path_sums by selects instead of branches, components,
 // term_conductance), so the results are bitwise the same.
-struct GeneralTerms {
-  std::int64_t nt;               // terms of the class
-  const std::int64_t* dj;        // relative partner (the window's offset, or the transposed window's)
-  const std::int32_t* off;       // offset index (its weights W'_a, mask W'_a != 0)
-  const double* scale;
-  const std::int64_t* pstart;    // path of term u: [pstart[u], pstart[u + 1])
-  const std::int64_t* pcell;     // relative cells (likewise)
-  const double* palpha;
-  const double* w;
-  const std::uint8_t* wmask;
-  const std::int8_t* view;   // 0, or the view (1, 2) of a pair that is not mirror symmetric
-  const std::uint8_t* gend;  // the last term of a view group
-  bool views;                // some term has a view (else the view sums are never read)
-  // turned plies (null without; they come with layers, whose flat rows the blocks leave out):
-  // per offset 2 W'_12; per cell K_12 of the back and front halves, from the first row
-  const double* w12;
-  const double* k12;
-  const double* k12lo;
-};
 struct GeneralHalves {  // layered bodies: the half cells (n x 3 unless noted), from the block's first row
   const double* k_lo;      // the front halves' k and 1/k
   const double* rk_lo;
@@ -1303,11 +1396,8 @@ void LatticeConduction::apply(const double* T, const double* k, const double* km
     std::int64_t along = 0, across_columns = 0;  // this thread's general blocks (blocks_)
     auto general_block = [&](std::int64_t i, std::int32_t c, std::int64_t B, std::int64_t step) {
       const std::int64_t t0 = cls_start_[c];
-      GeneralTerms g{cls_start_[c + 1] - t0, t_dj_.data() + t0, t_k_.data() + t0, t_scale_.data() + t0,
-                     t_pstart_.data() + t0 + c, t_pcell_.data(), t_palpha_.data(), w_.data(), wmask_.data(),
-                     t_view_.data() + t0, t_gend_.data() + t0, cls_views_[c] != 0,
-                     mixed_ ? w12_.data() : nullptr,
-                     mixed_ ? k12_.data() + i : nullptr, mixed_ ? k12lo_.data() + i : nullptr};
+      GeneralTerms g = class_terms(c);
+      if (mixed_) g.w12 = w12_.data(), g.k12 = k12_.data() + i, g.k12lo = k12lo_.data() + i;
       GeneralHalves hv{};
       if (halves_) {
         hv = GeneralHalves{k_lo_.data() + i * 3, rk_lo_.data() + i * 3, split_.data() + i, rc_.data() + i,

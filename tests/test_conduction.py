@@ -669,6 +669,50 @@ def test_blocks_equal_the_rows_one_by_one_and_threads_agree(dim, shape):
         assert np.array_equal(Q, on_two_threads(lambda: op.apply(T, field, (kmin, uni), Tface)[0]))
 
 
+@pytest.mark.parametrize("dim, shape", [(1, (40,)), (2, (15, 21)), (3, (18, 17, 19))])
+def test_rows_alone_equal_the_matrix_conductances_summed_in_term_order(dim, shape):
+    """A row done alone (no block: the crater's rows, each with its own term list) takes its
+    three principal axes as the lanes of one vector (row_sums); the assembled matrix takes
+    them one at a time (components, term_conductance). Its entries come in term order, so
+    Q_i = sum_t G_it (T_j - T_i) from +0 in that order is the row's exchange computed the
+    plain way: bitwise Q of the rows alone that read path means or caps -- with varying
+    (uniform 0) and flat (1) rows, ablated columns (their own term lists, and pairs with two
+    views) and a cap that acts; the interior rows (2: three weighted sums) to round-off."""
+    fronts = np.r_[[0] * 200, [2] * 6, [1] * 100] if dim == 3 else None
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
+    n = len(V)
+    rng = np.random.default_rng(23)
+    T = 300.0 + 50.0 * rng.random(n)
+    k = kfield(n, [0.9, 0.6, 0.35])
+    depth = idx[:, -1]
+    k[depth < shape[-1] // 5] *= 0.5  # a jump: the cap acts on flat rows near it
+    hot = depth >= shape[-1] // 2
+    # k varying along the paths on one axis only: the other lanes keep k_0, which is not the
+    # harmonic mean of equal values for these k (1 / (1 / k) != k, also for k / 2; 2-D and 3-D)
+    one_axis = kfield(n, [0.90045, 0.71592, 0.357805])
+    for kv in (one_axis[0], one_axis[0] / 2):
+        assert np.all(1.0 / (1.0 / kv) != kv)
+    one_axis[depth < shape[-1] // 5] *= 0.5
+    one_axis[hot, AXES[dim][0]] *= 1.0 + 0.3 * rng.random(hot.sum())
+    k[hot] *= 1.0 + 0.3 * rng.random((hot.sum(), 3))
+    for field in (k, one_axis):
+        kmin, uni = op.row_minima(field)
+        assert (uni == 0).sum() > n // 4 and (uni == 1).any() and (uni == 2).any()
+        Q, QD = rows_one_at_a_time(op, T, field, (kmin, uni), np.zeros(2 * dim))
+        assert not QD.any()  # (no prescribed temperatures)
+        r, c, v = op._core.matrix(field, kmin)
+        ref = np.zeros(n)
+        for row, col, g in zip(r.tolist(), c.tolist(), v.tolist()):
+            if row != col:  # (the diagonal comes last in each row)
+                ref[row] += g * (T[col] - T[row])
+        # (a row whose reach has its own k, uniform 2, takes three weighted sums instead)
+        path = uni < 2
+        assert np.array_equal(Q[path], ref[path])
+        assert np.abs(Q - ref).max() <= 1e-12 * np.abs(T).max() * np.abs(v).max() * 50.0
+    if dim == 3:
+        assert op.averaged.any() and (~op.assembled).any()  # two views; removed rows
+
+
 @pytest.mark.parametrize("dim, shape", [(2, (23, 21)), (3, (18, 17, 19))])
 def test_general_blocks_in_the_transposed_window_equal_the_rows_one_by_one(dim, shape):
     """Where the last call did more general blocks across columns than along them (k varying
