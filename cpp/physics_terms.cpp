@@ -629,26 +629,36 @@ void energy_density(std::int64_t n, const double* T, const double* rho, const De
 void gas_flux(std::int64_t m, const std::int64_t* o, const std::uint8_t* last, const double* rho_dot,
               const double* V, const double* A, const double* hg, bool central, double* Qg, double* mdot,
               double* out) {
-  std::int64_t col = 0;
-  for (std::int64_t k = 0; k < m; ++k)
-    if (last[k]) ++col;  // columns in order
-  double F = 0.0;  // through the face below the current particle
-  for (std::int64_t k = m - 1; k >= 0; --k) {
-    const std::int64_t p = o[k];
-    if (last[k]) {  // the back end of a new column (walking from the back)
-      F = 0.0;
-      --col;
+  // whole columns on each thread: its share of the entries, both ends moved on to a column's
+  // front (the entry after a back end), each column walked from the back as on one thread
+  parallel_region(threaded(m), [=] {
+    std::int64_t lo, hi;
+    thread_range(m, lo, hi);
+    auto front_from = [=](std::int64_t k) {  // the first column front at or after k (or m)
+      while (k > 0 && k < m && !last[k - 1]) ++k;
+      return k;
+    };
+    lo = front_from(lo), hi = front_from(hi);
+    std::int64_t col = 0;  // the columns before hi
+    for (std::int64_t k = 0; k < hi; ++k) col += last[k];
+    double F = 0.0;  // through the face below the current particle
+    for (std::int64_t k = hi - 1; k >= lo; --k) {
+      const std::int64_t p = o[k];
+      if (last[k]) {  // the back end of a new column (walking from the back)
+        F = 0.0;
+        --col;
+      }
+      const bool front = k == 0 || last[k - 1];
+      // the enthalpy the gas carries through the face below p and the one above it
+      const double h_below = last[k] ? 0.0 : central ? 0.5 * (hg[p] + hg[o[k + 1]]) : hg[o[k + 1]];
+      const double h_above = front || !central ? hg[p] : 0.5 * (hg[o[k - 1]] + hg[p]);
+      const double below = F * h_below;
+      F -= rho_dot[p] * V[p];
+      Qg[p] = below - F * h_above;
+      mdot[p] = F / A[p];
+      if (front) out[col] = F * h_above;
     }
-    const bool front = k == 0 || last[k - 1];
-    // the enthalpy the gas carries through the face below p and the one above it
-    const double h_below = last[k] ? 0.0 : central ? 0.5 * (hg[p] + hg[o[k + 1]]) : hg[o[k + 1]];
-    const double h_above = front || !central ? hg[p] : 0.5 * (hg[o[k - 1]] + hg[p]);
-    const double below = F * h_below;
-    F -= rho_dot[p] * V[p];
-    Qg[p] = below - F * h_above;
-    mdot[p] = F / A[p];
-    if (front) out[col] = F * h_above;
-  }
+  });
 }
 
 void beer_lambert(std::int64_t m, const std::int64_t* o, const std::uint8_t* last, const double* mu,

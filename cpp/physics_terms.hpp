@@ -99,6 +99,7 @@ void energy_density(std::int64_t n, const double* T, const double* rho, const De
 // that leaves a column, F_above(front) h_g(front) (out, per column in order), is what the
 // column carried, and the sum of Qg over a column is minus it. mdot (n): F_above / A
 // (kg m^-2 s^-1, the flux through the particle's front-side face; A the column's lateral area).
+// Whole columns on each thread (the same operations as one thread's walk).
 void gas_flux(std::int64_t m, const std::int64_t* o, const std::uint8_t* last, const double* rho_dot,
               const double* V, const double* A, const double* hg, bool central, double* Qg, double* mdot,
               double* out);

@@ -6,15 +6,20 @@ from __future__ import annotations
 import numpy as np
 
 
-def on_two_threads(f):
-    """f() with the core on two OpenMP threads (then the thread count as it was)."""
+def on_threads(n, f):
+    """f() with the core on n OpenMP threads (then the thread count as it was)."""
     from msph import _core
     before = _core.get_max_threads()
     try:
-        _core.set_num_threads(2)
+        _core.set_num_threads(n)
         return f()
     finally:
         _core.set_num_threads(before)
+
+
+def on_two_threads(f):
+    """f() with the core on two OpenMP threads (then the thread count as it was)."""
+    return on_threads(2, f)
 
 
 def rows_one_at_a_time(op, T, k, bounds, Tface):

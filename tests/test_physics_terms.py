@@ -11,6 +11,8 @@ from msph.physics import energy, material
 from msph.physics.boundary import Boundary
 from msph.physics.columns import Columns
 
+from operator_checks import on_threads
+
 RNG = np.random.default_rng(11)
 
 
@@ -153,8 +155,8 @@ def test_energy_density_and_its_inverse(name):
     assert np.all(Tg[skip] == 500.0)
 
 
-def columns_case(seed=5):
-    b = geometry.box([1e-3, 1.2e-3, 2e-3], counts=(4, 3, 9))
+def columns_case(seed=5, counts=(4, 3, 9)):
+    b = geometry.box([1e-3, 1.2e-3, 2e-3], counts=counts)
     cols = Columns(b.points, b.spacing[:-1])
     alive = np.ones(b.size, bool)
     z = b.points[:, -1]
@@ -165,18 +167,25 @@ def columns_case(seed=5):
 
 
 @pytest.mark.parametrize("central", [True, False])
-def test_gas_flux_face_enthalpy_and_conservation(central):
+@pytest.mark.parametrize("counts", [(4, 3, 9), (22, 19, 17)])
+def test_gas_flux_face_enthalpy_and_conservation(central, counts):
     """Per column (an independent loop from the back): the gas made below each face crosses
     it with the mean h_g of the two particles beside the face (central, the default) or that
     of the particle below (upwind); each particle gains (flux in) h_face(below) - (flux out)
     h_face(above); what leaves the front is what the column made, with the front's own h_g;
-    and the particles' energy changes plus what leaves add up to zero."""
-    b, cols, alive, rng = columns_case()
+    and the particles' energy changes plus what leaves add up to zero. A body large enough for
+    two threads (whole columns on each, split anywhere in its entries) gives the same bits on
+    two threads as on one."""
+    b, cols, alive, rng = columns_case(counts=counts)
     V = b.volumes * alive
     A = np.full(b.size, 0.37e-6)
     rdot = np.where(alive, -rng.uniform(0.0, 50.0, b.size), 0.0)
     hg = rng.uniform(1e5, 3e6, b.size)
-    Qg, mdot, out = cols.gas_flux(rdot, V, A, hg, central=central)
+    Qg, mdot, out = on_threads(1, lambda: cols.gas_flux(rdot, V, A, hg, central=central))
+    if b.size > 4096:  # (kParallelMin: fewer entries run on one thread)
+        assert not cols._last[cols._o.size // 2 - 1]  # (two threads' even split: inside a column)
+        two = on_threads(2, lambda: cols.gas_flux(rdot, V, A, hg, central=central))
+        assert all(np.array_equal(x, y) for x, y in zip((Qg, mdot, out), two))
     z = b.points[:, -1]
     for k, c in enumerate(np.unique(cols.column_of[cols.front])):
         ids = np.flatnonzero((cols.column_of == c) & alive)
