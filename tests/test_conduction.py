@@ -57,6 +57,21 @@ def random_temperatures(shape, seed):
 
 
 
+def ablated_body(dim, shape, seed):
+    """A lattice operator of ``shape`` (spacing 1 mm; in 3-D with ablated columns) with random
+    temperatures (300-350 K) and an orthotropic k halved in the front fifth (a jump: flat rows
+    near it whose partners' minima let the cap act): (op, idx, n, rng, T, k, depth)."""
+    fronts = np.r_[[0] * 200, [2] * 6, [1] * 100] if dim == 3 else None
+    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
+    n = len(V)
+    rng = np.random.default_rng(seed)
+    T = 300.0 + 50.0 * rng.random(n)
+    k = kfield(n, [0.9, 0.6, 0.35])
+    depth = idx[:, -1]
+    k[depth < shape[-1] // 5] *= 0.5
+    return op, idx, n, rng, T, k, depth
+
+
 @pytest.mark.parametrize("dim, shape, dx", [(1, (12,), 1e-3), (2, (9, 10), [1e-3, 0.8e-3]),
                                             (3, (7, 8, 9), [0.5e-3, 0.7e-3, 0.4e-3])])
 def test_symmetric_conservative_and_quadratics_exact_with_face_fractions(dim, shape, dx):
@@ -642,14 +657,7 @@ def test_blocks_equal_the_rows_one_by_one_and_threads_agree(dim, shape):
     block, so each row is done alone), with flat (uniform 1), varying (0) and interior (2)
     rows, ablated columns and a cap that acts, and with k uniform; and bitwise the same on 1
     and 2 threads."""
-    fronts = np.r_[[0] * 200, [2] * 6, [1] * 100] if dim == 3 else None
-    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
-    n = len(V)
-    rng = np.random.default_rng(11)
-    T = 300.0 + 50.0 * rng.random(n)
-    k = kfield(n, [0.9, 0.6, 0.35])
-    depth = idx[:, -1]
-    k[depth < shape[-1] // 5] *= 0.5  # a jump: flat rows near it whose partners' minima let the cap act
+    op, idx, n, rng, T, k, depth = ablated_body(dim, shape, 11)
     hot = depth >= 2 * shape[-1] // 3
     k[hot] *= 1.0 + 0.3 * rng.random((hot.sum(), 3))  # heated: k differs from cell to cell
     Tface = np.zeros(2 * dim)
@@ -678,14 +686,7 @@ def test_rows_alone_equal_the_matrix_conductances_summed_in_term_order(dim, shap
     plain way: bitwise Q of the rows alone that read path means or caps -- with varying
     (uniform 0) and flat (1) rows, ablated columns (their own term lists, and pairs with two
     views) and a cap that acts; the interior rows (2: three weighted sums) to round-off."""
-    fronts = np.r_[[0] * 200, [2] * 6, [1] * 100] if dim == 3 else None
-    op, st, idx, x, V, dx = lattice_op(shape, 1e-3, fronts=fronts)
-    n = len(V)
-    rng = np.random.default_rng(23)
-    T = 300.0 + 50.0 * rng.random(n)
-    k = kfield(n, [0.9, 0.6, 0.35])
-    depth = idx[:, -1]
-    k[depth < shape[-1] // 5] *= 0.5  # a jump: the cap acts on flat rows near it
+    op, idx, n, rng, T, k, depth = ablated_body(dim, shape, 23)
     hot = depth >= shape[-1] // 2
     # k varying along the paths on one axis only: the other lanes keep k_0, which is not the
     # harmonic mean of equal values for these k (1 / (1 / k) != k, also for k / 2; 2-D and 3-D)
