@@ -430,10 +430,9 @@ void Stepper::energy_update(const double* E_state, const double* T_state, double
     std::uint8_t* const skip = skip_.data();
     const std::uint8_t *const hold = hold_.data(), *const owned = owned_.data();
     const std::int64_t n = n_;
-    for (std::int64_t i = 0; i < n; ++i) {  // (branch-free: one vectorised pass)
-      const bool sk = hold[i] || !owned[i];
-      skip[i] = sk;
-      T_out[i] = sk ? T_state[i] : T_out[i];
+    for (std::int64_t i = 0; i < n; ++i) {
+      skip[i] = hold[i] || !owned[i];
+      if (skip[i]) T_out[i] = T_state[i];
     }
   }
   for (std::size_t g = 0; g < group_ids_.size(); ++g) {
