@@ -65,6 +65,31 @@ def test_bench_paper_cli_smoke(tmp_path):
     assert k["bytes_per_pass"] >= 8000 * 8 * 5  # T, k (3) and Q of every row at least
 
 
+def test_bench_paper_from_times_the_steps_after_the_given_step(tmp_path):
+    """``--from STEP``: the Simulation advanced to STEP first (here across the ablating case's
+    first removals, which begin near step 200), then --steps steps timed in blocks against
+    reference passes; a STEP the run cannot reach, or --from with another benchmark, is a
+    clear error (exit 2) that writes no JSON."""
+    import json
+
+    out = tmp_path / "late.json"
+    r = cli("bench", "paper", "--case", "gfrp-laser-small", "--steps", "4", "--from", "300", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    late = json.loads(out.read_text())["interleaved_late"]
+    assert late["first_step"] == 300  # (without the advance: 1, after the warm-up step)
+    assert late["last_step"] == 300 + late["blocks"] * late["block_steps"] and late["blocks"] * late["block_steps"] >= 4
+    assert late["ratio"] >= late["best_ratio"] > 0 and late["advance_s"] > 0
+    assert f"late in the run, steps 301-{late['last_step']}" in r.stdout
+    bad = tmp_path / "bad.json"
+    for args in (("paper", "--case", "gfrp-laser-small", "--steps", "4", "--from", "797"),
+                 ("paper", "--case", "gfrp-laser-small", "--from", "-1"),
+                 ("paper", "--case", "tacot-tc1", "--steps", "2", "--from", "5"),
+                 ("size", "--from", "5")):
+        r = cli("bench", *args, "--json", str(bad))
+        assert r.returncode == 2 and "--from" in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+        assert not bad.exists()
+
+
 def test_bench_size_runs_each_size_in_its_own_process():
     """Rows with set-up, time per step and peak RSS per size; the time step scaled with the
     spacing squared; a size that cannot run is a row that says why, not a crash."""

@@ -53,10 +53,22 @@ def _timed_run(c, steps: int, rebuild: str = "local", stage: str = "auto"):
 
 
 def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: bool = False,
-          reference_steps: int = 3, overrides=None, say=print, stage: str = "auto") -> dict:
+          reference_steps: int = 3, overrides=None, say=print, stage: str = "auto", start: int = 0) -> dict:
+    """The case's first ``steps`` steps timed through ``msph.run`` (phases, setup, memory), the
+    reference kernel's pass on its lattice and the interleaved ratio (3-D cases), the
+    conduction operator alone; ``start`` > 0: also ``steps`` steps from step ``start`` on,
+    interleaved with reference passes (the run advanced there first, untimed), since the
+    first steps are usually a run's cheapest; ``compare_reference``: the paper's algorithm."""
     c = casemod.load(case_name, overrides)
     nsteps = max(1, math.ceil(c.time.end / c.time.dt - 1e-9))
     steps = min(steps, nsteps)
+    if start < 0 or start + steps > nsteps:
+        raise casemod.CaseError([f"--from: {start} is not a step from which {steps} step(s) of {c.name} can "
+                                 f"run (0 <= --from <= {nsteps - steps}: the run has {nsteps} steps)"],
+                                "msph bench paper")
+    if start > 0 and c.geometry.dim != 3:
+        raise casemod.CaseError([f"--from: {start}: the late steps are timed against the reference kernel, "
+                                 f"which is 3-D; {c.name} is {c.geometry.dim}-D"], "msph bench paper")
     meta, _ = _timed_run(c, steps, stage=stage)
     n = int(meta["particles"])
     loop = float(meta["wall_s"])
@@ -81,7 +93,7 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
     if steps < nsteps:
         say("    (a lower bound: a run's first steps are usually its cheapest -- in the paper's case the "
             "last ones cost\n     2-3x as much, as the charring zone, where k varies, and the crater grow; "
-            f"--steps {nsteps} runs them all)")
+            f"--steps {nsteps} runs them all,\n     --from STEP times --steps steps from STEP on)")
     say(f"  operator storage                                   {out['operator_bytes_per_particle']:8.0f} B/particle")
     say(f"  peak memory (RSS)                                  {out['peak_rss_mb']:8.0f} MB")
     say("  time per step by phase:")
@@ -106,6 +118,15 @@ def paper(case_name: str = "gfrp-laser", steps: int = 50, compare_reference: boo
             f"{il['pass_s'] * 1e3:.2f} ms, {il['ratio']:.2f} passes per step")
         say(f"      (the best block {il['best_step_s'] * 1e3:.2f} ms, {il['best_ratio']:.2f} passes: the first "
             f"steps, where the bulk is still cold; steps cost more as the heat spreads)")
+        if start > 0:
+            late = interleaved_ratio(c, steps, stage=stage, start=start)
+            out["interleaved_late"] = late
+            say(f"    late in the run, steps {late['first_step'] + 1}-{late['last_step']} (the run advanced "
+                f"there first, untimed: {late['advance_s']:.1f} s) in blocks of {late['block_steps']}, a pass "
+                f"before each:")
+            say(f"      the mean step {late['step_s'] * 1e3:.2f} ms against the best pass "
+                f"{late['pass_s'] * 1e3:.2f} ms, {late['ratio']:.2f} passes per step (the best block "
+                f"{late['best_step_s'] * 1e3:.2f} ms, {late['best_ratio']:.2f} passes)")
     kern = conduction_kernel(c)
     bw = copy_bandwidth()
     out["conduction_kernel"] = kern
@@ -162,9 +183,11 @@ def reference_pass_time(c, repeat: int = 7) -> dict:
     return {"pass_s": best, "rows": int(np.prod(shape)), "points": int(flat.size) + 1}
 
 
-def interleaved_ratio(c, steps: int = 30, block_steps: int = 5, stage: str = "auto") -> dict:
-    """The first ``steps`` steps of case ``c`` (the Simulation alone, no outputs) in blocks of
-    ``block_steps``, a reference pass before each block. ``ratio``: their mean step over the
+def interleaved_ratio(c, steps: int = 30, block_steps: int = 5, stage: str = "auto", start: int = 0) -> dict:
+    """The first ``steps`` steps of case ``c`` (the Simulation alone, no outputs; with ``start``
+    > 0 the steps after step ``start``, the Simulation advanced there first, untimed:
+    ``advance_s``) in blocks of ``block_steps``, a reference pass before each block
+    (``first_step``, ``last_step``: the Simulation's step index before and after them). ``ratio``: their mean step over the
     best pass; ``best_ratio``: the best block's step over it. Both are measured side by side,
     so a busy moment of the machine does not land on one of them only (the run's mean step
     against a best pass, with outputs, overstates the ratio when it is noisy). The first
@@ -178,7 +201,13 @@ def interleaved_ratio(c, steps: int = 30, block_steps: int = 5, stage: str = "au
         warnings.simplefilter("ignore")
         sim = Simulation(c, force=True, stage=stage)
     dt = c.time.dt
-    sim.step(dt)  # warm
+    t0 = time.perf_counter()
+    if start > 0:
+        sim.advance(start, dt)
+    else:
+        sim.step(dt)  # warm
+    advance_s = time.perf_counter() - t0
+    first_step = sim.step_index
     blocks = max(1, math.ceil(steps / block_steps))
     best_step = best_pass = math.inf
     total = 0.0
@@ -193,7 +222,8 @@ def interleaved_ratio(c, steps: int = 30, block_steps: int = 5, stage: str = "au
         best_step = min(best_step, took / block_steps)
     mean_step = total / (blocks * block_steps)
     return {"blocks": blocks, "block_steps": block_steps, "step_s": mean_step, "best_step_s": best_step,
-            "pass_s": best_pass, "ratio": mean_step / best_pass, "best_ratio": best_step / best_pass}
+            "pass_s": best_pass, "ratio": mean_step / best_pass, "best_ratio": best_step / best_pass,
+            "first_step": first_step, "last_step": sim.step_index, "advance_s": advance_s}
 
 
 def copy_bandwidth(mb: int = 128, repeat: int = 5) -> float:

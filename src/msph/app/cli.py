@@ -210,10 +210,14 @@ def _bench(args) -> int:
     import json
 
     from . import bench
+    from ..case import CaseError
 
+    if args.start is not None and args.what != "paper":
+        raise CaseError([f"--from: {args.start}: only 'msph bench paper' times late steps"], "msph bench")
     if args.what == "paper":
         out = bench.paper(args.case or DEFAULT_CASE, steps=args.steps or 50, compare_reference=args.compare_reference,
-                          reference_steps=args.reference_steps, overrides=args.set, stage=args.stage)
+                          reference_steps=args.reference_steps, overrides=args.set, stage=args.stage,
+                          start=args.start or 0)
     elif args.what == "scaling":
         case = args.scaling_case or args.case or DEFAULT_CASE
         if args.model:
@@ -365,6 +369,10 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case value")
     s.add_argument("--steps", type=int, default=None,
                    help="steps to run and time (default 50; 'overhead': 2000 per timing)")
+    s.add_argument("--from", dest="start", type=int, default=None, metavar="STEP",
+                   help="'paper': also time --steps steps from step STEP on against reference passes "
+                        "(the run advanced there first, untimed): a run's first steps are usually its "
+                        "cheapest (e.g. --from 8000 for the paper case's late steps)")
     s.add_argument("--compare-reference", action="store_true",
                    help="also time the paper's algorithm (rebuild every stage) and compare")
     s.add_argument("--reference-steps", type=int, default=3,
