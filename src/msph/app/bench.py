@@ -187,8 +187,8 @@ def interleaved_ratio(c, steps: int = 30, block_steps: int = 5, stage: str = "au
     """The first ``steps`` steps of case ``c`` (the Simulation alone, no outputs; with ``start``
     > 0 the steps after step ``start``, the Simulation advanced there first, untimed:
     ``advance_s``) in blocks of ``block_steps``, a reference pass before each block
-    (``first_step``, ``last_step``: the Simulation's step index before and after them). ``ratio``: their mean step over the
-    best pass; ``best_ratio``: the best block's step over it. Both are measured side by side,
+    (``first_step``, ``last_step``: the Simulation's step index before and after them).
+    ``ratio``: their mean step over the best pass; ``best_ratio``: the best block's step over it. Both are measured side by side,
     so a busy moment of the machine does not land on one of them only (the run's mean step
     against a best pass, with outputs, overstates the ratio when it is noisy). The first
     blocks are the cheapest (the best one is usually the first): the cold bulk, untouched by
