@@ -451,12 +451,17 @@ def main(argv: list[str] | None = None) -> int:
         if comm.size == 1 or isinstance(exc, SystemExit):
             raise
         # an error on this rank alone: the others may be waiting for it in a collective
-        # operation; show it and stop every rank (mpiexec reports the abort)
+        # operation; show it and stop every rank (mpiexec reports the abort). The launcher
+        # forwards a rank's output from a pipe and may tear the job down on the abort before it
+        # has read what was written just before (a CI run lost this very message once, on
+        # 2026-12-25), so the rank waits half a second between its flushed message and the abort.
+        import time
         import traceback
 
         sys.stdout.flush()
         print(f"msph: error on MPI rank {comm.rank} of {comm.size}: {type(exc).__name__}: {exc}\n"
               + "".join(traceback.format_exception(exc)), file=sys.stderr, flush=True)
+        time.sleep(0.5)
         comm.abort(1)
         return 1
 
