@@ -324,6 +324,8 @@ def test_a_grading_that_makes_the_stencil_grow_is_refused():
     with pytest.raises(CaseError) as e:
         Simulation(case(1e-3, 100.0))
     assert "layers" in str(e.value) and "growing mode" in str(e.value)
+    # a single material: the message names the spacings, not only a contrast of conductivities
+    assert "planes are 0.001 to 0.001 m apart against a lateral spacing of 0.0001 m" in str(e.value), str(e.value)
     Simulation(case(1e-3, 1.0))
     Simulation(case(5e-4, 100.0))
     with pytest.raises(CaseError) as e:

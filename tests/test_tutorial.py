@@ -38,9 +38,15 @@ def test_cases_and_show_case(work):
     assert "msph cases" in "".join(fenced("bash"))
     r = cli("cases", cwd=work)
     assert r.returncode == 0
-    for line in TEXT.split("msph cases\n```\n", 1)[1].split("```\n", 1)[1].split("```", 1)[0].splitlines():
+    block = TEXT.split("msph cases\n```\n", 1)[1].split("```\n", 1)[1].split("```", 1)[0]
+    for line in block.splitlines():
         if line.strip():
             assert line.split()[0] in r.stdout, line
+    # and the other way: every case the command lists is in the tutorial's copy of its output
+    listed = {ln.split()[0] for ln in block.splitlines() if ln.strip()}
+    for line in r.stdout.splitlines():
+        if line.strip() and not line.endswith(":"):
+            assert line.split()[0] in listed, f"msph cases lists {line.split()[0]!r}, the tutorial does not"
     r = cli("show-case", "gfrp-laser-small", cwd=work)
     assert r.returncode == 0 and msph.load_case("gfrp-laser-small").name in r.stdout
 

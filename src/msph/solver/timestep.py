@@ -239,13 +239,24 @@ class TimeStepCheck:
                 symbol = abs(spectrum[0]) * (1 + 1e-5)
                 source = "the assembled operator of the layers (Lanczos)"
         if spectrum is not None and spectrum[1] > 1e-6 * abs(spectrum[0]) and spectrum[1] * case.time.end > 6.9:
+            cause = ("the MSPH stencil cannot follow the contrast of conductivities between these layers; "
+                     "give thin layers more planes (their own spacing), or reduce the contrast")
+            if self.depth is not None and self.dim > 1:
+                # graded planes: on the mapped lattice conduction along z is k_z / s and across
+                # it s k (DepthMap), so planes much finer or coarser than the lateral spacing
+                # are an anisotropy the stencil may not follow, in a single material too
+                dz = np.diff(self.depth.planes)
+                cause = (f"the MSPH stencil cannot follow this stack: its planes are {dz.min():.3g} to "
+                         f"{dz.max():.3g} m apart against a lateral spacing of {self.lattice.spacing[0]:.3g} m "
+                         f"(on the lattice the computation runs on, whose z spacing is "
+                         f"{self.depth.dxi:.3g} m, that is an anisotropy of the conductivities), or the "
+                         f"contrast of conductivities between its layers; bring the finest and the coarsest "
+                         f"spacings along z closer to the lateral spacing, or reduce the contrast")
             problems.append(
                 f"layers: the conduction operator of this stack has a growing mode (rate {spectrum[1]:.3g} "
                 f"1/s, {spectrum[1] / abs(spectrum[0]):.2g} of the fastest decay: a round-off error would "
                 f"grow by a factor e^{spectrum[1] * case.time.end:.3g} by time.end), whatever the time "
-                f"step: the MSPH stencil cannot follow the contrast of conductivities between these "
-                f"layers; give thin layers more planes (their own spacing), or reduce the contrast "
-                f"(docs/numerics.md)")
+                f"step: {cause} (docs/numerics.md)")
         # (every rank decides alike: the ranks' rates differ, their largest is the limit)
         two_views = self.comm.max([float(self.cond.averaged.any())])[0] > 0
         if two_views and not layered:
