@@ -120,6 +120,13 @@ def test_bench_scaling_prints_the_table_and_the_model(tmp_path):
     assert m.returncode == 0, m.stderr
     model = json.loads(out.read_text())
     assert [x["ranks"] for x in model] == [2, 4, 128]
-    # from the plan: 2 ranks of the 40^3 box exchange 3 ghost layers of 40 x 40 particles
-    assert model[0]["ghosts_mean"] == 3 * 40 * 40
-    assert all(x["halo_bytes_mean"] < 0.2 * x["allgather_bytes_mean"] for x in model)
+    # from the plan: 2 ranks of the 40^3 box hold 2 r + 1 = 5 ghost layers of 40 x 40 particles
+    # (r = 2, docs/parallel.md)
+    assert model[0]["ghosts_mean"] == 5 * 40 * 40
+    assert all(x["halo_bytes_mean"] < 0.25 * x["allgather_bytes_mean"] for x in model[1:])
+    # the model is the runs' plan: for gfrp-laser-small on 2 ranks, what the run above measured
+    m = subprocess.run([sys.executable, "-m", "msph", "bench", "scaling", "gfrp-laser-small",
+                        "--model", "2", "--json", str(out)], capture_output=True, text=True, timeout=120)
+    assert m.returncode == 0, m.stderr
+    small = json.loads(out.read_text())[0]
+    assert small["halo_bytes_mean"] == rows[1]["halo_bytes_per_rank_step"], (small, rows[1])

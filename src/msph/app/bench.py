@@ -398,14 +398,12 @@ def halo_model(case_name: str = "gfrp-laser", ranks=(2, 4, 8, 16, 32, 64, 128), 
                say=print) -> list[dict]:
     """Communication per rank per step from the decomposition's plan (no run, no MPI): the
     halo of this code against the paper's all-gather of the same fields of every particle."""
-    from ..numerics import geometry
     from .. import parallel
-    from ..numerics.kernels import support
+    from ..solver.simulation import case_lattice, case_stencil, ghost_radius
 
     c = casemod.load(case_name, overrides)
-    g = c.geometry
-    lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
-    h = g.h_over_dx * float(np.max(lat.spacing))
+    lat, _ = case_lattice(c)  # the Simulation's lattice, stencil and ghost columns
+    radius = ghost_radius(lat, case_stencil(c, lat))
     f = exchanged_fields_per_step(c)
     rows = []
     say(f"msph bench scaling --model: {c.name}, {lat.size} particles, {f} field(s) exchanged "
@@ -414,7 +412,7 @@ def halo_model(case_name: str = "gfrp-laser", ranks=(2, 4, 8, 16, 32, 64, 128), 
         f"{'all-gather kB/rank':>19} {'halo/all-gather':>16}")
     for P in ranks:
         try:
-            d = parallel.Decomposition(lat.shape, lat.spacing, support(g.kernel) * h, P)
+            d = parallel.Decomposition(lat.shape, lat.spacing, radius, P)
         except parallel.DecompositionError as exc:
             say(f"  {P:>5}  not possible: {exc}")
             continue

@@ -41,6 +41,36 @@ from .diagnostics import BlowUp, Diagnostics
 from .timestep import TimeStepCheck
 
 
+def case_lattice(case: Case) -> tuple[geometry.Lattice, geometry.DepthMap | None]:
+    """The lattice the computation runs on, and for graded layers the map of its planes to the
+    physical depths (None: a uniform lattice)."""
+    g = case.geometry
+    planes = case.z_planes()
+    if planes is None:
+        return geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing), None
+    # a mapped lattice: its own count of planes at the geometry's z spacing
+    dxi = g.z_spacing()
+    lat = geometry.lattice([*g.lengths[:-1], (len(planes) - 1) * dxi], counts=[*g.particle_counts()[:-1], len(planes)])
+    return lat, geometry.DepthMap(planes, float(lat.spacing[-1]))
+
+
+def case_stencil(case: Case, lat) -> conduction.Stencil:
+    """The interior conduction stencil of the case's kernel and h/dx on lattice ``lat``."""
+    g = case.geometry
+    try:
+        return conduction.interior_stencil(g.kernel, g.h_over_dx, lat.spacing)
+    except ValueError as exc:
+        raise CaseError([f"geometry.h_over_dx: {g.h_over_dx:g} with geometry.kernel = {g.kernel!r}: {exc}; "
+                         f"use cubic_spline with h/dx 1.1-1.25 (default 1.2) or wendland_c2 with "
+                         f"1.2-1.5"], case.name) from None
+
+
+def ghost_radius(lat, stencil) -> float:
+    """The radius of a rank's ghost columns: the stencil's reach twice (a partner's terms and its
+    support minima are then computed on the rank too)."""
+    return float(np.max((2 * stencil.reach) * lat.spacing))
+
+
 @dataclass
 class Rates:
     """One stage: dE/dt per particle and the powers crossing the surface (W; per m or m^2 in
@@ -86,30 +116,15 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self.comm = comm if comm is not None else parallel.Comm()
         g = case.geometry
         self.dim = d = g.dim
-        planes = case.z_planes()
         #: graded layers: the physical depth of the lattice's planes (None: uniform)
-        self.depth = None
-        if planes is None:
-            lat = geometry.lattice(g.lengths, counts=g.counts, spacing=g.spacing)
-        else:  # a mapped lattice: its own count of planes at the geometry's z spacing
-            dxi = g.z_spacing()
-            lat = geometry.lattice([*g.lengths[:-1], (len(planes) - 1) * dxi],
-                                   counts=[*g.particle_counts()[:-1], len(planes)])
-            self.depth = geometry.DepthMap(planes, float(lat.spacing[-1]))
+        lat, self.depth = case_lattice(case)
         self.lattice = lat
         self.n_global = lat.size
         self.h = g.h_over_dx * float(np.max(lat.spacing))
+        self.stencil = case_stencil(case, lat)
         try:
-            self.stencil = conduction.interior_stencil(g.kernel, g.h_over_dx, lat.spacing)
-        except ValueError as exc:
-            raise CaseError([f"geometry.h_over_dx: {g.h_over_dx:g} with geometry.kernel = {g.kernel!r}: {exc}; "
-                             f"use cubic_spline with h/dx 1.1-1.25 (default 1.2) or wendland_c2 with "
-                             f"1.2-1.5"], case.name) from None
-        # ghost columns: the stencil's reach twice (a partner's terms and its support minima
-        # are then computed here too), as a radius for the decomposition
-        ghost_radius = float(np.max((2 * self.stencil.reach) * lat.spacing))
-        try:
-            self.decomposition = parallel.Decomposition(lat.shape, lat.spacing, ghost_radius, self.comm.size)
+            self.decomposition = parallel.Decomposition(lat.shape, lat.spacing, ghost_radius(lat, self.stencil),
+                                                        self.comm.size)
         except parallel.DecompositionError as exc:
             raise CaseError([f"geometry.counts: {exc}"], case.name) from None
         self.part = self.decomposition.part(self.comm.rank)
