@@ -115,18 +115,44 @@ def test_reference_command(tmp_path):
     assert out.read_text(encoding="utf-8") == case_reference()
 
 
+def _anchors(page) -> set[str]:
+    """The anchors GitHub gives a page's headings: the text lowercased, every character but
+    letters, digits, spaces, hyphens and underscores dropped, spaces made hyphens (a repeated
+    heading gets -1, -2, ...)."""
+    import re
+
+    seen: dict[str, int] = {}
+    out = set()
+    in_code = False
+    for line in page.read_text(encoding="utf-8").splitlines():
+        if line.startswith("```"):
+            in_code = not in_code
+        m = None if in_code else re.match(r"#{1,6} (.*)", line)
+        if not m:
+            continue
+        slug = "".join(ch for ch in m.group(1).strip().lower() if ch.isalnum() or ch in " -_").replace(" ", "-")
+        n = seen.get(slug, 0)
+        seen[slug] = n + 1
+        out.add(slug if n == 0 else f"{slug}-{n}")
+    return out
+
+
 def test_relative_links_resolve():
-    """Links between the README and docs/*.md point at files that exist."""
+    """Links between the README and docs/*.md point at files that exist, and at headings that
+    exist in them (#anchor)."""
     import re
 
     bad = []
     for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
         for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text(encoding="utf-8")):
-            if target.startswith(("http://", "https://", "#", "mailto:")):
+            if target.startswith(("http://", "https://", "mailto:")):
                 continue
-            path = target.split("#", 1)[0]
-            if not (page.parent / path).exists():
+            path, _, anchor = target.partition("#")
+            dest = page if not path else page.parent / path
+            if not dest.exists():
                 bad.append(f"{page.relative_to(ROOT)} -> {target}")
+            elif anchor and dest.suffix == ".md" and anchor not in _anchors(dest):
+                bad.append(f"{page.relative_to(ROOT)} -> {target} (no such heading)")
     assert not bad, "broken links: " + ", ".join(bad)
 
 

@@ -308,7 +308,7 @@ def test_bad_grading_is_refused_naming_the_key(text, key, what):
 def test_a_grading_that_makes_the_stencil_grow_is_refused():
     """In 3-D a z spacing far from the lateral one makes the mapped lattice strongly
     anisotropic, k' = k (s, s, 1/s). At 10 lateral spacings (s = 10 on the lattice of the
-    lateral spacing; the interior stencil's symbol grows beyond about 7) the assembled operator
+    lateral spacing; the interior stencil's symbol grows beyond about 8.8) the assembled operator
     of a 1.1 x 1.1 x 10 mm body has a growing mode (+0.3 % of its fastest decay rate, 0.5 1/s):
     over a 100 s run the check refuses it, naming the layers (over 1 s, a factor e^0.5 on the
     round-off, it lets it run); at 5 spacings there is none. Neighbouring spacings that jump by

@@ -448,9 +448,9 @@ def test_turned_plies_against_finite_volumes(plies, plane):
     against an independent vertex-centred finite-volume solver with the full tensor per ply
     (tests/laminate_fv_reference.py) on a lattice twice as fine. Measured: largest difference
     0.64 K ([45/0]) and 0.90 K (quasi-isotropic) of a 46 K peak; the skew of the spot -- T at
-    (+0.3, +0.3) mm from its centre less T at (+0.3, -0.3) mm, on the face whose ply is at 45
+    (+0.25, +0.25) mm from its centre less T at (+0.25, -0.25) mm, on the face whose ply is at 45
     degrees -- 5.33 K against 5.13 K and -4.53 K against -4.31 K. Halving msph's spacing gave
-    0.32 and 0.38 K against the same reference (second order) and skews of 5.23 and -4.44 K."""
+    0.33 and 0.38 K against the same reference (second order) and skews of 5.23 and -4.44 K."""
     T, ref = _turned_plate(plies)
     c, o = T.shape[0] // 2, 2
     skew = lambda F: F[c + o, c + o, plane] - F[c + o, c - o, plane]
@@ -776,8 +776,8 @@ def test_turned_plies_time_step_without_the_assembled_operator(monkeypatch, grad
     rate = Simulation(casemod.validate(raw)).stability.rate
     monkeypatch.setattr(TimeStepCheck, "_structure_spectrum", lambda self, ext, limit=200_000: None)
     sim = Simulation(casemod.validate(raw))
-    print(f"\nturned plies: fastest decay rate {sim.stability.rate:.5g} 1/s from the symbols, "
-          f"{rate:.5g} 1/s from the assembled operator")
+    print(f"\nturned plies: fastest decay rate {sim.stability.rate:.5g} 1/s without the assembled operator "
+          f"({sim.stability.source.split(' (')[0]}), {rate:.5g} 1/s from the assembled operator")
     assert sim.body.mixed and rate <= sim.stability.rate <= 4.0 * rate
     assert sim.stability.source.startswith("the rigorous bound")
 
