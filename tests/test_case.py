@@ -261,3 +261,41 @@ def test_very_unequal_spacings_are_refused_before_the_stencil_is_built():
                                           "[240, 240, 2] lattice layers per axis, 1156805 points")
     raw["geometry"]["spacing"] = [1e-4, 1e-3, 1e-3]  # 10 times apart on one axis: accepted
     casemod.validate(raw)
+
+
+def test_large_h_over_dx_is_refused_naming_the_key_not_crashed():
+    """h/dx = 2 in 3-D once crashed in the stencil's symmetrisation (an offset at the support
+    radius counted on one side and not on its mirror image: a KeyError traceback); now the
+    stencil is built and refused for its growing mode, naming geometry.h_over_dx. Above 2 in
+    2-D and 3-D (minutes and gigabytes of set-up at 5) it is refused before anything is
+    built; in 1-D it stays allowed."""
+    with pytest.raises(casemod.CaseError) as e:
+        casemod.load("gfrp-laser-small", ["geometry.h_over_dx=2.5"])
+    assert e.value.problems[0].startswith("geometry.h_over_dx: 2.5 is above 2, the most allowed in 3-D")
+    from msph.solver import Simulation
+    with pytest.raises(casemod.CaseError) as e:
+        Simulation(casemod.load("gfrp-laser-small", ["geometry.h_over_dx=2"]))
+    assert "growing mode" in str(e.value) and "geometry.h_over_dx" in str(e.value)
+    casemod.load("semi-infinite-flux", ["geometry.h_over_dx=2.5"])
+
+
+@pytest.mark.parametrize("name", ["a,b", "", "time", 'q"z', " padded", "tab\there"])
+def test_a_probe_name_that_would_break_probes_csv_is_refused(name):
+    """A probe's name is a column of probes.csv: a comma, a quote or a line break in it, an
+    empty one or 'time' once gave a header with more columns than the rows (and a plot that
+    could not read it). Refused naming the probe."""
+    raw = tomllib.loads(casemod.builtin_cases()["gfrp-laser-small"].read_text())
+    raw["probes"][name] = [0.005, 0.005, 0.001]
+    with pytest.raises(casemod.CaseError) as e:
+        casemod.validate(raw)
+    assert "cannot be a column of probes.csv" in str(e.value) and repr(name) in str(e.value)
+
+
+def test_set_reads_quoted_keys_as_toml_does():
+    """--set 'probes."x.5mm"=[...]' names one probe called x.5mm (the key is TOML's), not a
+    table x with a key 5mm"""
+    c = casemod.load("gfrp-laser-small", ['probes."x.5mm"=[0.005, 0.005, 0.0005]', "probes.'ok name'=[0.005, 0.005, 0.001]"])
+    assert c.probes["x.5mm"] == [0.005, 0.005, 0.0005] and c.probes["ok name"] == [0.005, 0.005, 0.001]
+    with pytest.raises(casemod.CaseError) as e:
+        casemod.load("gfrp-laser-small", ['probes."open=1'])
+    assert "malformed key" in str(e.value)

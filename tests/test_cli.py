@@ -120,3 +120,17 @@ def test_a_run_holds_blas_to_one_thread_throughout(tmp_path, monkeypatch):
         after = blas_threads()
     assert len(seen) >= 3 and set(seen) == {1}, seen
     assert after == before  # the user's setting back after the run
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["check", "gfrp-laser-small", "--threads", "100000"], "at most 1024 threads"),   # was a segfault
+    (["run", "tacot-tc1", "--stop-after", "0"], "--stop-after: expected a positive integer"),  # ran a step
+    (["bench", "overhead", "--steps", "-3"], "--steps: expected a positive integer"),   # a traceback
+    (["bench", "size", "--counts", "1"], "needs at least 4 particles per axis"),       # a ZeroDivisionError row
+    (["check", "gfrp-laser-small", "--set", 'name="sub/../../x"'], "must be a name, not a path"),
+    (["check", "gfrp-laser-small", "--set", 'material="gfrp_epxy"'], "1 problem(s)"),  # not also 'required'
+])
+def test_bad_command_lines_exit_2_with_a_message(tmp_path, argv, says):
+    r = run(*argv, cwd=tmp_path)
+    assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, (r.returncode, r.stderr)
+    assert not any(tmp_path.iterdir())  # nothing written

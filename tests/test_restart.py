@@ -414,3 +414,51 @@ def test_sigterm_during_setup_from_the_command_line(tmp_path):
     assert r.returncode == 143, r.stderr
     assert "stopped: interrupted by SIGTERM during set-up, nothing written" in r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "run").exists()
+
+
+def test_overwrite_leaves_nothing_of_the_old_run(tmp_path):
+    """--overwrite once left the old run's fields file and checkpoints beside the new run's
+    files, and a later --restart continued from the stale checkpoint (a traceback: the CSVs
+    had fewer rows than it needed). Now the old outputs go, the user's other files stay, and the
+    restart continues the new run."""
+    f, c = one_d(tmp_path, "time.end=0.04")
+    d = tmp_path / "run"
+    quiet_run(c, out=d)
+    (d / "notes.txt").write_text("mine")
+    old = sorted(p.name for p in (d / "checkpoints").iterdir())
+    r = cli("run", str(f), "--out", str(d), "--overwrite", "--set", "time.end=0.02", "--set",
+            "output.fields_interval=0", "--quiet", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert not (d / "fields.vtkhdf").exists() and (d / "notes.txt").read_text() == "mine"
+    new = sorted(p.name for p in (d / "checkpoints").iterdir())
+    assert new and not set(new) & set(old), (old, new)
+    r = cli("run", "--restart", str(d), "--set", "time.end=0.04", "--quiet", "--no-progress")
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+
+
+def test_damaged_run_directories_are_refused_naming_the_file(tmp_path):
+    """A restart whose probes.csv is gone or short of the checkpoint's rows, a changed case,
+    and msph plot of a damaged run: exit 2 with what is wrong (these were tracebacks, or a
+    message that did not say which key differed), and no empty plot folder left."""
+    import shutil
+
+    f, c = one_d(tmp_path, "time.end=0.04")
+    d = tmp_path / "run"
+    quiet_run(c, out=d)
+    e = tmp_path / "copy"
+    shutil.copytree(d, e)
+    (d / "probes.csv").unlink()
+    r = cli("run", "--restart", str(d), "--set", "time.end=0.08")
+    assert r.returncode == 2 and "probes.csv' is missing" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    (e / "history.csv").write_text((e / "history.csv").read_text().splitlines()[0] + "\n")
+    r = cli("run", "--restart", str(e), "--set", "time.end=0.08")
+    assert r.returncode == 2 and "history.csv' has 0 complete rows, the checkpoint needs" in r.stderr, r.stderr
+    r = cli("run", "--restart", str(e), "--set", "time.end=0.08", "--set", "time.dt=0.001")
+    assert r.returncode == 2 and "time.dt: " in r.stderr and "in the run, 0.001 now" in r.stderr, r.stderr
+    (e / "fields.vtkhdf").write_text("not HDF5")
+    r = cli("plot", str(e), "--out", str(tmp_path / "p"))
+    assert r.returncode == 2 and "cannot be plotted" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "p").exists()
+    (tmp_path / "afile").write_text("")
+    r = cli("plot", str(e), "--out", str(tmp_path / "afile"))
+    assert r.returncode == 2 and "exists and is not a directory" in r.stderr, r.stderr

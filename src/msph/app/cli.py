@@ -96,6 +96,18 @@ def _positive_int(text: str) -> int:
     return n
 
 
+MAX_THREADS = 1024  # (100,000 OpenMP threads crashed the runtime: a segmentation fault, no message)
+
+
+def _thread_count(text: str) -> int:
+    """An argparse type: a number of OpenMP threads, 1 to MAX_THREADS (exit code 2 otherwise)."""
+    n = _positive_int(text)
+    if n > MAX_THREADS:
+        raise argparse.ArgumentTypeError(f"at most {MAX_THREADS} threads, got {text!r} (this machine has "
+                                         f"{os.cpu_count()} cores)")
+    return n
+
+
 def _say(msg: str, stream=None) -> None:
     """Print once per run: on rank 0 of an MPI run (every rank raises the same errors)."""
     from ..parallel import world
@@ -197,10 +209,22 @@ def _plot(args) -> int:
                             args.run_dir)
     from ..io.plot import plot_run
 
+    out = Path(args.out) if args.out else d / "plots"
+    if out.exists() and not out.is_dir():
+        raise CaseError([f"--out: {str(out)!r} exists and is not a directory; choose another"], args.run_dir)
+    existed = out.exists()
     try:
         paths = plot_run(d, args.out, time=args.time)
-    except ValueError as exc:
-        raise CaseError([str(exc)], args.run_dir) from None
+    except (OSError, ValueError, KeyError) as exc:
+        # a damaged run directory (a truncated CSV, a fields file that is not HDF5, run.json
+        # that is not JSON): the error names what could not be read, and no empty folder stays
+        if not existed and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+        where = getattr(exc, "filename", None)
+        raise CaseError([f"RUN_DIR: {str(d)!r} cannot be plotted: {exc}"
+                         + ("" if where or str(d) in str(exc) else
+                            " (run.json, probes.csv, history.csv or fields.vtkhdf is damaged)")],
+                        args.run_dir) from None
     for path in paths:
         print(path)
     return 0
@@ -214,6 +238,9 @@ def _bench(args) -> int:
 
     if args.start is not None and args.what != "paper":
         raise CaseError([f"--from: {args.start}: only 'msph bench paper' times late steps"], "msph bench")
+    if args.json and (os.path.isdir(args.json) or not os.path.isdir(os.path.dirname(os.path.abspath(args.json)))):
+        raise CaseError([f"--json: {args.json!r} is a directory or in a folder that does not exist; "
+                         f"give a file name"], "msph bench")
     if args.what == "paper":
         out = bench.paper(args.case or DEFAULT_CASE, steps=args.steps or 50, compare_reference=args.compare_reference,
                           reference_steps=args.reference_steps, overrides=args.set, stage=args.stage,
@@ -231,6 +258,8 @@ def _bench(args) -> int:
                              steps=args.steps or 2000)
     else:
         counts = _ints(args.counts or "20,40,60,80", "--counts")
+        if min(counts) < 4:
+            raise CaseError([f"--counts: {args.counts!r}: 'size' needs at least 4 particles per axis"], "msph bench")
         out = bench.size(args.case or DEFAULT_CASE, counts=counts, steps=args.steps or 50)
     if args.json:
         with open(args.json, "w") as f:
@@ -324,10 +353,10 @@ def make_parser() -> argparse.ArgumentParser:
                         "seems too large for this machine's memory")
     s.add_argument("--overwrite", action="store_true", help="reuse a non-empty run directory")
     s.add_argument("--quiet", action="store_true", help="no progress or summary output")
-    s.add_argument("--threads", type=_positive_int, metavar="N",
+    s.add_argument("--threads", type=_thread_count, metavar="N",
                    help="OpenMP threads (per MPI rank under mpiexec; default OMP_NUM_THREADS "
                         "or all cores)")
-    s.add_argument("--stop-after", type=int, metavar="STEPS",
+    s.add_argument("--stop-after", type=_positive_int, metavar="STEPS",
                    help="stop after this many steps with a checkpoint, as on SIGTERM (job-length "
                         "control; exit code 4; continue with --restart)")
     s.add_argument("--stage", choices=["auto", "python"], default="auto",
@@ -341,7 +370,7 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case value")
     s.add_argument("--force", action="store_true", help="report even if dt is unstable or the case "
                                                         "seems too large for this machine's memory")
-    s.add_argument("--threads", type=_positive_int, metavar="N",
+    s.add_argument("--threads", type=_thread_count, metavar="N",
                    help="OpenMP threads for the time estimate (default OMP_NUM_THREADS or all "
                         "cores)")
     s.set_defaults(func=_check)
@@ -367,7 +396,7 @@ def make_parser() -> argparse.ArgumentParser:
                         "rank counts, from the decomposition plan (e.g. 2,4,8,16,32,64,128)")
     s.add_argument("--case", default=None, help=f"case (default {DEFAULT_CASE}; 'overhead': tacot-tc1)")
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case value")
-    s.add_argument("--steps", type=int, default=None,
+    s.add_argument("--steps", type=_positive_int, default=None,
                    help="steps to run and time (default 50; 'overhead': 2000 per timing)")
     s.add_argument("--from", dest="start", type=int, default=None, metavar="STEP",
                    help="'paper': also time --steps steps from step STEP on against reference passes "
@@ -375,7 +404,7 @@ def make_parser() -> argparse.ArgumentParser:
                         "cheapest (e.g. --from 8000 for the paper case's late steps)")
     s.add_argument("--compare-reference", action="store_true",
                    help="also time the paper's algorithm (rebuild every stage) and compare")
-    s.add_argument("--reference-steps", type=int, default=3,
+    s.add_argument("--reference-steps", type=_positive_int, default=3,
                    help="steps of the reference comparison (default 3)")
     s.add_argument("--stage", choices=["auto", "python"], default="auto",
                    help="'paper': who runs the steps ('python': the Python stage, whose phases "
@@ -393,7 +422,7 @@ def make_parser() -> argparse.ArgumentParser:
                                                             "msph cases lists them)")
     s.add_argument("--out", default="verification", help="directory of the runs (default: verification)")
     s.add_argument("--plot", action="store_true", help="also write NAME/plots/verification.png")
-    s.add_argument("--threads", type=_positive_int, metavar="N", help="OpenMP threads")
+    s.add_argument("--threads", type=_thread_count, metavar="N", help="OpenMP threads")
     s.set_defaults(func=_verify)
     s = sub.add_parser("show-case", help="print a built-in case file (to copy and edit)")
     s.add_argument("name")

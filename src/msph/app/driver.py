@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -137,6 +138,22 @@ def prepare_output(case: Case, out, overwrite: bool) -> Path:
         raise CaseError([f"output.directory: {str(out_dir)!r} exists and is not empty; {how}"],
                         case.label)
     return out_dir
+
+
+# what a run (and msph plot) writes into its directory: --overwrite removes them all, once the
+# new run is set up, so that no file of the old run is left beside the new ones (a stale
+# checkpoint would be what a later --restart continues from)
+RUN_OUTPUTS = ("run.json", "probes.csv", "history.csv", "fields.vtkhdf", "checkpoints", "plots")
+
+
+def clear_outputs(out_dir: Path) -> None:
+    """Remove an earlier run's outputs (:data:`RUN_OUTPUTS`) from ``out_dir``; other files stay."""
+    for name in RUN_OUTPUTS:
+        p = out_dir / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
 
 
 def case_of_run(run_dir) -> Case:
@@ -371,9 +388,12 @@ def _open_restart(case: Case, restart) -> tuple[Path, Path, dict, dict, float, d
         raise checkpoint.CheckpointError(
             f"{exc}: a run writes one when it finishes, when it is stopped (Ctrl-C, SIGTERM, "
             f"--stop-after) and every checkpoint.wall_interval of wall time") from None
-    if saved.model_dump(exclude={"time": {"end"}}) != case.model_dump(exclude={"time": {"end"}}):
-        raise CaseError(["--restart: the case differs from the one the run was started with "
-                         "(only time.end may change)"], case.label)
+    was, now = saved.model_dump(exclude={"time": {"end"}}), case.model_dump(exclude={"time": {"end"}})
+    if was != now:
+        changed = [f"{k}: {a!r} in the run, {b!r} now" for k, (a, b) in _differences(was, now).items()]
+        raise CaseError(["--restart: the case differs from the one the run was started with (only "
+                         "time.end may change): " + "; ".join(changed[:8]) + (" ..." if len(changed) > 8 else "")],
+                        case.label)
     # the time the run has reached: a final checkpoint may hold the state before a shorter
     # last step (see run()), the run itself got to its time.end
     reached = float(ck_meta.get("reached", ck_meta["time"]))
@@ -382,11 +402,32 @@ def _open_restart(case: Case, restart) -> tuple[Path, Path, dict, dict, float, d
         raise CaseError([f"time.end: {end:g} s is before the run's current time, t = {reached:g} s "
                          f"(checkpoint {ckpt_path.name}); a restart continues a run: give a "
                          f"time.end of at least {reached:g} s"], case.label)
+    # the outputs the run goes on writing: as many complete rows as the checkpoint recorded
+    for name in ("probes.csv", "history.csv"):
+        have = output.complete_rows(d / name)
+        need = int(ck_meta["probe_rows"])
+        if have is None or have < need:
+            what = "is missing" if have is None else f"has {have} complete rows, the checkpoint needs {need}"
+            raise CaseError([f"--restart: {str(d / name)!r} {what}: the run's outputs are not those of its "
+                             f"checkpoint; start the run again (--overwrite) or restart a copy that has them"],
+                            case.label)
     try:
         run_meta = json.loads((d / "run.json").read_text())
     except (OSError, ValueError):
         run_meta = {}
     return d, ckpt_path, ck_meta, ck_state, reached, run_meta
+
+
+def _differences(a, b, prefix: str = "") -> dict:
+    """{dotted key: (value in a, value in b)} where two nested dicts differ."""
+    out = {}
+    for k in sorted(set(a) | set(b), key=str):
+        x, y = a.get(k), b.get(k)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out.update(_differences(x, y, f"{prefix}{k}."))
+        elif x != y:
+            out[f"{prefix}{k}"] = (x, y)
+    return out
 
 
 class _RunFiles:
@@ -611,6 +652,8 @@ def run(case: Case, out=None, force: bool = False, overwrite: bool = False, log=
     def make_dir():
         try:
             out_dir.mkdir(parents=True, exist_ok=True)
+            if restart is None and overwrite:
+                clear_outputs(out_dir)
         except OSError as exc:
             raise CaseError([f"output.directory: cannot create {str(out_dir)!r}: {exc.strerror}; "
                              f"choose another with --out"], case.label) from None

@@ -84,13 +84,29 @@ def parse_value(text: str):
     return parsed["v"] if list(parsed) == ["v"] else text
 
 
+def _key_parts(key: str) -> list[str] | None:
+    """The names of a dotted --set key, quoted ones as TOML reads them (probes."x.5mm"); None
+    if it is not a TOML key."""
+    if '"' not in key and "'" not in key:
+        return [p.strip() for p in key.split(".")]
+    try:
+        node = tomllib.loads(f"{key} = 0")
+    except tomllib.TOMLDecodeError:
+        return None
+    parts = []
+    while isinstance(node, dict) and len(node) == 1:
+        (name, node), = node.items()
+        parts.append(name)
+    return parts
+
+
 def apply_overrides(raw: dict, overrides: list[str] | None) -> None:
     for item in overrides or []:
         if not isinstance(item, str) or "=" not in item:
             raise CaseError([f"--set {item!r}: expected KEY=VALUE (e.g. time.end=5)"], "command line")
         key, text = item.split("=", 1)
-        parts = [p.strip() for p in key.split(".")]
-        if not all(parts):
+        parts = _key_parts(key)
+        if not parts or not all(parts):
             raise CaseError([f"--set {item!r}: malformed key {key!r} (expected dotted names, "
                              f"e.g. time.end=5)"], "command line")
         node = raw
@@ -161,7 +177,9 @@ def validate(raw: dict, label: str | None = None) -> Case:
     try:
         case = Case.model_validate(raw)
     except ValidationError as exc:
-        problems.extend(format_errors(exc))
+        # a material whose preset is unknown was taken out (reported above): not 'required' too
+        gone = {p.split(".preset: unknown material", 1)[0] for p in problems if ".preset: unknown material" in p}
+        problems.extend(p for p in format_errors(exc) if not any(p.startswith(f"{g}: Field required") for g in gone))
         raise CaseError(problems, label) from None
     if problems:
         raise CaseError(problems, label)

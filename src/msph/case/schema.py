@@ -219,7 +219,7 @@ class FaceBC(Strict):
                 raise ValueError("type = 'temperature' needs temperature")
             vals = [r[1] for r in self.temperature] if isinstance(self.temperature, list) else [self.temperature]
             if any(v <= 0 for v in vals):
-                raise ValueError("temperature must be positive (K)")
+                raise ValueError(f"temperature must be positive (K), got {self.temperature}")
             if any(v > T_MAX for v in vals):
                 raise ValueError(f"temperature must not exceed {T_MAX:g} K")
             if self.flux != 0.0 or self.h_conv or self.radiation:
@@ -264,7 +264,8 @@ MIN_SPACING, MAX_SPACING = 1e-9, 1e3
 MAX_SPACING_JUMP = 2.0
 #: the most points the interior stencil box may have (the cubic spline at h/dx = 1.2 on equal
 #: spacings: 125 in 3-D; one axis 10 times finer: 1,225, two: 12,005)
-MAX_STENCIL_POINTS = 20_000
+MAX_STENCIL_POINTS = 4_000  # spacings 10 apart on one axis: 1,225 (cubic), 3,577 (quintic); 50 apart 6,025, whose set-up
+# ran out of memory
 #: Most time steps a run may take (time.end / time.dt).
 MAX_STEPS = 1_000_000_000
 #: Kernel support radius in units of h (as msph.numerics.kernels.support; repeated here so that
@@ -287,7 +288,7 @@ class GeometrySpec(Strict):
     lengths: list[float] = Field(description="edge lengths per axis, m")
     spacing: float | list[float] | None = Field(None, description="particle spacing, m (scalar or per axis)")
     counts: list[int] | None = Field(None, description="particles per axis (instead of spacing)")
-    h_over_dx: float = Field(1.2, ge=0.5, le=5.0, description="smoothing length / spacing (0.5 to 5)")
+    h_over_dx: float = Field(1.2, ge=0.5, le=5.0, description="smoothing length / spacing (0.5 to 5; in 2-D and 3-D at most 2)")
     kernel: Literal["cubic_spline", "wendland_c2", "quintic_spline"] = Field(
         "cubic_spline", description="smoothing kernel")
 
@@ -304,7 +305,8 @@ class GeometrySpec(Strict):
         if any(not (math.isfinite(x) and x > 0) for x in self.lengths):
             raise ValueError(f"lengths: must be positive, got {self.lengths}")
         if (self.spacing is None) == (self.counts is None):
-            raise ValueError("give exactly one of spacing or counts")
+            raise ValueError(f"give exactly one of spacing or counts, got spacing = {self.spacing} and "
+                             f"counts = {self.counts}")
         if self.counts is not None:
             if len(self.counts) != d or min(self.counts) < 2:
                 raise ValueError(f"counts: needs {d} entries >= 2, got {self.counts}")
@@ -312,7 +314,7 @@ class GeometrySpec(Strict):
         else:
             sp = self.spacing if isinstance(self.spacing, list) else [self.spacing]
             if len(sp) not in (1, d):
-                raise ValueError(f"spacing: needs 1 or {d} entries, got {self.spacing}")
+                raise ValueError(f"spacing: needs {'1' if d == 1 else f'1 or {d}'} entries, got {self.spacing}")
             if any(not (math.isfinite(s) and s > 0) for s in sp):
                 raise ValueError(f"spacing: must be positive, got {self.spacing}")
             n = []
@@ -338,6 +340,12 @@ class GeometrySpec(Strict):
         if total > MAX_PARTICLES:
             raise ValueError(f"{via}: {' x '.join(map(str, n))} = {total:.3g} particles, more than "
                              f"the limit of {MAX_PARTICLES:.0e}")
+        if d > 1 and self.h_over_dx > 2.0:
+            # (beyond 1.5 every kernel's 2-D/3-D stencil has growing modes, docs/numerics.md; and
+            # its patch systems grow as (h/dx)^d: h/dx = 5 took minutes and gigabytes to refuse)
+            raise ValueError(f"h_over_dx: {self.h_over_dx:g} is above 2, the most allowed in {d}-D (every "
+                             f"kernel's stencil has growing modes there); use cubic_spline with 1.1-1.25 "
+                             f"(default 1.2) or wendland_c2 with 1.2-1.5")
         # the interior stencil reaches 2 h / dx_a lattice layers along each axis, h = h/dx times
         # the largest spacing: very unequal spacings make it huge (millions of points)
         dxs = [L / (k - 1) for L, k in zip(self.lengths, n)]
@@ -406,6 +414,15 @@ def _path_text(v):
             raise ValueError("must not be empty")
         if any(ord(c) < 32 or ord(c) == 127 for c in v):
             raise ValueError(f"must not contain control characters, got {v!r}")
+    return v
+
+
+def _file_name(v):
+    """The case name: the default run directory is runs/<name>, so one folder name (no path
+    separators, not '.' or '..': 'a/../../b' would put the run outside runs/)."""
+    if v is not None and ("/" in v or "\\" in v or v.strip() in (".", "..")):
+        raise ValueError(f"must be a name, not a path (no '/' or '\\', not '.' or '..'), got {v!r}; "
+                         f"output.directory or --out choose where the run goes")
     return v
 
 
@@ -493,7 +510,7 @@ class LaserSpec(Strict):
         if self.temporal == "table" and self.table is None:
             raise ValueError("temporal = 'table' needs table")
         if self.table is not None and any(r[1] < 0 for r in self.table):
-            raise ValueError("table power factors must be >= 0")
+            raise ValueError(f"table power factors must be >= 0, got {[r[1] for r in self.table]}")
         if self.off is not None and self.off <= self.on:
             raise ValueError(f"off ({self.off} s) must be after on ({self.on} s)")
         if self.velocity is not None and self.path is not None:
@@ -680,7 +697,7 @@ class Case(Strict):
     checkpoint: CheckpointSpec = Field(default_factory=CheckpointSpec,
                                        description="restart files")
 
-    _name = field_validator("name")(_path_text)
+    _name = field_validator("name")(lambda v: _file_name(_path_text(v)))
     _source: str | None = PrivateAttr(None)
 
     @property
@@ -700,6 +717,14 @@ class Case(Strict):
         if self.boundary.sides is not None and d == 1:
             probs.append("boundary.sides: a 1-D body has no sides")
         for name, pos in self.probes.items():
+            # a probe's name is a column of probes.csv (and a legend): no separator, quote or
+            # line break of the CSV, not empty, not the time column's
+            if (not name.strip() or name != name.strip() or name == "time"
+                    or any(ch in name for ch in ',"\'\r\n\t')):
+                probs.append(f"{key_path(['probes', name])}: the name {name!r} cannot be a column of probes.csv "
+                             f"(it must be non-empty, not 'time', without commas, quotes, tabs, line "
+                             f"breaks or spaces at its ends)")
+                continue
             if len(pos) != d:
                 probs.append(f"{key_path(['probes', name])}: needs {d} coordinate(s), got {pos}")
                 continue

@@ -328,6 +328,16 @@ class CSVWriter:
         self.f.close()
 
 
+def complete_rows(path) -> int | None:
+    """The complete data rows of CSV file ``path`` (those ended by a line break, the header
+    not counted); None if it cannot be read."""
+    try:
+        with open(path, "rb") as f:
+            return max(f.read().count(b"\n") - 1, 0)
+    except OSError:
+        return None
+
+
 def truncate_csv(path, rows: int):
     """Keep the header and the first ``rows`` complete data rows of ``path``."""
     with open(path, "rb") as f:

@@ -126,8 +126,14 @@ def _stencil_cached(kernel: str, h_over_dx: float, spacing: tuple) -> Stencil:
     # frame, each entry an exactly rounded sum (math.fsum: a function of the multiset of
     # values, so entries that symmetry makes equal come out bitwise equal, and those it makes
     # 0 exactly 0), then mapped to every member (a signed permutation of entries: exact).
-    index = {tuple(o): k for k, o in enumerate(off)}
     group = [(M, np.rint(M).astype(int)) for M in _symmetries(dim, dx)]
+    # an offset at the kernel's support radius can fall in on one side and out on its mirror
+    # image by round-off (h/dx = 2: |o| = 4 exactly): such an orbit, whose weights the kernel
+    # makes 0 there, is left out whole, so that the stencil keeps every symmetry
+    index = {tuple(o): k for k, o in enumerate(off)}
+    whole = np.array([all(tuple(Mi @ o) in index for _, Mi in group) for o in off], dtype=bool)
+    off, Wf = off[whole], Wf[whole]
+    index = {tuple(o): k for k, o in enumerate(off)}
     sym = np.full_like(Wf, np.nan)
     for k, o in enumerate(off):
         if not np.isnan(sym[k, 0, 0]):
