@@ -196,6 +196,12 @@ def test_beyond_tables_clamp_warns_once_or_stops(tmp_path):
     r = cli("run", *set_args("time.end=0.1", short, "material.beyond_tables=stop"), "--out",
             str(tmp_path / "b"), "--no-progress")
     assert r.returncode == 3 and "outside the property tables" in r.stderr
+    # a start below the tables with 'stop': refused as bad input before anything is written
+    # (it ran, wrote its directory and stopped at step 1 with exit code 3)
+    r = cli("run", *set_args("time.end=0.1", "material.beyond_tables=stop", "initial_temperature=200"),
+            "--out", str(tmp_path / "c"), "--no-progress")
+    assert r.returncode == 2 and "initial_temperature: 200 K lies outside the property tables" in r.stderr, r.stderr
+    assert not (tmp_path / "c").exists()
 
 
 def test_progress_log_lines_when_not_a_terminal(tmp_path):

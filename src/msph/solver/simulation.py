@@ -194,6 +194,17 @@ class Simulation(TimeStepCheck, Diagnostics, Ablation):
         self._q_laser = np.zeros(n)  # absorbed laser power density, W/m^3 (output only)
         self.removal_log: list[np.ndarray] = []  # every removal batch, in order (restart replay)
         self.worst_error = (0.0, 0.0)  # (largest |energy_error| of the history rows, its time)
+        # a start outside the property tables of a material that says beyond_tables = 'stop'
+        # would stop the run at its first step, after its directory is written: bad input
+        lo, hi = self.body.table_range()
+        stop = [p for p in plies if p.material.beyond_tables == "stop"]
+        off = [(p, T) for p, T in zip(plies, self.initial_temperatures) if not lo <= T <= hi]
+        if stop and off and not force:
+            p, T = off[0]
+            key = "initial_temperature" if p.initial_temperature is None else f"{p.key}.initial_temperature"
+            raise CaseError([f"{key}: {T:g} K lies outside the property tables ({lo:g} to {hi:g} K) and "
+                             f"beyond_tables = 'stop': the run would stop at its first step; extend the "
+                             f"tables, start within them, or set beyond_tables = 'clamp'"], case.name)
         self.stability = self.check_time_step(force)
         self.E0 = self.stored_energy()
         a = self.mine
