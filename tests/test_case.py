@@ -299,3 +299,28 @@ def test_set_reads_quoted_keys_as_toml_does():
     with pytest.raises(casemod.CaseError) as e:
         casemod.load("gfrp-laser-small", ['probes."open=1'])
     assert "malformed key" in str(e.value)
+
+
+@pytest.mark.parametrize("override, says", [
+    ("geometry.dim=3.0", "geometry.dim: must be an integer, got 3.0"),
+    ('material={preset="gfrp_epoxy", virgin={cp=[[-10.0, 950.0], [298.0, 1000.0]]}}',
+     "table temperatures (first column) must be positive (K), got -10"),
+    ('boundary.back={type="adiabatic", T_inf=300.0}', "an adiabatic face takes no flux, h_conv, T_inf"),
+    ('material={preset="gfrp_epoxy", eta=0.5, gas={cp=2000.0, h_ref=5e5, molar_mass=-0.02}}',
+     "molar_mass (got -0.02) must be positive"),
+])
+def test_values_without_physical_meaning_are_refused(override, says):
+    """Accepted before 2026-12-25 and run (a float dimension, a negative temperature in a
+    property table, an ambient temperature on an adiabatic face, a negative gas molar mass)."""
+    with pytest.raises(casemod.CaseError) as e:
+        casemod.load("gfrp-laser-small", [override])
+    assert says in str(e.value), str(e.value)
+
+
+def test_malformed_toml_names_the_line(tmp_path):
+    """A duplicate key: the message gives the line's text, so the key is named."""
+    f = tmp_path / "dup.toml"
+    f.write_text('name = "x"\n[time]\ndt = 1.0\ndt = 2.0\n')
+    with pytest.raises(casemod.CaseError) as e:
+        casemod.load(str(f))
+    assert "malformed TOML" in str(e.value) and "'dt = 2.0'" in str(e.value), str(e.value)

@@ -129,6 +129,7 @@ def test_a_run_holds_blas_to_one_thread_throughout(tmp_path, monkeypatch):
     (["bench", "size", "--counts", "1"], "needs at least 4 particles per axis"),       # a ZeroDivisionError row
     (["check", "gfrp-laser-small", "--set", 'name="sub/../../x"'], "must be a name, not a path"),
     (["check", "gfrp-laser-small", "--set", 'material="gfrp_epxy"'], "1 problem(s)"),  # not also 'required'
+    (["run", "tacot-tc1", "--bogus"], "msph run: error: unrecognized arguments: --bogus"),  # the top usage
 ])
 def test_bad_command_lines_exit_2_with_a_message(tmp_path, argv, says):
     r = run(*argv, cwd=tmp_path)

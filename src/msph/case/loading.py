@@ -6,6 +6,7 @@ problem reported."""
 from __future__ import annotations
 
 import copy
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -153,7 +154,16 @@ def load_raw(source: str | Path) -> tuple[dict, str]:
         with open(path, "rb") as f:
             return tomllib.load(f), src
     except tomllib.TOMLDecodeError as exc:
-        raise CaseError([f"malformed TOML: {exc}"], src) from None
+        # the offending line itself, so that the key (a duplicate one, say) is named
+        line = ""
+        m = re.search(r"at line (\d+)", str(exc))
+        if m:
+            try:
+                text = Path(path).read_text(encoding="utf-8").splitlines()[int(m.group(1)) - 1].strip()
+                line = f": {text[:120]!r}" if text else ""
+            except (OSError, UnicodeDecodeError, IndexError):
+                pass
+        raise CaseError([f"malformed TOML: {exc}{line}"], src) from None
     except UnicodeDecodeError as exc:
         raise CaseError([f"malformed TOML: not UTF-8 text (byte {exc.object[exc.start:exc.start + 1]!r} "
                          f"at offset {exc.start})"], src) from None

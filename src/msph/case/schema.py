@@ -37,6 +37,8 @@ def _check_table(v, what: str = "temperature"):
         xs = [row[0] for row in v]
         if any(not math.isfinite(x) for row in v for x in row):
             raise ValueError("table values must be finite")
+        if what == "temperature" and min(xs) <= 0:
+            raise ValueError(f"table temperatures (first column) must be positive (K), got {min(xs):g}")
         if what == "temperature" and max(xs) > T_MAX:
             raise ValueError(f"table temperatures (first column) must not exceed {T_MAX:g} K, "
                              f"got {max(xs):g}")
@@ -143,6 +145,7 @@ class GasSpec(Strict):
     molar_mass: ScalarOrTable | None = Field(None, description="kg/mol (needed only if eta != 0)")
 
     _tables = field_validator("h", "molar_mass")(_check_table)
+    _molar = field_validator("molar_mass")(lambda v: v if v is None else _positive(v, f"molar_mass (got {v})"))
 
     _one = model_validator(mode="after")(lambda self: _exactly_one(self, "h", "cp", "h (table) or cp"))
 
@@ -226,8 +229,8 @@ class FaceBC(Strict):
                 raise ValueError("a temperature face takes no flux, h_conv or radiation")
         elif self.temperature is not None:
             raise ValueError(f"temperature is only for type = 'temperature' (type is {self.type!r})")
-        if self.type == "adiabatic" and (self.flux != 0.0 or self.h_conv or self.radiation):
-            raise ValueError("an adiabatic face takes no flux, h_conv or radiation (use type = 'flux')")
+        if self.type == "adiabatic" and (self.flux != 0.0 or self.h_conv or self.radiation or self.T_inf is not None):
+            raise ValueError("an adiabatic face takes no flux, h_conv, T_inf or radiation (use type = 'flux')")
         return self
 
 
@@ -277,6 +280,8 @@ def _no_bool(v):
     """A TOML boolean is not an integer (pydantic's Literal[1, 2, 3] would take true as 1)."""
     if isinstance(v, bool):
         raise ValueError("must be an integer, not a boolean")
+    if isinstance(v, float):  # (Literal[1, 2, 3] would take 3.0)
+        raise ValueError(f"must be an integer, got {v!r}")
     return v
 
 
