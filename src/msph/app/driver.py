@@ -403,9 +403,9 @@ def _open_restart(case: Case, restart) -> tuple[Path, Path, dict, dict, float, d
                          f"(checkpoint {ckpt_path.name}); a restart continues a run: give a "
                          f"time.end of at least {reached:g} s"], case.label)
     # the outputs the run goes on writing: as many complete rows as the checkpoint recorded
+    need = int(ck_meta["probe_rows"])
     for name in ("probes.csv", "history.csv"):
         have = output.complete_rows(d / name)
-        need = int(ck_meta["probe_rows"])
         if have is None or have < need:
             what = "is missing" if have is None else f"has {have} complete rows, the checkpoint needs {need}"
             raise CaseError([f"--restart: {str(d / name)!r} {what}: the run's outputs are not those of its "

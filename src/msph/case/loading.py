@@ -47,14 +47,15 @@ def _deep_merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _resolve_material(raw: dict, problems: list[str], where: str = "") -> None:
+def _resolve_material(raw: dict, problems: list[str], where: str = "", removed: list[str] | None = None) -> None:
     """A preset name (or a table with ``preset``) under ``raw["material"]`` replaced by the
-    preset's table with the overrides merged in; every ``[[layers]]`` entry likewise."""
+    preset's table with the overrides merged in; every ``[[layers]]`` entry likewise. An
+    unknown preset is a problem and its material is taken out (its key added to ``removed``)."""
     layers = raw.get("layers")
     if not where and isinstance(layers, list):
         for i, lay in enumerate(layers):
             if isinstance(lay, dict):
-                _resolve_material(lay, problems, f"layers.{i}.")
+                _resolve_material(lay, problems, f"layers.{i}.", removed)
     mat = raw.get("material")
     preset = None
     if isinstance(mat, str):
@@ -69,6 +70,8 @@ def _resolve_material(raw: dict, problems: list[str], where: str = "") -> None:
         problems.append(f"{where}material.preset: unknown material {preset!r} (presets: "
                         f"{', '.join(sorted(presets))})")
         raw.pop("material")
+        if removed is not None:
+            removed.append(f"{where}material")
         return
     with open(presets[preset], "rb") as f:
         raw["material"] = _deep_merge(tomllib.load(f), over)
@@ -183,13 +186,13 @@ def validate(raw: dict, label: str | None = None) -> Case:
         raise CaseError([f"(top level): a case is a table of keys, got {type(raw).__name__}"], label)
     problems: list[str] = []
     raw = copy.deepcopy(raw)
-    _resolve_material(raw, problems)
+    removed: list[str] = []
+    _resolve_material(raw, problems, removed=removed)
     try:
         case = Case.model_validate(raw)
     except ValidationError as exc:
-        # a material whose preset is unknown was taken out (reported above): not 'required' too
-        gone = {p.split(".preset: unknown material", 1)[0] for p in problems if ".preset: unknown material" in p}
-        problems.extend(p for p in format_errors(exc) if not any(p.startswith(f"{g}: Field required") for g in gone))
+        # a material taken out for its unknown preset (reported above) is not 'required' too
+        problems.extend(p for p in format_errors(exc) if not any(p.startswith(f"{k}: Field required") for k in removed))
         raise CaseError(problems, label) from None
     if problems:
         raise CaseError(problems, label)
